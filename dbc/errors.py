@@ -1,0 +1,17 @@
+"""Errors a user can cause. The CLI prints them as one line and exits with status 2."""
+
+
+class EhpvError(Exception):
+    """Base of every error that names a bad input and what was expected."""
+
+
+class ConfigError(EhpvError):
+    """A parameter, scenario or firmware configuration is missing, unknown or out of range."""
+
+
+class DataError(EhpvError):
+    """A data file (CSV, MDF4, CAN log) is broken, truncated or has the wrong channels/units."""
+
+
+class DivergenceError(EhpvError):
+    """A simulation produced a non-finite state; carries the time and the state."""

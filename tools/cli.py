@@ -1,0 +1,118 @@
+"""The ``ehpv`` command line: one lazy group, each subcommand in the module named after it.
+
+Subcommands are imported only when invoked, so ``ehpv --help`` stays fast and a command's
+heavy dependencies (numba, asammdf, dask) load only where they are used. Every error a user
+can cause (:class:`dbc.errors.EhpvError`) ends in one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+
+import click
+
+from dbc.errors import EhpvError
+
+# name -> "module:attribute" of a click command, or a nested dict for a group.
+COMMANDS: dict[str, str | dict[str, str]] = {
+    "step": "tools.paper_step:step_cmd",
+    "priority": "tools.paper_priority:priority_cmd",
+    "demo": "tools.demo:demo_cmd",
+    "run": "tools.scenario_run:run_cmd",
+    "regress": "tools.regress:regress_cmd",
+    "simulate": "tools.simulate:simulate_cmd",
+    "effects": "tools.effects_cmd:effects_cmd",
+    "validate": "tools.validate_cmd:validate_cmd",
+    "diagnose": "tools.diagnose_cmd:diagnose_cmd",
+    "monitor": "tools.monitor:monitor_cmd",
+    "log": "tools.can_log:log_cmd",
+    "replay": "tools.can_log:replay_cmd",
+    "dbc": {
+        "check": "tools.dbc_check:check_cmd",
+    },
+    "bench": {
+        "plant": "tools.bench_plant:bench_plant_cmd",
+        "can": "tools.bench_can:bench_can_cmd",
+        "closed-loop": "tools.bench_closed_loop:bench_closed_loop_cmd",
+        "diagnose": "tools.bench_diagnose:bench_diagnose_cmd",
+    },
+    "hil": {
+        "plant": "tools.hil:hil_plant_cmd",
+        "firmware": "tools.hil:hil_firmware_cmd",
+        "run": "tools.hil:hil_run_cmd",
+    },
+    "vm": {
+        "run": "tools.vcan_vm:vm_run_cmd",
+    },
+}
+
+
+def _available(target: str) -> bool:
+    module = target.split(":", 1)[0]
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+class LazyGroup(click.Group):
+    """A click group whose subcommands are imported on first use."""
+
+    def __init__(self, *args, table: dict[str, str | dict[str, str]], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.table = table
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        names = []
+        for name, target in self.table.items():
+            if isinstance(target, dict):
+                if any(_available(t) for t in target.values()):
+                    names.append(name)
+            elif _available(target):
+                names.append(name)
+        return sorted(names)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        target = self.table.get(cmd_name)
+        if target is None:
+            return None
+        if isinstance(target, dict):
+            return LazyGroup(name=cmd_name, table=target, help=f"ehpv {cmd_name} subcommands.")
+        if not _available(target):
+            return None
+        module_name, attr = target.split(":", 1)
+        return getattr(importlib.import_module(module_name), attr)
+
+
+@click.group(
+    cls=LazyGroup,
+    table=COMMANDS,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+@click.version_option(package_name="ehpv")
+def cli() -> None:
+    """ehpv: soft-HIL simulator of a tractor's electrohydraulic automatic steering."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: run the CLI, turn user errors into one line and exit code 2."""
+    try:
+        rv = cli.main(args=argv, prog_name="ehpv", standalone_mode=False)
+    except EhpvError as exc:
+        click.echo(f"ehpv: error: {exc}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("ehpv: aborted", err=True)
+        return 130
+    except click.ClickException as exc:
+        exc.show()
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
