@@ -1,0 +1,472 @@
+"""Scenario files: what a closed-loop run does, in TOML, checked completely before anything runs.
+
+A scenario names the manoeuvre (the paper's ramp test, a path to follow, or an external ISO 11783-7
+guidance command), the tractor's operating point, the GNSS receiver, optional plant and firmware
+overrides, and a schedule of faults. Every key is checked against the schema below: an unknown
+key, a missing required field, a wrong type or an impossible value raises one
+:class:`dbc.errors.ConfigError` naming ``file: section.key`` and what was expected. Only a fully
+valid file yields a :class:`Scenario`; nothing runs half-configured.
+
+Engineering units at this edge (rpm, degC, deg, mm), SI in the :class:`Scenario` object.
+
+Example (the shipped ``tools/scenarios/ab_line.toml``)::
+
+    [scenario]
+    name = "ab_line"
+    duration_s = 40.0
+
+    [tractor]
+    engine_rpm = 1400
+    speed_m_s = 2.5
+    start_y_m = 1.0          # 1 m left of the line
+
+    [gnss]
+    noise_m = 0.02
+
+    [steering]
+    mode = "path"
+    path = "ab_line"
+    a_m = [0.0, 0.0]
+    b_m = [500.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dbc.errors import ConfigError
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+# Each field: (type, required, default, check). check is (lo, hi) for numbers, a tuple of
+# allowed strings, or None. Types: "float", "int", "str", "bool", "xy" (two floats), "table".
+_F = tuple[str, bool, Any, Any]
+
+_SCENARIO: dict[str, _F] = {
+    "name": ("str", True, None, None),
+    "description": ("str", False, "", None),
+    "duration_s": ("float", True, None, (1e-3, 7200.0)),
+    "seed": ("int", False, 0, (0, 2**32 - 1)),
+}
+_TRACTOR: dict[str, _F] = {
+    "engine_rpm": ("float", False, 1400.0, (500.0, 3000.0)),
+    "oil_temp_c": ("float", False, 50.0, (-30.0, 120.0)),
+    "speed_m_s": ("float", False, 0.0, (-5.0, 10.0)),
+    "wheelbase_m": ("float", False, 2.65, (1.5, 4.5)),
+    "start_x_m": ("float", False, 0.0, (-1e5, 1e5)),
+    "start_y_m": ("float", False, 0.0, (-1e5, 1e5)),
+    "start_heading_deg": ("float", False, 90.0, (0.0, 360.0)),  # compass: clockwise from north
+    "origin_lat_deg": ("float", False, 48.0, (-85.0, 85.0)),
+    "origin_lon_deg": ("float", False, 11.0, (-180.0, 180.0)),
+}
+_GNSS: dict[str, _F] = {
+    "noise_m": ("float", False, 0.02, (0.0, 5.0)),
+    "velocity_noise_m_s": ("float", False, 0.01, (0.0, 2.0)),
+    "antenna_offset_m": ("float", False, 0.0, (-5.0, 5.0)),
+    "tau_s": ("float", False, 0.0, (0.0, 3600.0)),
+    "seed": ("int", False, 1, (0, 2**32 - 1)),
+}
+_STEERING_COMMON: dict[str, _F] = {
+    "mode": ("str", True, None, ("ramp", "path", "guidance", "idle")),
+    "engage_s": ("float", False, 0.5, (0.0, 7200.0)),
+}
+_STEERING_MODE: dict[str, dict[str, _F]] = {
+    "ramp": {
+        "target_deg": ("float", True, None, (0.0, 54.0)),
+        "rate_rad_s": ("float", True, None, (0.01, 1.0)),
+        "direction": ("str", True, None, ("left", "right")),
+        "hold_s": ("float", False, 1.0, (0.0, 600.0)),
+    },
+    "path": {
+        "path": ("str", True, None, ("ab_line", "circle")),
+        "a_m": ("xy", False, None, (-1e5, 1e5)),
+        "b_m": ("xy", False, None, (-1e5, 1e5)),
+        "centre_m": ("xy", False, None, (-1e5, 1e5)),
+        "radius_m": ("float", False, None, (5.0, 1e4)),
+        "turn": ("str", False, "left", ("left", "right")),
+    },
+    "guidance": {
+        "path": ("str", True, None, ("ab_line", "circle")),
+        "a_m": ("xy", False, None, (-1e5, 1e5)),
+        "b_m": ("xy", False, None, (-1e5, 1e5)),
+        "centre_m": ("xy", False, None, (-1e5, 1e5)),
+        "radius_m": ("float", False, None, (5.0, 1e4)),
+        "turn": ("str", False, "left", ("left", "right")),
+    },
+    "idle": {},
+}
+_PLANT: dict[str, _F] = {
+    "params": ("str", False, None, None),
+    "overrides": ("table", False, None, None),
+    "record_decimation": ("int", False, 1, (1, 1000)),
+    "daq_frames": ("bool", False, True, None),
+}
+_FIRMWARE: dict[str, _F] = {
+    "config": ("str", False, None, None),
+    "overrides": ("table", False, None, None),
+}
+
+# Fault kinds and their own fields; every fault also has at_s and an optional duration_s.
+FAULT_KINDS: dict[str, dict[str, _F]] = {
+    # Operator turns the steering wheel: the hydrostatic unit moves the cylinder, the column SASA
+    # sees it.
+    "operator_override": {"rate_rad_s": ("float", False, 2.0, (-20.0, 20.0))},
+    # Frames of one message stop (dropped on the bus).
+    "sensor_timeout": {
+        "message": (
+            "str",
+            True,
+            None,
+            ("LVDT", "WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1", "GNSSPositionRapid"),
+        )
+    },
+    # One wheel-angle sensor reads off by offset_deg (plant-side sensor fault).
+    "wheel_disagreement": {
+        "side": ("str", True, None, ("left", "right")),
+        "offset_deg": ("float", False, 8.0, (-60.0, 60.0)),
+    },
+    # The LVDT reads an impossible spool position.
+    "lvdt_out_of_range": {"value_mm": ("float", False, 6.0, (-6.5, 6.5))},
+    # The spool jams where it is (solenoid or spool stuck): it stops following its set-point.
+    "spool_stuck": {"drive": ("float", False, 0.3, (-1.0, 1.0))},
+    # End-to-end protection failure of one message: bad checksum or a frozen counter.
+    "e2e_failure": {
+        "message": ("str", True, None, ("LVDT", "WheelAngleLeft", "WheelAngleRight")),
+        "how": ("str", False, "checksum", ("checksum", "counter")),
+    },
+    # The navigation controller stops sending GuidanceSystemCmd.
+    "stale_guidance": {},
+    # A babbling node floods the tractor bus with frames the firmware's filters accept.
+    "rx_overflow": {"frames_per_ms": ("int", False, 20, (1, 200))},
+    # The firmware's main loop hangs: its watchdog must bite.
+    "watchdog": {},
+    # A bus goes bus-off.
+    "bus_off": {"bus": ("str", True, None, ("tractor", "steering_io"))},
+}
+_FAULT_COMMON: dict[str, _F] = {
+    "kind": ("str", True, None, tuple(FAULT_KINDS)),
+    "at_s": ("float", True, None, (0.0, 7200.0)),
+    "duration_s": ("float", False, math.inf, (1e-4, math.inf)),
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault: ``kind`` from :data:`FAULT_KINDS`, start ``at_s``, its fields."""
+
+    kind: str
+    at_s: float
+    duration_s: float
+    args: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def end_s(self) -> float:
+        """End of the fault [s] (inf = stays)."""
+        return self.at_s + self.duration_s
+
+
+@dataclass(frozen=True)
+class Path2D:
+    """A path in the local ENU frame: an AB line through ``a``, ``b`` or a circle."""
+
+    kind: str  # "ab_line" | "circle"
+    a: tuple[float, float] = (0.0, 0.0)
+    b: tuple[float, float] = (1.0, 0.0)
+    centre: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.0
+    turn: str = "left"  # circle: driven counter-clockwise (left) or clockwise (right)
+
+    def cross_track(self, x: float, y: float) -> float:
+        """Signed cross-track error [m] of point (x, y): + = left of the path's direction."""
+        if self.kind == "ab_line":
+            ux, uy = self.b[0] - self.a[0], self.b[1] - self.a[1]
+            n = math.hypot(ux, uy)
+            return (ux * (y - self.a[1]) - uy * (x - self.a[0])) / n
+        r = math.hypot(x - self.centre[0], y - self.centre[1])
+        # Counter-clockwise circle: left of the direction of travel is inside.
+        return (self.radius - r) if self.turn == "left" else (r - self.radius)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario, SI units (rad, rad/s, K, m, s)."""
+
+    name: str
+    description: str
+    duration: float
+    seed: int
+    engine_speed: float  # rad/s
+    oil_temp: float  # K
+    speed: float  # m/s ground speed
+    wheelbase: float
+    start_x: float
+    start_y: float
+    start_heading: float  # ENU heading, rad, counter-clockwise from east
+    origin_lat: float  # rad
+    origin_lon: float  # rad
+    gnss: dict[str, float]
+    mode: str  # ramp | path | guidance | idle
+    engage_s: float
+    ramp: dict[str, Any] | None
+    path: Path2D | None
+    plant_params: str | None
+    plant_overrides: dict[str, Any]
+    record_decimation: int
+    daq_frames: bool
+    firmware_config: str | None
+    firmware_overrides: dict[str, Any]
+    faults: tuple[Fault, ...]
+    source: str = "<dict>"
+
+    @property
+    def target_angle(self) -> float:
+        """Ramp mode: signed target front-axle angle [rad] (+ = left)."""
+        assert self.ramp is not None
+        sign = 1.0 if self.ramp["direction"] == "left" else -1.0
+        return sign * math.radians(self.ramp["target_deg"])
+
+
+def _type_ok(kind: str, v: Any) -> bool:
+    if kind == "float":
+        return isinstance(v, int | float) and not isinstance(v, bool)
+    if kind == "int":
+        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "str":
+        return isinstance(v, str)
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "table":
+        return isinstance(v, dict)
+    if kind == "xy":
+        return (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(e, int | float) and not isinstance(e, bool) for e in v)
+        )
+    raise AssertionError(kind)
+
+
+_EXPECTED = {
+    "float": "a number",
+    "int": "an integer",
+    "str": "a string",
+    "bool": "true or false",
+    "table": "a table",
+    "xy": "two numbers [x, y]",
+}
+
+
+def _section(
+    src: str, where: str, raw: Any, schema: dict[str, _F], extra_ok: set[str] | None = None
+) -> dict[str, Any]:
+    """Check one table against its schema; return the values with defaults filled in."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{src}: [{where}] must be a table, got {type(raw).__name__}")
+    allowed = set(schema) | (extra_ok or set())
+    for key in raw:
+        if key not in allowed:
+            raise ConfigError(
+                f"{src}: unknown key {where}.{key}; expected one of: {', '.join(sorted(allowed))}"
+            )
+    out: dict[str, Any] = {}
+    for key, (kind, required, default, check) in schema.items():
+        if key not in raw:
+            if required:
+                raise ConfigError(f"{src}: missing required field {where}.{key}")
+            out[key] = default
+            continue
+        v = raw[key]
+        if not _type_ok(kind, v):
+            raise ConfigError(f"{src}: {where}.{key} = {v!r}: expected {_EXPECTED[kind]}")
+        if kind == "float":
+            v = float(v)
+        if kind == "xy":
+            v = (float(v[0]), float(v[1]))
+        if isinstance(check, tuple) and check and isinstance(check[0], str):
+            if v not in check:
+                raise ConfigError(
+                    f"{src}: {where}.{key} = {v!r}: expected one of {', '.join(check)}"
+                )
+        elif check is not None:
+            lo, hi = check
+            vals = v if kind == "xy" else (v,)
+            for e in vals:
+                if not (math.isfinite(e) or (e == math.inf and hi == math.inf)) or not (
+                    lo <= e <= hi
+                ):
+                    raise ConfigError(f"{src}: {where}.{key} = {v!r}: expected {lo} to {hi}")
+        out[key] = v
+    return out
+
+
+_TOP = {"scenario", "tractor", "gnss", "steering", "plant", "firmware", "fault"}
+
+
+def _path_from(src: str, where: str, s: dict[str, Any]) -> Path2D:
+    if s["path"] == "ab_line":
+        for k in ("a_m", "b_m"):
+            if s[k] is None:
+                raise ConfigError(f"{src}: missing required field {where}.{k} for path 'ab_line'")
+        for k in ("centre_m", "radius_m"):
+            if s[k] is not None:
+                raise ConfigError(f"{src}: {where}.{k} is not used by path 'ab_line'")
+        if math.hypot(s["b_m"][0] - s["a_m"][0], s["b_m"][1] - s["a_m"][1]) < 1.0:
+            raise ConfigError(f"{src}: {where}.a_m and b_m must be at least 1 m apart")
+        return Path2D("ab_line", a=s["a_m"], b=s["b_m"])
+    for k in ("centre_m", "radius_m"):
+        if s[k] is None:
+            raise ConfigError(f"{src}: missing required field {where}.{k} for path 'circle'")
+    for k in ("a_m", "b_m"):
+        if s[k] is not None:
+            raise ConfigError(f"{src}: {where}.{k} is not used by path 'circle'")
+    return Path2D("circle", centre=s["centre_m"], radius=s["radius_m"], turn=s["turn"])
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate a parsed scenario table and return the :class:`Scenario` (SI units)."""
+    src = source
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: a scenario must be a TOML table")
+    for key in data:
+        if key not in _TOP:
+            raise ConfigError(
+                f"{src}: unknown section [{key}]; expected one of: {', '.join(sorted(_TOP))}"
+            )
+    for key in ("scenario", "steering"):
+        if key not in data:
+            raise ConfigError(f"{src}: missing required section [{key}]")
+    sc = _section(src, "scenario", data["scenario"], _SCENARIO)
+    tr = _section(src, "tractor", data.get("tractor", {}), _TRACTOR)
+    gn = _section(src, "gnss", data.get("gnss", {}), _GNSS)
+    raw_st = data["steering"]
+    if not isinstance(raw_st, dict):
+        raise ConfigError(f"{src}: [steering] must be a table")
+    common = _section(
+        src,
+        "steering",
+        {k: v for k, v in raw_st.items() if k in _STEERING_COMMON},
+        _STEERING_COMMON,
+    )
+    mode = common["mode"]
+    rest = {k: v for k, v in raw_st.items() if k not in _STEERING_COMMON}
+    for key in rest:
+        if key not in _STEERING_MODE[mode] and any(key in m for m in _STEERING_MODE.values()):
+            raise ConfigError(f"{src}: steering.{key} is not used by mode {mode!r}")
+    st = _section(src, "steering", rest, _STEERING_MODE[mode], extra_ok=set(_STEERING_COMMON))
+    ramp = st if mode == "ramp" else None
+    path = _path_from(src, "steering", st) if mode in ("path", "guidance") else None
+    if mode in ("path", "guidance") and tr["speed_m_s"] == 0.0:
+        raise ConfigError(f"{src}: tractor.speed_m_s = 0 cannot follow a path: expected > 0")
+    pl = _section(src, "plant", data.get("plant", {}), _PLANT)
+    fw = _section(src, "firmware", data.get("firmware", {}), _FIRMWARE)
+    raw_faults = data.get("fault", [])
+    if not isinstance(raw_faults, list):
+        raise ConfigError(f"{src}: faults are written as [[fault]] tables")
+    faults = []
+    for i, rf in enumerate(raw_faults):
+        where = f"fault[{i}]"
+        if not isinstance(rf, dict):
+            raise ConfigError(f"{src}: {where} must be a table")
+        head = _section(
+            src, where, {k: v for k, v in rf.items() if k in _FAULT_COMMON}, _FAULT_COMMON
+        )
+        args = _section(
+            src,
+            where,
+            {k: v for k, v in rf.items() if k not in _FAULT_COMMON},
+            FAULT_KINDS[head["kind"]],
+            extra_ok=set(_FAULT_COMMON),
+        )
+        if head["kind"] == "stale_guidance" and mode != "guidance":
+            raise ConfigError(f"{src}: {where} stale_guidance needs steering.mode = 'guidance'")
+        if head["at_s"] >= sc["duration_s"]:
+            raise ConfigError(
+                f"{src}: {where}.at_s = {head['at_s']} is not before scenario.duration_s "
+                f"= {sc['duration_s']}"
+            )
+        faults.append(Fault(head["kind"], head["at_s"], head["duration_s"], args))
+    if common["engage_s"] >= sc["duration_s"] and mode != "idle":
+        raise ConfigError(
+            f"{src}: steering.engage_s = {common['engage_s']} is not before scenario.duration_s"
+        )
+    base = Path(source).parent if source != "<dict>" else Path.cwd()
+
+    def _resolve(p: str | None) -> str | None:
+        if p is None:
+            return None
+        q = Path(p)
+        q = q if q.is_absolute() else base / q
+        if not q.is_file():
+            raise ConfigError(f"{src}: file {p!r} not found (looked at {q})")
+        return str(q)
+
+    heading = math.remainder(math.pi / 2.0 - math.radians(tr["start_heading_deg"]), 2 * math.pi)
+    return Scenario(
+        name=sc["name"],
+        description=sc["description"],
+        duration=sc["duration_s"],
+        seed=sc["seed"],
+        engine_speed=tr["engine_rpm"] * 2.0 * math.pi / 60.0,
+        oil_temp=tr["oil_temp_c"] + 273.15,
+        speed=tr["speed_m_s"],
+        wheelbase=tr["wheelbase_m"],
+        start_x=tr["start_x_m"],
+        start_y=tr["start_y_m"],
+        start_heading=heading,
+        origin_lat=math.radians(tr["origin_lat_deg"]),
+        origin_lon=math.radians(tr["origin_lon_deg"]),
+        gnss=gn,
+        mode=mode,
+        engage_s=common["engage_s"],
+        ramp=ramp,
+        path=path,
+        plant_params=_resolve(pl["params"]),
+        plant_overrides=dict(pl["overrides"] or {}),
+        record_decimation=pl["record_decimation"],
+        daq_frames=pl["daq_frames"],
+        firmware_config=_resolve(fw["config"]),
+        firmware_overrides=dict(fw["overrides"] or {}),
+        faults=tuple(sorted(faults, key=lambda f: f.at_s)),
+        source=source,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; a shipped name (``ab_line``) also works."""
+    p = Path(path)
+    if not p.is_file() and not p.suffix and (SCENARIO_DIR / f"{p}.toml").is_file():
+        p = SCENARIO_DIR / f"{p}.toml"
+    if not p.is_file():
+        raise ConfigError(f"scenario file {str(path)!r} not found")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a UTF-8 text file") from None
+    return scenario_from_dict(data, source=str(p))
+
+
+def paper_case(engine_rpm: float, rate_rad_s: float, target_deg: float, direction: str) -> Scenario:
+    """The paper's stationary test-mode case as a scenario (ramp to the target, then hold)."""
+    return scenario_from_dict(
+        {
+            "scenario": {
+                "name": f"paper_{int(engine_rpm)}_{rate_rad_s:.2f}_{direction}",
+                "duration_s": 0.5 + math.radians(target_deg) / rate_rad_s + 1.5,
+            },
+            "tractor": {"engine_rpm": engine_rpm, "speed_m_s": 0.0},
+            "steering": {
+                "mode": "ramp",
+                "engage_s": 0.5,
+                "target_deg": target_deg,
+                "rate_rad_s": rate_rad_s,
+                "direction": direction,
+            },
+        },
+        source=f"paper:{int(engine_rpm)}:{rate_rad_s}:{direction}",
+    )
