@@ -1,0 +1,377 @@
+"""The run-time codec: SI values <-> CAN frames, PGN lookup, J1939 padding, end-to-end checks.
+
+Each message is precompiled (:mod:`dbc.database`) into shifts and masks over one Python int,
+so encode + protection + decode costs a few microseconds instead of a cantools call.
+cantools stays the reference: the tests compare this codec against it within one step.
+
+Encode (:meth:`Codec.encode`): SI in; values are converted to the DBC's engineering unit
+(:mod:`dbc.units`), rounded to the nearest step and clamped to the signal's DBC [min, max]
+(a clamp is counted in :attr:`Codec.clamped`); a missing or ``None`` signal is sent as J1939
+"not available" (all ones; largest positive for signed fields); unused bits are 1s. The frame
+id carries the sender's source address and, for PDU1 PGNs, the destination address. Messages
+with end-to-end protection get the next rolling counter and a CRC-8/SAE-J1850 (see
+:mod:`dbc.e2e`).
+
+Decode (:meth:`Codec.decode`) never raises. A frame is looked up by PGN whatever its source
+address (and destination, for PDU1) and priority; 11-bit frames by id. Rejected frames return
+``None`` and count one reason in :attr:`Codec.rejections`:
+
+``unknown_id``      no message with that PGN / id in the database
+``bad_dlc``         DLC differs from the DBC length
+``truncated``       fewer data bytes than the DLC claims
+``unexpected_sa``   a proprietary PGN from an address other than its DBC transmitter's
+``checksum``        CRC-8 mismatch
+``counter_repeat``  same counter as the last accepted frame
+``counter_jump``    counter advanced by more than the message's max delta (default 3)
+``timeout``         no valid frame for longer than the message's timeout (counted once per
+                    outage, on the late frame or by :meth:`Codec.check_timeouts`)
+``error_frame`` / ``remote_frame`` / ``malformed`` (not a frame at all)
+
+A raw value outside the signal's [min, max] decodes as ``None`` and counts ``out_of_range``;
+the frame's other signals are still delivered. Raw J1939/NMEA 2000 "not available" and "error"
+codes decode as ``None`` and are not counted.
+
+Guidance System Command (PGN 0xAD00): ISO 11783-7 has no counter or checksum. When both ends
+are ehpv the sender puts a counter in byte 7 and the CRC in byte 8 (reserved, 0xFF, in the
+standard) and the receiver checks them. A third-party navigation controller leaves bytes 4-8
+all 0xFF (or, on some makes, all 0x00): such a frame is accepted without the end-to-end check
+and validated by freshness (:meth:`Codec.age` against the 150 ms of ISO 11783-7) and by the
+curvature range only; :attr:`Codec.unprotected` counts them. ``Codec(strict_e2e=True)`` rejects
+them as ``checksum`` instead.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import can
+
+from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
+from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
+from dbc.errors import ConfigError
+
+REJECTION_REASONS = (
+    "unknown_id",
+    "bad_dlc",
+    "truncated",
+    "checksum",
+    "counter_repeat",
+    "counter_jump",
+    "out_of_range",
+    "unexpected_sa",
+    "error_frame",
+    "remote_frame",
+    "timeout",
+    "malformed",
+)
+
+_INF = math.inf
+
+
+class Decoded:
+    """One accepted frame: message name, J1939 addressing, SI signal values, reception time.
+
+    ``pgn``, ``sa`` are None on 11-bit buses; ``da`` is the destination address for PDU1 PGNs,
+    0xFF (global) for PDU2, None on 11-bit buses. ``signals`` maps every DBC signal to its SI
+    value, or None when not available, error or out of range. ``protected`` is True when the
+    frame passed the end-to-end check.
+    """
+
+    __slots__ = ("da", "name", "pgn", "protected", "sa", "signals", "t")
+
+    def __init__(self, name, pgn, sa, da, signals, t, protected):
+        self.name = name
+        self.pgn = pgn
+        self.sa = sa
+        self.da = da
+        self.signals = signals
+        self.t = t
+        self.protected = protected
+
+    def __getitem__(self, key: str) -> float | None:
+        return self.signals[key]
+
+    def __repr__(self) -> str:
+        addr = "" if self.sa is None else f" sa=0x{self.sa:02X} da=0x{self.da:02X}"
+        return f"Decoded({self.name}{addr} t={self.t} {self.signals})"
+
+
+class Codec:
+    """Encode and decode the frames of one bus for one node.
+
+    ``node`` (a DBC node name, or None for a neutral observer) sets the source address of the
+    frames this codec sends when the node transmits that message; otherwise the message's DBC
+    source address is used, so one codec can play several tractor ECUs (the plant). ``sa`` and
+    ``da`` arguments of :meth:`encode` override both.
+    """
+
+    def __init__(
+        self,
+        db: BusDatabase | str,
+        node: str | None = None,
+        *,
+        strict_e2e: bool = False,
+        channel: str | None = None,
+    ) -> None:
+        if not isinstance(db, BusDatabase):
+            db = load_database(db)
+        self.db = db
+        if node is not None and node not in db.nodes:
+            raise ConfigError(
+                f"node {node!r} is not in {db.path.name}: expected one of {sorted(db.nodes)}"
+            )
+        self.node = node
+        self.sa = db.nodes.get(node) if node else None
+        self.channel = channel or db.name
+        self.strict_e2e = strict_e2e
+        self.rejections: Counter[str] = Counter()
+        self.clamped: Counter[str] = Counter()
+        self.unprotected: Counter[str] = Counter()
+        self._by_name = {m.name: m for m in db.messages}
+        self._ext: dict[int, MessageSpec] = {}
+        self._std: dict[int, MessageSpec] = {}
+        for m in db.messages:
+            (self._ext if m.is_extended else self._std)[m.pgn if m.is_extended else m.frame_id] = m
+        self._tx_counter: dict[str, int] = {}
+        self._tx_id: dict[str, int] = {}
+        self._rx_counter: dict[int, int] = {}  # (index << 9 | sa) -> last accepted counter
+        self._last_valid: dict[int, float] = {}  # same key -> time
+        self._last_by_name: dict[str, float] = {}
+        self._timed_out: set[int] = set()
+        for m in db.messages:
+            self._tx_id[m.name] = self._frame_id(m, None, None, None)
+
+    # ------------------------------------------------------------------ encode
+    def _frame_id(self, m: MessageSpec, sa, da, priority) -> int:
+        if not m.is_extended:
+            return m.frame_id
+        if sa is None:
+            sa = self.sa if (self.node is not None and self.node in m.senders) else m.default_sa
+        prio = m.priority if priority is None else priority
+        fid = (prio & 7) << 26 | m.pgn << 8 | (sa & 0xFF)
+        if m.pdu1:
+            fid |= ((m.default_da if da is None else da) & 0xFF) << 8
+        return fid
+
+    def encode(
+        self,
+        name: str,
+        signals: dict[str, float | None] | None = None,
+        t: float = 0.0,
+        *,
+        sa: int | None = None,
+        da: int | None = None,
+        priority: int | None = None,
+    ) -> can.Message:
+        """Build the frame of message ``name`` from SI ``signals`` at time ``t`` [s]."""
+        m = self._by_name.get(name)
+        if m is None:
+            raise ConfigError(
+                f"message {name!r} is not in {self.db.path.name}: expected one of "
+                f"{sorted(self._by_name)}"
+            )
+        if signals is None:
+            signals = {}
+        v = m.fill
+        get = signals.get
+        for s in m.signals:
+            x = get(s.name)
+            if x is None or x != x:
+                raw = s.na_raw
+            else:
+                r = (x - s.c) / s.k
+                if r >= s.raw_max:
+                    if r > s.raw_max + 0.5:
+                        self.clamped[name] += 1
+                    raw = s.raw_max
+                elif r <= s.raw_min:
+                    if r < s.raw_min - 0.5:
+                        self.clamped[name] += 1
+                    raw = s.raw_min
+                else:
+                    raw = math.floor(r + 0.5)
+                raw &= s.mask
+            v |= raw << s.start
+        if m.composite_spn:
+            spn = get("SPN")
+            if spn is not None and spn == spn:
+                spn = int(spn) & 0x7FFFF
+                lo, hi = m.by_signal["SPN"], m.by_signal["SPNHigh"]
+                v &= ~((lo.mask << lo.start) | (hi.mask << hi.start))
+                v |= (spn & 0xFFFF) << lo.start | (spn >> 16) << hi.start
+        if m.e2e_mode:
+            ctr = (self._tx_counter.get(name, -1) + 1) & 0xF
+            self._tx_counter[name] = ctr
+            cs = m.counter
+            v |= ctr << cs.start
+            data = bytearray(v.to_bytes(m.length, "little"))
+            crc = m.crc_seed
+            table = CRC8_TABLE
+            cb = m.checksum_byte
+            for i, b in enumerate(data):
+                if i != cb:
+                    crc = table[crc ^ b]
+            data[cb] = crc ^ CRC8_XOROUT
+        else:
+            data = bytearray(v.to_bytes(m.length, "little"))
+        if sa is None and da is None and priority is None:
+            fid = self._tx_id[name]
+        else:
+            fid = self._frame_id(m, sa, da, priority)
+        return can.Message(
+            timestamp=t,
+            arbitration_id=fid,
+            is_extended_id=m.is_extended,
+            data=data,
+            channel=self.channel,
+            is_rx=False,
+            check=False,
+        )
+
+    # ------------------------------------------------------------------ decode
+    def decode(self, msg: can.Message, t: float | None = None) -> Decoded | None:
+        """Decode ``msg`` received at ``t`` [s] (default ``msg.timestamp``); never raises."""
+        try:
+            return self._decode(msg, msg.timestamp if t is None else t)
+        except Exception:  # anything that is not a well-formed frame
+            self.rejections["malformed"] += 1
+            return None
+
+    def _decode(self, msg: can.Message, t: float) -> Decoded | None:
+        rej = self.rejections
+        if msg.is_error_frame:
+            rej["error_frame"] += 1
+            return None
+        if msg.is_remote_frame:
+            rej["remote_frame"] += 1
+            return None
+        aid = msg.arbitration_id
+        if msg.is_extended_id:
+            pf = (aid >> 16) & 0xFF
+            if pf < 240:
+                m = self._ext.get((aid >> 8) & 0x3FF00)
+                da = (aid >> 8) & 0xFF
+            else:
+                m = self._ext.get((aid >> 8) & 0x3FFFF)
+                da = 0xFF
+            sa = aid & 0xFF
+            if m is None:
+                rej["unknown_id"] += 1
+                return None
+            if m.check_sa and sa != m.default_sa:
+                rej["unexpected_sa"] += 1
+                return None
+            key = m.index << 9 | sa
+        else:
+            m = self._std.get(aid)
+            if m is None:
+                rej["unknown_id"] += 1
+                return None
+            sa = da = None
+            key = m.index << 9 | 0x100
+        data = msg.data
+        n = m.length
+        if msg.dlc != n:
+            rej["bad_dlc"] += 1
+            return None
+        if len(data) != n:
+            rej["truncated" if len(data) < n else "bad_dlc"] += 1
+            return None
+        v = int.from_bytes(data, "little")
+        protected = False
+        if m.e2e_mode:
+            protected = True
+            if m.e2e_mode == E2E_OPTIONAL and not self.strict_e2e:
+                tail = data[m.unprotected_from :]
+                if not tail.strip(b"\xff") or not tail.strip(b"\x00"):
+                    protected = False
+                    self.unprotected[m.name] += 1
+            if protected:
+                crc = m.crc_seed
+                table = CRC8_TABLE
+                cb = m.checksum_byte
+                for i, b in enumerate(data):
+                    if i != cb:
+                        crc = table[crc ^ b]
+                if (crc ^ CRC8_XOROUT) != data[cb]:
+                    rej["checksum"] += 1
+                    return None
+                ctr = (v >> m.counter.start) & 0xF
+                last_t = self._last_valid.get(key)
+                last_c = self._rx_counter.get(key)
+                if last_t is not None and m.timeout is not None and t - last_t > m.timeout:
+                    if key not in self._timed_out:
+                        rej["timeout"] += 1
+                    last_c = None  # re-synchronise after an outage
+                if last_c is not None:
+                    delta = (ctr - last_c) & 0xF
+                    if delta == 0:
+                        rej["counter_repeat"] += 1
+                        return None
+                    if delta > m.max_delta:
+                        self._rx_counter[key] = ctr  # the next consecutive frame re-syncs
+                        rej["counter_jump"] += 1
+                        return None
+                self._rx_counter[key] = ctr
+        if not protected:
+            last_t = self._last_valid.get(key)
+            if (
+                last_t is not None
+                and m.timeout is not None
+                and t - last_t > m.timeout
+                and key not in self._timed_out
+            ):
+                rej["timeout"] += 1
+        out: dict[str, float | None] = {}
+        for s in m.all_signals:
+            raw = (v >> s.start) & s.mask
+            if s.signed and raw >> (s.length - 1):
+                raw -= 1 << s.length
+            if s.raw_min <= raw <= s.raw_max:
+                out[s.name] = raw if s.is_int else raw * s.k + s.c
+            else:
+                if not s.is_na_or_error(raw):
+                    rej["out_of_range"] += 1
+                out[s.name] = None
+        if m.composite_spn:
+            lo, hi = out.get("SPN"), out.get("SPNHigh")
+            out["SPN"] = None if lo is None or hi is None else lo | hi << 16
+        if m.e2e_mode and not protected:
+            out["Counter"] = out["Checksum"] = None
+        self._last_valid[key] = t
+        self._last_by_name[m.name] = t
+        self._timed_out.discard(key)
+        return Decoded(m.name, m.pgn, sa, da, out, t, protected)
+
+    # ------------------------------------------------------------------ freshness
+    def age(self, name: str, t: float) -> float:
+        """Seconds since the last valid reception of message ``name`` (inf if never)."""
+        last = self._last_by_name.get(name)
+        if last is None:
+            if name not in self._by_name:
+                raise ConfigError(f"message {name!r} is not in {self.db.path.name}")
+            return _INF
+        return t - last
+
+    def check_timeouts(self, t: float) -> list[str]:
+        """Count a ``timeout`` for every received message silent beyond its timeout at ``t``.
+
+        Counted once per outage; returns the names that timed out now. Only messages this
+        codec has received at least once are watched (a sender that never spoke is visible
+        through :meth:`age`).
+        """
+        out = []
+        for key, last in self._last_valid.items():
+            if key in self._timed_out:
+                continue
+            m = self.db.messages[key >> 9]
+            if m.timeout is not None and t - last > m.timeout:
+                self._timed_out.add(key)
+                self.rejections["timeout"] += 1
+                out.append(m.name)
+        return out
+
+    def message(self, name: str) -> MessageSpec:
+        """The compiled spec of message ``name``."""
+        return self.db.message(name)
