@@ -1,0 +1,228 @@
+"""Residual signatures: what the error between measurement and simulation looks like.
+
+Functions over arrays (scipy.signal style, no hidden state). Each names one fingerprint of a
+missing effect (``../shared/reference/hydraulics_facts.md``, "Signatures of missing effects"):
+
+- :func:`lag` -- pure delay: the cross-correlation of the measured and simulated rates peaks at
+  a non-zero lag (ms).
+- :func:`spectral_peak` -- pump ripple: a narrow peak of the residual's Welch spectrum at the
+  engine order z * n / 60 (and harmonics); its ratio to that order is reported.
+- :func:`gain_small_large` -- dead band: measured/simulated gain lost only at small commands.
+- :func:`direction_offset` -- hysteresis/backlash: an offset that flips with the direction of the
+  command's motion.
+- :func:`correlation` -- Pearson r of the residual with a regressor (pressure difference,
+  temperature, angle): leakage, viscosity and steering load errors.
+- :func:`offset_gain` -- sensor offset / gain: residual = a + b * signal in one channel only.
+- :func:`noise_floor` -- the white-noise level of a residual from its spectrum's median.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal as sps
+
+
+def _lowpass(x: np.ndarray, dt: float, fc: float) -> np.ndarray:
+    nyq = 0.5 / dt
+    if fc >= nyq or len(x) < 30:
+        return np.asarray(x, float)
+    sos = sps.butter(2, fc / nyq, output="sos")
+    return sps.sosfiltfilt(sos, np.asarray(x, float))
+
+
+def lag(
+    measured: np.ndarray, simulated: np.ndarray, dt: float, max_lag: float = 0.25, fc: float = 25.0
+) -> tuple[float, float]:
+    """Delay of the measurement behind the simulation [s] and the peak's normalised correlation.
+
+    Correlates the time derivatives of the low-passed signals (a ramp's level carries no timing),
+    searches lags within +-``max_lag`` and refines the peak by a parabola through three samples.
+    Positive lag: the measurement comes later than the simulation.
+    """
+    x = np.gradient(_lowpass(measured, dt, fc))
+    y = np.gradient(_lowpass(simulated, dt, fc))
+    x = x - x.mean()
+    y = y - y.mean()
+    den = float(np.sqrt(np.sum(x * x) * np.sum(y * y)))
+    if den == 0.0:
+        return 0.0, 0.0
+    c = sps.correlate(x, y, mode="full", method="fft") / den
+    lags = sps.correlation_lags(len(x), len(y), mode="full")
+    k = round(max_lag / dt)
+    sel = np.abs(lags) <= k
+    c, lags = c[sel], lags[sel]
+    i = int(np.argmax(c))
+    shift = float(lags[i])
+    if 0 < i < len(c) - 1:
+        a, b, d = c[i - 1], c[i], c[i + 1]
+        den2 = a - 2 * b + d
+        if den2 != 0:
+            shift += 0.5 * (a - d) / den2
+    return shift * dt, float(c[i])
+
+
+def noise_floor(residual: np.ndarray, dt: float) -> float:
+    """Standard deviation of the white part of a residual: median Welch PSD level times the band.
+
+    Narrow spectral peaks and a low-frequency model error fill few bins, so the median PSD over
+    the whole band estimates the flat (sensor-noise) level: sigma^2 = S_median * fs / 2.
+    """
+    r = np.asarray(residual, float)
+    nper = int(min(1024, len(r)))
+    if nper < 16:
+        return float(np.std(r))
+    _f, p = sps.welch(r - r.mean(), fs=1.0 / dt, nperseg=nper)
+    return float(np.sqrt(np.median(p[1:]) * 0.5 / dt))
+
+
+def spectral_peak(
+    residual: np.ndarray,
+    dt: float,
+    engine_speed: float,
+    teeth: int,
+    fmin: float = 20.0,
+) -> dict[str, float]:
+    """The residual's strongest narrow spectral peak above ``fmin`` against the engine order.
+
+    Returns ``freq_hz`` (peak), ``order_hz`` = z * n / 60 with n = ``engine_speed`` [rad/s]
+    converted to rev/min, ``ratio`` = freq / order, ``prominence`` = peak PSD / median PSD and
+    ``order_prominence`` = PSD near the engine order and its harmonics / median PSD (Welch).
+    """
+    r = np.asarray(residual, float)
+    fs = 1.0 / dt
+    nper = int(min(1024, len(r)))
+    f, p = sps.welch(r - r.mean(), fs=fs, nperseg=nper)
+    order = teeth * engine_speed / (2.0 * np.pi)
+    band = f >= fmin
+    med = float(np.median(p[band])) if np.any(band) else float("nan")
+    if not np.any(band) or not np.isfinite(med) or med <= 0:
+        return {
+            "freq_hz": float("nan"),
+            "order_hz": order,
+            "ratio": float("nan"),
+            "prominence": 0.0,
+            "order_prominence": 0.0,
+        }
+    i = int(np.argmax(np.where(band, p, -np.inf)))
+    df = f[1] - f[0]
+    op = 0.0
+    for h in (1, 2, 3):
+        fh = h * order
+        if fmin <= fh < fs / 2:
+            near = np.abs(f - fh) <= max(2.5 * df, 0.02 * fh)
+            if np.any(near):
+                op = max(op, float(np.max(p[near])) / med)
+    return {
+        "freq_hz": float(f[i]),
+        "order_hz": float(order),
+        "ratio": float(f[i] / order) if order > 0 else float("nan"),
+        "prominence": float(p[i] / med),
+        "order_prominence": op,
+    }
+
+
+def gain_small_large(
+    measured: np.ndarray,
+    simulated: np.ndarray,
+    command: np.ndarray,
+    small: float = 0.35,
+    large: float = 0.65,
+) -> dict[str, float]:
+    """Gain measured/simulated (least squares through the origin) at small and large commands.
+
+    "Small" is |command| below ``small`` times its largest |value| in the record (but not zero),
+    "large" above ``large`` times it. A dead band shows as ``small`` << ``large`` ~ 1 with no
+    lag; a plain gain error as both away from 1 together.
+    """
+    m = np.asarray(measured, float)
+    s = np.asarray(simulated, float)
+    c = np.abs(np.asarray(command, float))
+    cmax = float(np.max(c)) if c.size else 0.0
+    out = {"small": float("nan"), "large": float("nan"), "ratio": float("nan")}
+    if cmax <= 0:
+        return out
+    for key, sel in (
+        ("small", (c > 0.02 * cmax) & (c < small * cmax)),
+        ("large", c > large * cmax),
+    ):
+        ss = float(np.sum(s[sel] * s[sel]))
+        if np.sum(sel) > 10 and ss > 0:
+            out[key] = float(np.sum(m[sel] * s[sel]) / ss)
+    if np.isfinite(out["small"]) and np.isfinite(out["large"]) and out["large"] != 0:
+        out["ratio"] = out["small"] / out["large"]
+    return out
+
+
+def direction_offset(
+    residual: np.ndarray, command: np.ndarray, dt: float, fc: float = 5.0
+) -> dict[str, float]:
+    """Half the difference of the mean residual while the command rises and while it falls.
+
+    Also by the sign of the command itself (left against right turn): hysteresis and backlash
+    give an offset that flips with the direction of motion.
+    """
+    r = np.asarray(residual, float)
+    c = _lowpass(np.asarray(command, float), dt, fc)
+    rate = np.gradient(c) / dt
+    thr = 0.05 * (np.max(np.abs(rate)) if rate.size else 0.0)
+    up, down = rate > thr, rate < -thr
+    out = {"by_motion": float("nan"), "by_sign": float("nan")}
+    if np.sum(up) > 10 and np.sum(down) > 10:
+        out["by_motion"] = 0.5 * float(np.mean(r[up]) - np.mean(r[down]))
+    cmax = np.max(np.abs(c)) if c.size else 0.0
+    pos, neg = c > 0.05 * cmax, c < -0.05 * cmax
+    if np.sum(pos) > 10 and np.sum(neg) > 10:
+        out["by_sign"] = 0.5 * float(np.mean(r[pos]) - np.mean(r[neg]))
+    return out
+
+
+def correlation(residual: np.ndarray, regressor: np.ndarray) -> float:
+    """Pearson correlation coefficient of the residual with a regressor (0 if either is flat)."""
+    r = np.asarray(residual, float)
+    x = np.asarray(regressor, float)
+    if r.size < 3 or np.std(r) == 0 or np.std(x) == 0:
+        return 0.0
+    return float(np.corrcoef(r, x)[0, 1])
+
+
+def offset_gain(residual: np.ndarray, simulated: np.ndarray) -> dict[str, float]:
+    """Least squares residual = offset + gain_error * simulated, and the share it explains."""
+    r = np.asarray(residual, float)
+    s = np.asarray(simulated, float)
+    A = np.column_stack([np.ones_like(s), s])
+    coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+    fit = A @ coef
+    var = float(np.var(r))
+    share = float(1.0 - np.var(r - fit) / var) if var > 0 else 0.0
+    return {"offset": float(coef[0]), "gain_error": float(coef[1]), "explained": share}
+
+
+def channel_signatures(
+    measured: np.ndarray,
+    simulated: np.ndarray,
+    dt: float,
+    *,
+    command: np.ndarray,
+    engine_speed: float,
+    teeth: int,
+    regressors: dict[str, np.ndarray],
+) -> dict[str, object]:
+    """Every signature of one channel of one run, as plain numbers (for JSON)."""
+    m = np.asarray(measured, float)
+    s = np.asarray(simulated, float)
+    r = m - s
+    sigma = noise_floor(r, dt)
+    lg, lc = lag(m, s, dt)
+    return {
+        "rms": float(np.sqrt(np.mean(r * r))),
+        "bias": float(np.mean(r)),
+        "noise": sigma,
+        "excess": float(np.sqrt(max(np.mean(r * r) - sigma**2, 0.0))),
+        "lag_ms": 1e3 * lg,
+        "lag_corr": lc,
+        "spectrum": spectral_peak(r, dt, engine_speed, teeth),
+        "gain": gain_small_large(m, s, command),
+        "direction": direction_offset(r, command, dt),
+        "corr": {k: correlation(r, v) for k, v in regressors.items()},
+        "offset_gain": offset_gain(r, s),
+    }
