@@ -162,3 +162,31 @@ def test_mdf_wrong_unit(tmp_path):
     mdf.save(tmp_path / "u.mf4", overwrite=True)
     with pytest.raises(DataError, match=r"u\.mf4.*'pressure_b'.*'psi'.*'bar'"):
         read_run(tmp_path / "u.mf4")
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_can_log_round_trip_through_dbc(tmp_path, suffix):
+    run = synthetic_run(n=600)
+    path = write_run(run, tmp_path / f"r{suffix}")
+    with pytest.warns(DataWarning, match="held onto a uniform 1000 Hz grid"):
+        back = read_run(path)
+    assert back.dt == pytest.approx(1e-3)
+    n = min(len(back.t), len(run.t)) - 120  # the common record ends at the last DAQ_Status
+    for chan, tol in [("pressure_a", 0.01e5), ("flow_a", 0.011 / 6e4), ("spool_command", 5e-7)]:
+        np.testing.assert_allclose(back[chan][:n], run[chan][:n], atol=tol)
+    assert np.max(np.abs(back["wheel_angle_left"][:n] - run["wheel_angle_left"][:n])) < 0.01
+
+
+def test_can_log_missing_message(tmp_path):
+    import can
+
+    path = tmp_path / "only.log"
+    from dbc import Codec, load_database
+
+    codec = Codec(load_database("steering_io"))
+    with can.Logger(str(path)) as lg:
+        for k in range(50):
+            sig = {"PressureA": 1e6, "PressureB": 0, "FlowA": 0, "FlowB": 0}
+            lg.on_message_received(codec.encode("DAQ_Hydraulics", sig, t=k * 1e-3))
+    with pytest.raises(DataError, match=r"only\.log.*'spool_position' is missing.*LVDT"):
+        read_run(path)

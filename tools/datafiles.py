@@ -406,13 +406,8 @@ def _codecs() -> dict[str, object]:
         raise DataError(f"CAN logs need the dbc codec ({exc}); expected an installed ehpv") from exc
     out = {}
     for bus in ("tractor", "steering_io"):
-        out[bus] = Codec(load_database(bus), node=_reader_node(bus))
+        out[bus] = Codec(load_database(bus))  # a neutral observer: decodes every message
     return out
-
-
-def _reader_node(bus: str) -> str | None:
-    # a passive DAQ listens to everything; the codec takes the receiving node
-    return None
 
 
 def _is_can_file(path: Path) -> bool:
@@ -524,15 +519,13 @@ def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Pat
 
     path = Path(path)
     _refuse_existing(path, force)
-    codecs = {}
+    codecs: dict[str, Codec] = {}
     t = run.t
     frames: list[can.Message] = []
     for bus, mname, period in _CAN_WRITE:
         if bus not in codecs:
-            codecs[bus] = load_database(bus)
-        db = codecs[bus]
-        node = _sender(db, mname)
-        codec = Codec(db, node=node)
+            codecs[bus] = Codec(load_database(bus))  # each message from its DBC transmitter
+        codec = codecs[bus]
         step = max(1, round(period / run.dt))
         for i in range(0, len(t), step):
             frames.append(codec.encode(mname, _signals_for(mname, run, i), t=float(t[i])))
@@ -548,12 +541,6 @@ def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Pat
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
-
-
-def _sender(db, mname: str) -> str | None:
-    msg = db.get_message_by_name(mname)
-    senders = getattr(msg, "senders", None) or []
-    return senders[0] if senders else None
 
 
 def _signals_for(mname: str, run: Run, i: int) -> dict[str, float]:
