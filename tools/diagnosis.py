@@ -1,0 +1,612 @@
+"""Model-discrepancy diagnosis: from residual signatures to the named effect and its measured gain.
+
+Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
+
+1. Replay every run with its measured inputs through the nominal model.
+2. Split the runs into training and held-out runs (:func:`split_runs`); the fit never sees the
+   held-out runs.
+3. Signatures of the training residuals (:mod:`tools.signatures`) give each candidate of the
+   full effect catalogue a plausibility, and a coarse grid over each candidate's parameter
+   range inside the simulator gives its first improvement (the prescreen).
+4. "No effect", the three best prescreened candidates and any other candidate that both its
+   signature and its grid support are fitted in full with scipy.optimize (bounded Brent for one
+   parameter, Nelder-Mead in the unit box for several) on the training runs.
+5. Model selection. With unknown noise variance per channel the Gaussian log-likelihood gives
+   ``BIC = sum_c N_c ln(RSS_c / N_c) + k ln N`` (Schwarz 1978), N_c counted as *effective*
+   samples (AR(1) correction of the residual autocorrelation, so coloured noise is not taken
+   for evidence). A candidate is supported when its BIC drop against "no effect" is strong
+   (> 10) on the training runs *and* its held-out log-likelihood gain is strong (> 10) on runs
+   the fit did not see. Supported candidates rank by held-out score; "no effect" is a real
+   candidate and wins when nothing is supported.
+6. The winner's extended model goes to a parameter file; its gain is the held-out NRMSE and
+   MAPE before and after, over the channels the effect changes.
+
+Nothing here knows which effect made the data: every run is a file of channels, and every
+catalogue effect is always a candidate.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy import optimize
+
+from tools import metrics
+from tools import signatures as sg
+from tools.datafiles import Run
+
+FIT_CHANNELS: tuple[str, ...] = (
+    "spool_position",
+    "pressure_a",
+    "pressure_b",
+    "flow_a",
+    "flow_b",
+    "wheel_angle_left",
+    "wheel_angle_right",
+)
+STRONG = 10.0  # BIC / log-likelihood difference taken as strong evidence (Kass & Raftery 1995)
+GRID = (0.04, 0.15, 0.3, 0.5, 0.75, 0.97)  # prescreen points, fractions of the parameter range
+TOP_ALWAYS = 3  # best prescreened candidates always fitted in full
+MAX_FULL = 5  # at most this many full fits
+
+
+@dataclass(frozen=True)
+class Param:
+    """A fitted parameter of an effect: name, unit (as in the catalogue) and its range."""
+
+    name: str
+    unit: str
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate extension: a catalogue effect, its free parameters, fixed choices."""
+
+    effect: str
+    params: tuple[Param, ...]
+    signature: str = ""
+    fixed: tuple[tuple[str, str], ...] = ()  # e.g. (("channel", "pressure_a"),) for a sensor
+
+    @property
+    def key(self) -> str:
+        if not self.fixed:
+            return self.effect
+        return self.effect + "[" + ",".join(f"{v}" for _, v in self.fixed) + "]"
+
+    @property
+    def k(self) -> int:
+        return len(self.params)
+
+    def values(self, u: Sequence[float]) -> dict[str, float]:
+        """Parameter values from unit-box coordinates ``u`` (clipped to [0, 1])."""
+        return {
+            p.name: float(p.lo + (p.hi - p.lo) * min(max(x, 0.0), 1.0))
+            for p, x in zip(self.params, u, strict=True)
+        }
+
+
+NONE = Candidate("none", ())
+
+
+class Replay(Protocol):
+    """What the diagnosis needs from a simulator: the catalogue and a replay of one run."""
+
+    teeth: int
+
+    def candidates(self) -> list[Candidate]: ...
+
+    def simulate(
+        self, run: Run, candidate: Candidate, values: Mapping[str, float]
+    ) -> dict[str, np.ndarray]: ...
+
+
+# ----------------------------------------------------------------------------- scores
+
+
+def split_runs(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:
+    """Training and held-out runs: every third run (the 2nd, 5th, ...) is held out.
+
+    With a single run, its last third is held out (split in time).
+    """
+    if len(runs) >= 2:
+        held = [r for i, r in enumerate(runs) if i % 3 == 1]
+        train = [r for i, r in enumerate(runs) if i % 3 != 1]
+        return train, held
+    r = runs[0]
+    k = int(len(r.t) * 2 / 3)
+    a = Run(r.name + "[train]", r.t[:k], {c: v[:k] for c, v in r.data.items()}, r.source)
+    b = Run(r.name + "[held]", r.t[k:], {c: v[k:] for c, v in r.data.items()}, r.source)
+    return [a], [b]
+
+
+def channel_rss(
+    runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], channels: Sequence[str]
+) -> dict[str, tuple[float, int]]:
+    """Residual sum of squares and sample count per channel, pooled over runs."""
+    out = {}
+    for c in channels:
+        rss, n = 0.0, 0
+        for run, sim in zip(runs, sims, strict=True):
+            r = run[c] - sim[c]
+            rss += float(np.dot(r, r))
+            n += r.size
+        out[c] = (rss, n)
+    return out
+
+
+def log_score(rss: Mapping[str, tuple[float, int]], neff: Mapping[str, float]) -> float:
+    """-2 ln L up to a constant: sum_c Neff_c ln(RSS_c / N_c) (unknown variance per channel)."""
+    s = 0.0
+    for c, (r, n) in rss.items():
+        s += neff.get(c, n) * math.log(max(r, 1e-300) / n)
+    return s
+
+
+def effective_fraction(
+    runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], channels: Sequence[str]
+) -> dict[str, float]:
+    """N_eff / N per channel from the lag-1 autocorrelation rho of the residual: (1-rho)/(1+rho)."""
+    out = {}
+    for c in channels:
+        num = den = 0.0
+        for run, sim in zip(runs, sims, strict=True):
+            r = run[c] - sim[c]
+            r = r - r.mean()
+            num += float(np.dot(r[1:], r[:-1]))
+            den += float(np.dot(r, r))
+        rho = num / den if den > 0 else 0.0
+        rho = min(max(rho, 0.0), 0.98)
+        out[c] = (1.0 - rho) / (1.0 + rho)
+    return out
+
+
+def headline(
+    runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], channels: Sequence[str]
+) -> dict[str, float]:
+    """NRMSE (quadratic mean over channels of RMSE_c / |mean m_c|) and mean MAPE over channels."""
+    nr, mp = [], []
+    for c in channels:
+        m = np.concatenate([r[c] for r in runs])
+        s = np.concatenate([np.asarray(x[c]) for x in sims])
+        nr.append(metrics.nrmse(m, s))
+        mp.append(metrics.mape(m, s))
+    nr_a = np.asarray(nr)
+    mp_a = np.asarray(mp)
+    return {
+        "nrmse": float(np.sqrt(np.mean(nr_a[np.isfinite(nr_a)] ** 2))),
+        "mape_pct": float(np.mean(mp_a[np.isfinite(mp_a)])),
+    }
+
+
+# ----------------------------------------------------------------------------- signatures
+
+
+def training_signatures(
+    runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], teeth: int
+) -> dict[str, dict]:
+    """Signatures per channel pooled over runs (median lag, strongest order peak, mean gains,
+    correlations over the concatenated record, offset/gain fit over all runs)."""
+    per_run = []
+    for run, sim in zip(runs, sims, strict=True):
+        dp = run["pressure_a"] - run["pressure_b"]
+        angle = 0.5 * (run["wheel_angle_left"] + run["wheel_angle_right"])
+        regs = {"pressure": np.abs(dp), "angle": np.abs(angle)}
+        per_run.append(
+            {
+                c: sg.channel_signatures(
+                    run[c],
+                    sim[c],
+                    run.dt,
+                    command=run["spool_command"],
+                    engine_speed=float(np.mean(run["engine_speed"])),
+                    teeth=teeth,
+                    regressors=regs,
+                )
+                for c in FIT_CHANNELS
+            }
+        )
+    out: dict[str, dict] = {}
+    for c in FIT_CHANNELS:
+        rows = [p[c] for p in per_run]
+        res = np.concatenate([r[c] - s[c] for r, s in zip(runs, sims, strict=True)])
+        simc = np.concatenate([np.asarray(s[c]) for s in sims])
+        temp = np.concatenate([r["oil_temp"] for r in runs])
+        dp = np.concatenate([np.abs(r["pressure_a"] - r["pressure_b"]) for r in runs])
+        pres = np.concatenate([r["pressure_a"] + r["pressure_b"] for r in runs])
+        ang = np.concatenate(
+            [np.abs(r["wheel_angle_left"] + r["wheel_angle_right"]) / 2 for r in runs]
+        )
+        best_spec = max(rows, key=lambda x: x["spectrum"]["order_prominence"])["spectrum"]
+        noise = float(np.sqrt(np.mean([x["noise"] ** 2 for x in rows])))
+        rms = float(np.sqrt(np.mean([x["rms"] ** 2 for x in rows])))
+        out[c] = {
+            "rms": rms,
+            "noise": noise,
+            "excess_ratio": rms / noise if noise > 0 else float("inf"),
+            "lag_ms": float(np.median([x["lag_ms"] for x in rows])),
+            "lag_corr": float(np.median([x["lag_corr"] for x in rows])),
+            "spectral_peak_hz": best_spec["freq_hz"],
+            "engine_order_hz": best_spec["order_hz"],
+            "peak_to_order_ratio": best_spec["ratio"],
+            "order_prominence": best_spec["order_prominence"],
+            "gain_small": _nanmean([x["gain"]["small"] for x in rows]),
+            "gain_large": _nanmean([x["gain"]["large"] for x in rows]),
+            "direction_offset": _nanmean([x["direction"]["by_motion"] for x in rows]),
+            "corr_pressure_diff": sg.correlation(res, dp),
+            "corr_pressure": sg.correlation(res, pres),
+            "corr_temperature": sg.correlation(res, temp),
+            "corr_angle": sg.correlation(res, ang),
+            **{f"sensor_{k}": v for k, v in sg.offset_gain(res, simc).items()},
+        }
+    return out
+
+
+def _nanmean(xs) -> float:
+    a = np.asarray(xs, float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
+
+
+_FLOW = ("flow_a", "flow_b")
+_PRESS = ("pressure_a", "pressure_b")
+_MOTION = ("spool_position", "flow_a", "flow_b", "wheel_angle_left", "wheel_angle_right")
+
+
+def plausibility(cand: Candidate, sig: Mapping[str, Mapping[str, float]]) -> tuple[float, dict]:
+    """Signature score of a candidate (larger = more plausible) and the numbers behind it.
+
+    The rules follow the residual signature table of hydraulics_facts.md; the score is only a
+    prescreen, the decision is made by the fits.
+    """
+    e = cand.effect
+    ev: dict[str, float] = {}
+    score = 0.0
+
+    def pick(chs, key):
+        return {c: sig[c][key] for c in chs if c in sig}
+
+    if e == "delay":
+        ev = {f"lag_ms.{c}": v for c, v in pick(_MOTION, "lag_ms").items()}
+        score = float(np.median(np.abs(list(ev.values())))) / 3.0
+    elif e == "pump_ripple":
+        ev = {
+            f"order_prominence.{c}": v for c, v in pick(_PRESS + _FLOW, "order_prominence").items()
+        }
+        c = max(_PRESS, key=lambda c: sig[c]["order_prominence"])
+        ev.update(
+            spectral_peak_hz=sig[c]["spectral_peak_hz"],
+            engine_order_hz=sig[c]["engine_order_hz"],
+            peak_to_order_ratio=sig[c]["peak_to_order_ratio"],
+        )
+        score = max(ev[f"order_prominence.{c}"] for c in _PRESS) / 8.0
+    elif e == "deadband":
+        ev = {f"gain_small.{c}": sig[c]["gain_small"] for c in (*_FLOW, "wheel_angle_left")}
+        ev.update({f"gain_large.{c}": sig[c]["gain_large"] for c in _FLOW})
+        ratios = [
+            sig[c]["gain_small"] / sig[c]["gain_large"]
+            for c in _FLOW
+            if np.isfinite(sig[c]["gain_small"]) and sig[c]["gain_large"]
+        ]
+        score = (1.0 - min(ratios)) / 0.15 if ratios else 0.0
+    elif e == "hysteresis":
+        ev = {
+            f"direction_offset_in_noise.{c}": sig[c]["direction_offset"] / sig[c]["noise"]
+            for c in _MOTION
+            if sig[c]["noise"] > 0
+        }
+        ev.update({f"lag_ms.{c}": sig[c]["lag_ms"] for c in _FLOW})
+        score = max((abs(v) for v in ev.values() if np.isfinite(v)), default=0.0) / 3.0
+    elif e == "leakage":
+        ev = {f"corr_pressure_diff.{c}": sig[c]["corr_pressure_diff"] for c in _FLOW + _MOTION}
+        score = max(abs(v) for v in ev.values()) / 0.3
+    elif e == "oil_temperature":
+        ev = {f"corr_temperature.{c}": sig[c]["corr_temperature"] for c in FIT_CHANNELS}
+        score = max(abs(v) for v in ev.values()) / 0.3
+    elif e == "air":
+        ev = {f"corr_pressure.{c}": sig[c]["corr_pressure"] for c in _PRESS}
+        ev.update({f"lag_ms.{c}": sig[c]["lag_ms"] for c in _PRESS})
+        score = max(abs(sig[c]["corr_pressure"]) for c in _PRESS) / 0.3
+    elif e == "steering_load":
+        ev = {f"corr_angle.{c}": sig[c]["corr_angle"] for c in _PRESS}
+        score = max(abs(v) for v in ev.values()) / 0.3
+    elif e in ("sensor_offset", "sensor_gain"):
+        c = dict(cand.fixed).get("channel", "")
+        if c in sig:
+            others = [sig[o]["excess_ratio"] for o in FIT_CHANNELS if o != c]
+            one = sig[c]["excess_ratio"] / max(np.median(others), 1e-9)
+            ev = {
+                "channel_excess_over_noise": sig[c]["excess_ratio"],
+                "excess_vs_other_channels": one,
+                "explained_share": sig[c]["sensor_explained"],
+                "offset": sig[c]["sensor_offset"],
+                "gain_error": sig[c]["sensor_gain_error"],
+            }
+            score = one * sig[c]["sensor_explained"] / 1.5
+    return float(score if np.isfinite(score) else 0.0), ev
+
+
+# ----------------------------------------------------------------------------- fitting jobs
+
+
+@dataclass
+class Fit:
+    """A candidate fitted on the training runs, scored on the held-out runs."""
+
+    candidate: Candidate
+    values: dict[str, float]
+    train_rss: dict[str, tuple[float, int]]
+    held_rss: dict[str, tuple[float, int]] | None = None
+    held_headline: dict[str, dict[str, float]] = field(default_factory=dict)
+    touched: list[str] = field(default_factory=list)
+    evals: int = 0
+    grid: list[tuple[dict[str, float], float]] = field(default_factory=list)
+
+
+def _score(replay: Replay, cand: Candidate, values, runs, channels) -> dict[str, tuple[float, int]]:
+    sims = [replay.simulate(r, cand, values) for r in runs]
+    return channel_rss(runs, sims, channels)
+
+
+def grid_job(replay: Replay, cand: Candidate, runs: Sequence[Run], channels: Sequence[str]) -> Fit:
+    """Prescreen: the log-score of a candidate at coarse points of its parameter range."""
+    pts: list[list[float]] = []
+    if cand.k == 1:
+        pts = [[g] for g in GRID]
+    else:  # main parameter on the grid, the others at mid-range, plus two corners
+        pts = [[g] + [0.5] * (cand.k - 1) for g in GRID[1::2]]
+        pts += [[0.25] * cand.k, [0.75] * cand.k]
+    best = None
+    grid = []
+    for u in pts:
+        v = cand.values(u)
+        rss = _score(replay, cand, v, runs, channels)
+        s = log_score(rss, {})
+        grid.append((v, s))
+        if best is None or s < best[1]:
+            best = (v, s, rss)
+    assert best is not None
+    return Fit(cand, best[0], best[2], evals=len(pts), grid=grid)
+
+
+def refine_job(
+    replay: Replay,
+    cand: Candidate,
+    start: Mapping[str, float],
+    train: Sequence[Run],
+    held: Sequence[Run],
+    channels: Sequence[str],
+    baseline_held: Sequence[Mapping[str, np.ndarray]],
+    max_evals: int = 18,
+) -> Fit:
+    """Full fit inside the simulator on the training runs, then the held-out replay."""
+    evals = 0
+    if cand.k:
+        u0 = np.array([(start[p.name] - p.lo) / (p.hi - p.lo) for p in cand.params], dtype=float)
+
+        def cost(u) -> float:
+            nonlocal evals
+            evals += 1
+            return log_score(_score(replay, cand, cand.values(u), train, channels), {})
+
+        if cand.k == 1:
+            lo = max(0.0, u0[0] - 0.2)
+            hi = min(1.0, u0[0] + 0.2)
+            res = optimize.minimize_scalar(
+                lambda x: cost([x]),
+                bounds=(lo, hi),
+                method="bounded",
+                options={"xatol": 2e-3, "maxiter": max_evals},
+            )
+            u = [float(res.x)]
+            if cost(u0) < res.fun:
+                u = list(u0)
+        else:
+            simplex = [u0] + [
+                u0 + np.eye(cand.k)[i] * 0.08 * (1 - 2 * (u0[i] > 0.5)) for i in range(cand.k)
+            ]
+            res = optimize.minimize(
+                lambda x: cost(np.clip(x, 0, 1)),
+                u0,
+                method="Nelder-Mead",
+                options={
+                    "initial_simplex": np.array(simplex),
+                    "maxfev": max_evals * cand.k,
+                    "xatol": 3e-3,
+                    "fatol": 0.5,
+                },
+            )
+            u = list(np.clip(res.x, 0, 1))
+        values = cand.values(u)
+    else:
+        values = {}
+    tr_sims = [replay.simulate(r, cand, values) for r in train]
+    fit = Fit(cand, values, channel_rss(train, tr_sims, channels), evals=evals + 1)
+    held_sims = [replay.simulate(r, cand, values) for r in held]
+    fit.held_rss = channel_rss(held, held_sims, channels)
+    # the channels this candidate changes, and its held-out error on them, before and after
+    touched = []
+    for c in channels:
+        d = np.concatenate(
+            [
+                np.asarray(a[c]) - np.asarray(b[c])
+                for a, b in zip(held_sims, baseline_held, strict=True)
+            ]
+        )
+        r = np.concatenate(
+            [h[c] - np.asarray(b[c]) for h, b in zip(held, baseline_held, strict=True)]
+        )
+        if np.sqrt(np.mean(d * d)) > 0.05 * np.sqrt(np.mean(r * r)):
+            touched.append(c)
+    fit.touched = touched or list(channels)
+    fit.held_headline = {
+        "before": headline(held, baseline_held, fit.touched),
+        "after": headline(held, held_sims, fit.touched),
+    }
+    fit.held_sims = held_sims  # type: ignore[attr-defined]
+    return fit
+
+
+# ----------------------------------------------------------------------------- the procedure
+
+
+@dataclass
+class Diagnosis:
+    """Everything ``ehpv diagnose`` reports (see :meth:`to_json`)."""
+
+    baseline: dict[str, float]
+    verdict: str
+    findings: list[dict]
+    signatures: dict[str, dict]
+    train: list[str]
+    held: list[str]
+    best: Fit | None
+    fits: list[Fit]
+    model_file: str | None = None
+
+    def to_json(self) -> dict:
+        return {
+            "baseline": self.baseline,
+            "verdict": self.verdict,
+            "findings": self.findings,
+            "model_file": self.model_file,
+        }
+
+
+def _submit_all(executor, jobs, progress: Callable[[int], None] | None):
+    if executor is None:
+        out = []
+        for fn, args in jobs:
+            out.append(fn(*args))
+            if progress:
+                progress(1)
+        return out
+    futs = {executor.submit(fn, *args): i for i, (fn, args) in enumerate(jobs)}
+    out = [None] * len(jobs)
+    for f in cf.as_completed(futs):
+        out[futs[f]] = f.result()
+        if progress:
+            progress(1)
+    return out
+
+
+def diagnose(
+    runs: Sequence[Run],
+    replay: Replay,
+    *,
+    executor: cf.Executor | None = None,
+    progress: bool | None = None,
+    channels: Sequence[str] = FIT_CHANNELS,
+    grid_runs: int = 4,
+) -> Diagnosis:
+    """Run the whole procedure of this module's docstring on ``runs``."""
+    train, held = split_runs(list(runs))
+    channels = list(channels)
+    base_train = [replay.simulate(r, NONE, {}) for r in train]
+    base_held = [replay.simulate(r, NONE, {}) for r in held]
+    sig = training_signatures(train, base_train, replay.teeth)
+    cands = replay.candidates()
+    plaus = {c.key: plausibility(c, sig) for c in cands}
+    # sensor candidates: one channel each; keep the channel that its signature points at
+    by_effect: dict[str, list[Candidate]] = {}
+    for c in cands:
+        by_effect.setdefault(c.effect, []).append(c)
+    screened: list[Candidate] = []
+    for _e, cs in by_effect.items():
+        if len(cs) > 1:
+            cs = sorted(cs, key=lambda c: -plaus[c.key][0])[:2]
+        screened.extend(cs)
+    use_tty = sys.stderr.isatty() if progress is None else progress
+    bar = None
+    if use_tty:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(screened) + MAX_FULL + 1, desc="diagnose", unit="fit", file=sys.stderr)
+    tick = bar.update if bar else None
+    sub_idx = _spread(len(train), grid_runs)
+    sub = [train[i] for i in sub_idx]
+    grids = _submit_all(executor, [(grid_job, (replay, c, sub, channels)) for c in screened], tick)
+    base_sub = log_score(channel_rss(sub, [base_train[i] for i in sub_idx], channels), {})
+    gain = {g.candidate.key: base_sub - min(s for _, s in g.grid) for g in grids}
+    order = sorted(grids, key=lambda g: -gain[g.candidate.key])
+    full = [g for g in order[:TOP_ALWAYS]]
+    for g in order[TOP_ALWAYS:]:
+        if len(full) >= MAX_FULL:
+            break
+        if plaus[g.candidate.key][0] >= 1.0 and gain[g.candidate.key] > STRONG:
+            full.append(g)
+    jobs = [(refine_job, (replay, NONE, {}, train, held, channels, base_held))]
+    jobs += [
+        (refine_job, (replay, g.candidate, g.values, train, held, channels, base_held))
+        for g in full
+    ]
+    fits: list[Fit] = _submit_all(executor, jobs, tick)
+    if bar:
+        bar.close()
+    none_fit = fits[0]
+    # effective sample counts from the best training residual (closest to pure noise)
+    best_train = min(fits, key=lambda f: log_score(f.train_rss, {}))
+    tr_sims = [replay.simulate(r, best_train.candidate, best_train.values) for r in train]
+    frac = effective_fraction(train, tr_sims, channels)
+    neff_tr = {c: frac[c] * n for c, (_, n) in none_fit.train_rss.items()}
+    neff_he = {c: frac[c] * n for c, (_, n) in none_fit.held_rss.items()}  # type: ignore[union-attr]
+    n_tot = sum(neff_tr.values())
+    bic_none = log_score(none_fit.train_rss, neff_tr)
+    held_none = log_score(none_fit.held_rss, neff_he)  # type: ignore[arg-type]
+    rows = []
+    for f in fits:
+        bic = log_score(f.train_rss, neff_tr) + f.candidate.k * math.log(n_tot)
+        dbic = bic - bic_none
+        dheld = log_score(f.held_rss, neff_he) - held_none  # type: ignore[arg-type]
+        supported = f.candidate is not NONE and dbic < -STRONG and dheld < -STRONG
+        rows.append((f, dbic, dheld, supported))
+    sup = sorted([r for r in rows if r[3]], key=lambda r: r[2])
+    rest = sorted([r for r in rows if not r[3] and r[0].candidate is not NONE], key=lambda r: r[2])
+    ranked = [*sup, rows[0], *rest]
+    findings = []
+    for f, dbic, dheld, supported in ranked:
+        p_score, p_ev = plaus.get(f.candidate.key, (0.0, {}))
+        findings.append(
+            {
+                "effect": f.candidate.effect,
+                "parameters": {**dict(f.candidate.fixed), **f.values},
+                "evidence": {
+                    "signature": f.candidate.signature,
+                    "signature_numbers": p_ev,
+                    "signature_score": p_score,
+                    "prescreen_gain": gain.get(f.candidate.key, 0.0),
+                    "heldout_delta_loglik": dheld,
+                    "supported": supported,
+                    "k": f.candidate.k,
+                    "evaluations": f.evals,
+                    "channels": f.touched,
+                },
+                "delta_bic": dbic,
+                "heldout": f.held_headline,
+            }
+        )
+    best = sup[0][0] if sup else None
+    allsim = base_train + base_held
+    return Diagnosis(
+        baseline=headline(list(train) + list(held), allsim, channels),
+        verdict="effect" if best else "none",
+        findings=findings,
+        signatures=sig,
+        train=[r.name for r in train],
+        held=[r.name for r in held],
+        best=best,
+        fits=fits,
+    )
+
+
+def _spread(n_runs: int, n: int) -> list[int]:
+    if n_runs <= n:
+        return list(range(n_runs))
+    return [int(i) for i in np.unique(np.linspace(0, n_runs - 1, n).round().astype(int))]
