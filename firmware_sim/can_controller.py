@@ -1,0 +1,97 @@
+"""The MCU's CAN controller: acceptance filters, a fixed-depth RX FIFO, a priority TX queue.
+
+- Acceptance filters (id, mask, extended): a frame passes when (frame_id & mask) == (id & mask)
+  for any filter of its frame format (as bxCAN/FDCAN identifier-mask filters). Filtered frames
+  never reach the FIFO.
+- RX FIFO of ``depth`` frames, drained by the firmware; a frame arriving on a full FIFO is lost
+  and counted in ``rx_overflow`` (the firmware treats any overflow as a safety fault).
+- TX queue: frames queued by the tasks leave lowest identifier first (CAN arbitration order,
+  as a controller with several TX mailboxes in "priority by identifier" mode); a frame queued on
+  a full queue is dropped and counted in ``tx_dropped``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import can
+
+
+class CanController:
+    """One CAN controller (one bus)."""
+
+    def __init__(
+        self,
+        bus: str,
+        filters: list[tuple[int, int, bool]],
+        rx_fifo_depth: int,
+        tx_queue_depth: int,
+    ):
+        self.bus = bus
+        self.filters = list(filters)
+        self.rx_depth = rx_fifo_depth
+        self.tx_depth = tx_queue_depth
+        self._fifo: deque[tuple[float, can.Message]] = deque()
+        self._tx: list[can.Message] = []
+        self._accept_cache: dict[tuple[int, bool], bool] = {}
+        self.rx_accepted = 0
+        self.rx_filtered = 0
+        self.rx_overflow = 0
+        self.rx_max_fill = 0
+        self.tx_sent = 0
+        self.tx_dropped = 0
+
+    def accepts(self, msg: can.Message) -> bool:
+        """Whether a frame passes the acceptance filters (error/remote frames never do)."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return False
+        key = (msg.arbitration_id, msg.is_extended_id)
+        ok = self._accept_cache.get(key)
+        if ok is None:
+            fid, ext = key
+            ok = any(e == ext and (fid & m) == (i & m) for i, m, e in self.filters)
+            self._accept_cache[key] = ok
+        return ok
+
+    def push(self, msg: can.Message, t: float) -> bool:
+        """A frame arrives at ``t``: filter, then store it unless the FIFO is full."""
+        if not self.accepts(msg):
+            self.rx_filtered += 1
+            return False
+        if len(self._fifo) >= self.rx_depth:
+            self.rx_overflow += 1
+            return False
+        self._fifo.append((t, msg))
+        self.rx_accepted += 1
+        n = len(self._fifo)
+        if n > self.rx_max_fill:
+            self.rx_max_fill = n
+        return True
+
+    def drain(self) -> list[tuple[float, can.Message]]:
+        """Take every frame in the FIFO, oldest first."""
+        out = list(self._fifo)
+        self._fifo.clear()
+        return out
+
+    def __len__(self) -> int:
+        return len(self._fifo)
+
+    def queue(self, msg: can.Message) -> bool:
+        """Queue a frame for transmission; False (and counted) when the queue is full."""
+        if len(self._tx) >= self.tx_depth:
+            self.tx_dropped += 1
+            return False
+        self._tx.append(msg)
+        return True
+
+    def transmit(self) -> list[can.Message]:
+        """Hand every queued frame to the bus, lowest identifier (highest priority) first."""
+        tx = self._tx
+        if not tx:
+            return []
+        if len(tx) > 1:
+            tx.sort(key=lambda m: m.arbitration_id)
+        self._tx = []
+        self.tx_sent += len(tx)
+        return tx

@@ -1,0 +1,148 @@
+"""The MCU model: CPU clock, timer tick, task set, watchdog, ADC, PWM and two CAN controllers.
+
+"Cycle-accurate" here means: every task job's start and finish instants are the exact ones of a
+fixed-priority preemptive scheduler running the configured cycle costs at the CPU clock
+(:mod:`firmware_sim.scheduler`), so a task reads its inputs when it first gets the CPU and its
+outputs leave at release + response time. The schedule is tabulated once per hyperperiod; at run
+time the MCU only walks that table (``events``), which costs a few hundred nanoseconds per job
+instead of a per-cycle simulation.
+
+Watchdog: an independent hardware watchdog with timeout ``watchdog_timeout_s`` is kicked at the
+finish of every background (main-loop) job. It trips at last_kick + timeout; its early-warning
+interrupt puts the outputs in the safe state (cut-off closed, drive 0) before the reset, and the
+firmware comes back latched in FAULT (WATCHDOG).
+
+Fault injection for tests and the fault matrix: ``hang_main_loop(t0, t1)`` (the background job
+never finishes, so the dog is not kicked; the interrupt-driven tasks keep running) and
+``stall_cpu(t0, t1)`` (no task runs: every job due in the window is lost and counted as a
+deadline miss).
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_sim.adc import Adc
+from firmware_sim.can_controller import CanController
+from firmware_sim.config import TASK_NAMES, FirmwareConfig
+from firmware_sim.pwm import Pwm
+from firmware_sim.scheduler import StaticSchedule, TaskTiming
+
+
+class Mcu:
+    """CPU, scheduler table, watchdog, ADC/PWM and CAN controllers of the steering controller."""
+
+    def __init__(self, cfg: FirmwareConfig, filters: dict[str, list[tuple[int, int, bool]]]):
+        m = cfg.mcu
+        self.clock_hz = m.clock_hz
+        self.tick_s = m.tick_s
+        self.names = list(TASK_NAMES)
+        self.timings = [
+            TaskTiming(
+                n,
+                round(cfg.tasks[n].period_s * m.clock_hz),
+                round(cfg.tasks[n].offset_s * m.clock_hz),
+                cfg.tasks[n].priority,
+                cfg.tasks[n].cycles,
+            )
+            for n in self.names
+        ]
+        active = {i for i, n in enumerate(self.names) if n != "tick_isr"}
+        self.schedule = StaticSchedule(self.timings, m.clock_hz, active)
+        self.utilisation = sum(t.cost / t.period for t in self.timings)
+        self.adc = Adc(m.adc.bits, m.adc.full_scale_m)
+        self.pwm = Pwm(m.clock_hz, m.pwm.frequency_hz)
+        self.can = {
+            bus: CanController(
+                bus,
+                filters.get(bus, []),
+                getattr(cfg.can, bus).rx_fifo_depth,
+                getattr(cfg.can, bus).tx_queue_depth,
+            )
+            for bus in ("tractor", "steering_io")
+        }
+        self.watchdog_timeout = m.watchdog_timeout_s
+        self.last_kick = 0.0
+        self.watchdog_trips: list[float] = []
+        self.jobs = [0] * len(self.names)
+        self.misses = [0] * len(self.names)
+        self.cycles_run = [0] * len(self.names)
+        self.hangs: list[tuple[float, float]] = []
+        self.stalls: list[tuple[float, float]] = []
+        self._skipped: set[tuple[int, int]] = set()
+        self._events = self.schedule.events()
+        self.next_event = next(self._events)
+
+    # -- fault injection ----------------------------------------------------------------------
+    def hang_main_loop(self, t0: float, t1: float = math.inf) -> None:
+        self.hangs.append((t0, t1))
+
+    def stall_cpu(self, t0: float, t1: float = math.inf) -> None:
+        self.stalls.append((t0, t1))
+
+    @staticmethod
+    def _inside(windows: list[tuple[float, float]], t: float) -> bool:
+        return any(a <= t < b for a, b in windows)
+
+    def job_allowed(self, i: int, n: int, t: float, kind: int) -> bool:
+        """Whether the event (start kind 1 / finish kind 0) of job n of task i happens."""
+        key = (i, n)
+        if kind == 1:
+            if self.stalls and self._inside(self.stalls, t):
+                self._skipped.add(key)
+                self.misses[i] += 1
+                return False
+            return True
+        if key in self._skipped:
+            self._skipped.discard(key)
+            return False
+        if self.stalls and self._inside(self.stalls, t):
+            self.misses[i] += 1
+            return False
+        if self.hangs and self.names[i] == "background" and self._inside(self.hangs, t):
+            return False
+        self.jobs[i] += 1
+        self.cycles_run[i] += self.timings[i].cost
+        return True
+
+    def pop_event(self) -> tuple[float, int, int, int]:
+        ev = self.next_event
+        self.next_event = next(self._events)
+        return ev
+
+    # -- watchdog -------------------------------------------------------------------------------
+    def kick(self, t: float) -> None:
+        self.last_kick = t
+
+    def watchdog_due(self, t: float) -> float | None:
+        """The trip instant if the watchdog has expired by ``t`` (it then restarts)."""
+        due = self.last_kick + self.watchdog_timeout
+        if t >= due:
+            self.watchdog_trips.append(due)
+            self.last_kick = due  # reset: the dog runs again from the trip
+            return due
+        return None
+
+    # -- reports --------------------------------------------------------------------------------
+    def task_report(self, elapsed: float) -> dict[str, dict]:
+        hz = self.clock_hz
+        out = {}
+        for i, (n, t) in enumerate(zip(self.names, self.timings, strict=True)):
+            out[n] = {
+                "period_s": t.period / hz,
+                "offset_s": t.offset / hz,
+                "priority": t.priority,
+                "cycles": t.cost,
+                "wcet_s": t.cost / hz,
+                "load": t.cost / t.period,
+                "rta_response_s": self.schedule.rta[n] / hz,
+                "worst_response_s": self.schedule.response_of(i) / hz,
+                "jobs": self.jobs[i] if n != "tick_isr" else round(elapsed / (t.period / hz)),
+                "deadline_misses": self.misses[i],
+                "measured_load": (
+                    self.cycles_run[i] / (elapsed * hz)
+                    if elapsed > 0 and n != "tick_isr"
+                    else t.cost / t.period
+                ),
+            }
+        return out

@@ -1,0 +1,86 @@
+"""Steering-angle loop: target front-axle angle (and rate) + fused angle -> spool set-point.
+
+The EHPV with its cylinder is, to first order, an integrator: the spool opening sets a flow and
+the flow a cylinder (axle) rate. So the set-point is a rate feed-forward plus a PI on the angle
+error and an optional rate-error term:
+
+    x_sp = k_ff w_t + k_p (d_t - d_f) + k_d (w_t - w_f) + I,   I' = k_i (d_t - d_f)
+
+with w_t the target rate (the ramp rate of the test mode) so a ramp is tracked without a
+velocity lag, d_f / w_f the Kalman estimate. The set-point is limited to +-x_max (the paper saw
+openings below 50 % of the 4 mm stroke) and slew-limited so the spool loop can follow it; the
+integral is clamped and frozen while the output is limited (anti-windup). Units: m, rad, rad/s.
+"""
+
+from __future__ import annotations
+
+from firmware_sim.config import SteeringAngleLoopConfig
+
+
+class SteeringAngleLoop:
+    """``update(target, target_rate, fused, fused_rate, enabled) -> spool set-point [m]``."""
+
+    __slots__ = (
+        "dt",
+        "i_max",
+        "integral",
+        "kd",
+        "ki",
+        "kp",
+        "limit",
+        "limited",
+        "out",
+        "rff",
+        "slew",
+    )
+
+    def __init__(self, cfg: SteeringAngleLoopConfig, period_s: float):
+        self.kp = cfg.kp
+        self.ki = cfg.ki
+        self.kd = cfg.kd
+        self.rff = cfg.rate_ff
+        self.i_max = cfg.integrator_limit_m
+        self.limit = cfg.spool_limit_m
+        self.slew = cfg.slew_m_s * period_s
+        self.dt = period_s
+        self.integral = 0.0
+        self.out = 0.0
+        self.limited = 0  # 0 not limited, 2 limited high, 3 limited low (ISO 11783-7 SPN 5726)
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.out = 0.0
+        self.limited = 0
+
+    def update(
+        self,
+        target: float,
+        target_rate: float,
+        fused: float,
+        fused_rate: float,
+        enabled: bool = True,
+    ) -> float:
+        if not enabled:
+            self.reset()
+            return 0.0
+        e = target - fused
+        base = self.rff * target_rate + self.kp * e + self.kd * (target_rate - fused_rate)
+        x = base + self.integral
+        lim = self.limit
+        if not ((x >= lim and e > 0.0) or (x <= -lim and e < 0.0)):
+            i = self.integral + self.ki * e * self.dt
+            i = self.i_max if i > self.i_max else (-self.i_max if i < -self.i_max else i)
+            self.integral = i
+            x = base + i
+        self.limited = 0
+        if x > lim:
+            x, self.limited = lim, 2
+        elif x < -lim:
+            x, self.limited = -lim, 3
+        d = x - self.out
+        if d > self.slew:
+            x = self.out + self.slew
+        elif d < -self.slew:
+            x = self.out - self.slew
+        self.out = x
+        return x
