@@ -469,45 +469,37 @@ class VirtualTimeExecutor:
         buses = self.buses
         dirty = self._dirty
         cur = self.now_ns
-        while ev and ev[0][0] <= end_ns:
-            t_ns = ev[0][0]
-            if t_ns != cur:
-                if dirty:
-                    # everything queued at the previous instant arbitrates now
-                    for bname in dirty:
-                        bus = buses[bname]
-                        if not bus.transmitting:
-                            self._start_tx(bus, cur)
-                    dirty.clear()
-                    t_ns = ev[0][0]
-                    if t_ns > end_ns:
-                        break
-                cur = t_ns
-                self.now_ns = cur
+        while True:
+            if dirty and (not ev or ev[0][0] != cur):
+                # everything queued at this instant arbitrates now, on each idle bus
+                for bname in dirty:
+                    bus = buses[bname]
+                    if not bus.transmitting:
+                        self._start_tx(bus, cur)
+                dirty.clear()
+            if not ev or ev[0][0] > end_ns:
+                break
+            cur = ev[0][0]
+            self.now_ns = cur
             _, kind, order, item = pop(ev)
             if kind == STEP:
                 node = self.nodes[order]
-                frames = node.step(t_ns / _NS)
+                frames = node.step(cur / _NS)
                 if frames:
                     for msg in frames:
                         bus = self._bus_for(msg, node)
                         self._seq += 1
                         bus.queue(msg, node.name, self._seq)
                         dirty.add(bus.name)
-                push(ev, (t_ns + self._period_ns[order], STEP, order, item + 1))
+                push(ev, (cur + self._period_ns[order], STEP, order, item + 1))
             else:
                 what, payload = item
                 if what == "rx":
-                    self._deliver(payload, t_ns)
+                    self._deliver(payload, cur)
                 else:  # bus idle
                     payload.transmitting = False
                     if payload.pending():
                         dirty.add(payload.name)
-        for bname in dirty:
-            bus = buses[bname]
-            if not bus.transmitting:
-                self._start_tx(bus, cur)
-        dirty.clear()
         self.now_ns = max(cur, end_ns)
         return self
 

@@ -1,0 +1,84 @@
+"""The python-can adapter runs the same nodes on python-can buses in real time."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+
+from dbc import Codec
+from dbc.pycan_adapter import is_simulation_bus, run_node
+
+
+class Nav:
+    name, period = "nav", 0.01
+
+    def __init__(self):
+        self.codec = Codec("tractor", "NavigationController")
+
+    def step(self, t):
+        return [self.codec.encode("GuidanceSystemCmd", {"Curvature": 0.002}, t)]
+
+    def receive(self, msg, t):
+        pass
+
+
+class Steering:
+    name, period = "sc", 0.01
+
+    def __init__(self):
+        self.codec = Codec("tractor", "SteeringController")
+        self.got = []
+
+    def step(self, t):
+        return []
+
+    def receive(self, msg, t):
+        d = self.codec.decode(msg, t)
+        if d is not None:
+            self.got.append((msg.channel, d.signals["Curvature"]))
+
+
+def test_two_nodes_on_python_can_virtual_bus():
+    ch = "ehpv_test_pycan"
+    with (
+        can.Bus(interface="virtual", channel=ch) as b1,
+        can.Bus(interface="virtual", channel=ch) as b2,
+    ):
+        assert is_simulation_bus(b1)
+        sc = Steering()
+        th = threading.Thread(target=run_node, args=(sc, {"tractor": b2}, 0.35))
+        th.start()
+        stats = run_node(Nav(), {"tractor": b1}, 0.25)
+        th.join()
+    assert stats.steps >= 20 and stats.counters["tx"] == stats.steps
+    assert len(sc.got) >= 20 and all(c == "tractor" for c, _ in sc.got)
+    assert abs(sc.got[0][1] - 0.002) < 1e-9
+    assert not sc.codec.rejections
+
+
+class FakeVehicleBus(can.BusABC):
+    """Stands for a real adapter: not a simulation bus."""
+
+    def __init__(self):
+        self.sent = []
+        self.channel_info = "pcan:PCAN_USBBUS1"
+        super().__init__(channel="PCAN_USBBUS1")
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout):
+        time.sleep(min(timeout or 0.01, 0.01))
+        return None, False
+
+
+def test_listen_only_on_a_vehicle_bus_unless_allowed():
+    bus = FakeVehicleBus()
+    assert not is_simulation_bus(bus)
+    st = run_node(Nav(), {"tractor": bus}, 0.05)
+    assert st.counters["tx_suppressed"] == st.steps and not bus.sent
+    st = run_node(Nav(), {"tractor": bus}, 0.05, allow_transmit=True)
+    assert len(bus.sent) == st.steps
+    bus.shutdown()
