@@ -1,0 +1,46 @@
+"""The EHPV: proportional 4/3 closed-centre spool valve driven by the solenoid, LVDT on the spool.
+
+Spool: second order to its set-point (x_ref = drive * stroke), x'' = wn^2 (x_ref - x) - 2 zeta
+wn x', held inside +-stroke by a stiff stop. Four metering edges P->A, B->T (open for x > 0) and
+P->B, A->T (open for x < 0), each with its own area gradient (width) and overlap (+ dead band,
+- underlap), plus laminar radial-clearance leakage.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from plant.orifice import softplus
+
+
+@njit(cache=True)
+def spool_acceleration(
+    x: float, v: float, x_ref: float, stroke: float, wn: float, zeta: float
+) -> float:
+    """x'' of the spool [m/s^2], with an end stop 100x stiffer than the drive beyond +-stroke."""
+    if x_ref > stroke:
+        x_ref = stroke
+    elif x_ref < -stroke:
+        x_ref = -stroke
+    a = wn * wn * (x_ref - x) - 2.0 * zeta * wn * v
+    if x > stroke:
+        a -= 100.0 * wn * wn * (x - stroke) + 20.0 * wn * v
+    elif x < -stroke:
+        a -= 100.0 * wn * wn * (x + stroke) + 20.0 * wn * v
+    return a
+
+
+@njit(cache=True)
+def edge_area(travel: float, width: float, overlap: float, smoothing: float) -> float:
+    """Metering-edge area [m^2] = width * max(travel - overlap, 0) (rounded by ``smoothing``)."""
+    return width * softplus(travel - overlap, smoothing)
+
+
+@njit(cache=True)
+def ls_weights(x: float, pickup_travel: float) -> tuple:
+    """Share of the LS gallery connected to (A, B); the rest goes to tank (spool centred)."""
+    wa = x / pickup_travel
+    wa = 0.0 if wa < 0.0 else (1.0 if wa > 1.0 else wa)
+    wb = -x / pickup_travel
+    wb = 0.0 if wb < 0.0 else (1.0 if wb > 1.0 else wb)
+    return wa, wb

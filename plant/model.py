@@ -1,0 +1,170 @@
+"""The stepwise plant of the closed loop: set inputs, advance dt, read outputs.
+
+Fixed step inside (integrator.step of the parameter file, the same compiled BDF2 step and the
+same right-hand side as :func:`plant.simulate.run_open_loop`). Inputs hold (zero-order) over
+each ``advance``. Effects of the parameters (delay, backlash, ...) act here as in the batch run.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+
+from dbc.errors import ConfigError, DivergenceError
+from plant import circuit, integrator
+from plant.circuit import N_INPUTS, OUTPUT_NAMES, STATE_NAMES
+from plant.params import PlantParams
+from plant.sensors import apply_calibration
+from plant.simulate import settled_state
+
+
+class Plant:
+    """EHPV steering circuit, cylinder and linkage as one stepwise model (SI units)."""
+
+    def __init__(
+        self,
+        params: PlantParams,
+        seed: int = 0,
+        engine_speed: float = 1400.0 * math.pi / 30.0,
+        oil_temp: float = 313.15,
+        cylinder_position: float = 0.0,
+        initial_state: np.ndarray | None = None,
+    ):
+        self.params = params
+        self.seed = seed  # the plant is deterministic; sensors take their own seed
+        self._P = params.array()
+        self.t = 0.0
+        z0 = (
+            np.array(initial_state, dtype=float)
+            if initial_state is not None
+            else settled_state(params, engine_speed, oil_temp, cylinder_position)
+        )
+        self._st = integrator.new_state(z0)
+        self._u = np.zeros(N_INPUTS)
+        self._h = params["integrator.step"]
+        self._delay = params["effects.delay"]
+        self._hyst = params["effects.hysteresis"]
+        self._stroke = params["ehpv.stroke"]
+        self._hsu = params["hydrostatic_unit.displacement"] / (2.0 * math.pi)
+        self._queue: collections.deque = collections.deque()
+        self._backlash = 0.0
+        self._drive = 0.0
+        self._x_cmd = 0.0
+        self._theta = 0.0
+        self.steering_wheel_angle = 0.0
+        self._sw_rate = 0.0
+        self.set_inputs(engine_speed=engine_speed, oil_temp=oil_temp)
+        circuit.evaluate(self._st["z"], self._u, self._P, self._st["work"][0], self._st["aux"])
+
+    def set_inputs(
+        self,
+        solenoid_drive: float | None = None,
+        cutoff_open: bool | None = None,
+        onoff_solenoid_on: bool | None = None,
+        engine_speed: float | None = None,
+        oil_temp: float | None = None,
+        steering_wheel_rate: float | None = None,
+        vehicle_speed: float | None = None,
+    ) -> None:
+        """Set the inputs that hold until the next call (None keeps the previous value).
+
+        solenoid_drive -1..1 (spool set-point = drive * stroke), cutoff_open and
+        onoff_solenoid_on (the cut-off valve opens only with both), engine_speed [rad/s],
+        oil_temp [K] (measured), steering_wheel_rate [rad/s] (operator, through the hydrostatic
+        unit), vehicle_speed [m/s].
+        """
+        if solenoid_drive is not None:
+            d = float(solenoid_drive)
+            if not math.isfinite(d):
+                raise ConfigError(f"input 'solenoid_drive' = {d}: expected -1..1")
+            self._drive = min(1.0, max(-1.0, d))
+        if cutoff_open is not None:
+            self._cutoff_open = bool(cutoff_open)
+        elif not hasattr(self, "_cutoff_open"):
+            self._cutoff_open = True
+        if onoff_solenoid_on is not None:
+            self._onoff = bool(onoff_solenoid_on)
+        elif not hasattr(self, "_onoff"):
+            self._onoff = True
+        if engine_speed is not None:
+            n = float(engine_speed)
+            if not (0.0 <= n <= 400.0):
+                raise ConfigError(f"input 'engine_speed' = {n}: expected 0 to 400 rad/s")
+            self._u[1] = n
+        if oil_temp is not None:
+            T = float(oil_temp)
+            if not (233.15 <= T <= 423.15):
+                raise ConfigError(f"input 'oil_temp' = {T}: expected 233 to 423 K")
+            nu, rho, mu_ref = circuit.oil_inputs(T, self._P)
+            self._u[2], self._u[3], self._u[4] = nu, rho, mu_ref
+        if steering_wheel_rate is not None:
+            self._sw_rate = float(steering_wheel_rate)
+            self._u[6] = self._sw_rate * self._hsu
+        if vehicle_speed is not None:
+            self._u[7] = float(vehicle_speed)
+        self._u[5] = 1.0 if (self._cutoff_open and self._onoff) else 0.0
+
+    def _spool_command(self) -> float:
+        """Set-point after the transport delay and the backlash effects."""
+        x = self._drive * self._stroke
+        if self._delay > 0.0:
+            self._queue.append((self.t, x))
+            x_out = self._x_cmd
+            while self._queue and self._queue[0][0] <= self.t - self._delay + 1e-12:
+                x_out = self._queue.popleft()[1]
+            self._x_cmd = x_out
+            x = x_out
+        if self._hyst > 0.0:
+            half = 0.5 * self._hyst
+            if x > self._backlash + half:
+                self._backlash = x - half
+            elif x < self._backlash - half:
+                self._backlash = x + half
+            x = self._backlash
+        return x
+
+    def advance(self, dt: float) -> None:
+        """Integrate ``dt`` seconds in fixed steps of at most integrator.step."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            if dt == 0.0:
+                return
+            raise ConfigError(f"advance(dt = {dt}): expected a positive time step [s]")
+        nsub = max(1, math.ceil(dt / self._h - 1e-9))
+        h = dt / nsub
+        st = self._st
+        for _ in range(nsub):
+            self._u[0] = self._spool_command()
+            self._theta += self._u[1] * h
+            self._u[8] = self._theta
+            ok = integrator.advance(
+                st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"],
+                st["aux"], h, self._u, self._P, st["backup"],
+            )  # fmt: skip
+            if not ok:
+                bad = [STATE_NAMES[i] for i, v in enumerate(st["work"][3]) if not np.isfinite(v)]
+                raise DivergenceError(
+                    f"plant diverged at t = {self.t + h:.6f} s: non-finite state "
+                    f"{', '.join(bad) or '?'} (last finite state: "
+                    + ", ".join(f"{n}={v:.4g}" for n, v in zip(STATE_NAMES, st["z"], strict=True))
+                    + ")"
+                )
+            self.t += h
+        self.steering_wheel_angle += self._sw_rate * dt
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the state vector (see plant.circuit.STATE_NAMES)."""
+        return self._st["z"].copy()
+
+    def outputs(self) -> dict[str, float]:
+        """Outputs at the current time (SI). DAQ channels carry the sensor offset/gain effects."""
+        aux = self._st["aux"]
+        out = {name: float(aux[k]) for k, name in enumerate(OUTPUT_NAMES)}
+        out.update({k: float(v) for k, v in apply_calibration(self.params, out).items()})
+        out["steering_wheel_angle"] = self.steering_wheel_angle
+        out["spool_setpoint"] = float(self._u[0])
+        out["engine_speed"] = float(self._u[1])
+        out["time"] = self.t
+        return out

@@ -1,0 +1,224 @@
+"""Batch open-loop runs: the whole run in one compiled loop (numba, cached on disk).
+
+Inputs are sampled on the output time grid ``t`` and interpolated linearly between samples; the
+integrator takes ceil(dt / h) equal sub-steps per sample interval (h = integrator.step).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from dbc.errors import ConfigError, DivergenceError
+from plant import circuit, integrator
+from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_NAMES
+from plant.params import PlantParams, ix
+from plant.sensors import apply_calibration
+
+SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
+
+_IX_STEP = ix("integrator.step")
+_IX_DELAY = ix("effects.delay")
+_IX_HYST = ix("effects.hysteresis")
+_IX_HSU = ix("hydrostatic_unit.displacement")
+
+
+@njit(cache=True)
+def backlash(x: np.ndarray, width: float) -> np.ndarray:
+    """Play (backlash) operator of total ``width`` on a sampled command (spool hysteresis)."""
+    out = np.empty_like(x)
+    if x.shape[0] == 0:
+        return out
+    half = 0.5 * width
+    b = x[0]
+    for i in range(x.shape[0]):
+        if x[i] > b + half:
+            b = x[i] - half
+        elif x[i] < b - half:
+            b = x[i] + half
+        out[i] = b
+    return out
+
+
+@njit(cache=True)
+def oil_columns(temp: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
+    """Fill the nu, rho, mu_ref input columns from the measured oil temperature [K]."""
+    for i in range(temp.shape[0]):
+        nu, rho, mu_ref = circuit.oil_inputs(temp[i], P)
+        U[i, 2] = nu
+        U[i, 3] = rho
+        U[i, 4] = mu_ref
+
+
+@njit(cache=True)
+def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u):
+    """Integrate over the grid ``t``; out[k] = outputs at t[k]. Returns failing index or -1."""
+    nt = t.shape[0]
+    n_in = U.shape[1]
+    for k in range(n_in):
+        u[k] = U[0, k]
+    circuit.evaluate(z, u, P, work[0], aux)
+    for k in range(aux.shape[0]):
+        out[0, k] = aux[k]
+    for i in range(nt - 1):
+        dt = t[i + 1] - t[i]
+        nsub = math.ceil(dt / h_max - 1e-9)
+        if nsub < 1:
+            nsub = 1
+        h = dt / nsub
+        for j in range(nsub):
+            fr = (j + 1.0) / nsub
+            for k in range(n_in):
+                u[k] = U[i, k] + fr * (U[i + 1, k] - U[i, k])
+            ok = integrator.advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
+            if not ok:
+                return i + 1
+        for k in range(aux.shape[0]):
+            out[i + 1, k] = aux[k]
+    return -1
+
+
+def _column(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ConfigError(f"input {name!r}: expected a scalar or an array of {n} samples")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"input {name!r}: expected finite values")
+    return arr
+
+
+def input_grid(
+    params: PlantParams,
+    t: np.ndarray,
+    spool_setpoint,
+    engine_speed,
+    oil_temp,
+    cutoff_open=None,
+    steering_wheel_rate=0.0,
+    vehicle_speed=0.0,
+) -> np.ndarray:
+    """The sampled input matrix U (len(t) x N_INPUTS) with delay and backlash applied."""
+    n = t.shape[0]
+    P = params.array()
+    x = _column("spool_setpoint", spool_setpoint, n)
+    n_eng = _column("engine_speed", engine_speed, n)
+    temp = _column("oil_temp", oil_temp, n)
+    if np.any(temp < 233.15) or np.any(temp > 423.15):
+        raise ConfigError("input 'oil_temp': expected 233 to 423 K (-40 to 150 C)")
+    if np.any(n_eng < 0.0) or np.any(n_eng > 400.0):
+        raise ConfigError("input 'engine_speed': expected 0 to 400 rad/s")
+    delay = P[_IX_DELAY]
+    if delay > 0.0:
+        x = np.interp(t - delay, t, x, left=x[0])
+    if P[_IX_HYST] > 0.0:
+        x = backlash(x, P[_IX_HYST])
+    U = np.zeros((n, N_INPUTS))
+    U[:, 0] = x
+    U[:, 1] = n_eng
+    oil_columns(temp, P, U)
+    if cutoff_open is None:
+        U[:, 5] = 1.0
+    else:
+        U[:, 5] = _column("cutoff_open", np.asarray(cutoff_open, dtype=float), n) > 0.5
+    U[:, 6] = _column("steering_wheel_rate", steering_wheel_rate, n) * P[_IX_HSU] / (2 * math.pi)
+    U[:, 7] = _column("vehicle_speed", vehicle_speed, n)
+    # pump shaft angle = integral of engine speed (trapezoid), the ripple phase
+    theta = np.zeros(n)
+    if n > 1:
+        theta[1:] = np.cumsum(0.5 * (n_eng[1:] + n_eng[:-1]) * np.diff(t))
+    U[:, 8] = theta
+    return U
+
+
+def _integrate(params: PlantParams, z0: np.ndarray, t: np.ndarray, U: np.ndarray, P=None):
+    P = params.array() if P is None else P
+    st = integrator.new_state(z0)
+    out = np.empty((t.shape[0], N_OUTPUTS))
+    u = np.empty(N_INPUTS)
+    fail = run_loop(
+        st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"],
+        st["backup"], t, U, P, P[_IX_STEP], out, u,
+    )  # fmt: skip
+    if fail >= 0:
+        bad = [STATE_NAMES[i] for i in range(len(st["z"])) if not np.isfinite(st["work"][3][i])]
+        raise DivergenceError(
+            f"plant diverged at t = {t[fail]:.6f} s: non-finite state {', '.join(bad) or '?'} "
+            f"(last finite state: "
+            + ", ".join(f"{n}={v:.4g}" for n, v in zip(STATE_NAMES, st["z"], strict=True))
+            + ")"
+        )
+    return out, st
+
+
+def settled_state(
+    params: PlantParams,
+    engine_speed: float,
+    oil_temp: float,
+    cylinder_position: float = 0.0,
+    cutoff_open: bool = True,
+    duration: float = SETTLE_TIME,
+) -> np.ndarray:
+    """State after ``duration`` s at rest (spool neutral), the default start of every run."""
+    t = np.arange(0.0, duration + 1e-12, 1e-3)
+    U = input_grid(params, t, 0.0, engine_speed, oil_temp, float(cutoff_open))
+    z0 = circuit.initial_state(params, cylinder_position)
+    z0[12] = 1.0 if cutoff_open else 0.0
+    _, st = _integrate(params, z0, t, U)
+    return st["z"].copy()
+
+
+def run_open_loop(
+    params: PlantParams,
+    t,
+    spool_setpoint,
+    engine_speed,
+    oil_temp,
+    cutoff_open=None,
+    *,
+    steering_wheel_rate=0.0,
+    vehicle_speed=0.0,
+    initial_state: np.ndarray | None = None,
+    cylinder_position: float = 0.0,
+) -> dict[str, np.ndarray]:
+    """Drive the plant with sampled inputs on the time grid ``t`` [s] (SI units throughout).
+
+    spool_setpoint [m], engine_speed [rad/s], oil_temp [K] (measured; the oil-temperature effect
+    adds its offset), cutoff_open (bool per sample, None = open), steering_wheel_rate [rad/s],
+    vehicle_speed [m/s]: scalars or arrays of len(t). The run starts from ``initial_state`` or,
+    by default, from the state settled at rest with the first samples' engine speed and oil
+    temperature and the cylinder at ``cylinder_position`` [m].
+
+    Returns the arrays of ``plant.circuit.OUTPUT_NAMES`` plus "time" and "spool_setpoint". The DAQ
+    channels pressure_a/b, flow_a/b (and hydraulic_power computed from them) are as the DAQ reports
+    them with the sensor offset/gain effects (no noise); "*_true" keys hold the physical values.
+    Raises DivergenceError naming the time and state if the run goes non-finite.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or t.shape[0] < 2 or np.any(np.diff(t) <= 0.0) or not np.all(np.isfinite(t)):
+        raise ConfigError("input 't': expected at least 2 strictly increasing finite times [s]")
+    U = input_grid(
+        params, t, spool_setpoint, engine_speed, oil_temp, cutoff_open,
+        steering_wheel_rate, vehicle_speed,
+    )  # fmt: skip
+    if initial_state is None:
+        z0 = settled_state(
+            params,
+            float(U[0, 1]),
+            float(np.asarray(oil_temp, dtype=float).ravel()[0]),
+            cylinder_position,
+            bool(U[0, 5] > 0.5),
+        )
+    else:
+        z0 = np.array(initial_state, dtype=np.float64)
+    out, st = _integrate(params, z0, t, U)
+    res = {"time": t, "spool_setpoint": U[:, 0].copy()}
+    for k, name in enumerate(OUTPUT_NAMES):
+        res[name] = out[:, k].copy()
+    res.update(apply_calibration(params, res))
+    res["final_state"] = st["z"].copy()
+    res["stats"] = st["meta"].copy()
+    return res
