@@ -47,6 +47,7 @@ from collections import Counter
 
 import can
 
+from dbc.codegen import compile_message
 from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
 from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
@@ -67,6 +68,15 @@ REJECTION_REASONS = (
 )
 
 _INF = math.inf
+_COMPILED: dict[int, tuple] = {}
+
+
+def compiled(m: MessageSpec) -> tuple:
+    """The generated ``(pack, unpack)`` of ``m``, shared by every codec of its database."""
+    fns = _COMPILED.get(id(m))
+    if fns is None:
+        fns = _COMPILED[id(m)] = (*compile_message(m), m)  # keep m alive with its id
+    return fns[0], fns[1]
 
 
 class Decoded:
@@ -139,8 +149,14 @@ class Codec:
         self._last_valid: dict[int, float] = {}  # same key -> time
         self._last_by_name: dict[str, float] = {}
         self._timed_out: set[int] = set()
+        self._pack = {}
+        self._unpack = []
+        self._cl = [0]
         for m in db.messages:
             self._tx_id[m.name] = self._frame_id(m, None, None, None)
+            pack, unpack = compiled(m)
+            self._pack[m.name] = pack
+            self._unpack.append(unpack)
 
     # ------------------------------------------------------------------ encode
     def _frame_id(self, m: MessageSpec, sa, da, priority) -> int:
@@ -173,33 +189,11 @@ class Codec:
             )
         if signals is None:
             signals = {}
-        v = m.fill
-        get = signals.get
-        for s in m.signals:
-            x = get(s.name)
-            if x is None or x != x:
-                raw = s.na_raw
-            else:
-                r = (x - s.c) / s.k
-                if r >= s.raw_max:
-                    if r > s.raw_max + 0.5:
-                        self.clamped[name] += 1
-                    raw = s.raw_max
-                elif r <= s.raw_min:
-                    if r < s.raw_min - 0.5:
-                        self.clamped[name] += 1
-                    raw = s.raw_min
-                else:
-                    raw = math.floor(r + 0.5)
-                raw &= s.mask
-            v |= raw << s.start
-        if m.composite_spn:
-            spn = get("SPN")
-            if spn is not None and spn == spn:
-                spn = int(spn) & 0x7FFFF
-                lo, hi = m.by_signal["SPN"], m.by_signal["SPNHigh"]
-                v &= ~((lo.mask << lo.start) | (hi.mask << hi.start))
-                v |= (spn & 0xFFFF) << lo.start | (spn >> 16) << hi.start
+        cl = self._cl
+        v = self._pack[name](signals, cl)
+        if cl[0]:
+            self.clamped[name] += cl[0]
+            cl[0] = 0
         if m.e2e_mode:
             ctr = (self._tx_counter.get(name, -1) + 1) & 0xF
             self._tx_counter[name] = ctr
@@ -323,20 +317,7 @@ class Codec:
                 and key not in self._timed_out
             ):
                 rej["timeout"] += 1
-        out: dict[str, float | None] = {}
-        for s in m.all_signals:
-            raw = (v >> s.start) & s.mask
-            if s.signed and raw >> (s.length - 1):
-                raw -= 1 << s.length
-            if s.raw_min <= raw <= s.raw_max:
-                out[s.name] = raw if s.is_int else raw * s.k + s.c
-            else:
-                if not s.is_na_or_error(raw):
-                    rej["out_of_range"] += 1
-                out[s.name] = None
-        if m.composite_spn:
-            lo, hi = out.get("SPN"), out.get("SPNHigh")
-            out["SPN"] = None if lo is None or hi is None else lo | hi << 16
+        out = self._unpack[m.index](v, rej)
         if m.e2e_mode and not protected:
             out["Counter"] = out["Checksum"] = None
         self._last_valid[key] = t
