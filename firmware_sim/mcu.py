@@ -66,12 +66,16 @@ class Mcu:
         self.watchdog_trips: list[float] = []
         self.jobs = [0] * len(self.names)
         self.misses = [0] * len(self.names)
-        self.cycles_run = [0] * len(self.names)
         self.hangs: list[tuple[float, float]] = []
         self.stalls: list[tuple[float, float]] = []
         self._skipped: set[tuple[int, int]] = set()
-        self._events = self.schedule.events()
-        self.next_event = next(self._events)
+        pre, pat = self.schedule.tables()
+        self._pat = pat
+        self._table = pre if pre else pat
+        self._base = 0.0
+        self._k = 0  # repetitions of the periodic table done
+        self._idx = 0
+        self.next_time = self._table[0][0]
 
     # -- fault injection ----------------------------------------------------------------------
     def hang_main_loop(self, t0: float, t1: float = math.inf) -> None:
@@ -102,13 +106,23 @@ class Mcu:
         if self.hangs and self.names[i] == "background" and self._inside(self.hangs, t):
             return False
         self.jobs[i] += 1
-        self.cycles_run[i] += self.timings[i].cost
         return True
 
     def pop_event(self) -> tuple[float, int, int, int]:
-        ev = self.next_event
-        self.next_event = next(self._events)
-        return ev
+        """The next scheduler event (t [s], kind, task, job); advances ``next_time``."""
+        t_rel, kind, i, n = self._table[self._idx]
+        t = self._base + t_rel
+        if self._k:
+            n += self._k * self.schedule.jobs_per_h[i]
+        self._idx += 1
+        if self._idx == len(self._table):
+            if self._table is self._pat:
+                self._k += 1
+                self._base = self._k * self.schedule.hyper_s
+            self._table = self._pat
+            self._idx = 0
+        self.next_time = self._base + self._table[self._idx][0]
+        return t, kind, i, n
 
     # -- watchdog -------------------------------------------------------------------------------
     def kick(self, t: float) -> None:
@@ -140,7 +154,7 @@ class Mcu:
                 "jobs": self.jobs[i] if n != "tick_isr" else round(elapsed / (t.period / hz)),
                 "deadline_misses": self.misses[i],
                 "measured_load": (
-                    self.cycles_run[i] / (elapsed * hz)
+                    self.jobs[i] * t.cost / (elapsed * hz)
                     if elapsed > 0 and n != "tick_isr"
                     else t.cost / t.period
                 ),

@@ -235,6 +235,7 @@ class FirmwareNode:
         }
         self._tx_io = mcu.can["steering_io"]
         self._tx_tr = mcu.can["tractor"]
+        self._ctrl = (mcu.can["tractor"], mcu.can["steering_io"])
 
     # ------------------------------------------------------------------ operator / test hooks
     def set_engage_switch(self, on: bool) -> None:
@@ -270,51 +271,49 @@ class FirmwareNode:
         """Run every scheduler event up to ``t`` and return the frames that leave now."""
         mcu = self.mcu
         pend = self._pending
-        ev_t = mcu.next_event[0]
-        if ev_t > t + 1e-12 and not pend:
-            return self._watchdog(t)
-        if pend:
-            pend.sort(key=lambda p: p[0])
-            k = 0
-        ctrl = (mcu.can["tractor"], mcu.can["steering_io"])
+        tt = t + 1e-12
+        if mcu.next_time > tt and not pend:
+            if t >= mcu.last_kick + mcu.watchdog_timeout:
+                return self._watchdog(t)
+            return _EMPTY
+        # frames arrive in time order (the executor delivers them so); merge with the jobs
+        k = 0
+        npend = len(pend)
+        ctrl = self._ctrl
         faulty = bool(mcu.stalls or mcu.hangs)
         starts, finishes = self._start, self._finish
-        while ev_t <= t + 1e-12:
-            if pend:
-                while k < len(pend) and pend[k][0] <= ev_t:
-                    ta, b, m = pend[k]
-                    ctrl[b].push(m, ta)
-                    k += 1
-            _, kind, i, n = mcu.pop_event()
+        jobs = mcu.jobs
+        pop = mcu.pop_event
+        while mcu.next_time <= tt:
+            ev_t, kind, i, n = pop()
+            while k < npend and pend[k][0] <= ev_t:
+                ta, b, m = pend[k]
+                ctrl[b].push(m, ta)
+                k += 1
             if faulty:
                 if mcu.job_allowed(i, n, ev_t, kind):
                     fn = finishes[i] if kind == 0 else starts[i]
                     if fn is not None:
                         fn(ev_t)
-            elif kind == 1:
+            elif kind:
                 fn = starts[i]
                 if fn is not None:
                     fn(ev_t)
             else:
-                mcu.jobs[i] += 1
-                mcu.cycles_run[i] += mcu.timings[i].cost
+                jobs[i] += 1
                 finishes[i](ev_t)
-            ev_t = mcu.next_event[0]
-        if pend:
-            while k < len(pend):
+        if npend:
+            while k < npend:
                 ta, b, m = pend[k]
                 ctrl[b].push(m, ta)
                 k += 1
             pend.clear()
         self._t = t
-        out = self._watchdog(t)
+        out = self._watchdog(t) if t >= mcu.last_kick + mcu.watchdog_timeout else _EMPTY
         tx_io, tx_tr = self._tx_io, self._tx_tr
         if tx_io._tx or tx_tr._tx:
-            out = (
-                out + tx_io.transmit() + tx_tr.transmit()
-                if out
-                else (tx_io.transmit() + tx_tr.transmit())
-            )
+            frames = tx_io.transmit() + tx_tr.transmit()
+            return out + frames if out else frames
         return out
 
     def _watchdog(self, t: float) -> list[can.Message]:

@@ -186,6 +186,17 @@ class StaticSchedule:
         ev.sort(key=lambda e: (e[0], e[1], self.tasks[e[2]].priority))
         return ev
 
+    def tables(self) -> tuple[list, list]:
+        """(transient, periodic) event tables as (t [s], kind, task index, job number).
+
+        The transient table covers [0, O_max + H) once; the periodic one [O_max + H,
+        O_max + 2 H) and repeats with t + k H and job number + k * jobs_per_h[i].
+        """
+        hz = self.clock_hz
+        pre = [(c / hz, kind, i, n) for c, kind, i, n in self._pre]
+        pat = [(c / hz, kind, i, n) for c, kind, i, n in self._pat]
+        return pre, pat
+
     def events(self):
         """Yield (t [s], kind, task index, job number) forever, in time order."""
         hz = self.clock_hz
