@@ -56,7 +56,7 @@ _TRACTOR: dict[str, _F] = {
     "engine_rpm": ("float", False, 1400.0, (500.0, 3000.0)),
     "oil_temp_c": ("float", False, 50.0, (-30.0, 120.0)),
     "speed_m_s": ("float", False, 0.0, (-5.0, 10.0)),
-    "wheelbase_m": ("float", False, 2.65, (1.5, 4.5)),
+    "wheelbase_m": ("float", False, None, (1.5, 4.5)),  # None: the plant's linkage.wheelbase
     "start_x_m": ("float", False, 0.0, (-1e5, 1e5)),
     "start_y_m": ("float", False, 0.0, (-1e5, 1e5)),
     "start_heading_deg": ("float", False, 90.0, (0.0, 360.0)),  # compass: clockwise from north
@@ -202,7 +202,7 @@ class Scenario:
     engine_speed: float  # rad/s
     oil_temp: float  # K
     speed: float  # m/s ground speed
-    wheelbase: float
+    wheelbase: float | None  # m; None = the plant's linkage.wheelbase
     start_x: float
     start_y: float
     start_heading: float  # ENU heading, rad, counter-clockwise from east

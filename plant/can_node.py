@@ -1,0 +1,436 @@
+"""The plant as a CAN node: the tractor's steering hydraulics, sensors and vehicle behind frames.
+
+:class:`PlantNode` is every ECU on the plant side of the two buses:
+
+steering_io bus (1 Mbit/s, 11-bit), as the valve I/O and the DAQ:
+- receives ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms) from the firmware;
+- sends ``LVDT`` (1 ms), ``DAQ_Hydraulics`` (1 ms) and ``DAQ_Status`` (100 ms).
+
+tractor bus (250 kbit/s, J1939), as the ECUs of a tractor:
+- ``WheelAngleLeft`` / ``WheelAngleRight`` (10 ms), ``VDC2`` column SASA (10 ms), ``EEC1``
+  (10 ms), ``WBSD`` (100 ms), ``CutoffState`` (100 ms), ``GNSSPositionRapid`` (100 ms),
+  ``GNSSCogSogRapid`` (250 ms).
+
+Every millisecond it applies the latest valid commands (a command whose end-to-end check fails is
+ignored, as the valve I/O would), advances :class:`plant.model.Plant` by the elapsed time, moves
+the :class:`plant.vehicle.Vehicle` with the plant's front-axle angle, and sends what is due.
+Sensor readings (noise, resolution) come from :class:`plant.sensors.Sensors`.
+
+It records a trace of true and measured channels at 1 kHz (or every ``decimation``-th step) in a
+preallocated array: :meth:`trace` returns it as ``dict[str, np.ndarray]`` in SI units.
+
+Faults on the plant side are switched on and off by :meth:`set_fault` (the co-simulation does it
+by schedule): operator steering-wheel rate, a wheel-angle sensor offset, an LVDT reading forced
+out of range, a jammed spool (solenoid drive stuck), a frozen rolling counter on one message.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import Codec, load_database
+from plant.gnss import COG_SOG_PERIOD, POSITION_PERIOD, GnssReceiver
+from plant.vehicle import Vehicle
+
+# Channels of the trace, SI units; the order is the column order of the preallocated array.
+TRACE_CHANNELS = (
+    "t",
+    "solenoid_drive",  # -1..1 as received
+    "cutoff_cmd",  # 1 = open commanded
+    "onoff_cmd",
+    "spool_setpoint",  # m, the firmware's EHPV_SpoolSetpoint as last received
+    "spool_position",  # m, true
+    "lvdt",  # m, measured (as sent)
+    "pressure_a",
+    "pressure_b",
+    "flow_a",
+    "flow_b",
+    "cylinder_position",
+    "cylinder_velocity",
+    "front_axle_angle",  # rad, true, + = left
+    "wheel_angle_left",
+    "wheel_angle_right",
+    "wheel_angle_left_meas",
+    "wheel_angle_right_meas",
+    "steering_wheel_angle",
+    "sasa_meas",
+    "hydraulic_power",  # W, paper Eq. 1 with eta = 0.9
+    "control_flow",
+    "x",  # m, vehicle rear-axle centre, local east
+    "y",  # m, local north
+    "psi",  # rad, heading from east, counter-clockwise
+)
+_PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
+_COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
+
+# Sending schedule: message -> (period in plant steps, offset in steps). Offsets spread the
+# 10 ms sensors over the period as unsynchronised ECUs would.
+_SCHEDULE_STEPS = {
+    "WheelAngleLeft": (10, 1),
+    "WheelAngleRight": (10, 6),
+    "VDC2": (10, 3),
+    "EEC1": (10, 8),
+    "WBSD": (100, 20),
+    "CutoffState": (100, 40),
+    "DAQ_Status": (100, 60),
+}
+
+
+def read_channel(ch: Any, true: float, t: float) -> float:
+    """One sample of a ``plant.sensors`` channel: same rule, noise stream and result as
+    ``_Channel.read`` (sample-and-hold at its rate, Gaussian noise, round-half-even to the
+    resolution), with Python scalar arithmetic instead of numpy scalars (about 10x cheaper per
+    call, which matters at 5 channels x 1 kHz)."""
+    if t + 1e-12 >= ch.t_next:
+        v = true + (ch.rng.normal(0.0, ch.noise) if ch.noise > 0.0 else 0.0)
+        r = ch.resolution
+        ch.value = float(round(v / r) * r) if r > 0.0 else float(v)
+        nxt = (ch.t_next if ch.t_next != -math.inf else t) + ch.period
+        ch.t_next = nxt if nxt > t else t + ch.period
+    return ch.value
+
+
+class PlantNode:
+    """The plant side of both buses as one node (period 1 ms)."""
+
+    buses = ("tractor", "steering_io")
+
+    def __init__(
+        self,
+        plant: Any,
+        vehicle: Vehicle,
+        gnss: GnssReceiver | None,
+        *,
+        engine_speed: float,
+        oil_temp: float,
+        speed: float = 0.0,
+        sensors: Any = None,
+        duration: float = 10.0,
+        decimation: int = 1,
+        daq_frames: bool = True,
+        period: float = 1e-3,
+        name: str = "plant",
+    ) -> None:
+        self.name = name
+        self.period = period
+        self.plant = plant
+        self.vehicle = vehicle
+        self.gnss = gnss
+        self.sensors = sensors
+        self.engine_speed = float(engine_speed)
+        self.oil_temp = float(oil_temp)
+        self.speed = float(speed)
+        self.daq_frames = daq_frames
+        self._io = Codec(load_database("steering_io"), node="ValveIO")
+        self._tr = Codec(load_database("tractor"), node=None)
+        # Latest valid commands. Before the first command the valve is neutral and closed.
+        self.drive = 0.0
+        self.cutoff_open = False
+        self.onoff_on = False
+        self.fw_setpoint = 0.0
+        self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
+        self._t_last: float | None = None
+        self._first = True
+        self._k = 0
+        # Plant-side faults
+        self.operator_rate = 0.0
+        self.wheel_offset = {"left": 0.0, "right": 0.0}
+        self.lvdt_override: float | None = None
+        self.drive_stuck: float | None = None
+        self.frozen: dict[str, can.Message | None] = {}
+        # Trace
+        self.decimation = max(1, int(decimation))
+        n = int(math.ceil(duration / period / self.decimation)) + 2
+        self._buf = np.full((n, len(TRACE_CHANNELS)), np.nan)
+        self._row = 0
+        self._out: dict[str, float] = {}
+        self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
+        daq = getattr(sensors, "daq", None)
+        self._daq = (
+            None
+            if daq is None
+            else (daq["pressure_a"], daq["pressure_b"], daq["flow_a"], daq["flow_b"])
+        )
+
+    # ------------------------------------------------------------------ faults
+    def set_fault(self, kind: str, active: bool, **args: Any) -> None:
+        """Switch a plant-side fault on or off (see the module docstring)."""
+        if kind == "operator_override":
+            self.operator_rate = float(args.get("rate_rad_s", 2.0)) if active else 0.0
+        elif kind == "wheel_disagreement":
+            side = args["side"]
+            self.wheel_offset[side] = math.radians(args.get("offset_deg", 8.0)) if active else 0.0
+        elif kind == "lvdt_out_of_range":
+            self.lvdt_override = args.get("value_mm", 6.0) * 1e-3 if active else None
+        elif kind == "spool_stuck":
+            self.drive_stuck = float(args.get("drive", 0.3)) if active else None
+        elif kind == "counter_freeze":
+            if active:
+                self.frozen[args["message"]] = None
+            else:
+                self.frozen.pop(args["message"], None)
+        else:
+            raise ValueError(f"unknown plant fault {kind!r}")
+
+    # ------------------------------------------------------------------ node API
+    def receive(self, msg: can.Message, t: float) -> None:
+        """Take the firmware's commands from the steering I/O bus; never raises."""
+        if msg.is_extended_id:
+            # Tractor bus: only the EHPV spool set-point (Proprietary A) is for the valve; the
+            # plant records it (the spool tracking reference), the rest is not for the plant.
+            if (msg.arbitration_id >> 8) & 0x3FF00 == _PROP_A:
+                dec = self._tr.decode(msg, t)
+                if dec is not None and dec.name == "EHPV_SpoolSetpoint":
+                    sp = dec.signals.get("SpoolSetpoint")
+                    if sp is not None:
+                        self.fw_setpoint = sp
+            return
+        dec = self._io.decode(msg, t)
+        if dec is None:
+            return
+        if dec.name == "SolenoidDrive":
+            d = dec.signals.get("Drive")
+            if d is not None and d != self.drive:
+                self.drive = d
+                self.cmd_log.append((t, d, self.cutoff_open))
+        elif dec.name == "CutoffCommand":
+            c, o = dec.signals.get("CutoffOpen"), dec.signals.get("OnOffSolenoid")
+            if c is not None:
+                c = bool(c)
+                if c != self.cutoff_open:
+                    self.cutoff_open = c
+                    self.cmd_log.append((t, self.drive, c))
+            if o is not None:
+                self.onoff_on = bool(o)
+
+    def step(self, t: float) -> list[can.Message]:
+        """Advance the plant to ``t`` and return the frames due now."""
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        self._t_last = t
+        p = self.plant
+        drive = self.drive if self.drive_stuck is None else self.drive_stuck
+        if dt > 0.0:
+            # Only what changed goes in (None keeps the value): the oil-property update behind
+            # oil_temp is not free, and engine speed and oil temperature are constant here.
+            if self._first:
+                p.set_inputs(
+                    engine_speed=self.engine_speed,
+                    oil_temp=self.oil_temp,
+                    vehicle_speed=self.speed,
+                )
+                self._first = False
+            p.set_inputs(
+                solenoid_drive=drive,
+                cutoff_open=self.cutoff_open,
+                onoff_solenoid_on=self.onoff_on,
+                steering_wheel_rate=self.operator_rate,
+            )
+            p.advance(dt)
+            out = p.outputs()
+            self.vehicle.step(dt, self.speed, out["front_axle_angle"])
+        else:
+            out = p.outputs()
+        self._out = out
+        k = self._k
+        self._k = k + 1
+        frames = self._frames(t, k, out)
+        if k % self.decimation == 0:
+            self._record(t, drive, out)
+        return frames
+
+    # ------------------------------------------------------------------ frames
+    def _send(self, codec: Codec, name: str, signals: dict[str, float | None], t: float):
+        if self.frozen and name in self.frozen:
+            last = self.frozen[name]
+            if last is not None:
+                # A stuck sender repeats its last frame: same counter, same data.
+                return can.Message(
+                    timestamp=t,
+                    arbitration_id=last.arbitration_id,
+                    is_extended_id=last.is_extended_id,
+                    data=bytearray(last.data),
+                    channel=last.channel,
+                    check=False,
+                )
+            msg = codec.encode(name, signals, t)
+            self.frozen[name] = msg
+            return msg
+        return codec.encode(name, signals, t)
+
+    def _measure(self, out: dict[str, float], k: int, t: float) -> None:
+        """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution)."""
+        s = self.sensors
+        m = self._meas
+        if s is None:
+            m["lvdt"] = out["spool_position"]
+            m["left"] = out["wheel_angle_left"]
+            m["right"] = out["wheel_angle_right"]
+            m["sasa"] = out["steering_wheel_angle"]
+        else:
+            m["lvdt"] = read_channel(s.lvdt, out["spool_position"], t)
+            k10 = k % 10
+            if k10 == 1:
+                m["left"] = read_channel(s.wheel_left, out["wheel_angle_left"], t)
+            elif k10 == 6:
+                m["right"] = read_channel(s.wheel_right, out["wheel_angle_right"], t)
+            elif k10 == 3:
+                m["sasa"] = read_channel(s.sasa, out["steering_wheel_angle"], t)
+        if self.lvdt_override is not None:
+            m["lvdt"] = self.lvdt_override
+
+    def _frames(self, t: float, k: int, out: dict[str, float]) -> list[can.Message]:
+        self._measure(out, k, t)
+        m = self._meas
+        io, tr = self._io, self._tr
+        frames = [self._send(io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)]
+        if self.daq_frames:
+            d = self._daq
+            if d is None:
+                daq = {
+                    "PressureA": out["pressure_a"],
+                    "PressureB": out["pressure_b"],
+                    "FlowA": out["flow_a"],
+                    "FlowB": out["flow_b"],
+                }
+            else:
+                daq = {
+                    "PressureA": read_channel(d[0], out["pressure_a"], t),
+                    "PressureB": read_channel(d[1], out["pressure_b"], t),
+                    "FlowA": read_channel(d[2], out["flow_a"], t),
+                    "FlowB": read_channel(d[3], out["flow_b"], t),
+                }
+            frames.append(io.encode("DAQ_Hydraulics", daq, t))
+        k10 = k % 10
+        if k10 == 1:
+            frames.append(
+                self._send(
+                    tr,
+                    "WheelAngleLeft",
+                    {"WheelAngle": m["left"] + self.wheel_offset["left"], "SensorStatus": 0},
+                    t,
+                )
+            )
+        elif k10 == 6:
+            frames.append(
+                self._send(
+                    tr,
+                    "WheelAngleRight",
+                    {"WheelAngle": m["right"] + self.wheel_offset["right"], "SensorStatus": 0},
+                    t,
+                )
+            )
+        elif k10 == 3:
+            v = self.vehicle
+            frames.append(
+                tr.encode(
+                    "VDC2",
+                    {
+                        "SteeringWheelAngle": m["sasa"],
+                        "SteeringWheelTurnCounter": 0,
+                        "SteeringWheelAngleSensorType": 1,
+                        "YawRate": v.yaw_rate,
+                        "LateralAcceleration": v.yaw_rate * v.speed,
+                        "LongitudinalAcceleration": 0.0,
+                    },
+                    t,
+                )
+            )
+        elif k10 == 8:
+            frames.append(tr.encode("EEC1", {"EngineSpeed": self.engine_speed}, t))
+        k100 = k % 100
+        if k100 == 20:
+            v = self.vehicle
+            frames.append(
+                tr.encode(
+                    "WBSD",
+                    {
+                        "WheelBasedSpeed": abs(v.speed),
+                        "WheelBasedDistance": v.distance,
+                        "MachineDirection": 1 if v.speed >= 0.0 else 0,
+                    },
+                    t,
+                )
+            )
+        elif k100 == 40:
+            frames.append(
+                tr.encode(
+                    "CutoffState",
+                    {
+                        "CutoffValveOpen": int(self.cutoff_open),
+                        "OnOffSolenoidOn": int(self.onoff_on),
+                    },
+                    t,
+                )
+            )
+        elif k100 == 60 and self.daq_frames:
+            frames.append(
+                io.encode(
+                    "DAQ_Status",
+                    {"OilTemperature": self.oil_temp, "EngineSpeedDaq": self.engine_speed},
+                    t,
+                )
+            )
+        if self.gnss is not None:
+            kp = round(POSITION_PERIOD / self.period)
+            if k % kp == 50:
+                lat, lon = self.gnss.position(self.vehicle, t)
+                frames.append(
+                    tr.encode("GNSSPositionRapid", {"Latitude": lat, "Longitude": lon}, t)
+                )
+            kc = round(COG_SOG_PERIOD / self.period)
+            if k % kc == 50:
+                cog, sog = self.gnss.cog_sog(self.vehicle)
+                frames.append(
+                    tr.encode(
+                        "GNSSCogSogRapid",
+                        {"SID": self.gnss.sid, "CogReference": 0, "COG": cog, "SOG": sog},
+                        t,
+                    )
+                )
+        return frames
+
+    # ------------------------------------------------------------------ trace
+    def _record(self, t: float, drive: float, out: dict[str, float]) -> None:
+        r = self._row
+        if r >= self._buf.shape[0]:
+            grow = np.full_like(self._buf, np.nan)
+            self._buf = np.concatenate([self._buf, grow])
+        m = self._meas
+        v = self.vehicle
+        self._buf[r] = (
+            t,
+            drive,
+            float(self.cutoff_open),
+            float(self.onoff_on),
+            self.fw_setpoint,
+            out["spool_position"],
+            m["lvdt"],
+            out["pressure_a"],
+            out["pressure_b"],
+            out["flow_a"],
+            out["flow_b"],
+            out["cylinder_position"],
+            out["cylinder_velocity"],
+            out["front_axle_angle"],
+            out["wheel_angle_left"],
+            out["wheel_angle_right"],
+            m["left"] + self.wheel_offset["left"],
+            m["right"] + self.wheel_offset["right"],
+            out["steering_wheel_angle"],
+            m["sasa"],
+            out["hydraulic_power"],
+            out.get("control_flow", math.nan),
+            v.x,
+            v.y,
+            v.psi,
+        )
+        self._row = r + 1
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """The recorded channels (SI), one array per name of :data:`TRACE_CHANNELS`."""
+        data = self._buf[: self._row]
+        return {name: data[:, i].copy() for i, name in enumerate(TRACE_CHANNELS)}

@@ -1,0 +1,217 @@
+"""``ehpv demo``: the reference paper's 18-case field test, closed loop over CAN in virtual time.
+
+Engine speed 900 / 1400 / 2200 rpm x (16 deg at 0.16, 38 deg at 0.21, 54 deg at 0.26 rad/s) x
+left / right. In each case the firmware's test mode ramps the target front-axle angle at the
+given rate after engagement and holds it; the plant steers the stationary tractor. Per case:
+
+- ``max_power_w`` / ``mean_power_w``: hydraulic power (paper Eq. 1, eta = 0.9) at its maximum
+  over the run and averaged over the ramp (engagement to the end of the commanded ramp), the
+  phase the paper evaluates;
+- ``max_spool_pct``: the largest spool opening, % of the 4 mm stroke;
+- ``angle_error_deg``: |front-axle angle - target| averaged over the last 0.2 s of the hold;
+- ``rate_achieved_rad_s``: least-squares slope of the front-axle angle between 10 % and 90 % of
+  its travel.
+
+Targets (issue, from the paper's field figures): max power 200-1150 W, mean 120-480 W, both
+rising with engine speed and steering rate; spool opening < 50 %; angle error <= 1 deg; rate
+within 10 %.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from typing import Any
+
+import click
+import numpy as np
+
+from tools.scenario import Scenario, paper_case
+
+ENGINE_RPM = (900.0, 1400.0, 2200.0)
+RATE_TARGET = ((0.16, 16.0), (0.21, 38.0), (0.26, 54.0))  # (rad/s, deg), paired as in the paper
+DIRECTIONS = ("left", "right")
+STROKE = 0.004  # m
+
+TARGETS = {
+    "max_power_w": (200.0, 1150.0),
+    "mean_power_w": (120.0, 480.0),
+    "max_spool_pct": (0.0, 50.0),
+    "angle_error_deg": (0.0, 1.0),
+    "rate_rel_error": (0.0, 0.10),
+}
+
+
+def paper_cases() -> list[Scenario]:
+    """The 18 scenarios in the paper's order: rpm, then rate/target, then direction."""
+    return [
+        paper_case(rpm, rate, target, d)
+        for rpm in ENGINE_RPM
+        for rate, target in RATE_TARGET
+        for d in DIRECTIONS
+    ]
+
+
+def ramp_metrics(sc: Scenario, trace: dict[str, np.ndarray]) -> dict[str, float]:
+    """The demo's per-case figures from a ramp scenario's trace (see the module docstring)."""
+    assert sc.ramp is not None
+    t = trace["t"]
+    ang = trace["front_axle_angle"]
+    power = trace["hydraulic_power"]
+    target = sc.target_angle
+    rate = sc.ramp["rate_rad_s"]
+    t_ramp_end = sc.engage_s + abs(target) / rate
+    ramp = (t >= sc.engage_s) & (t <= t_ramp_end)
+    a0 = float(ang[np.searchsorted(t, sc.engage_s)])
+    travel = (ang - a0) / (target - a0)
+    i10 = int(np.argmax(travel >= 0.1)) if np.any(travel >= 0.1) else 0
+    i90 = int(np.argmax(travel >= 0.9)) if np.any(travel >= 0.9) else len(t) - 1
+    if i90 - i10 >= 3:
+        slope = float(np.polyfit(t[i10:i90], ang[i10:i90], 1)[0])
+    else:
+        slope = 0.0
+    hold = t >= t[-1] - 0.2
+    err = abs(float(np.mean(ang[hold])) - target)
+    return {
+        "max_power_w": float(np.max(power)),
+        "mean_power_w": float(np.mean(power[ramp])) if np.any(ramp) else 0.0,
+        "max_spool_pct": float(np.max(np.abs(trace["spool_position"])) / STROKE * 100.0),
+        "angle_error_deg": math.degrees(err),
+        "rate_achieved_rad_s": abs(slope),
+    }
+
+
+def case_record(sc: Scenario, m: dict[str, float]) -> dict[str, Any]:
+    """One entry of the demo JSON's ``cases`` list."""
+    assert sc.ramp is not None
+    return {
+        "engine_rpm": round(sc.engine_speed * 30.0 / math.pi, 3),
+        "rate_rad_s": sc.ramp["rate_rad_s"],
+        "target_deg": sc.ramp["target_deg"],
+        "direction": sc.ramp["direction"],
+        "max_power_w": round(m["max_power_w"], 2),
+        "mean_power_w": round(m["mean_power_w"], 2),
+        "max_spool_pct": round(m["max_spool_pct"], 3),
+        "angle_error_deg": round(m["angle_error_deg"], 4),
+        "rate_achieved_rad_s": round(m["rate_achieved_rad_s"], 5),
+    }
+
+
+def check_cases(cases: list[dict[str, Any]]) -> list[str]:
+    """Every target the cases miss, as readable lines (empty: all met)."""
+    bad = []
+    for c in cases:
+        tag = f"{c['engine_rpm']:.0f} rpm {c['target_deg']:.0f} deg {c['direction']}"
+        for key in ("max_power_w", "mean_power_w", "max_spool_pct", "angle_error_deg"):
+            lo, hi = TARGETS[key]
+            if not (lo <= c[key] <= hi):
+                bad.append(f"{tag}: {key} = {c[key]:g}, expected {lo:g} to {hi:g}")
+        rel = abs(c["rate_achieved_rad_s"] - c["rate_rad_s"]) / c["rate_rad_s"]
+        if rel > TARGETS["rate_rel_error"][1]:
+            bad.append(
+                f"{tag}: rate_achieved_rad_s = {c['rate_achieved_rad_s']:g}, expected "
+                f"{c['rate_rad_s']:g} within 10 %"
+            )
+    # Rising with engine speed (same rate and direction) and with rate (same rpm, direction).
+    for key in ("max_power_w", "mean_power_w"):
+        for rate, _ in RATE_TARGET:
+            for d in DIRECTIONS:
+                seq = [c[key] for c in cases if c["rate_rad_s"] == rate and c["direction"] == d]
+                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
+                    bad.append(f"{key} at {rate} rad/s {d} not rising with engine speed: {seq}")
+        for rpm in ENGINE_RPM:
+            for d in DIRECTIONS:
+                seq = [c[key] for c in cases if c["engine_rpm"] == rpm and c["direction"] == d]
+                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
+                    bad.append(f"{key} at {rpm:.0f} rpm {d} not rising with steering rate: {seq}")
+    return bad
+
+
+def run_demo(progress: bool = False) -> tuple[dict[str, Any], list]:
+    """Run the 18 cases; return the JSON document and the per-case results (for plots)."""
+    from tools.cosim import run_scenario
+
+    t0 = time.perf_counter()
+    cases, results, sim = [], [], 0.0
+    for sc in paper_cases():
+        res = run_scenario(sc)
+        sim += res.sim_seconds
+        cases.append(case_record(sc, ramp_metrics(sc, res.trace)))
+        results.append(res)
+        if progress:
+            c = cases[-1]
+            click.echo(
+                f"  {c['engine_rpm']:6.0f} rpm {c['target_deg']:4.0f} deg {c['rate_rad_s']:.2f} "
+                f"rad/s {c['direction']:5s}  max {c['max_power_w']:7.1f} W  mean "
+                f"{c['mean_power_w']:6.1f} W  spool {c['max_spool_pct']:5.1f} %  err "
+                f"{c['angle_error_deg']:.3f} deg  rate {c['rate_achieved_rad_s']:.3f} rad/s",
+                err=True,
+            )
+    doc = {
+        "cases": cases,
+        "sim_seconds": round(sim, 3),
+        "wall_seconds": round(time.perf_counter() - t0, 3),
+    }
+    return doc, results
+
+
+def plot_demo(results: list, path: str) -> None:
+    """Front-axle angle, hydraulic power and spool opening of every case over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 3, figsize=(15, 10), sharex="col")
+    for res in results:
+        sc = res.scenario
+        col = [0.16, 0.21, 0.26].index(sc.ramp["rate_rad_s"])
+        tr = res.trace
+        rpm = sc.engine_speed * 30 / math.pi
+        style = "-" if sc.ramp["direction"] == "left" else "--"
+        color = {900: "tab:blue", 1400: "tab:orange", 2200: "tab:red"}[round(rpm)]
+        lbl = f"{rpm:.0f} rpm {sc.ramp['direction']}"
+        axes[0, col].plot(tr["t"], np.degrees(tr["front_axle_angle"]), style, c=color, label=lbl)
+        axes[1, col].plot(tr["t"], tr["hydraulic_power"], style, c=color, lw=0.8)
+        axes[2, col].plot(tr["t"], tr["spool_position"] / STROKE * 100, style, c=color, lw=0.8)
+        axes[0, col].set_title(f"{sc.ramp['target_deg']:.0f} deg at {sc.ramp['rate_rad_s']} rad/s")
+    axes[0, 0].set_ylabel("front-axle angle [deg]")
+    axes[1, 0].set_ylabel("hydraulic power [W]")
+    axes[2, 0].set_ylabel("spool opening [% of 4 mm]")
+    for ax in axes[2]:
+        ax.set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    fig.suptitle("ehpv demo: paper test matrix, closed loop over CAN in virtual time")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+@click.command("demo")
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Write a PNG figure.")
+def demo_cmd(as_json: bool, plot_path: str | None) -> int:
+    """The paper's 18-case steering test, firmware and plant closed over CAN in virtual time."""
+    doc, results = run_demo(progress=not as_json)
+    if plot_path:
+        plot_demo(results, plot_path)
+    bad = check_cases(doc["cases"])
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        click.echo(
+            f"{len(doc['cases'])} cases, {doc['sim_seconds']:.1f} s simulated in "
+            f"{doc['wall_seconds']:.1f} s"
+        )
+        if bad:
+            click.echo("targets missed:")
+            for line in bad:
+                click.echo(f"  {line}")
+        else:
+            click.echo("all targets met")
+        if plot_path:
+            click.echo(f"plot: {plot_path}")
+    return 0
