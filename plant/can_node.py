@@ -144,7 +144,7 @@ class PlantNode:
         self.frozen: dict[str, can.Message | None] = {}
         # Trace
         self.decimation = max(1, int(decimation))
-        n = int(math.ceil(duration / period / self.decimation)) + 2
+        n = math.ceil(duration / period / self.decimation) + 2
         self._buf = np.full((n, len(TRACE_CHANNELS)), np.nan)
         self._row = 0
         self._out: dict[str, float] = {}

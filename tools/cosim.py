@@ -44,6 +44,7 @@ TRACTOR_BITRATE = 250_000
 STEERING_IO_BITRATE = 1_000_000
 
 # The firmware's guidance mode for each scenario steering mode.
+_PLANT_FAULTS = ("operator_override", "wheel_disagreement", "lvdt_out_of_range", "spool_stuck")
 _FW_MODE = {"ramp": "test_ramp", "path": "path", "guidance": "iso_curvature", "idle": "hold"}
 
 

@@ -19,6 +19,7 @@ within 10 %.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -67,10 +68,7 @@ def ramp_metrics(sc: Scenario, trace: dict[str, np.ndarray]) -> dict[str, float]
     travel = (ang - a0) / (target - a0)
     i10 = int(np.argmax(travel >= 0.1)) if np.any(travel >= 0.1) else 0
     i90 = int(np.argmax(travel >= 0.9)) if np.any(travel >= 0.9) else len(t) - 1
-    if i90 - i10 >= 3:
-        slope = float(np.polyfit(t[i10:i90], ang[i10:i90], 1)[0])
-    else:
-        slope = 0.0
+    slope = float(np.polyfit(t[i10:i90], ang[i10:i90], 1)[0]) if i90 - i10 >= 3 else 0.0
     hold = t >= t[-1] - 0.2
     err = abs(float(np.mean(ang[hold])) - target)
     return {
@@ -118,12 +116,12 @@ def check_cases(cases: list[dict[str, Any]]) -> list[str]:
         for rate, _ in RATE_TARGET:
             for d in DIRECTIONS:
                 seq = [c[key] for c in cases if c["rate_rad_s"] == rate and c["direction"] == d]
-                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
+                if any(b <= a for a, b in itertools.pairwise(seq)):
                     bad.append(f"{key} at {rate} rad/s {d} not rising with engine speed: {seq}")
         for rpm in ENGINE_RPM:
             for d in DIRECTIONS:
                 seq = [c[key] for c in cases if c["engine_rpm"] == rpm and c["direction"] == d]
-                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
+                if any(b <= a for a, b in itertools.pairwise(seq)):
                     bad.append(f"{key} at {rpm:.0f} rpm {d} not rising with steering rate: {seq}")
     return bad
 

@@ -1,4 +1,4 @@
-"""``ehpv regress``: the firmware regression suite, closed loop in virtual time against golden traces.
+"""``ehpv regress``: the firmware regression suite, closed loop in virtual time, golden traces.
 
 Each scenario of :data:`SUITE` runs through :func:`tools.cosim.run_scenario` and is compared with
 its golden file ``tools/golden/<scenario>.npz``:
