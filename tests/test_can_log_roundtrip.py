@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 import threading
 
 import can
@@ -177,3 +179,25 @@ def test_bad_paths_are_user_errors(tmp_path):
         list(read_log(bad))
     assert replay_cmd.name == "replay"
     assert main(["replay", str(tmp_path / "missing.log"), "--decode", "tractor"]) == 2
+
+
+@pytest.mark.skipif(shutil.which("log2long") is None, reason="can-utils not installed")
+def test_can_utils_parses_the_ehpv_log(tmp_path):
+    """can-utils' own parser (log2long) reads every line ehpv writes."""
+    ex, seen = _virtual_traffic()
+    path = tmp_path / "run.log"
+    writer = open_writer(path)
+    ex.add_listener("tractor", writer)
+    ex.add_listener("steering_io", writer)
+    ex.run(0.05)
+    writer.stop()
+    with open(path) as f:
+        out = subprocess.run(
+            [shutil.which("log2long")], stdin=f, capture_output=True, text=True, check=True
+        ).stdout.splitlines()
+    assert len(out) == len(seen) == 15
+    for line, m in zip(out, seen, strict=True):
+        fields = line.split()
+        assert fields[1] == m.channel and int(fields[2], 16) == m.arbitration_id
+        assert fields[3] == f"[{m.dlc}]"
+        assert bytes.fromhex("".join(fields[4 : 4 + m.dlc])) == bytes(m.data)
