@@ -31,6 +31,10 @@ A raw value outside the signal's [min, max] decodes as ``None`` and counts ``out
 the frame's other signals are still delivered. Raw J1939/NMEA 2000 "not available" and "error"
 codes decode as ``None`` and are not counted.
 
+Destination addresses are not filtered: a PDU1 frame to any address decodes (a steering
+controller may sit at another address, and a monitor sees all); the receiving node compares
+``Decoded.da`` with its own address (or 0xFF) where it matters.
+
 Guidance System Command (PGN 0xAD00): ISO 11783-7 has no counter or checksum. When both ends
 are ehpv the sender puts a counter in byte 7 and the CRC in byte 8 (reserved, 0xFF, in the
 standard) and the receiver checks them. A third-party navigation controller leaves bytes 4-8

@@ -1,6 +1,8 @@
 """End-to-end protection: CRC-8/SAE-J1850 checksum and a rolling 4-bit counter.
 
-The scheme follows AUTOSAR E2E profile 1 (data-ID mode "both", nibble counter):
+The scheme is built like AUTOSAR E2E profile 1 (CRC-8/SAE-J1850 over a 16-bit data ID and
+the payload, 4-bit counter; data-ID mode "both"); it is specified here, not claimed
+bit-compatible with any particular AUTOSAR stack:
 
 - CRC-8/SAE-J1850: polynomial 0x1D, initial value 0xFF, no reflection, final XOR 0xFF
   (check value 0x4B over ASCII "123456789"). It runs over the message's 16-bit data ID
