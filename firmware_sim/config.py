@@ -123,6 +123,7 @@ class SasaFilterConfig:
     disagreement_rad: float = _f(1e-4, 1.0)
     disagreement_time_s: float = _f(0.0, 10.0)
     column_rate_window_s: float = _f(1e-3, 1.0)
+    wheel_sensor_limit_deg: float = _f(1.0, 180.0)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,8 @@ class SteeringAngleLoopConfig:
     integrator_limit_m: float = _f(0.0, 0.05)
     spool_limit_m: float = _f(1e-5, 0.05)
     slew_m_s: float = _f(1e-4, 10.0)
+    spool_overlap_m: float = _f(0.0, 0.01)
+    overlap_knee_m: float = _f(1e-7, 0.01)
 
 
 @dataclass(frozen=True)

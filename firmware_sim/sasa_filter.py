@@ -25,6 +25,8 @@ that disagrees (``flagged``). When both fail the gate but agree with each other,
 moved faster than the model expected and both are accepted; when both fail and disagree,
 neither is used. A left/right difference beyond ``disagreement_rad`` for
 ``disagreement_time_s`` raises the disagreement flag too (a slow drift that the gate absorbs).
+A reading at the sensor's range end (``wheel_sensor_limit_deg``; the inner wheel passes 60 deg
+near full lock) is saturated and not fused; the other wheel carries the estimate there.
 
 The column SASA (VDC2 steering-wheel angle) is not fused into the axle angle. In this
 non-load-reaction steering the hand wheel drives the hydrostatic steering unit and is not
@@ -95,6 +97,8 @@ class SasaFilter:
         self.dis_time = cfg.disagreement_time_s
         self.track = track
         self.wheelbase = wheelbase
+        self.sat = math.radians(cfg.wheel_sensor_limit_deg)
+        self.saturated = [0, 0]
         self.reset()
 
     def reset(self) -> None:
@@ -147,6 +151,12 @@ class SasaFilter:
 
         Returns (axle angle, axle rate).
         """
+        if left is not None and abs(left) >= self.sat:
+            self.saturated[0] += 1
+            left = None  # at the sensor's range end: the reading says only "beyond"
+        if right is not None and abs(right) >= self.sat:
+            self.saturated[1] += 1
+            right = None
         zl = axle_from_left(left, self.track, self.wheelbase) if left is not None else None
         zr = axle_from_right(right, self.track, self.wheelbase) if right is not None else None
         if not self.initialised:

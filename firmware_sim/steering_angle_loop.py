@@ -10,6 +10,11 @@ with w_t the target rate (the ramp rate of the test mode) so a ramp is tracked w
 velocity lag, d_f / w_f the Kalman estimate. The set-point is limited to +-x_max (the paper saw
 openings below 50 % of the 4 mm stroke) and slew-limited so the spool loop can follow it; the
 integral is clamped and frozen while the output is limited (anti-windup). Units: m, rad, rad/s.
+
+Overlap compensation: a closed-centre spool passes no flow until it has travelled its
+metering-edge overlap o (a calibrated valve parameter), so the demand u (an opening) becomes the
+set-point sign(u) (o + |u|), faded in linearly below a knee so zero stays zero:
+x_sp = u (o + knee) / knee for |u| < knee.
 """
 
 from __future__ import annotations
@@ -26,10 +31,12 @@ class SteeringAngleLoop:
         "integral",
         "kd",
         "ki",
+        "knee",
         "kp",
         "limit",
         "limited",
         "out",
+        "overlap",
         "rff",
         "slew",
     )
@@ -43,6 +50,8 @@ class SteeringAngleLoop:
         self.limit = cfg.spool_limit_m
         self.slew = cfg.slew_m_s * period_s
         self.dt = period_s
+        self.overlap = cfg.spool_overlap_m
+        self.knee = cfg.overlap_knee_m
         self.integral = 0.0
         self.out = 0.0
         self.limited = 0  # 0 not limited, 2 limited high, 3 limited low (ISO 11783-7 SPN 5726)
@@ -66,7 +75,7 @@ class SteeringAngleLoop:
         e = target - fused
         base = self.rff * target_rate + self.kp * e + self.kd * (target_rate - fused_rate)
         x = base + self.integral
-        lim = self.limit
+        lim = self.limit - self.overlap
         if not ((x >= lim and e > 0.0) or (x <= -lim and e < 0.0)):
             i = self.integral + self.ki * e * self.dt
             i = self.i_max if i > self.i_max else (-self.i_max if i < -self.i_max else i)
@@ -77,6 +86,11 @@ class SteeringAngleLoop:
             x, self.limited = lim, 2
         elif x < -lim:
             x, self.limited = -lim, 3
+        if self.overlap > 0.0:
+            o = self.overlap
+            a = -x if x < 0.0 else x
+            y = o + a if a >= self.knee else a * (o + self.knee) / self.knee
+            x = -y if x < 0.0 else y
         d = x - self.out
         if d > self.slew:
             x = self.out + self.slew

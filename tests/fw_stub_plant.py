@@ -39,6 +39,8 @@ class StubPlant:
         self.t = 0.0
         self.k = 0
         self.log: list[tuple] = []
+        self.commands: list[tuple[float, str, float]] = []  # (t, signal, value) as received
+        self.status: list[tuple[float, str, dict]] = []  # tractor-bus frames of the firmware
 
     def receive(self, msg, t):
         bus = self.io if msg.channel == "steering_io" else self.tr
@@ -47,8 +49,12 @@ class StubPlant:
             return
         if d.name == "SolenoidDrive":
             self.drive = d.signals["Drive"]
+            self.commands.append((t, "Drive", self.drive))
         elif d.name == "CutoffCommand":
             self.cutoff_open = d.signals["CutoffOpen"] == 1
+            self.commands.append((t, "CutoffOpen", d.signals["CutoffOpen"]))
+        else:
+            self.status.append((t, d.name, d.signals))
 
     def step(self, t):
         dt = t - self.t
