@@ -330,7 +330,8 @@ class FirmwareNode:
         self.angle_loop.reset()
         self.spool_sp = 0.0
         self._send_dm1(trip)
-        return self._tx_tr.transmit() + [
+        return [
+            *self._tx_tr.transmit(),
             self.codec["steering_io"].encode(
                 "CutoffCommand", {"CutoffOpen": 0, "OnOffSolenoid": 0}, trip
             ),

@@ -78,7 +78,7 @@ def test_solenoid_drive_leaves_at_release_plus_response_time():
 def test_runs_are_bit_reproducible():
     logs = []
     for _ in range(2):
-        fw, pl, ex = rig()
+        _fw, pl, ex = rig()
         ex.run(1.0)
         logs.append((pl.log, pl.commands))
     assert logs[0] == logs[1]
@@ -197,7 +197,7 @@ def test_watchdog_bites_when_the_main_loop_hangs():
 
 
 def test_cpu_stall_counts_deadline_misses_and_trips_the_watchdog():
-    fw, pl, ex = rig()
+    fw, _pl, ex = rig()
     fw.stall_cpu(1.0, 1.2)
     ex.run(1.5)
     rep = fw.report()
@@ -282,7 +282,7 @@ def test_iso_curvature_command_steers_and_times_out_with_code_5():
 
 def test_iso_curvature_out_of_range():
     nav = Nav(-0.1)
-    fw, pl, ex = rig({"guidance": {"mode": "iso_curvature"}}, extra_nodes=[nav])
+    fw, _pl, ex = rig({"guidance": {"mode": "iso_curvature"}}, extra_nodes=[nav])
     ex.run(1.0)
     nav.k = -2.0  # 0.5 m radius: beyond the 54 deg lock
     ex.run(1.3)
@@ -290,7 +290,7 @@ def test_iso_curvature_out_of_range():
 
 
 def test_no_false_trip_in_a_long_nominal_run():
-    fw, pl, ex = rig({"guidance": {"test_ramp": {"target_deg": 38.0}}})
+    fw, _pl, ex = rig({"guidance": {"test_ramp": {"target_deg": 38.0}}})
     ex.run(60.0)
     rep = fw.report()
     assert rep["state"] == "ENGAGED" and len(rep["history"]) == 2
@@ -298,7 +298,7 @@ def test_no_false_trip_in_a_long_nominal_run():
 
 
 def test_firmware_cost_per_simulated_ms():
-    fw, pl, ex = rig()
+    fw, _pl, ex = rig()
     calls = []
     s0, r0 = fw.step, fw.receive
     fw.step = lambda t: (calls.append((0, t, None)), s0(t))[1]
