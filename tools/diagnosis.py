@@ -5,12 +5,13 @@ Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
 1. Replay every run with its measured inputs through the nominal model.
 2. Split the runs into training and held-out runs (:func:`split_runs`); the fit never sees the
    held-out runs.
-3. Signatures of the training residuals (:mod:`tools.signatures`) give each candidate of the
-   full effect catalogue a plausibility, and a coarse grid over each candidate's parameter
-   range inside the simulator gives its first improvement (the prescreen).
+3. Prescreen of the full effect catalogue: the signatures of the training residuals
+   (:mod:`tools.signatures`) give each candidate a plausibility, and a score test inside the
+   simulator (one finite-difference run per training run: the linearised fit, see
+   :func:`probe_job`) gives the share of the residual it can explain and a start value.
 4. "No effect", the three best prescreened candidates and any other candidate that both its
-   signature and its grid support are fitted in full with scipy.optimize (bounded Brent for one
-   parameter, Nelder-Mead in the unit box for several) on the training runs.
+   signature and its score test support are fitted in full with scipy.optimize (bounded Brent
+   for one parameter, Nelder-Mead in the unit box for several) on the training runs.
 5. Model selection. With unknown noise variance per channel the Gaussian log-likelihood gives
    ``BIC = sum_c N_c ln(RSS_c / N_c) + k ln N`` (Schwarz 1978), N_c counted as *effective*
    samples (AR(1) correction of the residual autocorrelation, so coloured noise is not taken
@@ -51,9 +52,8 @@ FIT_CHANNELS: tuple[str, ...] = (
     "wheel_angle_right",
 )
 STRONG = 10.0  # BIC / log-likelihood difference taken as strong evidence (Kass & Raftery 1995)
-GRID = (0.04, 0.15, 0.3, 0.5, 0.75, 0.97)  # prescreen points, fractions of the parameter range
 TOP_ALWAYS = 3  # best prescreened candidates always fitted in full
-MAX_FULL = 5  # at most this many full fits
+MAX_FULL = 4  # at most this many full fits
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,7 @@ class Param:
     unit: str
     lo: float
     hi: float
+    neutral: float = 0.0  # the value at which the effect is off
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,10 @@ class Candidate:
     @property
     def k(self) -> int:
         return len(self.params)
+
+    def neutral_u(self) -> list[float]:
+        """Unit-box coordinates of the effect switched off."""
+        return [(p.neutral - p.lo) / (p.hi - p.lo) for p in self.params]
 
     def values(self, u: Sequence[float]) -> dict[str, float]:
         """Parameter values from unit-box coordinates ``u`` (clipped to [0, 1])."""
@@ -355,25 +360,51 @@ def _score(replay: Replay, cand: Candidate, values, runs, channels) -> dict[str,
     return channel_rss(runs, sims, channels)
 
 
-def grid_job(replay: Replay, cand: Candidate, runs: Sequence[Run], channels: Sequence[str]) -> Fit:
-    """Prescreen: the log-score of a candidate at coarse points of its parameter range."""
-    pts: list[list[float]] = []
-    if cand.k == 1:
-        pts = [[g] for g in GRID]
-    else:  # main parameter on the grid, the others at mid-range, plus two corners
-        pts = [[g] + [0.5] * (cand.k - 1) for g in GRID[1::2]]
-        pts += [[0.25] * cand.k, [0.75] * cand.k]
-    best = None
-    grid = []
-    for u in pts:
-        v = cand.values(u)
-        rss = _score(replay, cand, v, runs, channels)
-        s = log_score(rss, {})
-        grid.append((v, s))
-        if best is None or s < best[1]:
-            best = (v, s, rss)
-    assert best is not None
-    return Fit(cand, best[0], best[2], evals=len(pts), grid=grid)
+PROBE_STEP = 0.1  # fraction of the range: the finite-difference step of the score test
+
+
+def probe_job(
+    replay: Replay,
+    cand: Candidate,
+    runs: Sequence[Run],
+    base: Sequence[Mapping[str, np.ndarray]],
+    channels: Sequence[str],
+) -> Fit:
+    """Prescreen: the linearised fit of a candidate (a score test, one simulation per run).
+
+    With J = d(sim)/d(theta) by a forward difference from the effect switched off and the
+    residual r, each channel weighted by 1/mean(r_c^2) (the gradient of sum N_c ln RSS_c), the
+    linearised optimum is theta* = sum w J.r / sum w J.J and the fraction of the weighted
+    residual it removes is (sum w J.r)^2 / (sum w J.J * sum w r.r). Returns that as the Fit's
+    ``gain`` (in units of -2 ln L) and theta* as its start value.
+    """
+    u0 = np.asarray(cand.neutral_u(), dtype=float)
+    step = np.where(u0 < 0.5, PROBE_STEP, -PROBE_STEP) if cand.k else np.zeros(0)
+    jr = jj = rr = 0.0
+    n_tot = 0
+    u1 = u0.copy()
+    if cand.k:
+        u1[0] += step[0]
+    v1 = cand.values(u1)
+    for run, b in zip(runs, base, strict=True):
+        s1 = replay.simulate(run, cand, v1)
+        for c in channels:
+            r = run[c] - b[c]
+            d = np.asarray(s1[c]) - b[c]
+            w = r.size / max(float(np.dot(r, r)), 1e-300)
+            jr += w * float(np.dot(d, r))
+            jj += w * float(np.dot(d, d))
+            rr += w * float(np.dot(r, r))
+            n_tot += r.size
+    frac = (jr * jr) / (jj * rr) if jj > 0 and rr > 0 else 0.0
+    a = jr / jj if jj > 0 else 0.0  # in units of the probe step
+    u_star = u0.copy()
+    if cand.k:
+        u_star[0] = float(np.clip(u0[0] + a * step[0], 0.0, 1.0))
+    gain = -float(n_tot / max(len(channels), 1)) * len(channels) * math.log(max(1.0 - frac, 1e-12))
+    fit = Fit(cand, cand.values(u_star), {}, evals=len(runs))
+    fit.grid = [(v1, gain)]
+    return fit
 
 
 def refine_job(
@@ -384,7 +415,7 @@ def refine_job(
     held: Sequence[Run],
     channels: Sequence[str],
     baseline_held: Sequence[Mapping[str, np.ndarray]],
-    max_evals: int = 18,
+    max_evals: int = 12,
 ) -> Fit:
     """Full fit inside the simulator on the training runs, then the held-out replay."""
     evals = 0
@@ -397,13 +428,15 @@ def refine_job(
             return log_score(_score(replay, cand, cand.values(u), train, channels), {})
 
         if cand.k == 1:
-            lo = max(0.0, u0[0] - 0.2)
-            hi = min(1.0, u0[0] + 0.2)
+            un = cand.neutral_u()[0]
+            half = max(0.6 * abs(u0[0] - un), 0.06)
+            lo = max(0.0, u0[0] - half)
+            hi = min(1.0, u0[0] + half)
             res = optimize.minimize_scalar(
                 lambda x: cost([x]),
                 bounds=(lo, hi),
                 method="bounded",
-                options={"xatol": 2e-3, "maxiter": max_evals},
+                options={"xatol": 1e-3, "maxiter": max_evals},
             )
             u = [float(res.x)]
             if cost(u0) < res.fun:
@@ -504,13 +537,15 @@ def diagnose(
     executor: cf.Executor | None = None,
     progress: bool | None = None,
     channels: Sequence[str] = FIT_CHANNELS,
-    grid_runs: int = 4,
+    probe_runs: int = 4,
 ) -> Diagnosis:
     """Run the whole procedure of this module's docstring on ``runs``."""
     train, held = split_runs(list(runs))
     channels = list(channels)
     base_train = [replay.simulate(r, NONE, {}) for r in train]
     base_held = [replay.simulate(r, NONE, {}) for r in held]
+    if hasattr(replay, "prepare"):  # data-derived choices: tooth count, per-run phases
+        replay.prepare(train, held, base_train + base_held)
     sig = training_signatures(train, base_train, replay.teeth)
     cands = replay.candidates()
     plaus = {c.key: plausibility(c, sig) for c in cands}
@@ -530,13 +565,17 @@ def diagnose(
 
         bar = tqdm(total=len(screened) + MAX_FULL + 1, desc="diagnose", unit="fit", file=sys.stderr)
     tick = bar.update if bar else None
-    sub_idx = _spread(len(train), grid_runs)
+    sub_idx = _spread(len(train), probe_runs)
     sub = [train[i] for i in sub_idx]
-    grids = _submit_all(executor, [(grid_job, (replay, c, sub, channels)) for c in screened], tick)
-    base_sub = log_score(channel_rss(sub, [base_train[i] for i in sub_idx], channels), {})
-    gain = {g.candidate.key: base_sub - min(s for _, s in g.grid) for g in grids}
-    order = sorted(grids, key=lambda g: -gain[g.candidate.key])
-    full = [g for g in order[:TOP_ALWAYS]]
+    sub_base = [base_train[i] for i in sub_idx]
+    probes = _submit_all(
+        executor, [(probe_job, (replay, c, sub, sub_base, channels)) for c in screened], tick
+    )
+    gain = {g.candidate.key: g.grid[0][1] for g in probes}
+    # rank: the linearised gain, with a strong signature worth a factor of two
+    rank = {k: gain[k] * (2.0 if plaus[k][0] >= 1.0 else 1.0) for k in gain}
+    order = sorted(probes, key=lambda g: -rank[g.candidate.key])
+    full = list(order[:TOP_ALWAYS])
     for g in order[TOP_ALWAYS:]:
         if len(full) >= MAX_FULL:
             break
@@ -562,13 +601,18 @@ def diagnose(
     held_none = log_score(none_fit.held_rss, neff_he)  # type: ignore[arg-type]
     rows = []
     for f in fits:
-        bic = log_score(f.train_rss, neff_tr) + f.candidate.k * math.log(n_tot)
+        k = f.candidate.k
+        if hasattr(replay, "extra_dof") and f.candidate.effect != "none":
+            k += replay.extra_dof(f.candidate, len(train))
+        bic = log_score(f.train_rss, neff_tr) + k * math.log(n_tot)
         dbic = bic - bic_none
         dheld = log_score(f.held_rss, neff_he) - held_none  # type: ignore[arg-type]
-        supported = f.candidate is not NONE and dbic < -STRONG and dheld < -STRONG
+        supported = f.candidate.effect != "none" and dbic < -STRONG and dheld < -STRONG
         rows.append((f, dbic, dheld, supported))
     sup = sorted([r for r in rows if r[3]], key=lambda r: r[2])
-    rest = sorted([r for r in rows if not r[3] and r[0].candidate is not NONE], key=lambda r: r[2])
+    rest = sorted(
+        [r for r in rows if not r[3] and r[0].candidate.effect != "none"], key=lambda r: r[2]
+    )
     ranked = [*sup, rows[0], *rest]
     findings = []
     for f, dbic, dheld, supported in ranked:
@@ -576,7 +620,7 @@ def diagnose(
         findings.append(
             {
                 "effect": f.candidate.effect,
-                "parameters": {**dict(f.candidate.fixed), **f.values},
+                "parameters": {**dict(f.candidate.fixed), **_reported(replay, f)},
                 "evidence": {
                     "signature": f.candidate.signature,
                     "signature_numbers": p_ev,
@@ -604,6 +648,12 @@ def diagnose(
         best=best,
         fits=fits,
     )
+
+
+def _reported(replay: Replay, f: Fit) -> dict[str, float]:
+    if hasattr(replay, "reported") and f.candidate.effect != "none":
+        return replay.reported(f.candidate, f.values)
+    return dict(f.values)
 
 
 def _spread(n_runs: int, n: int) -> list[int]:

@@ -1,0 +1,502 @@
+"""``ehpv simulate``: field-like runs of the paper's test, and the replay of measured runs.
+
+Field-like run (:func:`field_run`): the reference study's stationary test. The target front-axle
+angle ramps at RATE [rad/s] from 0 to 16 / 38 / 54 deg (for 0.16 / 0.21 / 0.26 rad/s) after
+``ENGAGE`` s and holds. A rate-tracking controller (:class:`RateTracker`, 100 Hz, feed-forward
+from the target rate plus PI on the angle error, the angle estimated from the two measured
+wheel angles) closes the loop over the open-loop batch plant (:mod:`plant.simulate`),
+advanced 10 ms at a time with the integrator's memory carried across, so that the recorded
+spool command, replayed at once, reproduces the run sample for sample. The DAQ records at 1 kHz
+with the plant's sensor model (:mod:`plant.sensors`: noise, resolution, sample-and-hold),
+EEC1-resolution engine speed and DAQ_Status-resolution oil temperature. The pump shaft starts
+at a random angle (the ripple phase of a real record is unknown). Effects switched on with
+``--effect`` act in the plant; the file receives only their consequences.
+
+Replay (:class:`PlantReplay`): drive the plant with a run's measured spool command, engine
+speed and oil temperature, optionally with one catalogue effect, and return the channels as
+the DAQ would record them without noise (wheel angles held at their sensor rate).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from dbc.errors import ConfigError
+from tools import channels as ch
+from tools.datafiles import Run, write_run
+from tools.diagnosis import NONE, Candidate, Param
+
+DAQ = ("pressure_a", "pressure_b", "flow_a", "flow_b")
+
+ENGAGE = 0.5  # s before the ramp starts (controller engaged, spool neutral)
+HOLD = 1.0  # s held at the target after the ramp
+RATE_TO_TARGET = {0.16: 16.0, 0.21: 38.0, 0.26: 54.0}  # rad/s -> deg (paper test matrix)
+CONTROL_PERIOD = 0.01  # s, the controller's loop period (the firmware's 100 Hz angle loop)
+RPM_RES = 0.125  # rpm, EEC1 EngineSpeed resolution
+TEMP_RES = 0.03125  # degC, DAQ_Status OilTemperature resolution
+
+
+@dataclass(frozen=True)
+class PaperCase:
+    """One case of the reference study's test matrix."""
+
+    rpm: float
+    rate: float  # rad/s, target front-axle angular velocity
+    direction: str  # "left" or "right"
+
+    @property
+    def target(self) -> float:
+        """Target front-axle angle [rad], signed (+ = left)."""
+        deg = RATE_TO_TARGET[round(self.rate, 2)]
+        return math.radians(deg) * (1.0 if self.direction == "left" else -1.0)
+
+    @property
+    def duration(self) -> float:
+        return ENGAGE + abs(self.target) / self.rate + HOLD
+
+    @property
+    def name(self) -> str:
+        return f"paper_{self.rpm:g}_{self.rate:.2f}_{self.direction}"
+
+
+def parse_scenario(text: str) -> PaperCase:
+    """``paper:RPM:RATE:left|right`` -> :class:`PaperCase` (ConfigError on anything else)."""
+    m = re.fullmatch(r"paper:([0-9.]+):([0-9.]+):(left|right)", text.strip())
+    if not m:
+        raise ConfigError(
+            f"scenario {text!r}: expected paper:RPM:RATE:left|right, e.g. paper:1400:0.21:left"
+        )
+    rpm, rate, d = float(m.group(1)), float(m.group(2)), m.group(3)
+    if not 500.0 <= rpm <= 2600.0:
+        raise ConfigError(f"scenario {text!r}: engine speed {rpm:g} rpm: expected 500 to 2600")
+    if round(rate, 2) not in RATE_TO_TARGET:
+        raise ConfigError(
+            f"scenario {text!r}: rate {rate:g} rad/s: expected one of the paper's 0.16, 0.21, 0.26"
+        )
+    return PaperCase(rpm, round(rate, 2), d)
+
+
+def parse_effect(text: str) -> tuple[str, dict[str, float | str]]:
+    """``NAME:param=value,...`` (catalogue units) -> (name, {param: value})."""
+    from plant.effects import CATALOGUE
+
+    name, _, rest = text.partition(":")
+    name = name.strip()
+    if name not in CATALOGUE:
+        raise ConfigError(
+            f"effect {text!r}: unknown effect {name!r}; expected one of {', '.join(CATALOGUE)}"
+        )
+    values: dict[str, float | str] = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ConfigError(f"effect {text!r}: {item!r}: expected param=value")
+        k = k.strip()
+        if k == "channel":
+            values[k] = v.strip()
+            continue
+        try:
+            values[k] = float(v)
+        except ValueError:
+            raise ConfigError(f"effect {text!r}: {k} = {v!r}: expected a number") from None
+    return name, values
+
+
+def paper_target(t: np.ndarray | float, case: PaperCase) -> np.ndarray:
+    """Target front-axle angle [rad] at ``t``: 0 until ENGAGE, then the ramp, then the hold."""
+    tt = np.asarray(t, dtype=float)
+    s = np.clip((tt - ENGAGE) * case.rate, 0.0, abs(case.target))
+    return np.sign(case.target) * s
+
+
+# ----------------------------------------------------------------------------- plant access
+
+
+def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Advance the batch loop over grid ``t`` from the integrator memory ``st`` (kept)."""
+    from plant.circuit import N_INPUTS, N_OUTPUTS
+    from plant.simulate import run_loop
+
+    out = np.empty((t.shape[0], N_OUTPUTS))
+    u = np.empty(N_INPUTS)
+    args = [st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"]]
+    if "backup" in _loop_args():
+        args.append(st["backup"])
+    fail = run_loop(*args, t, U, P, P_step(P), out, u)
+    if fail >= 0:
+        from dbc.errors import DivergenceError
+
+        raise DivergenceError(f"plant diverged at t = {t[fail]:.6f} s")
+    return out
+
+
+def _loop_args() -> tuple[str, ...]:
+    from plant.simulate import run_loop
+
+    f = getattr(run_loop, "py_func", run_loop)
+    return f.__code__.co_varnames[: f.__code__.co_argcount]
+
+
+def P_step(P: np.ndarray) -> float:
+    from plant.params import ix
+
+    return float(P[ix("integrator.step")])
+
+
+def _inputs(params, t, cmd, n_eng, temp, phase: float) -> np.ndarray:
+    from plant.simulate import input_grid
+
+    U = input_grid(params, t, cmd, n_eng, temp)
+    U[:, 8] += phase  # pump shaft angle at t[0]: the ripple phase
+    return U
+
+
+def _outputs(params, out: np.ndarray) -> dict[str, np.ndarray]:
+    from plant.circuit import OUTPUT_NAMES
+    from plant.sensors import apply_calibration
+
+    res = {name: out[:, k] for k, name in enumerate(OUTPUT_NAMES)}
+    res.update(apply_calibration(params, res))
+    return res
+
+
+def _hold(x: np.ndarray, t: np.ndarray, rate: float) -> np.ndarray:
+    """Sample-and-hold of ``x`` at ``rate`` [Hz] from t[0] (a sensor slower than the DAQ)."""
+    if rate <= 0:
+        return x
+    k = np.floor((t - t[0]) * rate + 1e-9)
+    idx = np.searchsorted(t, t[0] + k / rate - 1e-9)
+    return x[np.clip(idx, 0, len(x) - 1)]
+
+
+def replay_outputs(
+    params, t: np.ndarray, cmd: np.ndarray, n_eng: np.ndarray, temp: np.ndarray, phase: float = 0.0
+) -> dict[str, np.ndarray]:
+    """One open-loop run of the plant on grid ``t`` as the DAQ sees it without noise (SI)."""
+    from plant.integrator import new_state
+    from plant.simulate import settled_state
+
+    U = _inputs(params, t, cmd, n_eng, temp, phase)
+    z0 = settled_state(params, float(n_eng[0]), float(temp[0]))
+    st = new_state(z0)
+    res = _outputs(params, _integrate_chunk(st, t, U, params.array()))
+    rate = params["sensors.wheel_angle_rate"]
+    for c in ("wheel_angle_left", "wheel_angle_right"):
+        res[c] = _hold(res[c], t, rate)
+    return res
+
+
+# ----------------------------------------------------------------------------- field-like runs
+
+
+class RateTracker:
+    """Test-mode steering controller: u = x_ff(rate) + Kp e + Ki int e, clamped to the stroke.
+
+    The front-axle angle is estimated from the measured wheel angles by inverting Ackermann
+    (cot delta = (cot delta_l + cot delta_r) / 2). Feed-forward: overlap plus the target rate
+    over the nominal valve gain (rad/s of front axle per m of spool travel).
+    """
+
+    def __init__(self, gain: float, overlap: float, stroke: float, kp: float, ki: float):
+        self.gain, self.overlap, self.stroke = gain, overlap, stroke
+        self.kp, self.ki = kp, ki
+        self.integral = 0.0
+
+    def command(self, target: float, rate: float, left: float, right: float, dt: float) -> float:
+        est = _axle_from_wheels(left, right)
+        e = target - est
+        self.integral = float(np.clip(self.integral + e * dt, -0.05, 0.05))
+        ff = 0.0 if rate == 0 else math.copysign(self.overlap + abs(rate) / self.gain, rate)
+        u = ff + self.kp * e + self.ki * self.integral
+        return float(np.clip(u, -self.stroke, self.stroke))
+
+
+def _axle_from_wheels(left: float, right: float) -> float:
+    if abs(left) < 1e-6 or abs(right) < 1e-6 or (left > 0) != (right > 0):
+        return 0.5 * (left + right)
+    c = 0.5 * (1.0 / math.tan(left) + 1.0 / math.tan(right))
+    return math.atan(1.0 / c)
+
+
+_GAIN_CACHE: dict[tuple[float, float], float] = {}
+
+
+def valve_gain(params, rpm: float, temp_k: float) -> float:
+    """Nominal front-axle rate per spool travel beyond the overlap [rad/s/m] (one calibration
+    run of the nominal plant, cached)."""
+    key = (round(rpm, 3), round(temp_k, 2))
+    if key not in _GAIN_CACHE:
+        t = np.arange(0.0, 1.5, 1e-3)
+        ov = params["ehpv.overlap_pa"]
+        x = ov + 0.6e-3
+        res = replay_outputs(
+            params, t, np.where(t > 0.2, x, 0.0), np.full(t.size, rpm * math.pi / 30),
+            np.full(t.size, temp_k),
+        )  # fmt: skip
+        sel = t > 0.8
+        w = np.polyfit(t[sel], res["front_axle_angle"][sel], 1)[0]
+        _GAIN_CACHE[key] = max(abs(w) / 0.6e-3, 1.0)
+    return _GAIN_CACHE[key]
+
+
+def field_run(
+    case: PaperCase,
+    effects: Mapping[str, Mapping[str, float | str]] | None = None,
+    *,
+    noise: bool = True,
+    seed: int = 0,
+    duration: float | None = None,
+    oil_temp_c: float = 50.0,
+    params=None,
+) -> Run:
+    """A run of ``case`` as the paper's DAQ would record it (see the module docstring)."""
+    from plant.effects import apply_effects
+    from plant.integrator import new_state
+    from plant.params import load_params
+    from plant.sensors import Sensors
+    from plant.simulate import settled_state
+
+    nominal = params if params is not None else load_params()
+    p = apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
+    rng = np.random.default_rng(seed)
+    dur = case.duration if duration is None else float(duration)
+    dt = 1e-3
+    n = round(dur / dt) + 1
+    t = np.arange(n) * dt
+    temp_k = oil_temp_c + 273.15
+    omega = case.rpm * math.pi / 30.0
+    n_eng = np.full(n, omega)
+    temp = np.full(n, temp_k)
+    phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    sensors = Sensors(p, seed=int(rng.integers(2**31)))
+    if not noise:
+        for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
+            c.noise = 0.0
+            c.resolution = 0.0
+    gain = valve_gain(nominal, case.rpm, temp_k)
+    ctrl = RateTracker(
+        gain, nominal["ehpv.overlap_pa"], 0.5 * nominal["ehpv.stroke"], kp=12.0 / gain * 1.0,
+        ki=20.0 / gain,
+    )  # fmt: skip
+    P = p.array()
+    st = new_state(settled_state(p, omega, temp_k))
+    k_ctrl = round(CONTROL_PERIOD / dt)
+    cmd = np.zeros(n)
+    meas: dict[str, np.ndarray] = {c: np.zeros(n) for c in ch.OUTPUT_CHANNELS}
+    keys = ("spool_position", "wheel_angle_left", "wheel_angle_right", *DAQ)
+    ramp_end = ENGAGE + abs(case.target) / case.rate
+    rate_sign = case.rate * float(np.sign(case.target))
+    u_now = 0.0
+    rd: dict[str, float] = {}
+    i = 0
+    while i < n - 1:
+        j = min(i + k_ctrl, n - 1)
+        if i > 0 and t[i] >= ENGAGE - 1e-9:  # decided at t[i] from the reading at t[i]
+            tgt = float(paper_target(t[i], case))
+            r = rate_sign if t[i] < ramp_end else 0.0
+            u_now = ctrl.command(
+                tgt, r, rd["wheel_angle_left"], rd["wheel_angle_right"], CONTROL_PERIOD
+            )
+        cmd[i + 1 : j + 1] = u_now  # applied from the next sample on
+        U = _inputs(p, t[: j + 1], cmd[: j + 1], n_eng[: j + 1], temp[: j + 1], phase)
+        res = _outputs(p, _integrate_chunk(st, t[i : j + 1], U[i : j + 1], P))
+        cols = {c: res[c] for c in keys}
+        for k in range(0 if i == 0 else 1, j - i + 1):
+            rd = sensors.read({c: float(cols[c][k]) for c in keys}, float(t[i + k]))
+            for c in ch.OUTPUT_CHANNELS:
+                meas[c][i + k] = rd[c]
+        i = j
+    data = {
+        "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", n_eng), RPM_RES)),
+        "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
+        "spool_command": cmd,
+        **meas,
+    }
+    return Run(case.name, t, data)
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+def _q(x: np.ndarray, res: float) -> np.ndarray:
+    return np.round(x / res) * res
+
+
+def catalogue_candidates() -> list[Candidate]:
+    """Every catalogue effect as a diagnosis candidate (sensor effects once per channel)."""
+    from plant.effects import CATALOGUE
+
+    out = []
+    for name, eff in CATALOGUE.items():
+        params = tuple(Param(p.name, p.unit, p.min, p.max, p.default) for p in eff.params)
+        if name == "pump_ripple":  # the tooth count comes from the spectral peak, not a fit
+            params = tuple(p for p in params if p.name != "teeth")
+        if eff.channels:
+            for c in eff.channels:
+                unit = "bar" if c.startswith("pressure") else "L/min"
+                ps = tuple(
+                    Param(p.name, p.unit.replace("bar|L/min", unit), p.lo, p.hi, p.neutral)
+                    for p in params
+                )
+                out.append(Candidate(name, ps, eff.signature, (("channel", c),)))
+        else:
+            out.append(Candidate(name, params, eff.signature))
+    return out
+
+
+class PlantReplay:
+    """The nominal plant as the diagnosis sees it (:class:`tools.diagnosis.Replay`).
+
+    Sensor-effect candidates act on the DAQ channels only, so they reuse the cached nominal
+    replay of each run. The pump-ripple candidate takes its tooth count from the residual
+    spectrum (:meth:`prepare`) and a ripple phase per run (the pump's shaft angle at the start
+    of a record is unknown): a nuisance parameter found by least squares of the residual on the
+    responses to a sine and a cosine ripple.
+    """
+
+    def __init__(self, params=None):
+        from plant.params import load_params
+
+        self.params = params if params is not None else load_params()
+        self.teeth = round(self.params["pump.teeth"])
+        self.ripple_teeth = self.teeth
+        self.ripple_phase: dict[str, float] = {}
+        self._cache: dict = {}
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_cache"] = {}
+        return d
+
+    def candidates(self) -> list[Candidate]:
+        return catalogue_candidates()
+
+    def extra_dof(self, cand: Candidate, n_runs: int) -> int:
+        """Parameters a candidate takes from the data besides its fitted ones (BIC's k)."""
+        return 1 + n_runs if cand.effect == "pump_ripple" else 0
+
+    def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
+        """The parameters as the catalogue names them (ripple: with its tooth count)."""
+        out = {k: float(v) for k, v in values.items() if not k.startswith("_")}
+        if cand.effect == "pump_ripple":
+            out["teeth"] = float(self.ripple_teeth)
+        return out
+
+    def effect_params(self, cand: Candidate, values: Mapping[str, float]):
+        from plant.effects import apply_effects
+
+        if cand is NONE or cand.effect == "none":
+            return self.params
+        v: dict[str, float | str] = dict(cand.fixed)
+        v.update(self.reported(cand, values))
+        return apply_effects(self.params, {cand.effect: v})
+
+    def _nominal(self, run: Run) -> dict[str, np.ndarray]:
+        key = (run.name, len(run.t), float(run.t[0]))
+        if key not in self._cache:
+            self._cache[key] = self._replay(self.params, run, 0.0)
+        return self._cache[key]
+
+    def _replay(self, p, run: Run, phase: float) -> dict[str, np.ndarray]:
+        return replay_outputs(
+            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], phase
+        )
+
+    def simulate(
+        self, run: Run, cand: Candidate, values: Mapping[str, float]
+    ) -> dict[str, np.ndarray]:
+        if cand is NONE or cand.effect == "none":
+            return self._nominal(run)
+        p = self.effect_params(cand, values)
+        if cand.effect in ("sensor_offset", "sensor_gain"):
+            from plant.sensors import apply_calibration
+
+            res = dict(self._nominal(run))
+            true = {c: res[c] for c in DAQ}
+            true["hydraulic_power"] = res["hydraulic_power"]
+            res.update(apply_calibration(p, true))
+            return res
+        phase = self.ripple_phase.get(run.name, 0.0) if cand.effect == "pump_ripple" else 0.0
+        return self._replay(p, run, phase)
+
+    def prepare(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
+        """Tooth count from the training residual spectra; ripple phase of every run."""
+        from scipy import signal as sps
+
+        from plant.effects import CATALOGUE
+
+        tp = CATALOGUE["pump_ripple"].param("teeth")
+        zs = []
+        for run, sim in zip(train, sims[: len(train)], strict=True):
+            f0 = float(np.mean(run["engine_speed"])) / (2 * math.pi)
+            score = np.zeros(int(tp.max) + 1)
+            for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
+                r = run[c] - sim[c]
+                f, pxx = sps.welch(r - r.mean(), fs=1.0 / run.dt, nperseg=min(2048, len(r)))
+                med = np.median(pxx[1:])
+                for z in range(int(tp.min), int(tp.max) + 1):
+                    k = int(np.argmin(np.abs(f - z * f0)))
+                    if z * f0 < 0.5 / run.dt:
+                        score[z] += float(np.max(pxx[max(k - 1, 0) : k + 2]) / med)
+            zs.append(int(np.argmax(score)))
+        self.ripple_teeth = int(np.median(zs)) if zs else self.teeth
+        cand = next(c for c in self.candidates() if c.effect == "pump_ripple")
+        p0 = self.effect_params(cand, {"amplitude": 0.1})
+        chans = ("flow_a", "flow_b", "pressure_a", "pressure_b")
+        for run, sim in zip([*train, *held], sims, strict=True):
+            d0 = self._replay(p0, run, 0.0)
+            d90 = self._replay(p0, run, 0.5 * math.pi)
+            rows_a, rows_b, rhs = [], [], []
+            for c in chans:
+                w = 1.0 / max(float(np.std(d0[c] - sim[c])), 1e-30)
+                rows_a.append((d0[c] - sim[c]) * w)
+                rows_b.append((d90[c] - sim[c]) * w)
+                rhs.append((run[c] - sim[c]) * w)
+            A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
+            coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
+            self.ripple_phase[run.name] = float(math.atan2(coef[1], coef[0]))
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+@click.command("simulate")
+@click.option(
+    "--scenario", required=True, help="paper:RPM:RATE:left|right, e.g. paper:1400:0.21:left"
+)
+@click.option("--effect", "effects", multiple=True, help="NAME:param=value,... (catalogue units)")
+@click.option(
+    "--noise", type=click.Choice(["default", "none"]), default="default", show_default=True
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--duration", type=float, default=None, help="Record length [s] (default: ramp + 1 s)."
+)
+@click.option("--oil-temp", "oil_temp", type=float, default=50.0, show_default=True, help="[degC]")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+def simulate_cmd(scenario, effects, noise, seed, duration, oil_temp, out, force) -> None:
+    """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
+    case = parse_scenario(scenario)
+    eff: dict[str, dict] = {}
+    for e in effects:
+        name, values = parse_effect(e)
+        eff[name] = values
+    if duration is not None and not 1.0 <= duration <= 600.0:
+        raise ConfigError(f"--duration {duration:g}: expected 1 to 600 s")
+    if Path(out).exists() and not force:
+        from dbc.errors import DataError
+
+        raise DataError(f"{out}: exists; expected a new output file (use --force to overwrite)")
+    run = field_run(
+        case, eff, noise=noise == "default", seed=seed, duration=duration, oil_temp_c=oil_temp
+    )
+    path = write_run(run, out, force=force)
+    click.echo(f"{path}: {case.name}, {run.duration:.3f} s at 1 kHz")

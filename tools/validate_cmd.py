@@ -1,0 +1,222 @@
+"""``ehpv validate RUN...``: replay every run with its measured inputs, score it, draw the report.
+
+Each run's spool command, engine speed and oil temperature drive the nominal plant model
+(:class:`tools.simulate.PlantReplay`); every output channel is then scored with the reference
+study's metrics (:func:`tools.metrics.compare`: MAPE, RMSE, NRMSE, R^2, identity-line slope and
+intercept, Welch t-test, Mann-Whitney U). ``--report DIR`` writes the study's kinds of figures
+(PNG, matplotlib Agg): measured and simulated over time per run (its Fig. 10) and the identity
+plot of hydraulic power (its Fig. 11), plus ``validate.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import click
+import numpy as np
+
+from dbc.errors import DataError
+from tools import channels as ch
+from tools import metrics
+from tools.datafiles import Run, read_runs
+
+_PLOT = ("hydraulic_power", "pressure_a", "pressure_b", "flow_a", "flow_b", "wheel_angle_left")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def report_dir(path: str | Path, force: bool = False) -> Path:
+    """Create the report directory; refuse to write into a non-empty one without ``force``."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise DataError(f"{p}: exists and is not a directory; expected a report directory")
+    if p.exists() and any(p.iterdir()) and not force:
+        raise DataError(f"{p}: not empty; expected a new report directory (use --force)")
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def write_json(path: Path, payload: object) -> Path:
+    path.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+    return path
+
+
+def time_figure(run: Run, sims: Mapping[str, Mapping[str, np.ndarray]], path: Path) -> Path:
+    """Measured and simulated channels of one run over time (engineering units)."""
+    plt = _plt()
+    fig, axes = plt.subplots(len(_PLOT), 1, figsize=(8, 2.0 * len(_PLOT)), sharex=True)
+    for ax, c in zip(axes, _PLOT, strict=True):
+        ax.plot(run.t, ch.from_si(c, run[c]), color="0.3", lw=0.6, label="measured")
+        for label, sim in sims.items():
+            ax.plot(run.t, ch.from_si(c, sim[c]), lw=1.0, label=label)
+        ax.set_ylabel(f"{c}\n[{ch.file_unit(c)}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left")
+    axes[0].set_title(run.name)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def identity_figure(
+    runs: Sequence[Run],
+    sims: Sequence[Mapping[str, np.ndarray]],
+    path: Path,
+    channel: str = "hydraulic_power",
+    stats: Sequence[Mapping[str, float]] | None = None,
+) -> Path:
+    """Identity plot per run: simulated against measured, 1:1 dashed, linear fit in red."""
+    plt = _plt()
+    n = len(runs)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.1 * rows), squeeze=False)
+    for k, (run, sim) in enumerate(zip(runs, sims, strict=True)):
+        ax = axes[k // cols][k % cols]
+        m = ch.from_si(channel, run[channel])
+        s = ch.from_si(channel, sim[channel])
+        ax.plot(m[::5], s[::5], ".", ms=1.5, color="tab:blue", alpha=0.5)
+        lo, hi = float(min(m.min(), s.min())), float(max(m.max(), s.max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1)
+        if np.ptp(m) > 0:
+            a, b = np.polyfit(m, s, 1)
+            ax.plot([lo, hi], [a * lo + b, a * hi + b], "r-", lw=1)
+        title = run.name
+        if stats is not None:
+            st = stats[k]
+            title += f"\nMAPE {st['mape_pct']:.2f} %  R2 {st['r2']:.3f}"
+        ax.set_title(title, fontsize=8)
+        ax.set_xlabel(f"measured [{ch.file_unit(channel)}]", fontsize=8)
+        ax.set_ylabel(f"simulated [{ch.file_unit(channel)}]", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for k in range(n, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def spectrum_figure(
+    run: Run, sim: Mapping[str, np.ndarray], teeth: int, path: Path, channel: str = "pressure_a"
+) -> Path:
+    """Welch spectrum of one channel's residual with the engine order z n / 60 and harmonics."""
+    from scipy import signal as sps
+
+    plt = _plt()
+    r = run[channel] - sim[channel]
+    f, p = sps.welch(r - r.mean(), fs=1.0 / run.dt, nperseg=min(1024, len(r)))
+    order = teeth * float(np.mean(run["engine_speed"])) / (2 * np.pi)
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.semilogy(f, p)
+    for h in (1, 2, 3):
+        ax.axvline(h * order, color="r", ls=":", lw=1)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel(f"PSD of {channel} residual")
+    ax.set_title(f"{run.name}: engine order z n/60 = {order:.1f} Hz (dotted, and harmonics)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def validate_runs(
+    runs: Sequence[Run], replay=None, channels: Sequence[str] = ch.OUTPUT_CHANNELS
+) -> tuple[dict, list[dict[str, np.ndarray]]]:
+    """Replay ``runs`` through the nominal model and score every channel of every run."""
+    from tools.diagnosis import NONE
+
+    if replay is None:
+        from tools.simulate import PlantReplay
+
+        replay = PlantReplay()
+    sims = [replay.simulate(r, NONE, {}) for r in runs]
+    out_runs = []
+    for run, sim in zip(runs, sims, strict=True):
+        out_runs.append(
+            {
+                "name": run.name,
+                "file": run.source,
+                "duration_s": run.duration,
+                "channels": {c: metrics.compare(run[c], sim[c]) for c in channels},
+            }
+        )
+    hp = [r["channels"]["hydraulic_power"] for r in out_runs if "hydraulic_power" in r["channels"]]
+    summary = {}
+    if hp:
+        summary["hydraulic_power"] = {
+            k: [float(min(x[k] for x in hp)), float(max(x[k] for x in hp))]
+            for k in ("mape_pct", "nrmse", "r2", "u_p", "t_p")
+        }
+    return {"runs": out_runs, "summary": summary}, sims
+
+
+def write_validation_report(
+    out: Path, runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], result: dict
+) -> list[Path]:
+    """Figures and ``validate.json`` into ``out``."""
+    files = [write_json(out / "validate.json", result)]
+    for run, sim in zip(runs, sims, strict=True):
+        files.append(time_figure(run, {"simulated": sim}, out / f"{_safe(run.name)}_time.png"))
+    stats = [r["channels"]["hydraulic_power"] for r in result["runs"]]
+    files.append(identity_figure(runs, sims, out / "identity_hydraulic_power.png", stats=stats))
+    return files
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def _table(result: dict) -> str:
+    lines = [
+        f"{'run':<28} {'channel':<18} {'MAPE %':>8} {'NRMSE':>7} {'R2':>7} "
+        f"{'slope':>6} {'t p':>6} {'U p':>6}"
+    ]
+    for r in result["runs"]:
+        for c, m in r["channels"].items():
+            lines.append(
+                f"{r['name'][:28]:<28} {c:<18} {m['mape_pct']:8.2f} {m['nrmse']:7.4f} "
+                f"{m['r2']:7.4f} {m['slope']:6.3f} {m['t_p']:6.3f} {m['u_p']:6.3f}"
+            )
+    hp = result["summary"].get("hydraulic_power")
+    if hp:
+        lines.append(
+            f"hydraulic power over {len(result['runs'])} runs: MAPE {hp['mape_pct'][0]:.2f} to "
+            f"{hp['mape_pct'][1]:.2f} %, R2 {hp['r2'][0]:.3f} to {hp['r2'][1]:.3f}, "
+            f"Mann-Whitney p {hp['u_p'][0]:.3f} to {hp['u_p'][1]:.3f}"
+        )
+    return "\n".join(lines)
+
+
+@click.command("validate")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.option("--report", type=click.Path(file_okay=False), help="Write figures and JSON here.")
+@click.option("--force", is_flag=True, help="Write into a non-empty report directory.")
+def validate_cmd(runs: tuple[str, ...], as_json: bool, report: str | None, force: bool) -> None:
+    """Replay RUN files with their measured inputs and score the nominal model per channel."""
+    out = report_dir(report, force) if report else None
+    data = read_runs(runs)
+    result, sims = validate_runs(data)
+    if out is not None:
+        write_validation_report(out, data, sims, result)
+    if as_json:
+        click.echo(json.dumps(result, indent=2, default=float))
+    else:
+        click.echo(_table(result))
+        if out is not None:
+            click.echo(f"report: {out}")
