@@ -223,11 +223,14 @@ class VirtualBus:
         self.stuffing = stuffing
         self.tx_queue = tx_queue
         self.tx_depth = tx_depth
-        self.counters: Counter[str] = Counter()
+        self._priority = tx_queue == "priority"
+        self._counts: Counter[str] = Counter()  # rare events (faults, overflow)
+        self.n_queued = self.n_sent = self.n_delivered = 0
         self.busy_ns = 0
         self.listeners: list[Any] = []
         self._ns_per_bit = _NS / self.bitrate
         self._ifs_ns = round(3 * self._ns_per_bit)
+        self._fast_len = stuffing == "worst"
         self._worst = {
             (dlc, ext): round(frame_bits_worst(dlc, ext) * self._ns_per_bit)
             for dlc in range(9)
@@ -236,8 +239,21 @@ class VirtualBus:
         # per sender: heap of (queue order, seq, arbitration key, msg)
         self._queues: dict[str | None, list] = {}
         self._npending = 0
-        self.idle_at = 0  # ns at which the bus is free
-        self.transmitting = False
+        self.idle_at = 0  # ns at which the bus is free (end of the last IFS)
+        self.transmitting = False  # a frame is on the wire (or the bus is reserved for one)
+
+    @property
+    def counters(self) -> Counter[str]:
+        """Frame and fault counters (a fresh Counter; see the class docstring)."""
+        c = Counter(self._counts)
+        for k, v in (
+            ("frames_queued", self.n_queued),
+            ("frames_sent", self.n_sent),
+            ("frames_delivered", self.n_delivered),
+        ):
+            if v:
+                c[k] = v
+        return c
 
     def frame_ns(self, msg: can.Message) -> int:
         """Time [ns] ``msg`` occupies the bus (IFS included)."""
@@ -251,12 +267,12 @@ class VirtualBus:
         if q is None:
             q = self._queues[sender] = []
         if len(q) >= self.tx_depth:
-            self.counters["tx_overflow"] += 1
+            self._counts["tx_overflow"] += 1
             return
-        key = arbitration_key(msg)
-        heapq.heappush(q, (key if self.tx_queue == "priority" else seq, seq, key, msg))
+        key = (arbitration_key(msg), seq)
+        heapq.heappush(q, (key if self._priority else seq, key, msg))
         self._npending += 1
-        self.counters["frames_queued"] += 1
+        self.n_queued += 1
 
     def pending(self) -> int:
         """Number of frames waiting in all TX queues."""
@@ -269,12 +285,11 @@ class VirtualBus:
         best = best_q = sender = None
         for s, q in self._queues.items():
             if q:
-                head = q[0]
-                k = (head[2], head[1])
+                k = q[0][1]
                 if best is None or k < best:
                     best, best_q, sender = k, q, s
         self._npending -= 1
-        return heapq.heappop(best_q)[3], sender
+        return heapq.heappop(best_q)[2], sender
 
     def drop_queue(self, sender: str | None) -> int:
         """Discard ``sender``'s queued frames (all senders if None); return how many."""
@@ -296,6 +311,15 @@ class VirtualBus:
                 lst(msg)
             else:
                 lst.on_message_received(msg)
+
+
+@dataclass(slots=True)
+class _DelayedFrame:
+    bus: VirtualBus
+    msg: can.Message
+    sender: str | None
+    kinds: set
+    corrupt: list
 
 
 class VirtualTimeExecutor:
@@ -331,6 +355,7 @@ class VirtualTimeExecutor:
         self._events: list = []
         self._dirty: set[str] = set()
         self._members: dict[str, list[Node]] = {}
+        self._rx_cache: dict[tuple, list] = {}
         for bname in self.buses:
             self._members[bname] = [
                 n for n in self.nodes if getattr(n, "buses", None) is None or bname in n.buses
@@ -363,7 +388,14 @@ class VirtualTimeExecutor:
         return bus
 
     def _start_tx(self, bus: VirtualBus, t_ns: int) -> None:
-        """Start the next transmission on an idle ``bus`` at ``t_ns``."""
+        """Start the next transmission on an idle ``bus`` at ``t_ns`` (or reserve the bus)."""
+        if t_ns < bus.idle_at:
+            # frames queued during the interframe space wait for the bus to be free
+            bus.transmitting = True
+            self._seq += 1
+            heapq.heappush(self._events, (bus.idle_at, self._DELIVER, self._seq, bus))
+            return
+        faults = bus.faults
         while True:
             won = bus.arbitrate()
             if won is None:
@@ -371,58 +403,86 @@ class VirtualTimeExecutor:
                 return
             msg, sender = won
             kinds = _NO_KINDS
-            delay = 0.0
+            delay_ns = 0
             corrupt = _NO_FAULTS
-            off = None
-            if bus.faults:
-                kinds, corrupt, t = set(), [], t_ns / _NS
-            for f in bus.faults:
-                if f.hits(msg, sender, t):
-                    kinds.add(f.kind)
-                    if f.kind == "delay":
-                        delay += f.delay
-                    elif f.kind == "corrupt":
-                        corrupt.append(f)
-                    elif f.kind == "bus_off":
-                        off = f
-            if off is not None:
-                # the sender (or, without a node, every controller) is off the bus
-                bus.counters["bus_off_lost"] += 1 + bus.drop_queue(off.node)
-                continue
-            dur = bus.frame_ns(msg)
+            if faults:
+                kinds, corrupt, t, off, delay = set(), [], t_ns / _NS, None, 0.0
+                for f in faults:
+                    if f.hits(msg, sender, t):
+                        kinds.add(f.kind)
+                        if f.kind == "delay":
+                            delay += f.delay
+                        elif f.kind == "corrupt":
+                            corrupt.append(f)
+                        elif f.kind == "bus_off":
+                            off = f
+                if off is not None:
+                    # the sender (or, without a node, every controller) is off the bus
+                    bus._counts["bus_off_lost"] += 1 + bus.drop_queue(off.node)
+                    continue
+                delay_ns = round(delay * _NS)
+            dur = (
+                bus._worst[(msg.dlc if msg.dlc < 8 else 8, msg.is_extended_id)]
+                if (bus._fast_len)
+                else bus.frame_ns(msg)
+            )
             bus.busy_ns += dur
-            bus.counters["frames_sent"] += 1
+            bus.n_sent += 1
             bus.transmitting = True
             bus.idle_at = t_ns + dur
             self._seq += 1
-            # delivered at end of EOF, 3 bit times before the bus is free again
-            t_rx = t_ns + dur - bus._ifs_ns
-            payload = (bus, msg, sender, kinds, corrupt, round(delay * _NS) if delay else 0)
-            heapq.heappush(self._events, (t_rx, self._DELIVER, self._seq, ("rx", payload)))
-            heapq.heappush(self._events, (t_ns + dur, self._DELIVER, self._seq, ("idle", bus)))
-            return
-
-    def _deliver(self, payload, t_ns: int) -> None:
-        bus, msg, sender, kinds, corrupt, delay_ns = payload
-        if kinds and "drop" in kinds:
-            bus.counters["dropped"] += 1
-            return
-        if delay_ns:
-            bus.counters["delayed"] += 1
-            self._seq += 1
+            # delivered at the end of EOF, 3 bit times before the bus is free again
             heapq.heappush(
                 self._events,
                 (
-                    t_ns + delay_ns,
+                    t_ns + dur - bus._ifs_ns,
                     self._DELIVER,
                     self._seq,
-                    ("rx", (bus, msg, sender, kinds - {"delay"}, corrupt, 0)),
+                    (bus, msg, sender, kinds, corrupt, delay_ns),
                 ),
             )
             return
+
+    def _receivers(self, bus: VirtualBus, sender: str | None) -> list:
+        key = (bus.name, sender)
+        r = self._rx_cache.get(key)
+        if r is None:
+            r = self._rx_cache[key] = [
+                n.receive for n in self._members[bus.name] if n.name != sender
+            ]
+        return r
+
+    def _deliver(self, payload, t_ns: int) -> None:
+        bus, msg, sender, kinds, corrupt, delay_ns = payload
+        if bus._npending:
+            # arbitration for the next frame starts when the IFS ends
+            self._seq += 1
+            heapq.heappush(self._events, (bus.idle_at, self._DELIVER, self._seq, bus))
+        else:
+            bus.transmitting = False
+        if kinds:
+            if "drop" in kinds:
+                bus._counts["dropped"] += 1
+                return
+            if delay_ns:
+                bus._counts["delayed"] += 1
+                self._seq += 1
+                heapq.heappush(
+                    self._events,
+                    (
+                        t_ns + delay_ns,
+                        self._DELIVER,
+                        self._seq,
+                        (_DelayedFrame(bus, msg, sender, kinds - {"delay"}, corrupt),),
+                    ),
+                )
+                return
+        self._hand_out(bus, msg, sender, kinds, corrupt, t_ns)
+
+    def _hand_out(self, bus, msg, sender, kinds, corrupt, t_ns: int) -> None:
         t = t_ns / _NS
-        if "error_frame" in kinds:
-            bus.counters["error_frames"] += 1
+        if kinds and "error_frame" in kinds:
+            bus._counts["error_frames"] += 1
             rx = can.Message(
                 timestamp=t, is_error_frame=True, channel=bus.name, is_rx=True, check=False
             )
@@ -437,7 +497,7 @@ class VirtualTimeExecutor:
             for f in corrupt:
                 if f.byte < len(data):
                     data[f.byte] ^= f.xor & 0xFF
-            bus.counters["corrupted"] += 1
+            bus._counts["corrupted"] += 1
             rx = can.Message(
                 timestamp=t,
                 arbitration_id=msg.arbitration_id,
@@ -449,16 +509,17 @@ class VirtualTimeExecutor:
                 is_rx=True,
                 check=False,
             )
-        copies = 2 if "duplicate" in kinds else 1
-        if copies == 2:
-            bus.counters["duplicated"] += 1
+        receivers = self._receivers(bus, sender)
+        copies = 1
+        if kinds and "duplicate" in kinds:
+            bus._counts["duplicated"] += 1
+            copies = 2
         for _ in range(copies):
-            bus.counters["frames_delivered"] += 1
+            bus.n_delivered += 1
             if bus.listeners:
                 bus._notify(rx)
-            for node in self._members[bus.name]:
-                if node.name != sender:
-                    node.receive(rx, t)
+            for receive in receivers:
+                receive(rx, t)
 
     def run(self, t_end: float) -> VirtualTimeExecutor:
         """Advance virtual time to ``t_end`` [s] (events at exactly ``t_end`` included)."""
@@ -492,14 +553,16 @@ class VirtualTimeExecutor:
                         bus.queue(msg, node.name, self._seq)
                         dirty.add(bus.name)
                 push(ev, (cur + self._period_ns[order], STEP, order, item + 1))
-            else:
-                what, payload = item
-                if what == "rx":
-                    self._deliver(payload, cur)
-                else:  # bus idle
-                    payload.transmitting = False
-                    if payload.pending():
-                        dirty.add(payload.name)
+            elif type(item) is tuple:
+                if len(item) == 1:  # a delayed frame arrives
+                    d = item[0]
+                    self._hand_out(d.bus, d.msg, d.sender, d.kinds, d.corrupt, cur)
+                else:
+                    self._deliver(item, cur)
+            else:  # the bus is free again after its IFS
+                item.transmitting = False
+                if item._npending:
+                    dirty.add(item.name)
         self.now_ns = max(cur, end_ns)
         return self
 
