@@ -4,7 +4,10 @@
 
 steering_io bus (1 Mbit/s, 11-bit), as the valve I/O and the DAQ:
 - receives ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms) from the firmware;
-- sends ``LVDT`` (1 ms), ``DAQ_Hydraulics`` (1 ms) and ``DAQ_Status`` (100 ms).
+- sends ``LVDT`` (1 ms) and, as the DAQ when ``daq_frames`` is on, ``DAQ_Hydraulics`` (1 ms)
+  and ``DAQ_Status`` (100 ms). The DAQ frames are an observer's, not part of the loop, and a
+  quarter of the 1 kHz traffic: off by default in virtual time (the trace records the same
+  channels), on for bus logs and real-time HIL.
 
 tractor bus (250 kbit/s, J1939), as the ECUs of a tractor:
 - ``WheelAngleLeft`` / ``WheelAngleRight`` (10 ms), ``VDC2`` column SASA (10 ms), ``EEC1``
@@ -80,18 +83,79 @@ _SCHEDULE_STEPS = {
 }
 
 
-def read_channel(ch: Any, true: float, t: float) -> float:
-    """One sample of a ``plant.sensors`` channel: same rule, noise stream and result as
-    ``_Channel.read`` (sample-and-hold at its rate, Gaussian noise, round-half-even to the
-    resolution), with Python scalar arithmetic instead of numpy scalars (about 10x cheaper per
-    call, which matters at 5 channels x 1 kHz)."""
+class _Gauss:
+    """Standard normal numbers drawn in blocks from ``default_rng(seed)`` (one draw per call
+    costs about 1 us; a block draw about 10 ns per number)."""
+
+    __slots__ = ("_buf", "_i", "_rng")
+
+    def __init__(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._buf: list[float] = []
+        self._i = 0
+
+    def __call__(self) -> float:
+        i = self._i
+        if i >= len(self._buf):
+            self._buf = self._rng.standard_normal(4096).tolist()
+            i = 0
+        self._i = i + 1
+        return self._buf[i]
+
+
+def read_channel(ch: Any, true: float, t: float, gauss: _Gauss) -> float:
+    """One sample of a ``plant.sensors`` channel (its noise sigma, resolution and rate): the
+    same sample-and-hold rule as ``_Channel.read``, Gaussian noise, round-half-even to the
+    resolution, with Python scalar arithmetic and block-drawn noise (about 10x cheaper per call,
+    which matters at five channels x 1 kHz)."""
     if t + 1e-12 >= ch.t_next:
-        v = true + (ch.rng.normal(0.0, ch.noise) if ch.noise > 0.0 else 0.0)
+        v = true + ch.noise * gauss() if ch.noise > 0.0 else true
         r = ch.resolution
         ch.value = float(round(v / r) * r) if r > 0.0 else float(v)
         nxt = (ch.t_next if ch.t_next != -math.inf else t) + ch.period
         ch.t_next = nxt if nxt > t else t + ch.period
     return ch.value
+
+
+def fast_outputs(plant: Any) -> Any:
+    """A cheap equivalent of ``plant.outputs()`` for the 1 kHz loop, or None if not applicable.
+
+    ``Plant.outputs()`` builds its dict through ``apply_calibration`` with numpy scalar
+    arithmetic (about 15 us per call). With every DAQ sensor offset/gain effect at its neutral
+    value that calibration is the identity, so the same values are the compiled model's output
+    vector plus the hydraulic power recomputed by paper Eq. 1 from the hose channels, exactly as
+    ``outputs()`` does. Returns a function ``() -> dict`` or None (then ``outputs()`` is used).
+    """
+    st = getattr(plant, "_st", None)
+    params = getattr(plant, "params", None)
+    if st is None or params is None or "aux" not in st:
+        return None
+    try:
+        from plant.circuit import OUTPUT_NAMES
+        from plant.sensors import DAQ_CHANNELS
+
+        for ch in DAQ_CHANNELS:
+            if params[f"effects.sensor_gain_{ch}"] != 1.0:
+                return None
+            if params[f"effects.sensor_offset_{ch}"] != 0.0:
+                return None
+        eta = params["power.efficiency"]
+    except (ImportError, KeyError):
+        return None
+    names = tuple(OUTPUT_NAMES)
+    aux = st["aux"]
+
+    def outputs() -> dict[str, float]:
+        out = dict(zip(names, aux.tolist(), strict=True))
+        qa, qb = out["flow_a"], out["flow_b"]
+        out["hydraulic_power"] = (
+            out["pressure_a"] * (qa if qa > 0.0 else 0.0)
+            + out["pressure_b"] * (qb if qb > 0.0 else 0.0)
+        ) / eta
+        out["steering_wheel_angle"] = plant.steering_wheel_angle
+        return out
+
+    return outputs
 
 
 class PlantNode:
@@ -109,9 +173,10 @@ class PlantNode:
         oil_temp: float,
         speed: float = 0.0,
         sensors: Any = None,
+        seed: int = 0,
         duration: float = 10.0,
         decimation: int = 1,
-        daq_frames: bool = True,
+        daq_frames: bool = False,
         period: float = 1e-3,
         name: str = "plant",
     ) -> None:
@@ -135,6 +200,7 @@ class PlantNode:
         self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
         self._t_last: float | None = None
         self._first = True
+        self._outputs = fast_outputs(plant) or plant.outputs
         self._k = 0
         # Plant-side faults
         self.operator_rate = 0.0
@@ -144,10 +210,9 @@ class PlantNode:
         self.frozen: dict[str, can.Message | None] = {}
         # Trace
         self.decimation = max(1, int(decimation))
-        n = math.ceil(duration / period / self.decimation) + 2
-        self._buf = np.full((n, len(TRACE_CHANNELS)), np.nan)
-        self._row = 0
+        self._rows: list[tuple[float, ...]] = []
         self._out: dict[str, float] = {}
+        self._gauss = _Gauss(seed)
         self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
         daq = getattr(sensors, "daq", None)
         self._daq = (
@@ -230,10 +295,10 @@ class PlantNode:
                 steering_wheel_rate=self.operator_rate,
             )
             p.advance(dt)
-            out = p.outputs()
+            out = self._outputs()
             self.vehicle.step(dt, self.speed, out["front_axle_angle"])
         else:
-            out = p.outputs()
+            out = self._outputs()
         self._out = out
         k = self._k
         self._k = k + 1
@@ -265,20 +330,21 @@ class PlantNode:
         """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution)."""
         s = self.sensors
         m = self._meas
+        g = self._gauss
         if s is None:
             m["lvdt"] = out["spool_position"]
             m["left"] = out["wheel_angle_left"]
             m["right"] = out["wheel_angle_right"]
             m["sasa"] = out["steering_wheel_angle"]
         else:
-            m["lvdt"] = read_channel(s.lvdt, out["spool_position"], t)
+            m["lvdt"] = read_channel(s.lvdt, out["spool_position"], t, g)
             k10 = k % 10
             if k10 == 1:
-                m["left"] = read_channel(s.wheel_left, out["wheel_angle_left"], t)
+                m["left"] = read_channel(s.wheel_left, out["wheel_angle_left"], t, g)
             elif k10 == 6:
-                m["right"] = read_channel(s.wheel_right, out["wheel_angle_right"], t)
+                m["right"] = read_channel(s.wheel_right, out["wheel_angle_right"], t, g)
             elif k10 == 3:
-                m["sasa"] = read_channel(s.sasa, out["steering_wheel_angle"], t)
+                m["sasa"] = read_channel(s.sasa, out["steering_wheel_angle"], t, g)
         if self.lvdt_override is not None:
             m["lvdt"] = self.lvdt_override
 
@@ -289,6 +355,7 @@ class PlantNode:
         frames = [self._send(io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)]
         if self.daq_frames:
             d = self._daq
+            g = self._gauss
             if d is None:
                 daq = {
                     "PressureA": out["pressure_a"],
@@ -298,10 +365,10 @@ class PlantNode:
                 }
             else:
                 daq = {
-                    "PressureA": read_channel(d[0], out["pressure_a"], t),
-                    "PressureB": read_channel(d[1], out["pressure_b"], t),
-                    "FlowA": read_channel(d[2], out["flow_a"], t),
-                    "FlowB": read_channel(d[3], out["flow_b"], t),
+                    "PressureA": read_channel(d[0], out["pressure_a"], t, g),
+                    "PressureB": read_channel(d[1], out["pressure_b"], t, g),
+                    "FlowA": read_channel(d[2], out["flow_a"], t, g),
+                    "FlowB": read_channel(d[3], out["flow_b"], t, g),
                 }
             frames.append(io.encode("DAQ_Hydraulics", daq, t))
         k10 = k % 10
@@ -395,42 +462,40 @@ class PlantNode:
 
     # ------------------------------------------------------------------ trace
     def _record(self, t: float, drive: float, out: dict[str, float]) -> None:
-        r = self._row
-        if r >= self._buf.shape[0]:
-            grow = np.full_like(self._buf, np.nan)
-            self._buf = np.concatenate([self._buf, grow])
         m = self._meas
         v = self.vehicle
-        self._buf[r] = (
-            t,
-            drive,
-            float(self.cutoff_open),
-            float(self.onoff_on),
-            self.fw_setpoint,
-            out["spool_position"],
-            m["lvdt"],
-            out["pressure_a"],
-            out["pressure_b"],
-            out["flow_a"],
-            out["flow_b"],
-            out["cylinder_position"],
-            out["cylinder_velocity"],
-            out["front_axle_angle"],
-            out["wheel_angle_left"],
-            out["wheel_angle_right"],
-            m["left"] + self.wheel_offset["left"],
-            m["right"] + self.wheel_offset["right"],
-            out["steering_wheel_angle"],
-            m["sasa"],
-            out["hydraulic_power"],
-            out.get("control_flow", math.nan),
-            v.x,
-            v.y,
-            v.psi,
+        off = self.wheel_offset
+        self._rows.append(
+            (
+                t,
+                drive,
+                1.0 if self.cutoff_open else 0.0,
+                1.0 if self.onoff_on else 0.0,
+                self.fw_setpoint,
+                out["spool_position"],
+                m["lvdt"],
+                out["pressure_a"],
+                out["pressure_b"],
+                out["flow_a"],
+                out["flow_b"],
+                out["cylinder_position"],
+                out["cylinder_velocity"],
+                out["front_axle_angle"],
+                out["wheel_angle_left"],
+                out["wheel_angle_right"],
+                m["left"] + off["left"],
+                m["right"] + off["right"],
+                out["steering_wheel_angle"],
+                m["sasa"],
+                out["hydraulic_power"],
+                out.get("control_flow", math.nan),
+                v.x,
+                v.y,
+                v.psi,
+            )
         )
-        self._row = r + 1
 
     def trace(self) -> dict[str, np.ndarray]:
         """The recorded channels (SI), one array per name of :data:`TRACE_CHANNELS`."""
-        data = self._buf[: self._row]
+        data = np.array(self._rows, dtype=np.float64).reshape(-1, len(TRACE_CHANNELS))
         return {name: data[:, i].copy() for i, name in enumerate(TRACE_CHANNELS)}

@@ -192,7 +192,9 @@ class _StatusMonitor:
         elif pgn == self._gms_pgn:
             d = self._codec.decode(msg, msg.timestamp)
             if d is not None:
-                s = (_int(d["SteeringReadiness"]), _int(d["ExitReasonCode"]))
+                # SPN 5725 raw (bits 33-38): 62 "error" and 63 "n/a" are codes of their own
+                # here, which the codec reports as None like any J1939 error/n.a. value.
+                s = (_int(d["SteeringReadiness"]), msg.data[4] & 0x3F)
                 if not self.gms or self.gms[-1][1:] != s:
                     self.gms.append((msg.timestamp, *s))
         elif pgn == self._dm1_pgn:
@@ -298,6 +300,7 @@ def build(sc: Scenario, firmware_extra: dict | None = None) -> dict[str, Any]:
         oil_temp=sc.oil_temp,
         speed=sc.speed,
         sensors=sensors,
+        seed=sc.seed + 1,
         duration=sc.duration,
         decimation=sc.record_decimation,
         daq_frames=sc.daq_frames,

@@ -103,7 +103,9 @@ _PLANT: dict[str, _F] = {
     "params": ("str", False, None, None),
     "overrides": ("table", False, None, None),
     "record_decimation": ("int", False, 1, (1, 1000)),
-    "daq_frames": ("bool", False, True, None),
+    # DAQ_Hydraulics (1 kHz) / DAQ_Status on the steering I/O bus: an observer's frames, not
+    # part of the loop (the trace records the same channels); on for logs and real-time HIL.
+    "daq_frames": ("bool", False, False, None),
 }
 _FIRMWARE: dict[str, _F] = {
     "config": ("str", False, None, None),
