@@ -1,4 +1,4 @@
-"""Firmware regression suite: golden traces, tolerances, readable diffs, a changed gain is caught."""
+"""Firmware regression suite: golden traces, tolerances, readable diffs, a gain change caught."""
 
 import json
 
