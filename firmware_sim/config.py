@@ -144,6 +144,7 @@ class TestRampConfig:
     target_deg: float = _f(0.0, 89.0)
     rate_rad_s: float = _f(1e-4, 10.0)
     direction: str = _f(choices=("left", "right"))
+    accel_rad_s2: float = _f(1e-3, 1e6)
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,8 @@
 2. ISO 11783-7 Guidance System Command (``mode = "iso_curvature"``): the commanded curvature
    kappa (1/m, + = turning right) becomes delta = atan(-kappa L) (+ = left).
 3. The paper's test mode (``mode = "test_ramp"``): from the angle at engagement, ramp at
-   ``rate_rad_s`` to +-``target_deg`` (left +, right -), then hold; the ramp rate is the
-   feed-forward rate.
+   ``rate_rad_s`` to +-``target_deg`` (left +, right -), then hold; the ramp's rate is the
+   feed-forward rate (trapezoidal profile with ``accel_rad_s2``, see :class:`TestRamp`).
 ``mode = "hold"`` keeps the angle at engagement.
 
 Local frame: east/north metres from the path's first point with the WGS84 meridian and prime
@@ -168,33 +168,63 @@ def angle_to_curvature(delta: float, wheelbase: float) -> float:
 
 
 class TestRamp:
-    """The paper's test mode: ramp from the start angle to +-target at a rate, then hold."""
+    """The paper's test mode: from the start angle to +-target at a rate, then hold.
+
+    A trapezoidal velocity profile: the angle accelerates at ``accel`` to the ramp rate, holds
+    it, and decelerates at ``accel`` to stop exactly on the target (a triangle when the travel is
+    too short to reach the rate). The limited acceleration keeps the spool from jumping at the
+    start and the steering from overshooting at the end; with the default 2 rad/s^2 both
+    transitions lie outside the 10 %..90 % travel over which the rate is measured.
+    """
 
     __test__ = False  # not a pytest class
 
-    def __init__(self, target_rad: float, rate: float, direction: str):
+    def __init__(self, target_rad: float, rate: float, direction: str, accel: float = math.inf):
         self.goal = target_rad if direction == "left" else -target_rad
         self.rate = rate
+        self.accel = accel
         self.t0: float | None = None
         self.a0 = 0.0
+        self._plan(0.0)
+
+    def _plan(self, a0: float) -> None:
+        self.a0 = a0
+        span = abs(self.goal - a0)
+        self.sign = 1.0 if self.goal >= a0 else -1.0
+        v, a = self.rate, self.accel
+        if math.isinf(a):
+            self.v_peak, self.t_acc, self.t_end = v, 0.0, span / v
+        elif span >= v * v / a:
+            self.v_peak, self.t_acc = v, v / a
+            self.t_end = 2.0 * self.t_acc + (span - v * v / a) / v
+        else:
+            self.v_peak = math.sqrt(span * a)
+            self.t_acc = self.v_peak / a
+            self.t_end = 2.0 * self.t_acc
+        self.span = span
 
     def start(self, t: float, angle: float) -> None:
         self.t0 = t
-        self.a0 = angle
+        self._plan(angle)
 
     def target(self, t: float) -> tuple[float, float]:
         """(target angle [rad], target rate [rad/s]) at ``t``."""
         if self.t0 is None:
             return self.a0, 0.0
-        span = self.goal - self.a0
-        t_end = abs(span) / self.rate
         dt = t - self.t0
-        if dt >= t_end:
+        if dt >= self.t_end:
             return self.goal, 0.0
         if dt <= 0.0:
             return self.a0, 0.0
-        sgn = 1.0 if span > 0 else -1.0
-        return self.a0 + sgn * self.rate * dt, sgn * self.rate
+        vp, ta, te, a = self.v_peak, self.t_acc, self.t_end, self.accel
+        if dt < ta:
+            s, v = 0.5 * a * dt * dt, a * dt
+        elif dt <= te - ta:
+            s, v = 0.5 * vp * ta + vp * (dt - ta), vp
+        else:
+            r = te - dt
+            s, v = self.span - 0.5 * a * r * r, a * r
+        return self.a0 + self.sign * s, self.sign * v
 
 
 class PoseEstimator:

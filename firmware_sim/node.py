@@ -126,7 +126,7 @@ class FirmwareNode:
         self.mode = cfg.guidance.mode
         self.cutoff = CutoffLogic(cfg.cutoff_logic, self.mode)
         tr = cfg.guidance.test_ramp
-        self.ramp = TestRamp(tr.target_deg * DEG, tr.rate_rad_s, tr.direction)
+        self.ramp = TestRamp(tr.target_deg * DEG, tr.rate_rad_s, tr.direction, tr.accel_rad_s2)
         p = cfg.guidance.path
         self.frame = LocalFrame(p.points_deg[0][0] * DEG, p.points_deg[0][1] * DEG)
         pts = [self.frame.to_local(a * DEG, b * DEG) for a, b in p.points_deg]

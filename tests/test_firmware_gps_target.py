@@ -124,3 +124,22 @@ def test_pose_estimator_dead_reckons_between_fixes():
     p.propagate(0.0, 0.0)
     p.propagate(0.5, 0.0)
     assert p.x == pytest.approx(1.0)
+
+
+def test_test_ramp_trapezoid_limits_acceleration_and_ends_on_target():
+    r = TestRamp(math.radians(38), 0.21, "left", accel=2.0)
+    r.start(0.0, 0.0)
+    ts = np.arange(0.0, 4.0, 0.001)
+    a = np.array([r.target(t)[0] for t in ts])
+    w = np.array([r.target(t)[1] for t in ts])
+    assert np.max(np.abs(np.diff(w))) <= 2.0 * 0.001 + 1e-12
+    assert w.max() == pytest.approx(0.21)
+    assert a[-1] == pytest.approx(math.radians(38))
+    assert np.all(np.diff(a) >= -1e-15)
+    # the rate over 10 %..90 % of the travel is the ramp rate
+    sel = (a > 0.1 * a[-1]) & (a < 0.9 * a[-1])
+    assert np.polyfit(ts[sel], a[sel], 1)[0] == pytest.approx(0.21, rel=1e-3)
+    short = TestRamp(0.005, 0.26, "right", accel=2.0)  # too short to reach the rate: triangle
+    short.start(1.0, 0.0)
+    assert short.target(5.0) == (-0.005, 0.0)
+    assert max(abs(short.target(1.0 + k * 1e-3)[1]) for k in range(200)) < 0.26

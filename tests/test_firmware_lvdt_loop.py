@@ -95,3 +95,34 @@ def test_deadband_compensation_recovers_small_steps():
     x_no, _ = _run(LvdtLoop(cfg0, 1e-3), lambda k: 0.0004, 200, dead=0.1)
     x_yes, _ = _run(LvdtLoop(cfg1, 1e-3), lambda k: 0.0004, 200, dead=0.1)
     assert abs(x_yes[-1] - 0.0004) < 0.3 * abs(x_no[-1] - 0.0004)
+
+
+def test_angle_loop_rate_feedforward_overlap_and_limits():
+    from firmware_sim.steering_angle_loop import SteeringAngleLoop
+
+    cfg = load_firmware_config(
+        overrides={"steering_angle_loop": {"ki": 0.0, "slew_m_s": 10.0}}
+    ).steering_angle_loop
+    loop = SteeringAngleLoop(cfg, 0.01)
+    # on target, ramping: the set-point is the feed-forward opening plus the overlap
+    x = loop.update(0.1, 0.2, 0.1, 0.2)
+    assert x == pytest.approx(cfg.spool_overlap_m + cfg.rate_ff * 0.2)
+    # tiny demands fade in below the knee: zero stays zero, sign is kept
+    assert loop.update(0.0, 0.0, 0.0, 0.0) == 0.0
+    small = loop.update(1e-4, 0.0, 0.0, 0.0)
+    assert 0.0 < small < cfg.spool_overlap_m
+    # a large error is limited to the spool limit and reported as limited high
+    assert loop.update(1.0, 0.0, 0.0, 0.0) == pytest.approx(cfg.spool_limit_m)
+    assert loop.limited == 2
+    assert loop.update(-1.0, 0.0, 0.0, 0.0) == pytest.approx(-cfg.spool_limit_m)
+    assert loop.limited == 3
+    assert loop.update(1.0, 0.0, 0.0, 0.0, enabled=False) == 0.0
+
+
+def test_angle_loop_slew_limit():
+    from firmware_sim.steering_angle_loop import SteeringAngleLoop
+
+    cfg = load_firmware_config().steering_angle_loop
+    loop = SteeringAngleLoop(cfg, 0.01)
+    xs = [loop.update(1.0, 0.0, 0.0, 0.0) for _ in range(10)]
+    assert np.max(np.diff([0.0, *xs])) <= cfg.slew_m_s * 0.01 + 1e-12
