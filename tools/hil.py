@@ -1,0 +1,725 @@
+"""``ehpv hil plant|firmware|run``: the plant and the firmware as real-time processes on CAN.
+
+Each node runs in its own process under :class:`tools.realtime.RealtimeRunner` on two python-can
+buses: ``tractor`` (ISO 11783 / J1939, 250 kbit/s) and ``steering_io`` (1 Mbit/s). The nodes are
+built exactly as the virtual-time co-simulation builds them (:func:`tools.cosim.build`) from the
+same scenario, so a real-time run and a virtual-time run of one scenario are comparable.
+
+Interfaces: any python-can interface by name. Defaults: SocketCAN ``vcan0``/``vcan1`` where they
+exist, else ``udp_multicast`` (crosses processes on one host; groups 239.74.163.2 and
+239.74.163.3, ports 43113 and 43114). A TOML file (``--config``) can give the interface, channel,
+bitrate and any other python-can argument of each bus::
+
+    interface = "pcan"            # both buses, unless a bus table says otherwise
+    [tractor]
+    channel = "PCAN_USBBUS1"
+    bitrate = 250000
+    [steering_io]
+    interface = "socketcan"
+    channel = "can1"
+
+Options on the command line win over the file. On anything but a simulation bus (``virtual``,
+``udp_multicast``, SocketCAN ``vcan*``) the node listens only and says so, unless
+``--allow-transmit``; on a shared J1939 bus it then first claims its source address
+(:mod:`dbc.address_claim`, ISO 11783-5).
+
+``hil run`` starts both nodes as separate processes with one start epoch and one time scale,
+waits for them, and prints (``--json``) ``{"lateness_ms": {"p50", "p99", "max"}, "overruns",
+"drift_ms", "period_dev_pct_p99": {message: %}, "result": {...}, "nodes": {...}}`` where the
+timing figures are the worse of the two nodes and ``result`` holds the manoeuvre's figures from
+the plant's trace (final front-axle angle, maximum and mean hydraulic power, paper Eq. 1).
+
+SIGINT/SIGTERM: the firmware commands the safe state (cut-off closed, spool neutral), sends its
+final status and exits; every node closes its frame log, so the log stays valid.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+import click
+import numpy as np
+
+from dbc.errors import ConfigError
+from tools.realtime import RealtimeReport, RealtimeRunner, is_simulation, set_realtime_priority
+
+BUS_NAMES = ("tractor", "steering_io")
+BITRATES = {"tractor": 250_000, "steering_io": 1_000_000}
+DEFAULT_CHANNELS: dict[str, dict[str, str]] = {
+    "udp_multicast": {"tractor": "239.74.163.2", "steering_io": "239.74.163.3"},
+    "socketcan": {"tractor": "vcan0", "steering_io": "vcan1"},
+    "virtual": {"tractor": "ehpv_tractor", "steering_io": "ehpv_steering_io"},
+}
+UDP_PORTS = {"tractor": 43113, "steering_io": 43114}
+DEFAULT_SCENARIO = "paper_1400_021_left"
+
+
+@dataclasses.dataclass
+class BusSpec:
+    """How to open one bus: python-can interface, channel and any further arguments."""
+
+    name: str
+    interface: str
+    channel: str
+    bitrate: int
+    kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def simulation(self) -> bool:
+        """True for a bus that cannot be a vehicle's (virtual, udp_multicast, vcan)."""
+        return is_simulation(self.interface, self.channel)
+
+    def open(self) -> can.BusABC:
+        """The open python-can bus; :class:`ConfigError` with the reason if it cannot open."""
+        kw = dict(self.kwargs)
+        if self.interface == "udp_multicast":
+            kw.setdefault("port", UDP_PORTS.get(self.name, 43113))
+        elif not self.simulation and self.interface != "socketcan":
+            kw.setdefault("bitrate", self.bitrate)
+        try:
+            return can.Bus(interface=self.interface, channel=self.channel, **kw)
+        except Exception as exc:  # interface-specific errors
+            raise ConfigError(
+                f"cannot open the {self.name} bus (interface={self.interface!r}, "
+                f"channel={self.channel!r}): {exc}"
+            ) from None
+
+
+def default_interface() -> str:
+    """``socketcan`` where vcan0 and vcan1 exist, else ``udp_multicast``."""
+    from tools.vcan_vm import host_has_vcan
+
+    return "socketcan" if host_has_vcan() else "udp_multicast"
+
+
+def read_bus_config(path: Path | None) -> dict[str, Any]:
+    """The TOML interface settings file (see the module docstring); {} without a file."""
+    if path is None:
+        return {}
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"bus config file {str(path)!r} not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid TOML file: {exc}") from None
+    for key in data:
+        if key not in (*BUS_NAMES, "interface", "bitrate"):
+            raise ConfigError(
+                f"{path}: unknown key {key!r}, expected interface, bitrate, "
+                f"[tractor] or [steering_io]"
+            )
+    return data
+
+
+def bus_specs(
+    interface: str | None = None,
+    channels: dict[str, str | None] | None = None,
+    bitrates: dict[str, int | None] | None = None,
+    config: Path | None = None,
+) -> dict[str, BusSpec]:
+    """Both buses' settings: command line over config file over defaults."""
+    cfg = read_bus_config(config)
+    channels = channels or {}
+    bitrates = bitrates or {}
+    out = {}
+    for name in BUS_NAMES:
+        table = dict(cfg.get(name, {}))
+        iface = interface or table.pop("interface", None) or cfg.get("interface")
+        table.pop("interface", None)
+        iface = iface or default_interface()
+        if not isinstance(iface, str):
+            raise ConfigError(f"interface {iface!r}: expected a python-can interface name")
+        channel = channels.get(name) or table.pop("channel", None)
+        table.pop("channel", None)
+        if channel is None:
+            if iface not in DEFAULT_CHANNELS:
+                raise ConfigError(
+                    f"interface {iface!r} needs a channel for the {name} bus "
+                    f"(--{'tractor' if name == 'tractor' else 'io'}-channel or the config file)"
+                )
+            channel = DEFAULT_CHANNELS[iface][name]
+        bitrate = bitrates.get(name) or table.pop("bitrate", None) or cfg.get("bitrate")
+        table.pop("bitrate", None)
+        bitrate = int(bitrate or BITRATES[name])
+        out[name] = BusSpec(name, iface, str(channel), bitrate, table)
+    return out
+
+
+def transmit_policy(specs: dict[str, BusSpec], allow_transmit: bool) -> dict[str, bool]:
+    """Which buses this node may send on: simulation buses, others only when allowed."""
+    return {n: s.simulation or allow_transmit for n, s in specs.items()}
+
+
+def listen_only_notice(specs: dict[str, BusSpec], transmit: dict[str, bool]) -> str | None:
+    """The one-line notice for buses where this node only listens, or None."""
+    quiet = [
+        f"{s.name} ({s.interface} {s.channel})" for s in specs.values() if not transmit[s.name]
+    ]
+    if not quiet:
+        return None
+    return (
+        f"ehpv: listening only on {', '.join(quiet)}: not a simulation bus "
+        f"(give --allow-transmit to send)"
+    )
+
+
+# ---------------------------------------------------------------------------- nodes
+def load_hil_scenario(name: str, duration: float | None) -> Any:
+    """The scenario by name or path, its duration replaced by ``duration`` [s] if given."""
+    from tools.scenario import load_scenario
+
+    sc = load_scenario(name)
+    if duration is not None:
+        if not duration > 0:
+            raise ConfigError(f"--duration {duration}: expected > 0 s")
+        sc = dataclasses.replace(sc, duration=float(duration))
+    return sc
+
+
+def build_nodes(sc: Any) -> dict[str, Any]:
+    """Plant and firmware nodes as the virtual-time co-simulation builds them."""
+    from tools.cosim import build
+
+    return build(sc)
+
+
+def firmware_safe_state(fnode: Any) -> Callable[[float], list[can.Message]]:
+    """The firmware's stop hook: safe state (cut-off closed, drive 0) and its final status.
+
+    The state machine leaves ENGAGED/READY for OFF with the operator-disengage reason (a FAULT
+    stays FAULT), as when the operator switches the system off; then the cut-off command, the
+    neutral solenoid drive and spool set-point, and the final status broadcast go out.
+    """
+
+    def stop(t: float) -> list[can.Message]:
+        from firmware_sim.cutoff_logic import ExitReason, State
+
+        cut = fnode.cutoff
+        if cut.state in (State.ENGAGED, State.READY):
+            cut._go(t, State.OFF, ExitReason.OPERATOR_DISENGAGE)
+        fnode.state = cut.state
+        fnode.drive = 0.0
+        fnode.spool_sp = 0.0
+        fnode.safe_events.append((t, "shutdown"))
+        io, tr = fnode.codec["steering_io"], fnode.codec["tractor"]
+        frames = [
+            io.encode("CutoffCommand", {"CutoffOpen": 0, "OnOffSolenoid": 0}, t),
+            io.encode("SolenoidDrive", {"Drive": 0.0}, t),
+            tr.encode("EHPV_SpoolSetpoint", {"SpoolSetpoint": 0.0}, t),
+        ]
+        try:
+            fnode._status_finish(t)  # GuidanceMachineStatus + SteeringControllerStatus
+            frames += fnode._tx_tr.transmit()
+        except Exception:  # the final status must not stop the safe-state frames
+            pass
+        return frames
+
+    return stop
+
+
+def ramp_result(sc: Any, trace: dict[str, np.ndarray]) -> dict[str, float]:
+    """Manoeuvre figures from a plant trace: final angle, max/mean power (paper Eq. 1)."""
+    t = trace["t"]
+    if t.size < 10:
+        return {"samples": int(t.size)}
+    ang = trace["front_axle_angle"]
+    hold = t >= t[-1] - 0.2
+    res: dict[str, float] = {
+        "final_angle_deg": round(math.degrees(float(np.mean(ang[hold]))), 4),
+        "max_power_w": round(float(np.max(trace["hydraulic_power"])), 3),
+        "mean_power_w": round(float(np.mean(trace["hydraulic_power"])), 3),
+        "sim_s": round(float(t[-1]), 4),
+        "samples": int(t.size),
+    }
+    if getattr(sc, "ramp", None) is not None:
+        from tools.demo import ramp_metrics
+
+        with contextlib.suppress(Exception):
+            m = ramp_metrics(sc, trace)
+            res["mean_power_w"] = round(m["mean_power_w"], 3)  # over the ramp, as the paper
+            res["angle_error_deg"] = round(m["angle_error_deg"], 4)
+            res["rate_achieved_rad_s"] = round(m["rate_achieved_rad_s"], 5)
+    return res
+
+
+def virtual_result(sc: Any) -> dict[str, float]:
+    """The same figures from the virtual-time run of ``sc`` (the reference)."""
+    from tools.cosim import run_scenario
+
+    return ramp_result(sc, run_scenario(sc).trace)
+
+
+# ---------------------------------------------------------------------------- one node
+def _open_log(path: Path | None) -> can.Listener | None:
+    if path is None:
+        return None
+    path = Path(path)
+    if path.exists() and path.is_dir():
+        raise ConfigError(f"--log {path}: is a directory, expected a file (.log .asc .blf .csv)")
+    try:
+        return can.Logger(str(path))
+    except ValueError as exc:
+        raise ConfigError(f"--log {path}: {exc}") from None
+
+
+def run_node_process(
+    role: str,
+    scenario: str,
+    specs: dict[str, BusSpec],
+    *,
+    duration: float | None,
+    time_scale: float,
+    allow_transmit: bool,
+    start_at: float | None,
+    log_path: Path | None,
+    trace_path: Path | None = None,
+    rt_priority: int = 0,
+    spin_s: float = 0.0,
+    claim: bool | None = None,
+) -> dict[str, Any]:
+    """Run the plant or the firmware in this process; its report as a dict."""
+    sc = load_hil_scenario(scenario, duration)
+    parts = build_nodes(sc)
+    inner = node = parts["plant_node"] if role == "plant" else parts["firmware_node"]
+    transmit = transmit_policy(specs, allow_transmit)
+    notice = listen_only_notice(specs, transmit)
+    if notice:
+        click.echo(notice, err=True)
+    # On a shared J1939 bus the firmware first claims its source address (ISO 11783-5).
+    do_claim = (not specs["tractor"].simulation) if claim is None else claim
+    claimer = None
+    if do_claim and role == "firmware" and transmit["tractor"]:
+        from dbc.address_claim import AddressClaimer, ClaimingNode, Name
+
+        claimer = AddressClaimer(Name.for_steering_controller(), node.codec["tractor"].sa)
+        node = ClaimingNode(node, claimer)
+    sched = set_realtime_priority(rt_priority)
+    buses = {n: s.open() for n, s in specs.items()}
+    log = None
+    try:
+        log = _open_log(log_path)
+        udp = any(s.interface == "udp_multicast" for s in specs.values())
+        runner = RealtimeRunner(
+            node,
+            buses,
+            time_scale=time_scale,
+            transmit=transmit,
+            start_at=start_at,
+            log=log,
+            filter_own=udp,
+            on_stop=firmware_safe_state(inner) if role == "firmware" else None,
+            spin_s=spin_s,
+        )
+        runner.install_signal_handlers()
+        if start_at is not None and start_at < 0:
+            # Handshake with ``hil run``: say ready, then read the shared start epoch.
+            sys.stdout.write("ehpv-ready\n")
+            sys.stdout.flush()
+            line = sys.stdin.readline()
+            try:
+                runner.start_at = float(line)
+            except ValueError:
+                raise ConfigError(
+                    f"--start-at -1: expected an epoch on stdin, got {line!r}"
+                ) from None
+        rep: RealtimeReport = runner.run(sc.duration)
+    finally:
+        if log is not None:
+            with contextlib.suppress(Exception):
+                log.stop()
+        for b in buses.values():
+            with contextlib.suppress(Exception):
+                b.shutdown()
+    out = rep.as_dict()
+    out["role"] = role
+    out["scenario"] = sc.name
+    out["scheduling"] = sched
+    out["buses"] = {n: dataclasses.asdict(s) for n, s in specs.items()}
+    if claimer is not None:
+        out["address_claim"] = {
+            "state": claimer.state,
+            "address": claimer.address,
+            "name": str(claimer.name),
+            "log": claimer.log,
+            "suppressed_frames": node.suppressed,
+        }
+    if role == "plant":
+        trace = inner.trace()
+        out["result"] = ramp_result(sc, trace)
+        if trace_path is not None:
+            np.savez_compressed(trace_path, **trace)
+    else:
+        fw = inner.report() if hasattr(inner, "report") else {}
+        out["firmware"] = {
+            "state": int(inner.state),
+            "safe_events": [(round(t, 4), s) for t, s in inner.safe_events],
+            "history": fw.get("history", []),
+            "fault": fw.get("fault"),
+            "exit_reason": fw.get("exit_reason"),
+            "can": fw.get("can", {}),
+            "e2e_errors": fw.get("e2e_errors"),
+            "deadline_misses": fw.get("deadline_misses"),
+        }
+    return _jsonable(out)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.integer | np.floating):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, int | float | str | bool) or x is None:
+        return x
+    return str(x)
+
+
+# ---------------------------------------------------------------------------- two nodes
+def summarise(plant: dict[str, Any], firmware: dict[str, Any]) -> dict[str, Any]:
+    """The ``hil run --json`` document from the two nodes' reports (worse of the two)."""
+    nodes = {"plant": plant, "firmware": firmware}
+    lat = {
+        q: max(
+            (n["lateness_ms"][q] for n in nodes.values() if n["lateness_ms"][q] is not None),
+            default=None,
+        )
+        for q in ("p50", "p99", "max")
+    }
+    dev: dict[str, float] = {}
+    for n in nodes.values():
+        for k, v in n["period_dev_pct_p99"].items():
+            dev[k] = max(dev.get(k, 0.0), v)
+    drifts = [abs(n["drift_ms"]) for n in nodes.values() if n["drift_ms"] is not None]
+    return {
+        "lateness_ms": lat,
+        "overruns": int(sum(n["overruns"] for n in nodes.values())),
+        "drift_ms": max(drifts) if drifts else None,
+        "period_dev_pct_p99": dict(sorted(dev.items())),
+        "result": {**plant.get("result", {}), "firmware": firmware.get("firmware", {})},
+        "time_scale": plant["time_scale"],
+        "nodes": {
+            k: {kk: v for kk, v in n.items() if kk not in ("result", "firmware")}
+            for k, n in nodes.items()
+        },
+    }
+
+
+def _node_argv(role: str, common: list[str], stats: Path, log: Path | None) -> list[str]:
+    argv = [sys.executable, "-m", "tools", "hil", role, *common, "--stats", str(stats)]
+    if log is not None:
+        argv += ["--log", str(log)]
+    return argv
+
+
+def run_hil(
+    scenario: str,
+    specs: dict[str, BusSpec],
+    *,
+    duration: float | None,
+    time_scale: float,
+    allow_transmit: bool = False,
+    log_dir: Path | None = None,
+    rt_priority: int = 0,
+    spin_s: float = 0.0,
+    startup_s: float | None = None,
+    timeout_s: float | None = None,
+) -> dict[str, Any]:
+    """Start plant and firmware as processes on one epoch, wait, return the summary."""
+    sc = load_hil_scenario(scenario, duration)
+    common = ["--scenario", scenario, "--duration", repr(sc.duration)]
+    common += ["--time-scale", repr(time_scale), "--rt-priority", str(rt_priority)]
+    common += ["--spin", repr(spin_s)]
+    for name, s in specs.items():
+        flag = "--tractor-channel" if name == "tractor" else "--io-channel"
+        common += [flag, s.channel]
+    ifaces = {s.interface for s in specs.values()}
+    if len(ifaces) == 1:
+        common += ["--interface", ifaces.pop()]
+    else:
+        raise ConfigError(
+            "hil run: both buses need the same interface here (use hil plant/firmware)"
+        )
+    if allow_transmit:
+        common.append("--allow-transmit")
+    # Both processes import and build for a few seconds (far longer in the emulated VM):
+    # start them at one epoch after that, so they share one simulated clock from t = 0.
+    from tools.vcan_vm import in_vm
+
+    startup = startup_s if startup_s is not None else (900.0 if in_vm() else 300.0)
+    common += ["--start-at", "-1"]
+    lead = 2.0 if in_vm() else 0.5  # s between the start message and t = 0
+    with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp:
+        tmpd = Path(tmp)
+        logs = {r: (log_dir / f"{r}.log" if log_dir else None) for r in ("plant", "firmware")}
+        if log_dir:
+            log_dir.mkdir(parents=True, exist_ok=True)
+        errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115
+        procs = {
+            r: subprocess.Popen(
+                _node_argv(r, common, tmpd / f"{r}.json", logs[r]),
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=errf[r],
+                text=True,
+                start_new_session=True,
+            )
+            for r in ("plant", "firmware")
+        }
+        errs: dict[str, str] = {}
+        try:
+            _start_together(procs, startup, lead)
+            deadline = time.monotonic() + lead + sc.duration / time_scale * 1.5 + 60.0
+            for p in procs.values():
+                try:
+                    p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    p.send_signal(signal.SIGTERM)
+                    p.communicate(timeout=20)
+        finally:
+            for r, p in procs.items():
+                if p.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
+                errf[r].seek(0)
+                errs[r] = errf[r].read()
+                errf[r].close()
+        reports = {}
+        for r, p in procs.items():
+            f = tmpd / f"{r}.json"
+            if p.returncode != 0 or not f.exists():
+                tail = (errs.get(r) or "").strip().splitlines()[-5:]
+                raise ConfigError(
+                    f"hil run: the {r} process failed (status {p.returncode}): "
+                    + (" | ".join(tail) or "no output")
+                )
+            reports[r] = json.loads(f.read_text())
+    return summarise(reports["plant"], reports["firmware"])
+
+
+def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: float) -> None:
+    """Wait until every node process says ``ehpv-ready``; send all one start epoch."""
+    end = time.monotonic() + startup
+    for r, p in procs.items():
+        assert p.stdout is not None
+        while True:
+            if time.monotonic() > end:
+                raise ConfigError(f"hil run: the {r} process was not ready within {startup:.0f} s")
+            ready, _, _ = select.select([p.stdout], [], [], 1.0)
+            if ready:
+                line = p.stdout.readline()
+                if line.strip() == "ehpv-ready":
+                    break
+                if line == "":
+                    return  # it ended: its status and stderr tell why
+    start = time.time() + lead
+    for p in procs.values():
+        assert p.stdin is not None
+        with contextlib.suppress(BrokenPipeError):
+            p.stdin.write(f"{start!r}\n")
+            p.stdin.flush()
+
+
+# ---------------------------------------------------------------------------- CLI
+def _bus_options(f):
+    opts = [
+        click.option(
+            "--interface",
+            default=None,
+            help="python-can interface for both buses: udp_multicast (default without kernel "
+            "CAN), socketcan, virtual, pcan, kvaser, gs_usb, slcan, vector, ...",
+        ),
+        click.option("--tractor-channel", default=None, help="channel of the tractor bus"),
+        click.option("--io-channel", default=None, help="channel of the steering I/O bus"),
+        click.option("--tractor-bitrate", type=int, default=None, help="bit/s [250000]"),
+        click.option("--io-bitrate", type=int, default=None, help="bit/s [1000000]"),
+        click.option(
+            "--config",
+            "bus_config",
+            type=click.Path(dir_okay=False, path_type=Path),
+            default=None,
+            help="TOML file with interface settings per bus",
+        ),
+        click.option("--scenario", default=DEFAULT_SCENARIO, show_default=True),
+        click.option("--duration", type=float, default=None, help="simulated s [scenario's]"),
+        click.option(
+            "--time-scale",
+            type=float,
+            default=1.0,
+            show_default=True,
+            help="simulated s per wall s (< 1 on slow machines; both nodes must agree)",
+        ),
+        click.option("--allow-transmit", is_flag=True, help="send on a non-simulation bus"),
+        click.option("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)"),
+        click.option(
+            "--spin",
+            type=float,
+            default=0.0,
+            help="s to busy-wait before each deadline (sharper timing, more CPU)",
+        ),
+        click.option("--json", "as_json", is_flag=True, help="print the report as JSON"),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _specs_from(kw: dict[str, Any]) -> dict[str, BusSpec]:
+    return bus_specs(
+        kw["interface"],
+        {"tractor": kw["tractor_channel"], "steering_io": kw["io_channel"]},
+        {"tractor": kw["tractor_bitrate"], "steering_io": kw["io_bitrate"]},
+        kw["bus_config"],
+    )
+
+
+def _node_command(role: str):
+    @click.command(f"{role}")
+    @_bus_options
+    @click.option(
+        "--log",
+        "log_path",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="frame log (.log candump -L, .asc, .blf, .csv)",
+    )
+    @click.option(
+        "--stats",
+        "stats_path",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="write the report as JSON to this file",
+    )
+    @click.option(
+        "--trace",
+        "trace_path",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="plant only: the 1 kHz trace as .npz",
+    )
+    @click.option(
+        "--start-at",
+        type=float,
+        default=None,
+        help="start epoch (time.time() s) shared with the other node",
+    )
+    def cmd(**kw):
+        specs = _specs_from(kw)
+        rep = run_node_process(
+            role,
+            kw["scenario"],
+            specs,
+            duration=kw["duration"],
+            time_scale=kw["time_scale"],
+            allow_transmit=kw["allow_transmit"],
+            start_at=kw["start_at"],
+            log_path=kw["log_path"],
+            trace_path=kw["trace_path"] if role == "plant" else None,
+            rt_priority=kw["rt_priority"],
+            spin_s=kw["spin"],
+        )
+        text = json.dumps(rep, indent=1)
+        if kw["stats_path"] is not None:
+            tmp = Path(str(kw["stats_path"]) + ".tmp")
+            tmp.write_text(text)
+            tmp.replace(kw["stats_path"])
+        if kw["as_json"]:
+            click.echo(text)
+        else:
+            lat = rep["lateness_ms"]
+            click.echo(
+                f"{role}: {rep['steps']} steps, lateness p50 {lat['p50']} p99 {lat['p99']} "
+                f"max {lat['max']} ms, overruns {rep['overruns']}, drift {rep['drift_ms']} ms, "
+                f"stopped by {rep['stopped_by']}"
+            )
+            if "result" in rep:
+                click.echo(f"result: {rep['result']}")
+
+    cmd.help = (
+        f"Run the {role} as a real-time node on the tractor and steering I/O buses "
+        "(listen-only on a non-simulation bus unless --allow-transmit)."
+    )
+    return cmd
+
+
+hil_plant_cmd = _node_command("plant")
+hil_firmware_cmd = _node_command("firmware")
+
+
+@click.command("run")
+@_bus_options
+@click.option(
+    "--log-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="write plant.log and firmware.log (candump -L format) here",
+)
+@click.option(
+    "--compare",
+    is_flag=True,
+    help="also run the scenario in virtual time and give the deviation in %",
+)
+@click.option("--startup", type=float, default=None, help="s for both processes to get ready")
+def hil_run_cmd(**kw) -> None:
+    """Start plant and firmware as separate real-time processes on one clock; collect results."""
+    specs = _specs_from(kw)
+    notice = listen_only_notice(specs, transmit_policy(specs, kw["allow_transmit"]))
+    if notice:
+        click.echo(notice, err=True)
+    doc = run_hil(
+        kw["scenario"],
+        specs,
+        duration=kw["duration"],
+        time_scale=kw["time_scale"],
+        allow_transmit=kw["allow_transmit"],
+        log_dir=kw["log_dir"],
+        rt_priority=kw["rt_priority"],
+        spin_s=kw["spin"],
+        startup_s=kw["startup"],
+    )
+    if kw["compare"]:
+        sc = load_hil_scenario(kw["scenario"], kw["duration"])
+        ref = virtual_result(sc)
+        doc["virtual_time_result"] = ref
+        doc["result_dev_pct"] = result_deviation(doc["result"], ref)
+    if kw["as_json"]:
+        click.echo(json.dumps(doc, indent=1))
+    else:
+        lat = doc["lateness_ms"]
+        click.echo(
+            f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms, overruns "
+            f"{doc['overruns']}, drift {doc['drift_ms']} ms"
+        )
+        click.echo(f"period deviation p99 [%]: {doc['period_dev_pct_p99']}")
+        r = {k: v for k, v in doc["result"].items() if k != "firmware"}
+        click.echo(f"result: {r}")
+        if "result_dev_pct" in doc:
+            click.echo(f"deviation from virtual time [%]: {doc['result_dev_pct']}")
+
+
+def result_deviation(res: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
+    """Relative deviation [%] of final angle, max and mean power from the reference."""
+    out = {}
+    for k in ("final_angle_deg", "max_power_w", "mean_power_w"):
+        a, b = res.get(k), ref.get(k)
+        if isinstance(a, int | float) and isinstance(b, int | float) and b != 0:
+            out[k] = round(abs(a - b) / abs(b) * 100.0, 3)
+    return out
