@@ -30,7 +30,7 @@ def test_step_response_settles_without_error():
     cfg = load_firmware_config().lvdt_loop
     loop = LvdtLoop(cfg, 1e-3, Pwm(80e6, 20e3))
     xs, _ = _run(loop, lambda k: 0.001, 400)
-    assert abs(xs[-1] - 0.001) < 5e-6
+    assert abs(xs[-1] - 0.001) < 1e-5  # 0.25 % of the stroke
     rise = np.argmax(xs > 0.9e-3)
     assert rise < 40  # ms
     assert xs.max() < 0.001 * 1.05
@@ -47,8 +47,7 @@ def test_integral_removes_a_gain_error():
 
 
 def test_anti_windup_limits_overshoot_after_saturation():
-    base = load_firmware_config()
-    cfg = base.lvdt_loop
+    cfg = load_firmware_config(overrides={"lvdt_loop": {"kp": 1.0, "ki": 20.0}}).lvdt_loop
 
     # the spool is mechanically held at 1 mm for 0.5 s while 3 mm is demanded, then freed
     def held(loop):

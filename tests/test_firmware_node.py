@@ -308,13 +308,13 @@ def test_firmware_cost_per_simulated_ms():
     for _ in range(3):
         f2 = FirmwareNode(fw.cfg)
         st, rc = f2.step, f2.receive
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time of this process: robust to a loaded machine
         for kind, t, m in calls:
             if kind:
                 rc(m, t)
             else:
                 st(t)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     per_ms = best / 2000 * 1e6
     print(f"firmware: {per_ms:.1f} us per simulated ms")
     assert per_ms < 60.0  # budget 15 us; generous for a loaded CI machine
