@@ -53,7 +53,6 @@ import can
 
 from dbc.codegen import compile_message
 from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
-from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
 
 REJECTION_REASONS = (
@@ -75,12 +74,15 @@ _INF = math.inf
 _COMPILED: dict[int, tuple] = {}
 
 
+_EMPTY: dict = {}
+
+
 def compiled(m: MessageSpec) -> tuple:
-    """The generated ``(pack, unpack)`` of ``m``, shared by every codec of its database."""
+    """The generated ``(pack, unpack, crc)`` of ``m``, shared by every codec of its database."""
     fns = _COMPILED.get(id(m))
     if fns is None:
         fns = _COMPILED[id(m)] = (*compile_message(m), m)  # keep m alive with its id
-    return fns[0], fns[1]
+    return fns[0], fns[1], fns[2]
 
 
 class Decoded:
@@ -153,14 +155,16 @@ class Codec:
         self._last_valid: dict[int, float] = {}  # same key -> time
         self._last_by_name: dict[str, float] = {}
         self._timed_out: set[int] = set()
-        self._pack = {}
-        self._unpack = []
+        self._enc: dict[str, tuple] = {}
+        self._unpack: list = []
+        self._crc: list = []
         self._cl = [0]
         for m in db.messages:
-            self._tx_id[m.name] = self._frame_id(m, None, None, None)
-            pack, unpack = compiled(m)
-            self._pack[m.name] = pack
+            self._tx_id[m.name] = fid = self._frame_id(m, None, None, None)
+            pack, unpack, crc = compiled(m)
+            self._enc[m.name] = (m, pack, crc, fid, m.is_extended, m.length)
             self._unpack.append(unpack)
+            self._crc.append(crc)
 
     # ------------------------------------------------------------------ encode
     def _frame_id(self, m: MessageSpec, sa, da, priority) -> int:
@@ -185,43 +189,30 @@ class Codec:
         priority: int | None = None,
     ) -> can.Message:
         """Build the frame of message ``name`` from SI ``signals`` at time ``t`` [s]."""
-        m = self._by_name.get(name)
-        if m is None:
+        e = self._enc.get(name)
+        if e is None:
             raise ConfigError(
                 f"message {name!r} is not in {self.db.path.name}: expected one of "
                 f"{sorted(self._by_name)}"
             )
-        if signals is None:
-            signals = {}
+        m, pack, crc, fid, ext, n = e
         cl = self._cl
-        v = self._pack[name](signals, cl)
+        v = pack(signals or _EMPTY, cl)
         if cl[0]:
             self.clamped[name] += cl[0]
             cl[0] = 0
-        if m.e2e_mode:
+        if crc is not None:
             ctr = (self._tx_counter.get(name, -1) + 1) & 0xF
             self._tx_counter[name] = ctr
-            cs = m.counter
-            v |= ctr << cs.start
-            data = bytearray(v.to_bytes(m.length, "little"))
-            crc = m.crc_seed
-            table = CRC8_TABLE
-            cb = m.checksum_byte
-            for i, b in enumerate(data):
-                if i != cb:
-                    crc = table[crc ^ b]
-            data[cb] = crc ^ CRC8_XOROUT
-        else:
-            data = bytearray(v.to_bytes(m.length, "little"))
-        if sa is None and da is None and priority is None:
-            fid = self._tx_id[name]
-        else:
+            v |= ctr << m.counter.start
+            v |= crc(v) << (8 * m.checksum_byte)
+        if sa is not None or da is not None or priority is not None:
             fid = self._frame_id(m, sa, da, priority)
         return can.Message(
             timestamp=t,
             arbitration_id=fid,
-            is_extended_id=m.is_extended,
-            data=data,
+            is_extended_id=ext,
+            data=v.to_bytes(n, "little"),
             channel=self.channel,
             is_rx=False,
             check=False,
@@ -278,7 +269,8 @@ class Codec:
             return None
         v = int.from_bytes(data, "little")
         protected = False
-        if m.e2e_mode:
+        crc = self._crc[m.index]
+        if crc is not None:
             protected = True
             if m.e2e_mode == E2E_OPTIONAL and not self.strict_e2e:
                 tail = data[m.unprotected_from :]
@@ -286,31 +278,26 @@ class Codec:
                     protected = False
                     self.unprotected[m.name] += 1
             if protected:
-                crc = m.crc_seed
-                table = CRC8_TABLE
-                cb = m.checksum_byte
-                for i, b in enumerate(data):
-                    if i != cb:
-                        crc = table[crc ^ b]
-                if (crc ^ CRC8_XOROUT) != data[cb]:
+                if crc(v) != data[m.checksum_byte]:
                     rej["checksum"] += 1
                     return None
                 ctr = (v >> m.counter.start) & 0xF
-                last_t = self._last_valid.get(key)
                 last_c = self._rx_counter.get(key)
-                if last_t is not None and m.timeout is not None and t - last_t > m.timeout:
-                    if key not in self._timed_out:
-                        rej["timeout"] += 1
-                    last_c = None  # re-synchronise after an outage
                 if last_c is not None:
-                    delta = (ctr - last_c) & 0xF
-                    if delta == 0:
-                        rej["counter_repeat"] += 1
-                        return None
-                    if delta > m.max_delta:
-                        self._rx_counter[key] = ctr  # the next consecutive frame re-syncs
-                        rej["counter_jump"] += 1
-                        return None
+                    tmo = m.timeout
+                    if tmo is not None and t - self._last_valid[key] > tmo:
+                        if key not in self._timed_out:
+                            rej["timeout"] += 1
+                        last_c = None  # re-synchronise after an outage
+                    else:
+                        delta = (ctr - last_c) & 0xF
+                        if delta == 0:
+                            rej["counter_repeat"] += 1
+                            return None
+                        if delta > m.max_delta:
+                            self._rx_counter[key] = ctr  # the next consecutive frame re-syncs
+                            rej["counter_jump"] += 1
+                            return None
                 self._rx_counter[key] = ctr
         if not protected:
             last_t = self._last_valid.get(key)
@@ -326,7 +313,8 @@ class Codec:
             out["Counter"] = out["Checksum"] = None
         self._last_valid[key] = t
         self._last_by_name[m.name] = t
-        self._timed_out.discard(key)
+        if self._timed_out:
+            self._timed_out.discard(key)
         return Decoded(m.name, m.pgn, sa, da, out, t, protected)
 
     # ------------------------------------------------------------------ freshness

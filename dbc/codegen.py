@@ -3,9 +3,10 @@
 A generic loop over signal specs costs an attribute lookup per field; the generated code has
 every shift, mask, scale and limit inlined as a literal, which halves the time per frame.
 The generated functions are pure: ``pack(signals, clamped) -> int`` (``clamped`` is a
-one-element list counting values clamped to [min, max]) and ``unpack(v, rej) -> dict``
-(``rej`` is the rejection Counter, for ``out_of_range``). Byte handling, end-to-end
-protection and addressing stay in :mod:`dbc.codec`.
+one-element list counting values clamped to [min, max]), ``unpack(v, rej) -> dict``
+(``rej`` is the rejection Counter, for ``out_of_range``) and, for protected messages,
+``crc(v) -> int``, the CRC-8/SAE-J1850 of :mod:`dbc.e2e` unrolled over the payload bytes.
+Counters, timeouts and addressing stay in :mod:`dbc.codec`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import math
 
 from dbc.database import MessageSpec, SignalSpec
+from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 
 
 def _na_test(s: SignalSpec, var: str) -> str:
@@ -101,9 +103,28 @@ def _unpack_source(m: MessageSpec) -> str:
     return "\n".join(lines)
 
 
+def _crc_source(m: MessageSpec) -> str:
+    """CRC-8/SAE-J1850 of the payload int ``v`` (checksum byte skipped), unrolled."""
+    lines = ["def crc(v, T=T):"]
+    first = True
+    for i in range(m.length):
+        if i == m.checksum_byte:
+            continue
+        byte = "(v & 0xFF)" if i == 0 else f"((v >> {8 * i}) & 0xFF)"
+        prev = str(m.crc_seed) if first else "c"
+        lines.append(f"    c = T[{prev} ^ {byte}]")
+        first = False
+    lines.append(f"    return c ^ {CRC8_XOROUT}")
+    return "\n".join(lines)
+
+
 def compile_message(m: MessageSpec):
-    """Return ``(pack, unpack)`` for ``m``."""
-    ns: dict = {"floor": math.floor}
+    """Return ``(pack, unpack, crc)`` for ``m`` (``crc`` is None without end-to-end protection)."""
+    ns: dict = {"floor": math.floor, "T": CRC8_TABLE}
     exec(compile(_pack_source(m), f"<pack {m.name}>", "exec"), ns)
     exec(compile(_unpack_source(m), f"<unpack {m.name}>", "exec"), ns)
-    return ns["pack"], ns["unpack"]
+    crc = None
+    if m.e2e_mode:
+        exec(compile(_crc_source(m), f"<crc {m.name}>", "exec"), ns)
+        crc = ns["crc"]
+    return ns["pack"], ns["unpack"], crc
