@@ -1,0 +1,136 @@
+"""Wall-clock deadline executor: no drift, declared time scale, period figures, clean stop."""
+
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from dbc import Codec, load_database
+from dbc.errors import ConfigError
+from tools.realtime import MessageNames, PeriodStats, RealtimeRunner, is_simulation
+
+
+class _Counter:
+    name = "counter"
+
+    def __init__(self, period=1e-3):
+        self.period = period
+        self.t: list[float] = []
+        self.rx: list[float] = []
+        self.codec = Codec(load_database("tractor"), node=None)
+
+    def step(self, t):
+        self.t.append(t)
+        if round(t / self.period) % 10 == 0:
+            return [self.codec.encode("EEC1", {"EngineSpeed": 150.0}, t)]
+        return []
+
+    def receive(self, msg, t):
+        self.rx.append(t)
+
+
+def _bus(name):
+    return can.Bus(interface="virtual", channel=name)
+
+
+def test_steps_on_the_deadline_grid_without_drift():
+    node = _Counter()
+    with _bus("rt-grid") as bus:
+        rep = RealtimeRunner(node, {"tractor": bus}).run(0.3)
+    # every deadline is either stepped or counted as an overrun: none lost, none added
+    assert rep.steps + rep.overruns == 301
+    assert np.allclose(np.diff(node.t) % 1e-3, 0.0, atol=1e-9) or rep.overruns
+    assert node.t[0] == 0.0
+    assert abs(rep.drift_ms) < 20.0  # one late step at most, never accumulated
+    assert set(rep.lateness_ms) == {"p50", "p99", "max"}
+    assert rep.counters["tx"] == len([t for t in node.t if round(t * 1e3) % 10 == 0])
+
+
+def test_time_scale_stretches_wall_time():
+    node = _Counter(period=0.01)
+    with _bus("rt-scale") as bus:
+        t0 = time.monotonic()
+        rep = RealtimeRunner(node, {"tractor": bus}, time_scale=0.5).run(0.2)
+        wall = time.monotonic() - t0
+    assert rep.time_scale == 0.5
+    assert 0.38 < wall < 1.5
+    assert rep.sim_s == pytest.approx(0.2, abs=0.011)
+
+
+def test_period_deviation_against_the_dbc_cycle():
+    names = MessageNames()
+    ps = PeriodStats(names, scale=1.0)
+    tr = Codec(load_database("tractor"), node=None)
+    rng = np.random.default_rng(0)
+    t = 0.0
+    for _ in range(500):
+        t += 0.010 + rng.normal(0.0, 0.0002)
+        ps.add(tr.encode("EEC1", {"EngineSpeed": 100.0}, t), t)
+    dev = ps.deviation_pct_p99()["EEC1"]
+    assert 2.0 < dev < 10.0  # 0.2 ms sd on 10 ms: p99 about 5 %
+    # J1939 by PGN: another source address is the same message
+    m = tr.encode("EEC1", {"EngineSpeed": 100.0}, 0.0)
+    m.arbitration_id = (m.arbitration_id & ~0xFF) | 0x42
+    assert names.lookup(m)[0] == "EEC1"
+    assert names.lookup(can.Message(arbitration_id=0x7FF, is_extended_id=False)) is None
+
+
+def test_stop_request_sends_the_stop_frames_and_closes_the_log(tmp_path):
+    node = _Counter()
+    log_path = tmp_path / "run.log"
+    final = can.Message(arbitration_id=0x100, is_extended_id=False, data=[0] * 3)
+    final.channel = "steering_io"
+    with _bus("rt-stop-a") as a, _bus("rt-stop-b") as b:
+        log = can.Logger(str(log_path))
+        runner = RealtimeRunner(
+            node, {"tractor": a, "steering_io": b}, log=log, on_stop=lambda t: [final]
+        )
+        threading.Timer(0.15, runner.request_stop, args=("SIGTERM",)).start()
+        rep = runner.run(10.0)
+        log.stop()
+    assert rep.stopped_by == "SIGTERM"
+    assert rep.sim_s < 1.0
+    frames = list(can.LogReader(str(log_path)))
+    assert frames[-1].arbitration_id == 0x100
+    assert sum(1 for f in frames if f.arbitration_id != 0x100) == rep.counters["tx"] - 1
+
+
+def test_listen_only_bus_sends_nothing():
+    node = _Counter()
+    with _bus("rt-quiet") as bus, _bus("rt-quiet") as spy:
+        rep = RealtimeRunner(node, {"tractor": bus}, transmit={"tractor": False}).run(0.05)
+        assert spy.recv(timeout=0.05) is None
+    assert rep.counters.get("tx", 0) == 0 and rep.counters["tx_suppressed"] >= 5
+
+
+def test_received_frames_reach_the_node_and_are_timed():
+    node = _Counter()
+    tr = Codec(load_database("tractor"), node=None)
+    with _bus("rt-rx") as bus, _bus("rt-rx") as peer:
+
+        def feed():
+            for k in range(20):
+                peer.send(tr.encode("VDC2", {"SteeringWheelAngle": 0.0}, k * 0.01))
+                time.sleep(0.01)
+
+        th = threading.Thread(target=feed)
+        th.start()
+        rep = RealtimeRunner(node, {"tractor": bus}).run(0.3)
+        th.join()
+    assert len(node.rx) == 20
+    assert rep.rx_counts["VDC2"] == 20
+    assert "VDC2" in rep.period_dev_pct_p99
+
+
+def test_simulation_buses_are_told_from_vehicle_buses():
+    assert is_simulation("virtual", "x") and is_simulation("udp_multicast", "239.0.0.1")
+    assert is_simulation("socketcan", "vcan0")
+    assert not is_simulation("socketcan", "can0")
+    assert not is_simulation("pcan", "PCAN_USBBUS1")
+
+
+def test_bad_time_scale_is_a_config_error():
+    with _bus("rt-bad") as bus, pytest.raises(ConfigError, match="time scale"):
+        RealtimeRunner(_Counter(), {"tractor": bus}, time_scale=0.0)
