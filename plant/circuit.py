@@ -160,6 +160,7 @@ _RC, _RG, _RS = (
     ix("relief_valve.smoothing"),
 )
 _HVA, _HVB, _PT = ix("hose.volume_a"), ix("hose.volume_b"), ix("hose.tank_pressure")
+_HBW = ix("hose.wall_bulk_modulus")
 _CB, _CR, _CS, _CV0, _CM = (
     ix("cylinder.bore"),
     ix("cylinder.rod"),
@@ -176,6 +177,7 @@ _CFC, _CFV, _CFS, _CLK, _CEK, _CEC = (
     ix("cylinder.end_stop_damping"),
 )
 _LT, _LW, _LMAX = ix("linkage.track_width"), ix("linkage.wheelbase"), ix("linkage.max_angle")
+_SMB, _SMBR = ix("steering_load.breakaway_ratio"), ix("steering_load.breakaway_rate")
 _SM0, _SMG, _SMC, _SMR, _SMV = (
     ix("steering_load.scrub_torque"),
     ix("steering_load.scrub_gradient"),
@@ -295,6 +297,8 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
         P[_SMR],
         P[_SMV],
         v_veh,
+        P[_SMB],
+        P[_SMBR],
     )
     f_load = m_load / lever
     f_fric = cylinder.friction_force(vc, P[_CFC], P[_CFV], P[_CFS])
@@ -306,8 +310,9 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
     v_b = v_b if v_b > P[_CV0] else P[_CV0]
 
     # --- state equations ---------------------------------------------------------------------
-    dz[0] = hose.pressure_rate(
-        oil.bulk_modulus(p_in, beta0, x_air, npoly, patm), P[_PV], q_pump - q_cf - q_ef
+    bw = P[_HBW]
+    dz[0] = hose.node_rate(
+        oil.bulk_modulus(p_in, beta0, x_air, npoly, patm), P[_PV], P[_PV], bw, q_pump - q_cf - q_ef
     )
     dz[1] = vy
     f_y = priority_valve.spool_force(y, vy, p_pc, p_sc, a_s, P[_YF0], P[_YK], P[_YB])
@@ -336,14 +341,18 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
     )
     dz[6] = vs
     dz[7] = ehpv_valve.spool_acceleration(xs, vs, x_ref, stroke, P[_EWN], P[_EZ])
-    dz[8] = hose.pressure_rate(
+    dz[8] = hose.node_rate(
         oil.bulk_modulus(p_a, beta0, x_air, npoly, patm),
         v_a,
+        P[_HVA],
+        bw,
         flow_a + q_hsu - area * vc - q_leak,
     )
-    dz[9] = hose.pressure_rate(
+    dz[9] = hose.node_rate(
         oil.bulk_modulus(p_b, beta0, x_air, npoly, patm),
         v_b,
+        P[_HVB],
+        bw,
         flow_b - q_hsu + area * vc + q_leak,
     )
     dz[10] = vc

@@ -119,6 +119,7 @@ SCHEMA: list[Entry] = [
     _e("hose.volume_a", "L", 1e-3, 0.005, 5.0),
     _e("hose.volume_b", "L", 1e-3, 0.005, 5.0),
     _e("hose.tank_pressure", "bar", 1e5, 0.0, 10.0),
+    _e("hose.wall_bulk_modulus", "MPa", 1e6, 50.0, 1e5, doc="radial compliance of the hose wall"),
     # cylinder
     _e("cylinder.bore", "mm", 1e-3, 20.0, 200.0),
     _e("cylinder.rod", "mm", 1e-3, 0.0, 150.0, doc="double rod: both sides"),
@@ -140,6 +141,8 @@ SCHEMA: list[Entry] = [
     _e("steering_load.scrub_gradient", "N*m/rad", 1.0, 0.0, 50000.0),
     _e("steering_load.centring_stiffness", "N*m/rad", 1.0, -10000.0, 20000.0),
     _e("steering_load.scrub_rate", "rad/s", 1.0, 1e-4, 1.0, doc="tanh smoothing"),
+    _e("steering_load.breakaway_ratio", "-", 1.0, 0.0, 5.0, doc="static/kinetic scrub - 1"),
+    _e("steering_load.breakaway_rate", "rad/s", 1.0, 1e-3, 2.0, doc="Stribeck rate"),
     _e("steering_load.speed_factor", "1/(m/s)", 1.0, -0.5, 2.0, doc="load x (1 + k v)"),
     # hydrostatic steering unit (operator)
     _e("hydrostatic_unit.displacement", "cm^3/rev", 1e-6, 10.0, 1000.0),

@@ -22,7 +22,15 @@ def steering_torque(
     rate_smooth: float,
     speed_factor: float,
     speed: float,
+    breakaway: float = 0.0,
+    breakaway_rate: float = 1.0,
 ) -> float:
-    """Resisting torque about the king pins [N m], + opposing a left-going motion."""
-    m_scrub = (scrub + scrub_gradient * abs(delta)) * math.tanh(rate / rate_smooth)
+    """Resisting torque about the king pins [N m], + opposing a left-going motion.
+
+    Scrub (Stribeck form): M = (M0 + k |delta|) (1 + b exp(-(w/w_b)^2)) tanh(w/w_s): the
+    stationary tyre breaks away at (1 + b) times its sliding scrub.
+    """
+    r = rate / breakaway_rate
+    stribeck = 1.0 + breakaway * math.exp(-r * r)
+    m_scrub = (scrub + scrub_gradient * abs(delta)) * stribeck * math.tanh(rate / rate_smooth)
     return (m_scrub + centring * delta) * (1.0 + speed_factor * abs(speed))
