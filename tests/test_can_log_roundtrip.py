@@ -201,3 +201,33 @@ def test_can_utils_parses_the_ehpv_log(tmp_path):
         assert fields[1] == m.channel and int(fields[2], 16) == m.arbitration_id
         assert fields[3] == f"[{m.dlc}]"
         assert bytes.fromhex("".join(fields[4 : 4 + m.dlc])) == bytes(m.data)
+
+
+class EchoNode:
+    """A node for ``ehpv replay --node``: answers every 50 ms with a CutoffState frame."""
+
+    name, period = "echo", 0.05
+
+    def __init__(self):
+        self.codec = Codec("tractor", "EHPV")
+
+    def step(self, t):
+        return [self.codec.encode("CutoffState", {"CutoffValveOpen": 1}, t)]
+
+    def receive(self, msg, t):
+        self.codec.decode(msg, t)
+
+
+def test_cli_replay_into_node(tmp_path, capsys):
+    ex, _ = _virtual_traffic()
+    path = tmp_path / "in.log"
+    writer = open_writer(path)
+    ex.add_listener("tractor", writer)
+    ex.run(0.2)
+    writer.stop()
+    out = tmp_path / "out.blf"
+    spec = "tests.test_can_log_roundtrip:EchoNode"
+    assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out)["frames_out"] == 4
+    assert [m.arbitration_id for m in read_log(out)] == [0x0CFF308A] * 4
+    assert main(["replay", str(path), "--node", "no_such_module:X"]) == 2

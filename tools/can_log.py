@@ -254,6 +254,23 @@ def replay_into(
     return out
 
 
+def _make_node(spec: str) -> Node:
+    """Build a node from ``"module:callable"`` (a class or factory taking no arguments)."""
+    import importlib
+
+    mod_name, _, attr = spec.partition(":")
+    if not mod_name or not attr:
+        raise ConfigError(f"--node {spec!r}: expected MODULE:CALLABLE")
+    try:
+        factory = getattr(importlib.import_module(mod_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"--node {spec!r}: {exc}") from None
+    node = factory()
+    if not all(hasattr(node, a) for a in ("name", "period", "step", "receive")):
+        raise ConfigError(f"--node {spec!r}: expected a Node (name, period, step, receive)")
+    return node
+
+
 def _open_bus(interface: str, channel: str, bitrate: int | None):
     from dbc.pycan_adapter import open_bus
 
@@ -289,15 +306,33 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
 @click.option("--speed", type=float, default=1.0, show_default=True, help="Time scale.")
 @click.option("--decode", "dbc_name", default=None, help="Decode into a codec (tractor, ...).")
 @click.option(
+    "--node",
+    "node_spec",
+    default=None,
+    help="Replay into a node: MODULE:CALLABLE returning one (stepped at its period).",
+)
+@click.option("--out", "out_log", default=None, help="With --node: log the node's frames here.")
+@click.option(
     "--allow-transmit",
     is_flag=True,
     help="Needed to send on an interface other than virtual, udp_multicast or vcan.",
 )
-def replay_cmd(log, interface, channel, bitrate, fast, speed, dbc_name, allow_transmit) -> None:
-    """Replay LOG onto a bus (--interface) or decode it (--decode DBC) and print a summary."""
-    if interface is None and dbc_name is None:
-        raise ConfigError("replay: expected --interface (replay onto a bus) or --decode DBC")
+def replay_cmd(
+    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, out_log, allow_transmit
+) -> None:
+    """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
+    if interface is None and dbc_name is None and node_spec is None:
+        raise ConfigError(
+            "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
+        )
     msgs = read_log(log)
+    if node_spec is not None:
+        node = _make_node(node_spec)
+        sent = replay_into(node, msgs, realtime=not fast, speed=speed)
+        if out_log:
+            write_log(out_log, sent)
+        click.echo(json.dumps({"node": node.name, "frames_out": len(sent), "out": out_log}))
+        return
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus
 
