@@ -24,7 +24,9 @@ and counted; ``reject_limit`` consecutive rejections of the same sensor flag it 
 that disagrees (``flagged``). When both fail the gate but agree with each other, the axle really
 moved faster than the model expected and both are accepted; when both fail and disagree,
 neither is used. A left/right difference beyond ``disagreement_rad`` for
-``disagreement_time_s`` raises the disagreement flag too (a slow drift that the gate absorbs).
+``disagreement_time_s`` raises the disagreement flag too: at once for a jump (the default time is
+0: 2 deg is over 30 sigma of the sensors' noise), and it also catches a slow drift that the gate
+absorbs; it blames the sensor with the larger NIS when the gate tells them apart, else "both".
 A reading at the sensor's range end (``wheel_sensor_limit_deg``; the inner wheel passes 60 deg
 near full lock) is saturated and not fused; the other wheel carries the estimate there.
 
@@ -200,8 +202,13 @@ class SasaFilter:
             if abs(zl - zr) > self.dis_rad:
                 if self._dis_since is None:
                     self._dis_since = t
-                if t - self._dis_since >= self.dis_time and self.flagged is None:
-                    self.flagged = "both"
+                if t - self._dis_since >= self.dis_time - 1e-12 and self.flagged is None:
+                    # blame the sensor the prediction disagrees with more
+                    nl, nr = self.last_nis
+                    if max(nl, nr) > self.gate and abs(nl - nr) > self.gate:
+                        self.flagged = "left" if nl > nr else "right"
+                    else:
+                        self.flagged = "both"
             else:
                 self._dis_since = None
         return self.x0, self.x1

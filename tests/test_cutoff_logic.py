@@ -7,7 +7,8 @@ import pytest
 from firmware_sim.config import load_firmware_config
 from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
 
-CFG = load_firmware_config().cutoff_logic
+# a debounced override, to see the debounce work
+CFG = load_firmware_config(overrides={"cutoff_logic": {"override_debounce_s": 0.02}}).cutoff_logic
 
 
 def good(**kw) -> SafetyInputs:
@@ -183,3 +184,11 @@ def test_fault_from_ready_and_reset():
     sm.update(0.025, good())
     assert sm.state == State.ENGAGED  # the switch edge seen during the fault is used
     assert sm.occurrences[ExitReason.RX_OVERFLOW] == 1
+
+
+def test_shipped_override_has_no_debounce():
+    sm = CutoffLogic(load_firmware_config().cutoff_logic, "test_ramp")
+    sm.update(0.0, good())
+    sm.update(0.005, good())
+    sm.update(0.010, good(column_rate=-0.6))
+    assert sm.exit_reason == ExitReason.OPERATOR_OVERRIDE
