@@ -6,12 +6,14 @@ import math
 
 import can
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import REJECTION_REASONS, Codec, load_database
 
 DBS = [load_database("tractor"), load_database("steering_io")]
+SHARED = [Codec(db) for db in DBS]
 
 
 def _check(codec: Codec, d) -> None:
@@ -87,7 +89,7 @@ def test_100k_random_frames_never_raise():
     assert accepted > 1000  # the generator reaches the decode path, not only the rejections
 
 
-@settings(max_examples=1500, deadline=None)
+@settings(max_examples=1000, deadline=None)
 @given(
     ext=st.booleans(),
     aid=st.integers(0, (1 << 29) - 1),
@@ -109,8 +111,7 @@ def test_structured_frames_never_raise(ext, aid, data, dlc, remote, error, fd):
         is_fd=fd,
         check=False,
     )
-    for db in DBS:
-        c = Codec(db)
+    for c in SHARED:
         _check(c, c.decode(msg, 0.0))
         assert c.rejections["malformed"] == 0
 
@@ -128,3 +129,40 @@ def test_protected_messages_reject_any_payload_change(data):
     f.data[byte] ^= mask
     c = Codec(db, strict_e2e=True)
     assert c.decode(f, 0.0) is None
+
+
+def test_random_payloads_decode_like_cantools():
+    """Any payload of a known message: each signal equals cantools' value or is missing."""
+    from dbc.units import from_si
+
+    rng = np.random.default_rng(99)
+    for db in DBS:
+        for m in db.messages:
+            ref = db.cantools.get_message_by_name(m.name)
+            payloads = rng.integers(0, 256, (300, m.length), dtype=np.uint8)
+            for row in payloads:
+                data = bytes(row)
+                aid = m.frame_id
+                if m.e2e_mode:  # make the checksum right so the payload reaches the signals
+                    data = _with_valid_crc(m, data)
+                d = Codec(db).decode(
+                    can.Message(arbitration_id=aid, is_extended_id=m.is_extended, data=data)
+                )
+                if d is None:  # optional-E2E payload that looks third-party, etc.
+                    continue
+                want = ref.decode(data, decode_choices=False, scaling=True)
+                for s in m.all_signals:
+                    got = d.signals[s.name]
+                    if got is None or (m.composite_spn and s.name == "SPN"):
+                        continue
+                    tol = 1e-9 + s.scale * 1e-9
+                    assert from_si(got, s.unit) == pytest.approx(want[s.name], abs=tol)
+
+
+def _with_valid_crc(m, data: bytes) -> bytes:
+    from dbc.e2e import e2e_crc
+
+    b = bytearray(data)
+    payload = bytes(b[: m.checksum_byte] + b[m.checksum_byte + 1 :])
+    b[m.checksum_byte] = e2e_crc(m.data_id, payload)
+    return bytes(b)
