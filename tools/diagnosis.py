@@ -353,6 +353,7 @@ class Fit:
     touched: list[str] = field(default_factory=list)
     evals: int = 0
     grid: list[tuple[dict[str, float], float]] = field(default_factory=list)
+    neff_fraction: dict[str, float] = field(default_factory=dict)
 
 
 def _score(replay: Replay, cand: Candidate, values, runs, channels) -> dict[str, tuple[float, int]]:
@@ -361,6 +362,7 @@ def _score(replay: Replay, cand: Candidate, values, runs, channels) -> dict[str,
 
 
 PROBE_STEP = 0.1  # fraction of the range: the finite-difference step of the score test
+PROBE_LARGE = 0.5  # the second probe step
 
 
 def probe_job(
@@ -376,35 +378,85 @@ def probe_job(
     residual r, each channel weighted by 1/mean(r_c^2) (the gradient of sum N_c ln RSS_c), the
     linearised optimum is theta* = sum w J.r / sum w J.J and the fraction of the weighted
     residual it removes is (sum w J.r)^2 / (sum w J.J * sum w r.r). Returns that as the Fit's
-    ``gain`` (in units of -2 ln L) and theta* as its start value.
+    ``gain`` (in units of -2 ln L) and theta* as its start value. A second, large step
+    (PROBE_LARGE of the range) catches effects that are negligible when small.
     """
     u0 = np.asarray(cand.neutral_u(), dtype=float)
-    step = np.where(u0 < 0.5, PROBE_STEP, -PROBE_STEP) if cand.k else np.zeros(0)
-    jr = jj = rr = 0.0
-    n_tot = 0
-    u1 = u0.copy()
+
+    def project(u1: np.ndarray) -> tuple[float, float]:
+        jr = jj = rr = 0.0
+        v1 = cand.values(u1)
+        for run, b in zip(runs, base, strict=True):
+            s1 = replay.simulate(run, cand, v1)
+            for c in channels:
+                r = run[c] - b[c]
+                d = np.asarray(s1[c]) - b[c]
+                w = r.size / max(float(np.dot(r, r)), 1e-300)
+                jr += w * float(np.dot(d, r))
+                jj += w * float(np.dot(d, d))
+                rr += w * float(np.dot(r, r))
+        frac = (jr * jr) / (jj * rr) if jj > 0 and rr > 0 else 0.0
+        return frac, (jr / jj if jj > 0 else 0.0)
+
+    n_tot = sum(len(r.t) for r in runs) * len(channels)
+    best_frac, u_star = 0.0, u0.copy()
     if cand.k:
-        u1[0] += step[0]
-    v1 = cand.values(u1)
-    for run, b in zip(runs, base, strict=True):
-        s1 = replay.simulate(run, cand, v1)
-        for c in channels:
-            r = run[c] - b[c]
-            d = np.asarray(s1[c]) - b[c]
-            w = r.size / max(float(np.dot(r, r)), 1e-300)
-            jr += w * float(np.dot(d, r))
-            jj += w * float(np.dot(d, d))
-            rr += w * float(np.dot(r, r))
-            n_tot += r.size
-    frac = (jr * jr) / (jj * rr) if jj > 0 and rr > 0 else 0.0
-    a = jr / jj if jj > 0 else 0.0  # in units of the probe step
-    u_star = u0.copy()
-    if cand.k:
-        u_star[0] = float(np.clip(u0[0] + a * step[0], 0.0, 1.0))
-    gain = -float(n_tot / max(len(channels), 1)) * len(channels) * math.log(max(1.0 - frac, 1e-12))
-    fit = Fit(cand, cand.values(u_star), {}, evals=len(runs))
-    fit.grid = [(v1, gain)]
+        s = 1.0 if u0[0] < 0.5 else -1.0
+        u1 = u0.copy()
+        u1[0] += s * PROBE_STEP
+        frac, a = project(u1)
+        best_frac, u_star = frac, u0 + a * (u1 - u0)
+        # a second, large step in the direction the first one points to (effects that
+        # only show when they are large)
+        d = s * (1.0 if a >= 0 else -1.0)
+        u2 = u0.copy()
+        u2[0] = float(np.clip(u0[0] + d * PROBE_LARGE, 0.0, 1.0))
+        if abs(u2[0] - u0[0]) > 1e-6:
+            frac2, a2 = project(u2)
+            if frac2 > best_frac:
+                best_frac, u_star = frac2, u0 + a2 * (u2 - u0)
+        u_star = np.clip(u_star, 0.0, 1.0)
+    gain = -float(n_tot) * math.log(max(1.0 - best_frac, 1e-12))
+    fit = Fit(cand, cand.values(u_star), {}, evals=2 * len(runs))
+    fit.grid = [(cand.values(u_star), gain)]
     return fit
+
+
+def _line_search(cost, un: float, u0: float, max_evals: int) -> float:
+    """1-D minimum in [0, 1] from the effect-off point ``un`` and a start ``u0``.
+
+    Steps outwards from ``un`` through ``u0`` (doubling) until the cost rises, which brackets
+    the minimum, then bounded Brent (scipy.optimize.minimize_scalar) inside the bracket.
+    """
+    f = {un: cost(un)}
+    if abs(u0 - un) < 1e-3:
+        u0 = un + (0.1 if un < 0.5 else -0.1)
+    side = 1.0 if u0 > un else -1.0
+    edge = 1.0 if side > 0 else 0.0
+    u = u0
+    prev = un
+    while True:
+        f[u] = cost(u)
+        if f[u] >= f[prev] or abs(u - edge) < 1e-9:
+            break
+        nxt = un + 2.0 * (u - un)
+        nxt = min(nxt, 1.0) if side > 0 else max(nxt, 0.0)
+        prev, u = u, nxt
+    pts = sorted(f)
+    best = min(pts, key=lambda x: f[x])
+    k = pts.index(best)
+    lo = pts[max(k - 1, 0)]
+    hi = pts[min(k + 1, len(pts) - 1)]
+    if hi - lo > 2e-3:
+        res = optimize.minimize_scalar(
+            cost,
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 2e-3, "maxiter": max_evals},
+        )
+        if res.fun < f[best]:
+            return float(res.x)
+    return float(best)
 
 
 def refine_job(
@@ -415,56 +467,57 @@ def refine_job(
     held: Sequence[Run],
     channels: Sequence[str],
     baseline_held: Sequence[Mapping[str, np.ndarray]],
-    max_evals: int = 12,
+    max_evals: int = 8,
 ) -> Fit:
     """Full fit inside the simulator on the training runs, then the held-out replay."""
-    evals = 0
-    if cand.k:
-        u0 = np.array([(start[p.name] - p.lo) / (p.hi - p.lo) for p in cand.params], dtype=float)
+    seen: dict[tuple, tuple] = {}
 
-        def cost(u) -> float:
-            nonlocal evals
-            evals += 1
-            return log_score(_score(replay, cand, cand.values(u), train, channels), {})
+    def cost_u(u) -> float:
+        key = tuple(round(float(x), 12) for x in np.atleast_1d(u))
+        if key not in seen:
+            v = cand.values(list(key))
+            sims = [replay.simulate(r, cand, v) for r in train]
+            seen[key] = (
+                channel_rss(train, sims, channels),
+                effective_fraction(train, sims, channels),
+            )
+        return log_score(seen[key][0], {})
 
-        if cand.k == 1:
-            un = cand.neutral_u()[0]
-            half = max(0.6 * abs(u0[0] - un), 0.06)
-            lo = max(0.0, u0[0] - half)
-            hi = min(1.0, u0[0] + half)
-            res = optimize.minimize_scalar(
-                lambda x: cost([x]),
-                bounds=(lo, hi),
-                method="bounded",
-                options={"xatol": 1e-3, "maxiter": max_evals},
-            )
-            u = [float(res.x)]
-            if cost(u0) < res.fun:
-                u = list(u0)
-        else:
-            simplex = [u0] + [
-                u0 + np.eye(cand.k)[i] * 0.08 * (1 - 2 * (u0[i] > 0.5)) for i in range(cand.k)
-            ]
-            res = optimize.minimize(
-                lambda x: cost(np.clip(x, 0, 1)),
-                u0,
-                method="Nelder-Mead",
-                options={
-                    "initial_simplex": np.array(simplex),
-                    "maxfev": max_evals * cand.k,
-                    "xatol": 3e-3,
-                    "fatol": 0.5,
-                },
-            )
-            u = list(np.clip(res.x, 0, 1))
-        values = cand.values(u)
+    u0 = np.array([(start[p.name] - p.lo) / (p.hi - p.lo) for p in cand.params], dtype=float)
+    if cand.k == 1:
+        u = [_line_search(lambda x: cost_u([x]), cand.neutral_u()[0], float(u0[0]), max_evals)]
     else:
-        values = {}
-    tr_sims = [replay.simulate(r, cand, values) for r in train]
-    fit = Fit(cand, values, channel_rss(train, tr_sims, channels), evals=evals + 1)
-    held_sims = [replay.simulate(r, cand, values) for r in held]
+        simplex = [u0] + [
+            u0 + np.eye(cand.k)[i] * 0.08 * (1 - 2 * (u0[i] > 0.5)) for i in range(cand.k)
+        ]
+        res = optimize.minimize(
+            lambda x: cost_u(np.clip(x, 0, 1)),
+            u0,
+            method="Nelder-Mead",
+            options={
+                "initial_simplex": np.array(simplex),
+                "maxfev": max_evals * cand.k * 2,
+                "xatol": 3e-3,
+                "fatol": 0.5,
+            },
+        )
+        u = list(np.clip(res.x, 0, 1))
+    cost_u(u)
+    key = tuple(round(float(x), 12) for x in u)
+    values = cand.values(list(key))
+    fit = Fit(cand, values, seen[key][0], evals=len(seen))
+    fit.neff_fraction = seen[key][1]
+    _held_out(fit, replay, held, channels, baseline_held)
+    return fit
+
+
+def _held_out(fit: Fit, replay: Replay, held, channels, baseline_held) -> None:
+    """Held-out error of a fitted candidate, and the channels it changes."""
+    if fit.candidate.effect == "none":
+        held_sims = list(baseline_held)
+    else:
+        held_sims = [replay.simulate(r, fit.candidate, fit.values) for r in held]
     fit.held_rss = channel_rss(held, held_sims, channels)
-    # the channels this candidate changes, and its held-out error on them, before and after
     touched = []
     for c in channels:
         d = np.concatenate(
@@ -483,8 +536,6 @@ def refine_job(
         "before": headline(held, baseline_held, fit.touched),
         "after": headline(held, held_sims, fit.touched),
     }
-    fit.held_sims = held_sims  # type: ignore[attr-defined]
-    return fit
 
 
 # ----------------------------------------------------------------------------- the procedure
@@ -581,19 +632,19 @@ def diagnose(
             break
         if plaus[g.candidate.key][0] >= 1.0 and gain[g.candidate.key] > STRONG:
             full.append(g)
-    jobs = [(refine_job, (replay, NONE, {}, train, held, channels, base_held))]
-    jobs += [
+    jobs = [
         (refine_job, (replay, g.candidate, g.values, train, held, channels, base_held))
         for g in full
     ]
-    fits: list[Fit] = _submit_all(executor, jobs, tick)
+    none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
+    none_fit.neff_fraction = effective_fraction(train, base_train, channels)
+    _held_out(none_fit, replay, held, channels, base_held)
+    fits: list[Fit] = [none_fit, *_submit_all(executor, jobs, tick)]
     if bar:
         bar.close()
-    none_fit = fits[0]
     # effective sample counts from the best training residual (closest to pure noise)
     best_train = min(fits, key=lambda f: log_score(f.train_rss, {}))
-    tr_sims = [replay.simulate(r, best_train.candidate, best_train.values) for r in train]
-    frac = effective_fraction(train, tr_sims, channels)
+    frac = best_train.neff_fraction
     neff_tr = {c: frac[c] * n for c, (_, n) in none_fit.train_rss.items()}
     neff_he = {c: frac[c] * n for c, (_, n) in none_fit.held_rss.items()}  # type: ignore[union-attr]
     n_tot = sum(neff_tr.values())

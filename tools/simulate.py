@@ -423,45 +423,52 @@ class PlantReplay:
             true["hydraulic_power"] = res["hydraulic_power"]
             res.update(apply_calibration(p, true))
             return res
-        phase = self.ripple_phase.get(run.name, 0.0) if cand.effect == "pump_ripple" else 0.0
+        # shaft angle offset: the ripple is sin(z * shaft angle)
+        phase = self._phase(run) / self.ripple_teeth if cand.effect == "pump_ripple" else 0.0
         return self._replay(p, run, phase)
 
     def prepare(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
-        """Tooth count from the training residual spectra; ripple phase of every run."""
+        """Tooth count of the ripple candidate from the training residual spectra."""
         from scipy import signal as sps
 
         from plant.effects import CATALOGUE
 
         tp = CATALOGUE["pump_ripple"].param("teeth")
-        zs = []
+        score = np.zeros(int(tp.max) + 1)  # summed over runs and channels: one tooth count
         for run, sim in zip(train, sims[: len(train)], strict=True):
             f0 = float(np.mean(run["engine_speed"])) / (2 * math.pi)
-            score = np.zeros(int(tp.max) + 1)
             for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
                 r = run[c] - sim[c]
                 f, pxx = sps.welch(r - r.mean(), fs=1.0 / run.dt, nperseg=min(2048, len(r)))
                 med = np.median(pxx[1:])
                 for z in range(int(tp.min), int(tp.max) + 1):
-                    k = int(np.argmin(np.abs(f - z * f0)))
-                    if z * f0 < 0.5 / run.dt:
+                    if z * f0 < 0.45 / run.dt:  # below the DAQ's Nyquist frequency
+                        k = int(np.argmin(np.abs(f - z * f0)))
                         score[z] += float(np.max(pxx[max(k - 1, 0) : k + 2]) / med)
-            zs.append(int(np.argmax(score)))
-        self.ripple_teeth = int(np.median(zs)) if zs else self.teeth
+        self.ripple_teeth = int(np.argmax(score)) if np.any(score > 0) else self.teeth
+        self.ripple_phase = {}
+
+    def _phase(self, run: Run) -> float:
+        """Ripple phase of a run: least squares of its residual on the responses to a sine
+        ripple (one replay) and to its quadrature (Hilbert transform of that response)."""
+        from scipy.signal import hilbert
+
+        if run.name in self.ripple_phase:
+            return self.ripple_phase[run.name]
         cand = next(c for c in self.candidates() if c.effect == "pump_ripple")
-        p0 = self.effect_params(cand, {"amplitude": 0.1})
-        chans = ("flow_a", "flow_b", "pressure_a", "pressure_b")
-        for run, sim in zip([*train, *held], sims, strict=True):
-            d0 = self._replay(p0, run, 0.0)
-            d90 = self._replay(p0, run, 0.5 * math.pi)
-            rows_a, rows_b, rhs = [], [], []
-            for c in chans:
-                w = 1.0 / max(float(np.std(d0[c] - sim[c])), 1e-30)
-                rows_a.append((d0[c] - sim[c]) * w)
-                rows_b.append((d90[c] - sim[c]) * w)
-                rhs.append((run[c] - sim[c]) * w)
-            A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
-            coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
-            self.ripple_phase[run.name] = float(math.atan2(coef[1], coef[0]))
+        sim = self._nominal(run)
+        d0 = self._replay(self.effect_params(cand, {"amplitude": 0.1}), run, 0.0)
+        rows_a, rows_b, rhs = [], [], []
+        for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
+            x = d0[c] - sim[c]
+            w = 1.0 / max(float(np.std(x)), 1e-30)
+            rows_a.append(x * w)
+            rows_b.append(-np.imag(hilbert(x)) * w)  # response to the cosine ripple
+            rhs.append((run[c] - sim[c]) * w)
+        A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
+        coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
+        self.ripple_phase[run.name] = float(math.atan2(coef[1], coef[0]))
+        return self.ripple_phase[run.name]
 
 
 # ----------------------------------------------------------------------------- CLI
