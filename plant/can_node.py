@@ -296,7 +296,8 @@ class PlantNode:
             )
             p.advance(dt)
             out = self._outputs()
-            self.vehicle.step(dt, self.speed, out["front_axle_angle"])
+            if self.speed != 0.0:
+                self.vehicle.step(dt, self.speed, out["front_axle_angle"])
         else:
             out = self._outputs()
         self._out = out
