@@ -1,7 +1,8 @@
 """The run-time codec: SI values <-> CAN frames, PGN lookup, J1939 padding, end-to-end checks.
 
-Each message is precompiled (:mod:`dbc.database`) into shifts and masks over one Python int,
-so encode + protection + decode costs a few microseconds instead of a cantools call.
+Each message is precompiled (:mod:`dbc.database`, :mod:`dbc.codegen`) into straight-line
+functions of shifts and masks over one Python int (CRC unrolled), so encode + protection +
+decode costs a few microseconds per frame instead of a cantools call.
 cantools stays the reference: the tests compare this codec against it within one step.
 
 Encode (:meth:`Codec.encode`): SI in; values are converted to the DBC's engineering unit
@@ -41,7 +42,8 @@ standard) and the receiver checks them. A third-party navigation controller leav
 all 0xFF (or, on some makes, all 0x00): such a frame is accepted without the end-to-end check
 and validated by freshness (:meth:`Codec.age` against the 150 ms of ISO 11783-7) and by the
 curvature range only; :attr:`Codec.unprotected` counts them. ``Codec(strict_e2e=True)`` rejects
-them as ``checksum`` instead.
+them as ``checksum`` instead. (An ehpv frame whose counter is 15 and CRC happens to be 0xFF
+looks like a third-party frame and is accepted the same way: harmless, it is well formed.)
 """
 
 from __future__ import annotations
@@ -72,8 +74,6 @@ REJECTION_REASONS = (
 
 _INF = math.inf
 _COMPILED: dict[int, tuple] = {}
-
-
 _EMPTY: dict = {}
 
 
