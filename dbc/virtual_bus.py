@@ -331,6 +331,10 @@ class VirtualTimeExecutor:
     other nodes on the bus (all nodes, or those whose ``buses`` attribute names it) through
     ``receive(msg, t_arrival)``, before any node steps at that same instant. Frames queued at
     the same instant arbitrate together. ``run`` may be called again to continue.
+
+    A delivered frame is the sender's own ``can.Message``, stamped with the arrival time,
+    ``channel`` = bus name and ``is_rx`` (not copied, for speed; corrupted and error frames
+    are new objects): receivers must not modify it, senders must not reuse it.
     """
 
     _DELIVER, _STEP = 0, 1
