@@ -92,6 +92,11 @@ def safety_summary(res: Any) -> dict[str, Any]:
     return out
 
 
+def _finite(v: float) -> float | None:
+    """Rounded for JSON; None for inf/nan (e.g. never converged), which JSON cannot carry."""
+    return round(v, 5) if math.isfinite(v) else None
+
+
 def _name(v: Any) -> Any:
     return getattr(v, "name", v)
 
@@ -109,9 +114,9 @@ def run_metrics(res: Any) -> dict[str, Any]:
     if sc.mode == "ramp":
         from tools.demo import ramp_metrics
 
-        doc["metrics"] = {k: round(v, 5) for k, v in ramp_metrics(sc, res.trace).items()}
+        doc["metrics"] = {k: _finite(v) for k, v in ramp_metrics(sc, res.trace).items()}
     elif sc.mode in ("path", "guidance"):
-        doc["metrics"] = {k: round(v, 5) for k, v in path_metrics(sc, res.trace).items()}
+        doc["metrics"] = {k: _finite(v) for k, v in path_metrics(sc, res.trace).items()}
     else:
         doc["metrics"] = {}
     doc["safety"] = safety_summary(res)
