@@ -3,8 +3,10 @@
 The frame mix is one second of the shipped schedule (both buses, each message as often as its
 cycle time says: the 1 kHz steering I/O frames dominate), with values inside each signal's
 range. Each frame is encoded by the sender's codec and decoded by the receiver's, checksum
-and counter checks included. The figure is the best of ``--repeats`` passes (the machine is
-shared; the best pass is the least disturbed).
+and counter checks included. ``us_per_frame`` is the process CPU time per frame of the best
+of ``--repeats`` passes (the machine is shared: CPU time does not count the time other
+processes hold the core, the best pass is the least disturbed); ``wall_us_per_frame`` is the
+wall-clock figure of the same best pass.
 """
 
 from __future__ import annotations
@@ -42,19 +44,22 @@ def measure(frames: int = 20_000, repeats: int = 3, seed: int = 0) -> dict[str, 
     """Best-of-``repeats`` microseconds per frame for encode + protection + decode."""
     mix = frame_mix(seed)
     seq = [mix[i % len(mix)] for i in range(frames)]
-    best = float("inf")
+    best = best_wall = float("inf")
     rejected = 0
     for r in range(repeats):
         t_base = r * 10.0
         dt = 1.0 / len(mix)
-        t0 = time.perf_counter()
+        c0, w0 = time.process_time(), time.perf_counter()
         for i, (tx, rx, name, vals) in enumerate(seq):
             t = t_base + i * dt
             if rx.decode(tx.encode(name, vals, t), t) is None:
                 rejected += 1
-        best = min(best, (time.perf_counter() - t0) / frames * 1e6)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        if cpu < best:
+            best, best_wall = cpu, wall
     return {
-        "us_per_frame": round(best, 3),
+        "us_per_frame": round(best / frames * 1e6, 3),
+        "wall_us_per_frame": round(best_wall / frames * 1e6, 3),
         "frames": frames,
         "repeats": repeats,
         "mix_frames_per_s": len(mix),
