@@ -101,6 +101,19 @@ def test_paper_case_right_is_negative():
         ),
         (_with(fault=[{"kind": "stale_guidance", "at_s": 1.0}]), ["guidance"]),
         (_with(plant={"params": "no/such/file.toml"}), ["no/such/file.toml", "not found"]),
+        (_with(plant={"overrides": {"pump.nope": 1.0}}), ["[plant]", "pump.nope"]),
+        (
+            _with(plant={"overrides": {"pump.displacement": -3.0}}),
+            ["[plant]", "pump.displacement"],
+        ),
+        (
+            _with(firmware={"overrides": {"steering_angle_loop": {"kq": 1.0}}}),
+            ["[firmware]", "kq"],
+        ),
+        (
+            _with(firmware={"overrides": {"steering_angle_loop": {"kp": -1.0}}}),
+            ["[firmware]", "kp"],
+        ),
     ],
 )
 def test_bad_input_names_the_key(data, words):

@@ -8,6 +8,10 @@ key, a missing required field, a wrong type or an impossible value raises one
 valid file yields a :class:`Scenario`; nothing runs half-configured.
 
 Engineering units at this edge (rpm, degC, deg, mm), SI in the :class:`Scenario` object.
+``[plant] overrides`` are plant parameter keys in the parameter file's units
+(``"steering_load.scrub_torque" = 250.0``); ``[firmware.overrides]`` is a nested table of the
+firmware configuration (``[firmware.overrides.steering_angle_loop] kp = 0.02``). Both are
+loaded and checked with the scenario.
 
 Example (the shipped ``tools/scenarios/ab_line.toml``)::
 
@@ -328,6 +332,24 @@ def _path_from(src: str, where: str, s: dict[str, Any]) -> Path2D:
     return Path2D("circle", centre=s["centre_m"], radius=s["radius_m"], turn=s["turn"])
 
 
+def _check_models(
+    src: str, plant_path: str | None, plant_over: Any, fw_path: str | None, fw_over: Any
+) -> None:
+    """Load the plant parameters and firmware configuration the scenario names, with its
+    overrides, so that a bad key or value there stops the scenario here, before anything runs."""
+    from firmware_sim.config import load_firmware_config
+    from plant.params import load_params
+
+    try:
+        load_params(plant_path, plant_over or None)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: [plant]: {exc}") from None
+    try:
+        load_firmware_config(fw_path, fw_over or None)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: [firmware]: {exc}") from None
+
+
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Validate a parsed scenario table and return the :class:`Scenario` (SI units)."""
     src = source
@@ -406,6 +428,9 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
             raise ConfigError(f"{src}: file {p!r} not found (looked at {q})")
         return str(q)
 
+    plant_params = _resolve(pl["params"])
+    fw_config = _resolve(fw["config"])
+    _check_models(src, plant_params, pl["overrides"], fw_config, fw["overrides"])
     heading = math.remainder(math.pi / 2.0 - math.radians(tr["start_heading_deg"]), 2 * math.pi)
     return Scenario(
         name=sc["name"],
@@ -426,11 +451,11 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
         engage_s=common["engage_s"],
         ramp=ramp,
         path=path,
-        plant_params=_resolve(pl["params"]),
+        plant_params=plant_params,
         plant_overrides=dict(pl["overrides"] or {}),
         record_decimation=pl["record_decimation"],
         daq_frames=pl["daq_frames"],
-        firmware_config=_resolve(fw["config"]),
+        firmware_config=fw_config,
         firmware_overrides=dict(fw["overrides"] or {}),
         faults=tuple(sorted(faults, key=lambda f: f.at_s)),
         source=source,
