@@ -318,3 +318,54 @@ def test_firmware_cost_per_simulated_ms():
     per_ms = best / 2000 * 1e6
     print(f"firmware: {per_ms:.1f} us per simulated ms")
     assert per_ms < 60.0  # budget 15 us; generous for a loaded CI machine
+
+
+def test_reset_after_a_cleared_fault_and_a_new_engage_edge():
+    fw, pl, ex = rig()
+    ex.run(1.0)
+    pl.lvdt_override = 0.006
+    ex.run(1.1)
+    assert fw.report()["fault"] == "LVDT_OUT_OF_RANGE"
+    pl.lvdt_override = None
+    ex.run(1.3)
+    assert fw.report()["state"] == "FAULT"  # latched
+    fw.request_reset()
+    ex.run(1.4)
+    assert fw.report()["state"] == "READY"
+    fw.set_engage_switch(False)
+    ex.run(1.45)
+    fw.set_engage_switch(True)
+    ex.run(1.6)
+    rep = fw.report()
+    assert rep["state"] == "ENGAGED" and pl.cutoff_open
+    assert [h[2] for h in rep["history"][-4:]] == ["FAULT", "OFF", "READY", "ENGAGED"]
+
+
+def test_random_frames_never_raise():
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    fw = FirmwareNode()
+    ids = [0x100, 0x110, 0x120, 0x200, 0x7FF]
+    t = 0.0
+    for k in range(3000):
+        t += 1e-4
+        ext = bool(rng.integers(2))
+        fid = int(rng.integers(0, 2**29)) if ext else int(rng.choice(ids))
+        if ext and rng.integers(2):
+            fid = (fid & ~0x3FFFF00) | (int(rng.choice([0xF004, 0xF009, 0xFF8C, 0xFF8D])) << 8)
+        n = int(rng.integers(0, 9))
+        msg = can.Message(
+            arbitration_id=fid,
+            is_extended_id=ext,
+            dlc=n,
+            data=bytes(rng.integers(0, 256, n).tolist()),
+            channel="tractor" if ext else "steering_io",
+            check=False,
+        )
+        fw.receive(msg, t)
+        if k % 10 == 0:
+            fw.step(t)
+    fw.receive(object(), t)  # not even a frame
+    fw.step(t + 0.01)
+    assert fw.report()["state"] in ("OFF", "FAULT")
