@@ -19,7 +19,8 @@ RX FIFO at their arrival time; the LVDT loop drains the steering_io FIFO (1 kHz)
 task drains the tractor FIFO (100 Hz), each frame decoded by the ``dbc`` codec (end-to-end check
 included). Sent: ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms and on every state change)
 on steering_io; ``EHPV_SpoolSetpoint`` (10 ms), ``GuidanceMachineStatus`` and
-``SteeringControllerStatus`` (100 ms), ``DM1`` (1 s and on change) on tractor.
+``SteeringControllerStatus`` (100 ms), ``DM1`` (1 s and on change) on tractor (contents:
+:mod:`firmware_sim.status_tx`).
 
 Operator and test hooks: ``set_engage_switch(on, t=None)``, ``request_reset()``,
 ``hang_main_loop(t0, t1)``, ``stall_cpu(t0, t1)``. ``report()`` returns per-task load, response
@@ -35,6 +36,7 @@ from collections import deque
 import can
 
 from dbc import Codec, load_database
+from firmware_sim import status_tx
 from firmware_sim.config import FirmwareConfig, load_firmware_config
 from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
 from firmware_sim.gps_target import (
@@ -42,7 +44,6 @@ from firmware_sim.gps_target import (
     PathFollower,
     PoseEstimator,
     TestRamp,
-    angle_to_curvature,
     curvature_to_angle,
     make_path,
 )
@@ -621,23 +622,18 @@ class FirmwareNode:
         tr = self.codec["tractor"]
         cut = self.cutoff
         st = self.state
-        if st == State.FAULT and cut.fault is not None:
-            code = cut.fault.iso_code
-        else:
-            code = cut.exit_reason.iso_code
-        limit = 6 if st == State.FAULT else self.angle_loop.limited
+        code = status_tx.exit_code(st, cut.fault, cut.exit_reason)
         msg = tr.encode(
             "GuidanceMachineStatus",
-            {
-                "EstimatedCurvature": angle_to_curvature(self.fused, self.L),
-                "MechanicalLockout": 0,
-                "SteeringReadiness": 2 if st == State.FAULT else int(st != State.OFF),
-                "InputPositionStatus": int(abs(self.column_rate) <= cut.cfg.override_rate_rad_s),
-                "RequestResetCmdStatus": int(st == State.FAULT),
-                "GuidanceLimitStatus": limit,
-                "ExitReasonCode": min(code, 61),
-                "RemoteEngageSwitch": int(self._engage_switch),
-            },
+            status_tx.guidance_machine_status(
+                st,
+                code,
+                self.fused,
+                self.L,
+                abs(self.column_rate) <= cut.cfg.override_rate_rad_s,
+                self.angle_loop.limited,
+                self._engage_switch,
+            ),
             t,
         )
         if code > 61:
@@ -649,13 +645,9 @@ class FirmwareNode:
         self._tx_tr.queue(
             tr.encode(
                 "SteeringControllerStatus",
-                {
-                    "State": int(st),
-                    "ExitReason": reason.number,
-                    "FusedAngle": self.fused,
-                    "TargetAngle": self.target,
-                    "CpuLoad": self.mcu.utilisation,
-                },
+                status_tx.steering_controller_status(
+                    st, reason, self.fused, self.target, self.mcu.utilisation
+                ),
                 t,
             )
         )
@@ -665,37 +657,8 @@ class FirmwareNode:
     def _send_dm1(self, t: float) -> None:
         cut = self.cutoff
         f = cut.fault if self.state == State.FAULT else None
-        if f is not None and f.spn:
-            sig = {
-                "ProtectLampStatus": 0,
-                "AmberWarningLampStatus": 1,
-                "RedStopLampStatus": 0,
-                "MalfunctionIndicatorLampStatus": 0,
-                "FlashProtectLamp": 3,
-                "FlashAmberWarningLamp": 3,
-                "FlashRedStopLamp": 3,
-                "FlashMalfunctionIndicatorLamp": 3,
-                "SPN": f.spn,
-                "FMI": f.fmi,
-                "SPNConversionMethod": 0,
-                "OC": cut.occurrences.get(f, 1),
-            }
-        else:
-            sig = {
-                "ProtectLampStatus": 0,
-                "AmberWarningLampStatus": 0,
-                "RedStopLampStatus": 0,
-                "MalfunctionIndicatorLampStatus": 0,
-                "FlashProtectLamp": 3,
-                "FlashAmberWarningLamp": 3,
-                "FlashRedStopLamp": 3,
-                "FlashMalfunctionIndicatorLamp": 3,
-                "SPN": 0,
-                "FMI": 0,
-                "SPNConversionMethod": 0,
-                "OC": 0,
-            }
-        self._tx_tr.queue(self.codec["tractor"].encode("DM1", sig, t))
+        occ = cut.occurrences.get(f, 1) if f is not None else 0
+        self._tx_tr.queue(self.codec["tractor"].encode("DM1", status_tx.dm1(f, occ), t))
 
     def _background_finish(self, t: float) -> None:
         self.mcu.kick(t)
