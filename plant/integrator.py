@@ -112,7 +112,8 @@ def _refactor(z, u, P, gh, lu, piv, f0, zp, fp, aux):
 def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     """Advance ``z`` (in place) by one step ``h`` with inputs ``u``.
 
-    Returns 0 when Newton converged (z updated), 1 when it did not (z unchanged).
+    Returns 0 when Newton converged (z updated), 1 when it did not, 2 when the iterate is not
+    finite (z unchanged in both cases; the iterate stays in work[3]).
     """
     n = z.shape[0]
     f = work[0]
@@ -194,6 +195,9 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
         if meta[M_FRESH] > 0.0 and attempt > 0:
             break
         meta[M_FRESH] = 0.0
+    for i in range(n):
+        if not np.isfinite(zn[i]):
+            return 2  # non-finite: no smaller step can help
     if not converged:
         meta[M_NFAIL] += 1.0
         return 1
@@ -218,6 +222,8 @@ def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
     st = step(z, z_prev, lu, piv, meta, work, aux, h, u, P)
     if st == 0:
         return True
+    if st == 2:
+        return False
     for i in range(n):
         backup[0, i] = z[i]
         backup[1, i] = z_prev[i]
@@ -227,7 +233,10 @@ def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
     while m <= 1024:
         ok = True
         for _ in range(m):
-            if step(z, z_prev, lu, piv, meta, work, aux, h / m, u, P) != 0:
+            st = step(z, z_prev, lu, piv, meta, work, aux, h / m, u, P)
+            if st == 2:
+                return False
+            if st != 0:
                 ok = False
                 break
         if ok:

@@ -182,3 +182,57 @@ def step_case(params: PlantParams, rpm: float, spool_pct: float) -> dict:
 def step_report(params: PlantParams) -> dict:
     """The ``ehpv step`` figures: all nine cases."""
     return {"cases": [step_case(params, rpm, s) for rpm in STEP_SPEEDS for s in STEP_OPENINGS]}
+
+
+# ---------------------------------------------------------------- field-like closed loop
+FIELD_CASES = ((16.0, 0.16), (38.0, 0.21), (54.0, 0.26))  # target deg, rate rad/s (paper)
+
+
+def field_ramp(
+    params: PlantParams,
+    rpm: float,
+    target_deg: float,
+    rate: float,
+    direction: float = 1.0,
+    oil_temp: float = PAPER_OIL_TEMP,
+    hold: float = 1.0,
+    dt: float = 1e-3,
+) -> dict:
+    """The paper's field test on the stationary tractor, with a plain P + feed-forward angle
+    loop standing in for the firmware: front-axle angle ramps to ``target_deg`` at ``rate``
+    [rad/s] (left for direction +1), then holds for ``hold`` s. Returns hydraulic-power
+    statistics [W] over the run and the largest spool opening [fraction of stroke]."""
+    from plant.model import Plant
+
+    plant = Plant(params, engine_speed=rpm * RPM, oil_temp=oil_temp)
+    stroke = params["ehpv.stroke"]
+    area = math.pi / 4 * (params["cylinder.bore"] ** 2 - params["cylinder.rod"] ** 2)
+    lever = 0.5 * params["cylinder.stroke"] / params["linkage.max_angle"]
+    overlap = params["ehpv.overlap_pa"]
+    gain = 24.33 / LPM / (stroke - overlap)  # m^3/s per m of opening at the LS margin
+    target = math.radians(target_deg) * direction
+    t_ramp = abs(target) / rate
+    n = round((t_ramp + hold) / dt)
+    power = np.empty(n)
+    opening = np.empty(n)
+    angle = np.empty(n)
+    for k in range(n):
+        t = k * dt
+        ref = direction * min(rate * t, abs(target))
+        w_ref = direction * rate if t < t_ramp else 0.0
+        o = plant.outputs()
+        x_ff = (area * lever * abs(w_ref) / gain + overlap) * np.sign(w_ref) if w_ref else 0.0
+        x = x_ff + 0.04 * (ref - o["front_axle_angle"])  # 40 mm/rad P gain
+        x = max(-stroke, min(stroke, x))
+        plant.set_inputs(solenoid_drive=x / stroke)
+        plant.advance(dt)
+        o = plant.outputs()
+        power[k] = o["hydraulic_power"]
+        opening[k] = abs(o["spool_position"]) / stroke
+        angle[k] = o["front_axle_angle"]
+    return {
+        "max_power_w": float(np.max(power)),
+        "mean_power_w": float(np.mean(power)),
+        "max_opening": float(np.max(opening)),
+        "final_angle_deg": float(math.degrees(angle[-1])),
+    }
