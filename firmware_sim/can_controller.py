@@ -58,6 +58,10 @@ class CanController:
         if not self.accepts(msg):
             self.rx_filtered += 1
             return False
+        return self.store(msg, t)
+
+    def store(self, msg: can.Message, t: float) -> bool:
+        """An accepted frame arrives at ``t``: into the FIFO, or counted as an overflow."""
         if len(self._fifo) >= self.rx_depth:
             self.rx_overflow += 1
             return False

@@ -264,6 +264,10 @@ class FirmwareNode:
             bus = 1 if ch == "steering_io" else (0 if ch == "tractor" else -1)
             if bus < 0:
                 return
+            ctrl = self._ctrl[bus]
+            if not ctrl.accepts(msg):  # the acceptance filter works at arrival, in hardware
+                ctrl.rx_filtered += 1
+                return
             self._pending.append((t, bus, msg))
         except Exception:  # never raise into the executor
             return
@@ -289,7 +293,7 @@ class FirmwareNode:
             ev_t, kind, i, n = pop()
             while k < npend and pend[k][0] <= ev_t:
                 ta, b, m = pend[k]
-                ctrl[b].push(m, ta)
+                ctrl[b].store(m, ta)
                 k += 1
             if faulty:
                 if mcu.job_allowed(i, n, ev_t, kind):
@@ -306,7 +310,7 @@ class FirmwareNode:
         if npend:
             while k < npend:
                 ta, b, m = pend[k]
-                ctrl[b].push(m, ta)
+                ctrl[b].store(m, ta)
                 k += 1
             pend.clear()
         self._t = t
