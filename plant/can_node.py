@@ -200,6 +200,8 @@ class PlantNode:
         self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
         self._t_last: float | None = None
         self._first = True
+        self._valves: tuple | None = None  # (cutoff_open, onoff_on, operator_rate) last set
+        self._drive_in: float | None = None
         self._outputs = fast_outputs(plant) or plant.outputs
         self._k = 0
         # Plant-side faults
@@ -288,12 +290,18 @@ class PlantNode:
                     vehicle_speed=self.speed,
                 )
                 self._first = False
-            p.set_inputs(
-                solenoid_drive=drive,
-                cutoff_open=self.cutoff_open,
-                onoff_solenoid_on=self.onoff_on,
-                steering_wheel_rate=self.operator_rate,
-            )
+            valves = (self.cutoff_open, self.onoff_on, self.operator_rate)
+            if valves != self._valves:
+                self._valves = valves
+                p.set_inputs(
+                    solenoid_drive=drive,
+                    cutoff_open=self.cutoff_open,
+                    onoff_solenoid_on=self.onoff_on,
+                    steering_wheel_rate=self.operator_rate,
+                )
+            elif drive != self._drive_in:
+                p.set_inputs(solenoid_drive=drive)
+            self._drive_in = drive
             p.advance(dt)
             out = self._outputs()
             if self.speed != 0.0:
