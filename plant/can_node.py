@@ -30,6 +30,7 @@ out of range, a jammed spool (solenoid drive stuck), a frozen rolling counter on
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import can
@@ -69,6 +70,7 @@ TRACE_CHANNELS = (
 )
 _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
+_ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
 
 # Sending schedule: message -> (period in plant steps, offset in steps). Offsets spread the
 # 10 ms sensors over the period as unsynchronised ECUs would.
@@ -212,7 +214,7 @@ class PlantNode:
         self.frozen: dict[str, can.Message | None] = {}
         # Trace
         self.decimation = max(1, int(decimation))
-        self._rows: list[tuple[float, ...]] = []
+        self._rows = bytearray()  # packed float64 rows: 8 bytes per value, cheap to extend
         self._out: dict[str, float] = {}
         self._gauss = _Gauss(seed)
         self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
@@ -474,8 +476,8 @@ class PlantNode:
         m = self._meas
         v = self.vehicle
         off = self.wheel_offset
-        self._rows.append(
-            (
+        self._rows += _ROW.pack(
+            *(
                 t,
                 drive,
                 1.0 if self.cutoff_open else 0.0,
@@ -506,5 +508,5 @@ class PlantNode:
 
     def trace(self) -> dict[str, np.ndarray]:
         """The recorded channels (SI), one array per name of :data:`TRACE_CHANNELS`."""
-        data = np.array(self._rows, dtype=np.float64).reshape(-1, len(TRACE_CHANNELS))
+        data = np.frombuffer(bytes(self._rows), dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
         return {name: data[:, i].copy() for i, name in enumerate(TRACE_CHANNELS)}
