@@ -1,0 +1,98 @@
+"""PlantNode pieces: fast outputs equal Plant.outputs(), sensor sampling, plant-side faults."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from dbc import Codec, load_database
+from plant.can_node import TRACE_CHANNELS, PlantNode, _Gauss, fast_outputs, read_channel
+from plant.model import Plant
+from plant.params import load_params
+from plant.sensors import Sensors
+from plant.vehicle import Vehicle
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_params()
+
+
+def test_fast_outputs_equal_plant_outputs(params):
+    p = Plant(params)
+    f = fast_outputs(p)
+    assert f is not None
+    p.set_inputs(solenoid_drive=0.3, steering_wheel_rate=0.5)
+    p.advance(0.05)
+    a, b = p.outputs(), f()
+    for k, v in b.items():
+        assert a[k] == v, k
+
+
+def test_fast_outputs_refused_with_a_sensor_calibration_effect(params):
+    p = Plant(params.replace({"effects.sensor_gain_pressure_a": 1.1}))
+    assert fast_outputs(p) is None
+
+
+def test_read_channel_samples_at_the_sensor_rate_with_its_resolution(params):
+    s = Sensors(params, seed=0)
+    ch = s.wheel_left  # 100 Hz, 0.1 deg resolution
+    g = _Gauss(0)
+    vals = [read_channel(ch, 0.3, k * 1e-3, g) for k in range(100)]
+    # held for 10 ms, new sample every 10 ms
+    changes = sum(1 for a, b in itertools.pairwise(vals) if a != b)
+    assert changes <= 10
+    step = ch.resolution
+    assert all(abs(v / step - round(v / step)) < 1e-9 for v in vals)
+    assert abs(np.mean(vals) - 0.3) < 3 * ch.noise + step
+
+
+def _node(params, **kw):
+    return PlantNode(
+        Plant(params), Vehicle(), None, engine_speed=150.0, oil_temp=320.0, sensors=None, **kw
+    )
+
+
+def test_faults_switch_on_and_off(params):
+    n = _node(params)
+    n.set_fault("wheel_disagreement", True, side="right", offset_deg=8.0)
+    assert n.wheel_offset["right"] == pytest.approx(math.radians(8.0))
+    n.set_fault("wheel_disagreement", False, side="right")
+    assert n.wheel_offset["right"] == 0.0
+    n.set_fault("lvdt_out_of_range", True, value_mm=6.0)
+    n.step(0.0)
+    assert n.step(0.001)[0].arbitration_id == 0x110
+    assert n._meas["lvdt"] == pytest.approx(6e-3)
+    with pytest.raises(ValueError):
+        n.set_fault("meteor", True)
+
+
+def test_frozen_counter_repeats_the_frame_and_the_receiver_rejects_it(params):
+    n = _node(params)
+    rx = Codec(load_database("steering_io"), node="SteeringController")
+    n.set_fault("counter_freeze", True, message="LVDT")
+    frames = [n.step(k * 1e-3)[0] for k in range(3)]
+    assert bytes(frames[1].data) == bytes(frames[2].data)
+    assert rx.decode(frames[0], 0.0) is not None
+    assert rx.decode(frames[1], 0.001) is None
+    assert rx.rejections["counter_repeat"] == 1
+
+
+def test_commands_through_the_codec_drive_the_plant(params):
+    n = _node(params)
+    tx = Codec(load_database("steering_io"), node="SteeringController")
+    n.receive(tx.encode("CutoffCommand", {"CutoffOpen": 1, "OnOffSolenoid": 1}, 0.0), 0.0)
+    n.receive(tx.encode("SolenoidDrive", {"Drive": 0.4}, 0.0), 0.0)
+    assert n.cutoff_open and n.onoff_on and n.drive == pytest.approx(0.4)
+    for k in range(200):
+        n.step(k * 1e-3)
+    tr = n.trace()
+    assert set(tr) == set(TRACE_CHANNELS)
+    assert tr["t"].size == 200
+    assert tr["spool_position"][-1] > 1e-3  # the spool followed the drive towards 1.6 mm
+    # a corrupted command is ignored
+    bad = tx.encode("SolenoidDrive", {"Drive": -0.9}, 0.2)
+    bad.data[0] ^= 0xFF
+    n.receive(bad, 0.2)
+    assert n.drive == pytest.approx(0.4)
