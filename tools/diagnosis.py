@@ -38,6 +38,7 @@ from typing import Protocol
 import numpy as np
 from scipy import optimize
 
+from dbc.errors import DivergenceError
 from tools import metrics
 from tools import signatures as sg
 from tools.datafiles import Run
@@ -53,7 +54,7 @@ FIT_CHANNELS: tuple[str, ...] = (
 )
 STRONG = 10.0  # BIC / log-likelihood difference taken as strong evidence (Kass & Raftery 1995)
 TOP_ALWAYS = 3  # best prescreened candidates always fitted in full
-MAX_FULL = 4  # at most this many full fits
+MAX_FULL = 3  # at most this many full fits
 
 
 @dataclass(frozen=True)
@@ -151,6 +152,8 @@ def log_score(rss: Mapping[str, tuple[float, int]], neff: Mapping[str, float]) -
     """-2 ln L up to a constant: sum_c Neff_c ln(RSS_c / N_c) (unknown variance per channel)."""
     s = 0.0
     for c, (r, n) in rss.items():
+        if not math.isfinite(r):
+            return math.inf
         s += neff.get(c, n) * math.log(max(r, 1e-300) / n)
     return s
 
@@ -387,7 +390,10 @@ def probe_job(
         jr = jj = rr = 0.0
         v1 = cand.values(u1)
         for run, b in zip(runs, base, strict=True):
-            s1 = replay.simulate(run, cand, v1)
+            try:
+                s1 = replay.simulate(run, cand, v1)
+            except DivergenceError:  # the model breaks at this step: no evidence from it
+                return 0.0, 0.0
             for c in channels:
                 r = run[c] - b[c]
                 d = np.asarray(s1[c]) - b[c]
@@ -422,13 +428,13 @@ def probe_job(
     return fit
 
 
-def _line_search(cost, un: float, u0: float, max_evals: int) -> float:
+def _line_search(cost, un: float, u0: float, max_evals: int, f_un: float | None = None) -> float:
     """1-D minimum in [0, 1] from the effect-off point ``un`` and a start ``u0``.
 
     Steps outwards from ``un`` through ``u0`` (doubling) until the cost rises, which brackets
     the minimum, then bounded Brent (scipy.optimize.minimize_scalar) inside the bracket.
     """
-    f = {un: cost(un)}
+    f = {un: cost(un) if f_un is None else f_un}
     if abs(u0 - un) < 1e-3:
         u0 = un + (0.1 if un < 0.5 else -0.1)
     side = 1.0 if u0 > un else -1.0
@@ -452,7 +458,7 @@ def _line_search(cost, un: float, u0: float, max_evals: int) -> float:
             cost,
             bounds=(lo, hi),
             method="bounded",
-            options={"xatol": 2e-3, "maxiter": max_evals},
+            options={"xatol": 3e-3, "maxiter": max_evals},
         )
         if res.fun < f[best]:
             return float(res.x)
@@ -467,16 +473,24 @@ def refine_job(
     held: Sequence[Run],
     channels: Sequence[str],
     baseline_held: Sequence[Mapping[str, np.ndarray]],
-    max_evals: int = 8,
+    max_evals: int = 6,
+    none_rss: Mapping[str, tuple[float, int]] | None = None,
 ) -> Fit:
-    """Full fit inside the simulator on the training runs, then the held-out replay."""
+    """Full fit inside the simulator on the training runs, then the held-out replay.
+
+    ``none_rss`` (the nominal model's training RSS) saves the effect-off evaluation.
+    """
     seen: dict[tuple, tuple] = {}
 
     def cost_u(u) -> float:
         key = tuple(round(float(x), 12) for x in np.atleast_1d(u))
         if key not in seen:
             v = cand.values(list(key))
-            sims = [replay.simulate(r, cand, v) for r in train]
+            try:
+                sims = [replay.simulate(r, cand, v) for r in train]
+            except DivergenceError:  # this parameter value breaks the model: not a fit
+                seen[key] = ({c: (math.inf, 1) for c in channels}, {c: 1.0 for c in channels})
+                return math.inf
             seen[key] = (
                 channel_rss(train, sims, channels),
                 effective_fraction(train, sims, channels),
@@ -485,7 +499,10 @@ def refine_job(
 
     u0 = np.array([(start[p.name] - p.lo) / (p.hi - p.lo) for p in cand.params], dtype=float)
     if cand.k == 1:
-        u = [_line_search(lambda x: cost_u([x]), cand.neutral_u()[0], float(u0[0]), max_evals)]
+        f_un = log_score(none_rss, {}) if none_rss is not None else None
+        u = [
+            _line_search(lambda x: cost_u([x]), cand.neutral_u()[0], float(u0[0]), max_evals, f_un)
+        ]
     else:
         simplex = [u0] + [
             u0 + np.eye(cand.k)[i] * 0.08 * (1 - 2 * (u0[i] > 0.5)) for i in range(cand.k)
@@ -516,9 +533,17 @@ def _held_out(fit: Fit, replay: Replay, held, channels, baseline_held) -> None:
     if fit.candidate.effect == "none":
         held_sims = list(baseline_held)
     else:
-        held_sims = [replay.simulate(r, fit.candidate, fit.values) for r in held]
+        try:
+            held_sims = [replay.simulate(r, fit.candidate, fit.values) for r in held]
+        except DivergenceError:  # the fitted model breaks on unseen data: it cannot win
+            fit.held_rss = {c: (math.inf, 1) for c in channels}
+            fit.touched = list(channels)
+            same = headline(held, baseline_held, channels)
+            fit.held_headline = {"before": same, "after": same}
+            return
     fit.held_rss = channel_rss(held, held_sims, channels)
-    touched = []
+    # the channels on which the candidate's change stands out of the sensor noise
+    touched, ratio = [], {}
     for c in channels:
         d = np.concatenate(
             [
@@ -526,11 +551,19 @@ def _held_out(fit: Fit, replay: Replay, held, channels, baseline_held) -> None:
                 for a, b in zip(held_sims, baseline_held, strict=True)
             ]
         )
-        r = np.concatenate(
-            [h[c] - np.asarray(b[c]) for h, b in zip(held, baseline_held, strict=True)]
+        noise = np.sqrt(
+            np.mean(
+                [
+                    sg.noise_floor(h[c] - np.asarray(b[c]), h.dt) ** 2
+                    for h, b in zip(held, baseline_held, strict=True)
+                ]
+            )
         )
-        if np.sqrt(np.mean(d * d)) > 0.05 * np.sqrt(np.mean(r * r)):
+        ratio[c] = float(np.sqrt(np.mean(d * d)) / max(noise, 1e-300))
+        if ratio[c] > 1.0:
             touched.append(c)
+    if not touched and fit.candidate.effect != "none":
+        touched = [max(ratio, key=lambda c: ratio[c])]
     fit.touched = touched or list(channels)
     fit.held_headline = {
         "before": headline(held, baseline_held, fit.touched),
@@ -553,15 +586,31 @@ class Diagnosis:
     held: list[str]
     best: Fit | None
     fits: list[Fit]
+    considered: list[str] = field(default_factory=list)  # every candidate prescreened
     model_file: str | None = None
 
     def to_json(self) -> dict:
-        return {
-            "baseline": self.baseline,
-            "verdict": self.verdict,
-            "findings": self.findings,
-            "model_file": self.model_file,
-        }
+        """The result as plain JSON data (non-finite numbers become null)."""
+        return _finite(
+            {
+                "baseline": self.baseline,
+                "verdict": self.verdict,
+                "findings": self.findings,
+                "model_file": self.model_file,
+            }
+        )
+
+
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
 
 
 def _submit_all(executor, jobs, progress: Callable[[int], None] | None):
@@ -588,7 +637,7 @@ def diagnose(
     executor: cf.Executor | None = None,
     progress: bool | None = None,
     channels: Sequence[str] = FIT_CHANNELS,
-    probe_runs: int = 4,
+    probe_runs: int | None = None,
 ) -> Diagnosis:
     """Run the whole procedure of this module's docstring on ``runs``."""
     train, held = split_runs(list(runs))
@@ -616,6 +665,8 @@ def diagnose(
 
         bar = tqdm(total=len(screened) + MAX_FULL + 1, desc="diagnose", unit="fit", file=sys.stderr)
     tick = bar.update if bar else None
+    if probe_runs is None:  # one run in three for the score test, 1 to 4 of them
+        probe_runs = min(4, max(1, len(train) // 3))
     sub_idx = _spread(len(train), probe_runs)
     sub = [train[i] for i in sub_idx]
     sub_base = [base_train[i] for i in sub_idx]
@@ -632,11 +683,24 @@ def diagnose(
             break
         if plaus[g.candidate.key][0] >= 1.0 and gain[g.candidate.key] > STRONG:
             full.append(g)
+    none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
     jobs = [
-        (refine_job, (replay, g.candidate, g.values, train, held, channels, base_held))
+        (
+            refine_job,
+            (
+                replay,
+                g.candidate,
+                g.values,
+                train,
+                held,
+                channels,
+                base_held,
+                6,
+                none_fit.train_rss,
+            ),
+        )
         for g in full
     ]
-    none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
     none_fit.neff_fraction = effective_fraction(train, base_train, channels)
     _held_out(none_fit, replay, held, channels, base_held)
     fits: list[Fit] = [none_fit, *_submit_all(executor, jobs, tick)]
@@ -698,6 +762,7 @@ def diagnose(
         held=[r.name for r in held],
         best=best,
         fits=fits,
+        considered=sorted({c.effect for c in cands}),
     )
 
 

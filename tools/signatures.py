@@ -186,14 +186,15 @@ def correlation(residual: np.ndarray, regressor: np.ndarray) -> float:
 
 
 def offset_gain(residual: np.ndarray, simulated: np.ndarray) -> dict[str, float]:
-    """Least squares residual = offset + gain_error * simulated, and the share it explains."""
+    """Least squares residual = offset + gain_error * simulated, and the share of the residual's
+    mean square (not its variance: a pure offset explains it all) that this line explains."""
     r = np.asarray(residual, float)
     s = np.asarray(simulated, float)
     A = np.column_stack([np.ones_like(s), s])
     coef, *_ = np.linalg.lstsq(A, r, rcond=None)
     fit = A @ coef
-    var = float(np.var(r))
-    share = float(1.0 - np.var(r - fit) / var) if var > 0 else 0.0
+    ms = float(np.mean(r * r))
+    share = float(1.0 - np.mean((r - fit) ** 2) / ms) if ms > 0 else 0.0
     return {"offset": float(coef[0]), "gain_error": float(coef[1]), "explained": share}
 
 

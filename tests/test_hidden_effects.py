@@ -1,0 +1,130 @@
+"""Hidden-effect tests: switch one catalogue effect on in field-like runs, diagnose the files.
+
+For every effect of ``plant.effects.CATALOGUE`` a seed the diagnosis never sees draws its
+magnitude inside the catalogue's range (uniformly over the upper 70 % of the span on either
+side of "off", where the effect is visible above the sensor noise; the pump's tooth count in
+7..13, the counts whose ripple stays below the 1 kHz DAQ's Nyquist frequency at 2200 rpm) and,
+for sensor effects, the channel. ``ehpv simulate`` writes three noisy runs of the paper's test
+matrix at different oil temperatures to CSV files; ``diagnose`` reads only those files and
+always considers the full catalogue. Required: the top finding names the effect, its parameter
+lies within the tolerance stated in ``TOLERANCE`` (relative; for sensor_gain relative to
+gain - 1), and the held-out NRMSE drops by at least 30 %. With no effect hidden the verdict is
+"none" in at least 19 of 20 seeds.
+"""
+
+from __future__ import annotations
+
+import zlib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant.effects import CATALOGUE
+from tools.cli import main
+from tools.diagnose_cmd import diagnose_files
+
+pytestmark = pytest.mark.slow
+
+# (scenario, oil temperature degC): training runs 0 and 2, held-out run 1
+CASES = [("paper:900:0.16:left", 40), ("paper:1400:0.21:right", 55), ("paper:2200:0.26:left", 70)]
+DURATION = 4.0
+SECRET = 20261213  # base of the seeds that pick the hidden magnitudes; never passed on
+# tolerance on the fitted parameter, relative to the hidden value
+TOLERANCE = {
+    "delay": 0.10,
+    "deadband": 0.10,
+    "hysteresis": 0.15,
+    "pump_ripple": 0.25,
+    "leakage": 0.15,
+    "oil_temperature": 0.15,
+    "air": 0.20,
+    "steering_load": 0.15,
+    "sensor_offset": 0.10,
+    "sensor_gain": 0.10,  # on gain - 1
+}
+
+
+def draw(name: str, seed: int) -> dict:
+    """Hidden parameters of effect ``name`` (catalogue units), from ``seed``."""
+    rng = np.random.default_rng(seed)
+    eff = CATALOGUE[name]
+    v: dict = {}
+    for p in eff.params:
+        if p.name == "teeth":
+            v["teeth"] = int(rng.integers(7, 14))
+            continue
+        up, dn = p.max - p.default, p.default - p.min
+        side = 1.0 if dn <= 0 or (up > 0 and rng.random() < up / (up + dn)) else -1.0
+        v[p.name] = float(p.default + side * rng.uniform(0.3, 1.0) * (up if side > 0 else dn))
+    if eff.channels:
+        v["channel"] = str(rng.choice(eff.channels))
+    return v
+
+
+def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
+    """Field-like runs through the ``ehpv simulate`` command, as CSV files."""
+    paths = []
+    for i, (scenario, oil_c) in enumerate(CASES):
+        path = str(tmp_path / f"run{i}.csv")
+        argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
+        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
+        if effect:
+            argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]
+        assert main(argv) == 0
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with ProcessPoolExecutor(max_workers=2) as ex:
+        yield ex
+
+
+@pytest.mark.parametrize("effect", list(CATALOGUE))
+def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
+    seed = SECRET + zlib.crc32(effect.encode()) % 100_000
+    hidden = draw(effect, seed)
+    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    assert set(d.considered) >= set(CATALOGUE)  # the full catalogue, every time
+    top = d.findings[0]
+    assert d.verdict == "effect", d.findings[:3]
+    assert top["effect"] == effect, d.findings[:3]
+    main_param = next(p.name for p in CATALOGUE[effect].params if p.name != "teeth")
+    true, fit = hidden[main_param], top["parameters"][main_param]
+    if effect == "sensor_gain":
+        true, fit = true - 1.0, fit - 1.0
+    assert fit == pytest.approx(true, rel=TOLERANCE[effect]), (hidden, top["parameters"])
+    if CATALOGUE[effect].channels:
+        assert top["parameters"]["channel"] == hidden["channel"]
+    if effect == "pump_ripple":
+        assert top["parameters"]["teeth"] == hidden["teeth"]
+    before, after = top["heldout"]["before"]["nrmse"], top["heldout"]["after"]["nrmse"]
+    assert after <= 0.7 * before, top["heldout"]
+    assert top["delta_bic"] < -10
+
+
+def test_no_effect_hidden_gives_none(tmp_path, pool):
+    verdicts = []
+    for k in range(20):
+        sub = tmp_path / f"seed{k}"
+        sub.mkdir()
+        d = diagnose_files(write_runs(sub, None, {}, SECRET + k), executor=pool, progress=False)
+        verdicts.append(d.findings[0]["effect"])
+    assert sum(v == "none" for v in verdicts) >= 19, verdicts
+
+
+def test_files_carry_no_effect_metadata(tmp_path):
+    a = tmp_path / "a"
+    b = tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    with_eff = write_runs(a, "leakage", {"coefficient": 3.0}, 1)[0]
+    without = write_runs(b, None, {}, 1)[0]
+    ta, tb = Path(with_eff).read_text(), Path(without).read_text()
+    assert ta.splitlines()[0] == tb.splitlines()[0]  # the same channel header
+    assert len(ta.splitlines()) == len(tb.splitlines())
+    for word in [*CATALOGUE, "coefficient", "effect", "seed"]:
+        assert word not in ta

@@ -1,0 +1,103 @@
+"""``ehpv bench diagnose``: the diagnosis of the paper's full matrix against its time budget.
+
+Makes the reference study's 18 cases (900 / 1400 / 2200 rpm x 0.16 / 0.21 / 0.26 rad/s x left /
+right) as field-like runs of 8 s at 1 kHz with the gear pump's ripple in the data (20 % peak to
+peak, z = 11: the physical level of hydraulics_facts.md), diagnoses them (local processes, one
+per core) and prints the wall time against the 120 s budget. The same runs cut to half their
+length are diagnosed too: the ratio of the two times shows how the cost grows with data length
+(linear: about 2).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import click
+
+from tools.datafiles import Run
+from tools.simulate import PaperCase, field_run
+
+BUDGET_S = 120.0
+RIPPLE = {"pump_ripple": {"amplitude": 0.2, "teeth": 11.0}}
+
+
+def paper_matrix() -> list[PaperCase]:
+    """The 18 cases of the reference study's test matrix."""
+    return [
+        PaperCase(rpm, rate, d)
+        for rpm in (900.0, 1400.0, 2200.0)
+        for rate in (0.16, 0.21, 0.26)
+        for d in ("left", "right")
+    ]
+
+
+def _cut(run: Run, frac: float) -> Run:
+    k = int(len(run.t) * frac)
+    return Run(run.name, run.t[:k], {c: v[:k] for c, v in run.data.items()}, run.source)
+
+
+def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> dict:
+    """Generate, diagnose at full and half length; return the timings and the verdict."""
+    from tools.diagnose_cmd import diagnose_runs, make_executor
+
+    t0 = time.perf_counter()
+    runs = [
+        field_run(c, RIPPLE, seed=seed + i, duration=duration) for i, c in enumerate(paper_matrix())
+    ]
+    t_gen = time.perf_counter() - t0
+    n = workers or os.cpu_count() or 2
+    times = {}
+    result = None
+    for frac in (1.0, 0.5):
+        data = [_cut(r, frac) for r in runs] if frac < 1 else runs
+        t0 = time.perf_counter()
+        with make_executor(None, n) as ex:
+            d = diagnose_runs(data, executor=ex, progress=False)
+        times[frac] = time.perf_counter() - t0
+        if frac == 1.0:
+            result = d
+    assert result is not None
+    samples = sum(len(r.t) for r in runs)
+    ratio = times[1.0] / times[0.5]
+    top = result.findings[0]
+    return {
+        "runs": len(runs),
+        "duration_s": duration,
+        "rate_hz": 1000.0,
+        "samples": samples,
+        "workers": n,
+        "generate_s": round(t_gen, 2),
+        "diagnose_s": round(times[1.0], 2),
+        "diagnose_half_length_s": round(times[0.5], 2),
+        "time_ratio_full_to_half": round(ratio, 3),
+        "linear_in_length": bool(1.5 <= ratio <= 2.5),
+        "us_per_sample": round(1e6 * times[1.0] / samples, 2),
+        "budget_s": BUDGET_S,
+        "within_budget": bool(times[1.0] <= BUDGET_S),
+        "verdict": result.verdict,
+        "top_effect": top["effect"],
+        "top_parameters": top["parameters"],
+        "heldout": top["heldout"],
+    }
+
+
+@click.command("diagnose")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.option("--duration", type=float, default=8.0, show_default=True, help="Run length [s].")
+@click.option("--workers", type=int, default=None, help="Worker processes (default: cores).")
+def bench_diagnose_cmd(as_json: bool, duration: float, workers: int | None) -> None:
+    """Time the diagnosis of the paper's 18 cases (8 s at 1 kHz each) against 120 s."""
+    res = bench(duration, workers)
+    if as_json:
+        click.echo(json.dumps(res, indent=2))
+        return
+    click.echo(
+        f"diagnose {res['runs']} runs x {res['duration_s']:g} s at 1 kHz: "
+        f"{res['diagnose_s']:.1f} s "
+        f"(budget {BUDGET_S:g} s: {'ok' if res['within_budget'] else 'OVER'}), half length "
+        f"{res['diagnose_half_length_s']:.1f} s, ratio {res['time_ratio_full_to_half']:.2f} "
+        f"({'linear' if res['linear_in_length'] else 'not linear'}); verdict {res['verdict']}: "
+        f"{res['top_effect']} {res['top_parameters']}"
+    )
