@@ -470,7 +470,8 @@ class FirmwareNode:
         self._decode_all("tractor", t)
         left, right = self.wheel_new
         self.wheel_new = [None, None]
-        a, w = self.kf.step(t, left, right)
+        rx = self.rx_t
+        a, w = self.kf.step(t, left, right, t - rx["WheelAngleLeft"], t - rx["WheelAngleRight"])
         if self.rx_t["VDC2"] >= 0.0 and t - self.rx_t["VDC2"] > self.column.window:
             rate = 0.0  # no fresh column samples: no rate evidence (the timeout handles it)
         else:

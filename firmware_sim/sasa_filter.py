@@ -148,10 +148,20 @@ class SasaFilter:
         y = z - self.x0
         return y * y / (self.p00 + self.r)
 
-    def step(self, t: float, left: float | None, right: float | None) -> tuple[float, float]:
+    def step(
+        self,
+        t: float,
+        left: float | None,
+        right: float | None,
+        age_left: float = 0.0,
+        age_right: float = 0.0,
+    ) -> tuple[float, float]:
         """Predict to ``t`` and fuse the new wheel angles [rad] (None = no new sample).
 
-        Returns (axle angle, axle rate).
+        ``age_*`` [s]: how long before ``t`` each sample arrived; the axle moved on meanwhile, so
+        the measurement is carried forward with the predicted rate, z + omega^- age (a
+        first-order latency compensation; the task runs every 10 ms and the sensors are not
+        synchronised with it). Returns (axle angle, axle rate).
         """
         if left is not None and abs(left) >= self.sat:
             self.saturated[0] += 1
@@ -174,6 +184,11 @@ class SasaFilter:
             self.initialised = True
             return self.x0, self.x1
         self.predict(t)
+        w = self.x1
+        if zl is not None and age_left > 0.0:
+            zl += w * age_left
+        if zr is not None and age_right > 0.0:
+            zr += w * age_right
         ok = [zl is not None, zr is not None]
         if zl is not None:
             self.last_nis[0] = self.nis(zl)
