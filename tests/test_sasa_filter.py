@@ -143,3 +143,16 @@ def test_column_rate_over_a_window():
     c.update(0.12, 0.18)
     c.update(0.13, 0.18)
     assert c.rate == pytest.approx(0.0)
+
+
+def test_sample_age_is_compensated_on_a_ramp():
+    def run(use_age):
+        kf = SasaFilter(_cfg(), TRACK, L)
+        for k in range(300):
+            t = k * 0.01
+            age = 0.009  # the sample arrived 9 ms before the task ran
+            left, right = wheels_from_axle(0.2 * (t - age), TRACK, L)
+            kf.step(t, left, right, age if use_age else 0.0, age if use_age else 0.0)
+        return abs(kf.x0 - 0.2 * 2.99)
+
+    assert run(True) < 1e-4 < run(False)
