@@ -108,7 +108,8 @@ class FirmwareNode:
         lvdt_i = ti["lvdt_loop"]
         if step_period is None:
             self.period = cfg.tasks["lvdt_loop"].period_s
-            self.offset = mcu.schedule.response_of(lvdt_i) / mcu.clock_hz
+            lvdt = mcu.timings[lvdt_i]
+            self.offset = (lvdt.offset + mcu.schedule.response_of(lvdt_i)) / mcu.clock_hz
         else:
             self.period = step_period
             self.offset = 0.0

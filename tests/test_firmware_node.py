@@ -141,8 +141,9 @@ def test_solenoid_drive_leaves_at_release_plus_response_time():
     s0 = fw.step
     fw.step = lambda t: [sent.append((t, m)) or m for m in s0(t)]
     ex.run(0.05)
-    resp = fw.report()["tasks"]["lvdt_loop"]["worst_response_s"]
-    assert resp == pytest.approx((120 + 6000) / 80e6)
+    task = fw.report()["tasks"]["lvdt_loop"]
+    assert task["worst_response_s"] == pytest.approx((120 + 6000) / 80e6)
+    resp = task["offset_s"] + task["worst_response_s"]  # after release at k ms + offset
     drive_t = [t for t, m in sent if m.arbitration_id == 0x120]
     assert len(drive_t) >= 49
     for k in range(40):  # one every ms at release + response (plus any extra safe-state frame)
