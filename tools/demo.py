@@ -126,17 +126,33 @@ def check_cases(cases: list[dict[str, Any]]) -> list[str]:
     return bad
 
 
-def run_demo(progress: bool = False) -> tuple[dict[str, Any], list]:
-    """Run the 18 cases; return the JSON document and the per-case results (for plots)."""
+def _run_case(sc: Scenario) -> Any:
     from tools.cosim import run_scenario
 
+    return run_scenario(sc)
+
+
+def run_demo(progress: bool = False, jobs: int = 1) -> tuple[dict[str, Any], list]:
+    """Run the 18 cases (``jobs`` worker processes); return the JSON document and the results.
+
+    Each case is an independent deterministic run, so the figures do not depend on ``jobs``.
+    """
     t0 = time.perf_counter()
-    cases, results, sim = [], [], 0.0
-    for sc in paper_cases():
-        res = run_scenario(sc)
+    scenarios = paper_cases()
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            results = list(pool.map(_run_case, scenarios))
+    else:
+        results = []
+    cases, sim = [], 0.0
+    for i, sc in enumerate(scenarios):
+        if jobs <= 1:
+            results.append(_run_case(sc))
+        res = results[i]
         sim += res.sim_seconds
         cases.append(case_record(sc, ramp_metrics(sc, res.trace)))
-        results.append(res)
         if progress:
             c = cases[-1]
             click.echo(
@@ -191,9 +207,16 @@ def plot_demo(results: list, path: str) -> None:
 @click.command("demo")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Write a PNG figure.")
-def demo_cmd(as_json: bool, plot_path: str | None) -> int:
+@click.option(
+    "--jobs",
+    type=click.IntRange(1, 64),
+    default=1,
+    show_default=True,
+    help="Worker processes (the cases are independent; results do not depend on it).",
+)
+def demo_cmd(as_json: bool, plot_path: str | None, jobs: int) -> int:
     """The paper's 18-case steering test, firmware and plant closed over CAN in virtual time."""
-    doc, results = run_demo(progress=not as_json)
+    doc, results = run_demo(progress=not as_json, jobs=jobs)
     if plot_path:
         plot_demo(results, plot_path)
     bad = check_cases(doc["cases"])
