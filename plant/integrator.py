@@ -23,7 +23,7 @@ _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
 
 # meta slots
 M_HPREV, M_GH, M_FRESH, M_REFRESH, M_NSTEP, M_NRHS, M_NJAC, M_NFAIL, M_HAVEPREV = range(9)
-N_META = 9
+N_META = 10  # one spare slot for the caller (simulate.M_CODE)
 
 
 def new_state(z0: np.ndarray) -> dict:
@@ -138,7 +138,9 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
             psi[i] = z[i]
             zn[i] = z[i]
     gh = gamma * h
-    if meta[M_GH] != gh or meta[M_REFRESH] > 0.0:
+    # a slightly different gamma*h (grid round-off, step ratio) leaves the simplified Newton
+    # convergent: refactor only for a real change or when convergence asked for it
+    if abs(gh - meta[M_GH]) > 0.05 * gh or meta[M_REFRESH] > 0.0:
         _refactor(zn, u, P, gh, lu, piv, f, zp, fp, aux)
         meta[M_GH] = gh
         meta[M_FRESH] = 1.0
@@ -216,14 +218,15 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
 def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
     """One step h; if Newton fails, retry the interval with 2, 4, ... 1024 sub-steps.
 
-    Returns False only if the state cannot be advanced with finite values (divergence).
+    Returns 0 on success, 2 when the state went non-finite, 1 when Newton failed even with
+    1024 sub-steps (divergence in both cases).
     """
     n = z.shape[0]
     st = step(z, z_prev, lu, piv, meta, work, aux, h, u, P)
     if st == 0:
-        return True
+        return 0
     if st == 2:
-        return False
+        return 2
     for i in range(n):
         backup[0, i] = z[i]
         backup[1, i] = z_prev[i]
@@ -235,13 +238,13 @@ def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
         for _ in range(m):
             st = step(z, z_prev, lu, piv, meta, work, aux, h / m, u, P)
             if st == 2:
-                return False
+                return 2
             if st != 0:
                 ok = False
                 break
         if ok:
             meta[M_REFRESH] = 1.0  # back to the full step size: refactor
-            return True
+            return 0
         for i in range(n):
             z[i] = backup[0, i]
             z_prev[i] = backup[1, i]
@@ -249,4 +252,4 @@ def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
         meta[M_HAVEPREV] = have
         m *= 2
     # accept nothing: report divergence with the last iterate in work[3]
-    return False
+    return 1

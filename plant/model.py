@@ -14,10 +14,10 @@ import numpy as np
 
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit, integrator
-from plant.circuit import N_INPUTS, OUTPUT_NAMES, STATE_NAMES
+from plant.circuit import N_INPUTS, OUTPUT_NAMES
 from plant.params import PlantParams
 from plant.sensors import apply_calibration
-from plant.simulate import settled_state
+from plant.simulate import divergence_message, settled_state
 
 
 class Plant:
@@ -55,6 +55,11 @@ class Plant:
         self._theta = 0.0
         self.steering_wheel_angle = 0.0
         self._sw_rate = 0.0
+        self._calibrated = any(
+            params[f"effects.sensor_gain_{ch}"] != 1.0
+            or params[f"effects.sensor_offset_{ch}"] != 0.0
+            for ch in ("pressure_a", "pressure_b", "flow_a", "flow_b")
+        )
         self.set_inputs(engine_speed=engine_speed, oil_temp=oil_temp)
         circuit.evaluate(self._st["z"], self._u, self._P, self._st["work"][0], self._st["aux"])
 
@@ -138,18 +143,12 @@ class Plant:
             self._u[0] = self._spool_command()
             self._theta += self._u[1] * h
             self._u[8] = self._theta
-            ok = integrator.advance(
+            code = integrator.advance(
                 st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"],
                 st["aux"], h, self._u, self._P, st["backup"],
             )  # fmt: skip
-            if not ok:
-                bad = [STATE_NAMES[i] for i, v in enumerate(st["work"][3]) if not np.isfinite(v)]
-                raise DivergenceError(
-                    f"plant diverged at t = {self.t + h:.6f} s: non-finite state "
-                    f"{', '.join(bad) or '?'} (last finite state: "
-                    + ", ".join(f"{n}={v:.4g}" for n, v in zip(STATE_NAMES, st["z"], strict=True))
-                    + ")"
-                )
+            if code != 0:
+                raise DivergenceError(divergence_message(self.t + h, st, code))
             self.t += h
         self.steering_wheel_angle += self._sw_rate * dt
 
@@ -160,9 +159,12 @@ class Plant:
 
     def outputs(self) -> dict[str, float]:
         """Outputs at the current time (SI). DAQ channels carry the sensor offset/gain effects."""
-        aux = self._st["aux"]
-        out = {name: float(aux[k]) for k, name in enumerate(OUTPUT_NAMES)}
-        out.update({k: float(v) for k, v in apply_calibration(self.params, out).items()})
+        out = dict(zip(OUTPUT_NAMES, self._st["aux"].tolist(), strict=True))
+        if self._calibrated:
+            out.update({k: float(v) for k, v in apply_calibration(self.params, out).items()})
+        else:
+            for ch in ("pressure_a", "pressure_b", "flow_a", "flow_b", "hydraulic_power"):
+                out[f"{ch}_true"] = out[ch]
         out["steering_wheel_angle"] = self.steering_wheel_angle
         out["spool_setpoint"] = float(self._u[0])
         out["engine_speed"] = float(self._u[1])

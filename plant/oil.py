@@ -6,6 +6,8 @@ import math
 
 from numba import njit
 
+P_ABS_FLOOR = 0.3e5  # Pa absolute, floor of the air-compression law
+
 
 @njit(cache=True)
 def kinematic_viscosity(temperature: float, walther_a: float, walther_b: float) -> float:
@@ -34,8 +36,10 @@ def bulk_modulus(
     if air_fraction <= 0.0:
         return beta_oil
     p_abs = pressure + p_atm
-    if p_abs < 1e3:
-        p_abs = 1e3  # vapour-pressure floor: keeps the node equation finite under cavitation
+    if p_abs < P_ABS_FLOOR:
+        # below ~0.3 bar abs the released gas is not modelled: holding the stiffness there keeps
+        # the node equation well conditioned when a chamber is drained (assumption)
+        p_abs = P_ABS_FLOOR
     x = air_fraction * (p_atm / p_abs) ** (1.0 / poly_n)
     if x > 0.99:
         x = 0.99

@@ -23,7 +23,7 @@ from plant.simulate import run_open_loop, settled_state
 
 RPM = math.pi / 30.0  # rpm -> rad/s
 LPM = 60000.0  # m^3/s -> L/min
-PAPER_AXIAL_LOAD = 8000.0  # N, assumption (paper Table 4 value not known)
+PAPER_AXIAL_LOAD = 3500.0  # N, assumption (the value of the paper's Table 4 is not known)
 PAPER_OIL_TEMP = 313.15  # K (40 C), assumption: the paper's reference oil temperature
 STEP_SPEEDS = (900.0, 1400.0, 2200.0)
 STEP_OPENINGS = (25.0, 50.0, 75.0)
@@ -154,7 +154,12 @@ def response_metrics(t: np.ndarray, y: np.ndarray, t_step: float, ss_window: flo
     i90 = np.argmax(yn >= 0.9 * ssn)
     rise = float(ta[i90] - ta[i10]) if yn[i90] >= 0.9 * ssn else None
     outside = np.nonzero(np.abs(yn - ssn) > 0.05 * ssn)[0]
-    settle = float(ta[outside[-1] + 1]) if outside.size and outside[-1] + 1 < ta.size else 0.0
+    if outside.size == 0:
+        settle = 0.0
+    elif outside[-1] + 1 < ta.size - int(0.5 * np.count_nonzero(w)):
+        settle = float(ta[outside[-1] + 1])
+    else:
+        settle = None  # still outside the band near the end of the window: not settled
     overshoot = float((np.max(yn) - ssn) / ssn * 100.0)
     return {
         "rise_time_s": rise,

@@ -20,6 +20,7 @@ from plant.sensors import apply_calibration
 SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
 
 _IX_STEP = ix("integrator.step")
+M_CODE = integrator.M_HAVEPREV + 1  # spare meta slot: why the run stopped
 _IX_DELAY = ix("effects.delay")
 _IX_HYST = ix("effects.hysteresis")
 _IX_HSU = ix("hydrostatic_unit.displacement")
@@ -72,8 +73,9 @@ def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u
             fr = (j + 1.0) / nsub
             for k in range(n_in):
                 u[k] = U[i, k] + fr * (U[i + 1, k] - U[i, k])
-            ok = integrator.advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
-            if not ok:
+            st = integrator.advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
+            if st != 0:
+                meta[M_CODE] = st
                 return i + 1
         for k in range(aux.shape[0]):
             out[i + 1, k] = aux[k]
@@ -134,6 +136,17 @@ def input_grid(
     return U
 
 
+def divergence_message(t: float, st: dict, code: int) -> str:
+    """The one-line message of a diverged run: time, the state that failed, the last state."""
+    last = ", ".join(f"{n}={v:.4g}" for n, v in zip(STATE_NAMES, st["z"], strict=True))
+    if code == 2:
+        bad = [STATE_NAMES[i] for i, v in enumerate(st["work"][3]) if not np.isfinite(v)]
+        what = f"non-finite state {', '.join(bad)}"
+    else:
+        what = "the implicit step did not converge even at 1/1024 of the step"
+    return f"plant diverged at t = {t:.6f} s: {what} (last finite state: {last})"
+
+
 def _integrate(params: PlantParams, z0: np.ndarray, t: np.ndarray, U: np.ndarray, P=None):
     P = params.array() if P is None else P
     st = integrator.new_state(z0)
@@ -144,13 +157,7 @@ def _integrate(params: PlantParams, z0: np.ndarray, t: np.ndarray, U: np.ndarray
         st["backup"], t, U, P, P[_IX_STEP], out, u,
     )  # fmt: skip
     if fail >= 0:
-        bad = [STATE_NAMES[i] for i in range(len(st["z"])) if not np.isfinite(st["work"][3][i])]
-        raise DivergenceError(
-            f"plant diverged at t = {t[fail]:.6f} s: non-finite state {', '.join(bad) or '?'} "
-            f"(last finite state: "
-            + ", ".join(f"{n}={v:.4g}" for n, v in zip(STATE_NAMES, st["z"], strict=True))
-            + ")"
-        )
+        raise DivergenceError(divergence_message(t[fail], st, int(st["meta"][M_CODE])))
     return out, st
 
 
