@@ -361,6 +361,11 @@ def run_node_process(
     if role == "plant":
         trace = inner.trace()
         out["result"] = ramp_result(sc, trace)
+        out["codec_rejections"] = {
+            bus: dict(getattr(inner, attr).rejections)
+            for bus, attr in (("steering_io", "_io"), ("tractor", "_tr"))
+            if hasattr(inner, attr)
+        }
         if trace_path is not None:
             np.savez_compressed(trace_path, **trace)
     else:
@@ -440,7 +445,7 @@ def run_hil(
     rt_priority: int = 0,
     spin_s: float = 0.0,
     startup_s: float | None = None,
-    timeout_s: float | None = None,
+    log_roles: tuple[str, ...] = ("plant", "firmware"),
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary."""
     sc = load_hil_scenario(scenario, duration)
@@ -468,7 +473,10 @@ def run_hil(
     lead = 2.0 if in_vm() else 0.5  # s between the start message and t = 0
     with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp:
         tmpd = Path(tmp)
-        logs = {r: (log_dir / f"{r}.log" if log_dir else None) for r in ("plant", "firmware")}
+        logs = {
+            r: (log_dir / f"{r}.log" if log_dir and r in log_roles else None)
+            for r in ("plant", "firmware")
+        }
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
         errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115

@@ -387,6 +387,7 @@ class RealtimeRunner:
         else:
             self._t0 = self.clock()
         wall0 = time.time()
+        epoch = wall0 + (self._t0 - self.clock())  # wall time of simulated t = 0
         # Frames arriving before the start are for nobody yet: drain and drop them.
         k = steps = overruns = 0
         t_k = 0.0
@@ -451,7 +452,7 @@ class RealtimeRunner:
             sim_s=last_t,
             wall_s=wall_s,
             stopped_by=stopped_by,
-            extra={"wall_start": wall0, "unknown_frames": self.periods.unknown},
+            extra={"epoch": epoch, "wall_start": wall0, "unknown_frames": self.periods.unknown},
         )
 
 

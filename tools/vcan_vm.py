@@ -194,7 +194,7 @@ def _guest_env(workdir: Path, extra: dict[str, str] | None) -> dict[str, str]:
         "PYTHONUNBUFFERED": "1",
         "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1",
         "MPLBACKEND": "Agg",
-        "NUMBA_CACHE_DIR": "/tmp/ehpv-numba",
+        **NUMBA_VM_ENV,
         "EHPV_IN_VM": "1",
         "EHPV_VM_BLOCK_MODULES": ",".join(GUEST_BLOCKED_MODULES),
         "EHPV_HOST_PYTHON": sys.executable,
@@ -205,6 +205,47 @@ def _guest_env(workdir: Path, extra: dict[str, str] | None) -> dict[str, str]:
     if extra:
         env.update(extra)
     return env
+
+
+# numba compiles the plant's kernels for the CPU it runs on; under emulation that takes minutes.
+# Compiled once on the host for a generic x86-64 CPU into this cache, the guest loads them.
+NUMBA_VM_CACHE = Path(tempfile.gettempdir()) / "ehpv-vm-numba"
+NUMBA_VM_ENV = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(NUMBA_VM_CACHE)}
+_WARM_SCRIPT = """
+from tools.scenario import load_scenario
+from tools.cosim import build
+parts = build(load_scenario("paper_1400_021_left"))
+p = parts["plant_node"]
+for k in range(20):
+    p.step(k * 1e-3)
+"""
+
+
+def warm_numba_cache(timeout: float = 900.0) -> bool:
+    """Compile the plant's numba kernels on the host into :data:`NUMBA_VM_CACHE`."""
+    env = {**os.environ, **NUMBA_VM_ENV}
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", _WARM_SCRIPT],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        print("ehpv-vm: warming the numba cache timed out", flush=True)
+        return False
+    ok = proc.returncode == 0
+    tail = "" if ok else ": " + " | ".join(proc.stderr.strip().splitlines()[-3:])
+    print(
+        f"ehpv-vm: numba cache for the guest {'ready' if ok else 'NOT ready'} in "
+        f"{time.monotonic() - t0:.1f} s ({NUMBA_VM_CACHE}){tail}",
+        flush=True,
+    )
+    return ok
 
 
 @dataclass
@@ -340,6 +381,7 @@ def run_vcan_tests(extra: list[str] | None = None, timeout: float = DEFAULT_TIME
             return 1
         print(f"ehpv-vm: skipped: no vcan on this kernel and no VM: {why}", flush=True)
         return 0
+    warm_numba_cache()
     res = run_in_vm(argv, workdir=REPO, timeout=timeout)
     print(f"ehpv-vm: VM run took {res.wall_s:.1f} s wall", flush=True)
     if res.status is None:
@@ -364,14 +406,22 @@ def run_vcan_tests(extra: list[str] | None = None, timeout: float = DEFAULT_TIME
     default=None,
     help="host directory the guest may write ($EHPV_VM_OUT inside)",
 )
+@click.option("--warm/--no-warm", default=True, help="compile the plant's numba cache first")
 @click.argument("command", nargs=-1, type=click.UNPROCESSED, required=True)
 def vm_run_cmd(
-    timeout: float, memory: str, cpus: int, outdir: Path | None, command: tuple[str, ...]
-) -> int:
+    timeout: float,
+    memory: str,
+    cpus: int,
+    outdir: Path | None,
+    warm: bool,
+    command: tuple[str, ...],
+) -> None:
     """Boot the vcan VM and run COMMAND inside as root (vcan0 = tractor, vcan1 = steering I/O).
 
     Example: ehpv vm run -- candump -n 1 vcan0
     """
+    if warm:
+        warm_numba_cache()
     res = run_in_vm(list(command), timeout=timeout, memory=memory, cpus=cpus, outdir=outdir)
     click.echo(f"ehpv-vm: {res.wall_s:.1f} s wall", err=True)
     if res.status is None:

@@ -1,0 +1,244 @@
+"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): plant and firmware as separate processes.
+
+Run inside the CI VM (``python3 -m tools.vcan_vm test``) or on any Linux box with vcan0/vcan1.
+The guest is emulated and slow, so the nodes run at a declared time scale (``EHPV_TIME_SCALE``,
+simulated s per wall s); functional results come from here, timing figures from the host run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from dbc import Codec, load_database
+from tools import hil
+
+pytestmark = pytest.mark.vcan
+
+SCALE = float(os.environ.get("EHPV_TIME_SCALE", "0.2"))
+SCENARIO = "paper_1400_021_left"
+FW_SA = 0x13
+FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
+
+
+def _codecs():
+    return {
+        True: Codec(load_database("tractor"), node=None),
+        False: Codec(load_database("steering_io"), node=None),
+    }
+
+
+def _decode_all(frames):
+    codecs = _codecs()
+    out = []
+    for f in frames:
+        d = codecs[f.is_extended_id].decode(f, f.timestamp)
+        if d is not None:
+            out.append((f.timestamp, d))
+    return out, codecs
+
+
+def _is_fw(f: can.Message) -> bool:
+    if f.is_extended_id:
+        return (f.arbitration_id & 0xFF) == FW_SA
+    return f.arbitration_id in FW_STD_IDS
+
+
+def _series(decoded, name, signal):
+    pts = [(t, d[signal]) for t, d in decoded if d.name == name and d[signal] is not None]
+    return np.array(pts, dtype=float).reshape(-1, 2)
+
+
+def _candump(path: Path) -> subprocess.Popen:
+    if shutil.which("candump") is None:
+        pytest.skip("candump (can-utils) is not installed")
+    f = open(path, "w")  # noqa: SIM115 - closed by _stop
+    p = subprocess.Popen(["candump", "-L", "vcan0", "vcan1"], stdout=f)
+    p._ehpv_file = f  # type: ignore[attr-defined]
+    time.sleep(0.3)
+    return p
+
+
+def _stop(p: subprocess.Popen) -> None:
+    time.sleep(0.3)
+    p.terminate()
+    p.wait(timeout=10)
+    p._ehpv_file.close()  # type: ignore[attr-defined]
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("paper")
+    dump = _candump(d / "candump.log")
+    try:
+        doc = hil.run_hil(
+            SCENARIO,
+            hil.bus_specs("socketcan"),
+            duration=None,
+            time_scale=SCALE,
+            log_dir=d,
+            log_roles=("firmware",),
+        )
+    finally:
+        _stop(dump)
+    return doc, d
+
+
+def test_paper_case_completes_over_vcan(paper_run):
+    doc, _ = paper_run
+    res = doc["result"]
+    fw = res["firmware"]
+    assert fw["fault"] is None, fw
+    assert any(h[2] == "ENGAGED" for h in fw["history"]), fw["history"]
+    # 38 deg left, held: the firmware's test mode reached its target
+    assert res["final_angle_deg"] == pytest.approx(38.0, abs=1.5), res
+    assert res["max_power_w"] > 50.0
+    assert doc["time_scale"] == SCALE
+    for node in ("plant", "firmware"):
+        assert doc["nodes"][node]["buses"]["tractor"]["channel"] == "vcan0"
+        assert doc["nodes"][node]["stopped_by"] == "duration"
+
+
+def test_candump_of_the_run_decodes_with_no_unknown_frame(paper_run):
+    _, d = paper_run
+    frames = list(can.LogReader(str(d / "candump.log")))
+    assert len(frames) > 5000
+    assert {f.channel for f in frames} == {"vcan0", "vcan1"}
+    assert all(f.is_extended_id for f in frames if f.channel == "vcan0")
+    assert not any(f.is_extended_id for f in frames if f.channel == "vcan1")
+    decoded, codecs = _decode_all(frames)
+    rej = codecs[True].rejections + codecs[False].rejections
+    assert rej["unknown_id"] == 0, rej
+    assert len(decoded) >= 0.99 * len(frames), rej
+    names = {dd.name for _, dd in decoded}
+    assert names >= {
+        "LVDT",
+        "SolenoidDrive",
+        "CutoffCommand",
+        "DAQ_Hydraulics",
+        "WheelAngleLeft",
+        "WheelAngleRight",
+        "VDC2",
+        "EEC1",
+        "EHPV_SpoolSetpoint",
+        "SteeringControllerStatus",
+        "GuidanceMachineStatus",
+    }
+
+
+def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
+    if shutil.which("canplayer") is None:
+        pytest.skip("canplayer (can-utils) is not installed")
+    doc, d = paper_run
+    epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
+    # the plant's side of the recorded run: everything the firmware did not send
+    lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
+    keep = []
+    for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
+        if not _is_fw(f):
+            keep.append(ln)
+    replay = tmp_path / "plant_side.log"
+    replay.write_text("\n".join(keep) + "\n")
+    first_ts = float(keep[0].split(")")[0][1:])
+    fw_log = tmp_path / "fw_replay.log"
+    stats = tmp_path / "fw.json"
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
+            *("--scenario", SCENARIO, "--time-scale", repr(SCALE), "--start-at", "-1"),
+            *("--log", str(fw_log), "--stats", str(stats)),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "ehpv-ready"
+        epoch1 = time.time() + 2.0
+        proc.stdin.write(f"{epoch1!r}\n")
+        proc.stdin.flush()
+        time.sleep(max(0.0, epoch1 + (first_ts - epoch0) - time.time()))
+        player = subprocess.run(["canplayer", "-I", str(replay)], check=False, timeout=600)
+        assert player.returncode == 0
+        proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    orig = [f for f in can.LogReader(str(d / "firmware.log")) if not f.is_rx]
+    again = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+    o, _ = _decode_all(orig)
+    a, _ = _decode_all(again)
+    # state sequence as broadcast, and the fused angle through the manoeuvre
+    so = _series(o, "SteeringControllerStatus", "State")
+    sa = _series(a, "SteeringControllerStatus", "State")
+    assert [int(x) for x in np.unique(so[:, 1])] == [int(x) for x in np.unique(sa[:, 1])]
+    fo = _series(o, "SteeringControllerStatus", "FusedAngle")
+    fa = _series(a, "SteeringControllerStatus", "FusedAngle")
+    to = (fo[:, 0] - epoch0) * SCALE
+    ta = (fa[:, 0] - epoch1) * SCALE
+    both = (to > 0.2) & (to < min(to[-1], ta[-1]) - 0.2)
+    diff = np.abs(np.interp(to[both], ta, fa[:, 1]) - fo[both, 1])
+    assert math.degrees(float(np.max(diff))) < 2.0
+    # the spool set-point it commands from the same inputs
+    po = _series(o, "EHPV_SpoolSetpoint", "SpoolSetpoint")
+    pa = _series(a, "EHPV_SpoolSetpoint", "SpoolSetpoint")
+    tpo, tpa = (po[:, 0] - epoch0) * SCALE, (pa[:, 0] - epoch1) * SCALE
+    sel = (tpo > 0.2) & (tpo < min(tpo[-1], tpa[-1]) - 0.2)
+    err = np.interp(tpo[sel], tpa, pa[:, 1]) - po[sel, 1]
+    assert float(np.sqrt(np.mean(err**2))) < 0.15 * float(np.max(np.abs(po[:, 1])) + 1e-6)
+
+
+def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(tmp_path):
+    if shutil.which("cangen") is None:
+        pytest.skip("cangen (can-utils) is not installed")
+    gens = [
+        subprocess.Popen(["cangen", "vcan0", "-e", "-g", "0.5", "-I", "r", "-L", "r", "-D", "r"]),
+        subprocess.Popen(["cangen", "vcan1", "-g", "0.5", "-I", "r", "-L", "r", "-D", "r"]),
+    ]
+    try:
+        doc = hil.run_hil(
+            SCENARIO,
+            hil.bus_specs("socketcan"),
+            duration=2.0,
+            time_scale=SCALE,
+            log_dir=tmp_path,
+            log_roles=("firmware",),
+        )
+    finally:
+        for g in gens:
+            g.terminate()
+            g.wait(timeout=10)
+    fw = doc["result"]["firmware"]
+    plant = doc["nodes"]["plant"]
+    # the random frames were seen and rejected, and counted, on both sides
+    fw_rej = sum(sum(c["codec_rejections"].values()) for c in fw["can"].values())
+    fw_filtered = sum(c["rx_filtered"] for c in fw["can"].values())
+    assert fw_filtered + fw_rej > 100
+    assert sum(sum(c.values()) for c in plant["codec_rejections"].values()) > 100
+    assert doc["nodes"]["firmware"]["extra"]["unknown_frames"] > 100
+    # no unsafe command: the cut-off opens only while the firmware says ENGAGED, never in
+    # FAULT, every drive within -1..1, and the run ends closed and neutral
+    out = [f for f in can.LogReader(str(tmp_path / "firmware.log")) if not f.is_rx]
+    decoded, _ = _decode_all(out)
+    state = 0
+    for _, dd in decoded:
+        if dd.name == "SteeringControllerStatus":
+            state = int(dd["State"])
+        elif dd.name == "CutoffCommand" and dd["CutoffOpen"]:
+            assert state in (1, 2), "cut-off commanded open outside READY/ENGAGED"
+        elif dd.name == "SolenoidDrive":
+            assert -1.0 <= dd["Drive"] <= 1.0
+    last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
+    last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
+    assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0
