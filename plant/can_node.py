@@ -119,6 +119,73 @@ def read_channel(ch: Any, true: float, t: float, gauss: _Gauss) -> float:
     return ch.value
 
 
+# The plant outputs the node uses, as one list in this order (the first 12 are the compiled
+# model's output vector order, plant.circuit.OUTPUT_NAMES; the steering-wheel angle follows).
+VECTOR = (
+    "spool_position",
+    "pressure_a",
+    "pressure_b",
+    "flow_a",
+    "flow_b",
+    "cylinder_position",
+    "cylinder_velocity",
+    "front_axle_angle",
+    "wheel_angle_left",
+    "wheel_angle_right",
+    "hydraulic_power",
+    "control_flow",
+    "steering_wheel_angle",
+)
+(
+    SPOOL,
+    P_A,
+    P_B,
+    Q_A,
+    Q_B,
+    X_CYL,
+    V_CYL,
+    DELTA,
+    LEFT,
+    RIGHT,
+    POWER,
+    Q_CF,
+    SWA,
+) = range(len(VECTOR))
+
+
+def output_vector(plant: Any) -> Any:
+    """A function ``() -> list[float]`` of the plant outputs in :data:`VECTOR` order.
+
+    From the compiled model's output array where :func:`fast_outputs` applies (same values as
+    ``plant.outputs()``, see there), else from ``plant.outputs()`` by name.
+    """
+    fast = fast_outputs(plant)
+    try:
+        from plant.circuit import OUTPUT_NAMES
+    except ImportError:  # pragma: no cover
+        OUTPUT_NAMES = ()
+    if fast is None or tuple(OUTPUT_NAMES[: len(VECTOR) - 1]) != VECTOR[:-1]:
+        outputs = plant.outputs
+
+        def by_name() -> list[float]:
+            o = outputs()
+            return [o.get(n, math.nan) for n in VECTOR]
+
+        return by_name
+    aux = plant._st["aux"]
+    eta = plant.params["power.efficiency"]
+    n = len(VECTOR) - 1
+
+    def vector() -> list[float]:
+        a = aux.tolist()[:n]
+        qa, qb = a[3], a[4]
+        a[10] = (a[1] * (qa if qa > 0.0 else 0.0) + a[2] * (qb if qb > 0.0 else 0.0)) / eta
+        a.append(plant.steering_wheel_angle)
+        return a
+
+    return vector
+
+
 def fast_outputs(plant: Any) -> Any:
     """A cheap equivalent of ``plant.outputs()`` for the 1 kHz loop, or None if not applicable.
 
@@ -202,9 +269,10 @@ class PlantNode:
         self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
         self._t_last: float | None = None
         self._first = True
+        self._gnss_steps = (round(POSITION_PERIOD / period), round(COG_SOG_PERIOD / period))
         self._valves: tuple | None = None  # (cutoff_open, onoff_on, operator_rate) last set
         self._drive_in: float | None = None
-        self._outputs = fast_outputs(plant) or plant.outputs
+        self._outputs = output_vector(plant)
         self._k = 0
         # Plant-side faults
         self.operator_rate = 0.0
@@ -215,7 +283,7 @@ class PlantNode:
         # Trace
         self.decimation = max(1, int(decimation))
         self._rows = bytearray()  # packed float64 rows: 8 bytes per value, cheap to extend
-        self._out: dict[str, float] = {}
+        self._out: list[float] = []
         self._gauss = _Gauss(seed)
         self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
         daq = getattr(sensors, "daq", None)
@@ -307,7 +375,7 @@ class PlantNode:
             p.advance(dt)
             out = self._outputs()
             if self.speed != 0.0:
-                self.vehicle.step(dt, self.speed, out["front_axle_angle"])
+                self.vehicle.step(dt, self.speed, out[DELTA])
         else:
             out = self._outputs()
         self._out = out
@@ -337,29 +405,29 @@ class PlantNode:
             return msg
         return codec.encode(name, signals, t)
 
-    def _measure(self, out: dict[str, float], k: int, t: float) -> None:
+    def _measure(self, out: list[float], k: int, t: float) -> None:
         """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution)."""
         s = self.sensors
         m = self._meas
         g = self._gauss
         if s is None:
-            m["lvdt"] = out["spool_position"]
-            m["left"] = out["wheel_angle_left"]
-            m["right"] = out["wheel_angle_right"]
-            m["sasa"] = out["steering_wheel_angle"]
+            m["lvdt"] = out[SPOOL]
+            m["left"] = out[LEFT]
+            m["right"] = out[RIGHT]
+            m["sasa"] = out[SWA]
         else:
-            m["lvdt"] = read_channel(s.lvdt, out["spool_position"], t, g)
+            m["lvdt"] = read_channel(s.lvdt, out[SPOOL], t, g)
             k10 = k % 10
             if k10 == 1:
-                m["left"] = read_channel(s.wheel_left, out["wheel_angle_left"], t, g)
+                m["left"] = read_channel(s.wheel_left, out[LEFT], t, g)
             elif k10 == 6:
-                m["right"] = read_channel(s.wheel_right, out["wheel_angle_right"], t, g)
+                m["right"] = read_channel(s.wheel_right, out[RIGHT], t, g)
             elif k10 == 3:
-                m["sasa"] = read_channel(s.sasa, out["steering_wheel_angle"], t, g)
+                m["sasa"] = read_channel(s.sasa, out[SWA], t, g)
         if self.lvdt_override is not None:
             m["lvdt"] = self.lvdt_override
 
-    def _frames(self, t: float, k: int, out: dict[str, float]) -> list[can.Message]:
+    def _frames(self, t: float, k: int, out: list[float]) -> list[can.Message]:
         self._measure(out, k, t)
         m = self._meas
         io, tr = self._io, self._tr
@@ -369,17 +437,17 @@ class PlantNode:
             g = self._gauss
             if d is None:
                 daq = {
-                    "PressureA": out["pressure_a"],
-                    "PressureB": out["pressure_b"],
-                    "FlowA": out["flow_a"],
-                    "FlowB": out["flow_b"],
+                    "PressureA": out[P_A],
+                    "PressureB": out[P_B],
+                    "FlowA": out[Q_A],
+                    "FlowB": out[Q_B],
                 }
             else:
                 daq = {
-                    "PressureA": read_channel(d[0], out["pressure_a"], t, g),
-                    "PressureB": read_channel(d[1], out["pressure_b"], t, g),
-                    "FlowA": read_channel(d[2], out["flow_a"], t, g),
-                    "FlowB": read_channel(d[3], out["flow_b"], t, g),
+                    "PressureA": read_channel(d[0], out[P_A], t, g),
+                    "PressureB": read_channel(d[1], out[P_B], t, g),
+                    "FlowA": read_channel(d[2], out[Q_A], t, g),
+                    "FlowB": read_channel(d[3], out[Q_B], t, g),
                 }
             frames.append(io.encode("DAQ_Hydraulics", daq, t))
         k10 = k % 10
@@ -453,13 +521,12 @@ class PlantNode:
                 )
             )
         if self.gnss is not None:
-            kp = round(POSITION_PERIOD / self.period)
+            kp, kc = self._gnss_steps
             if k % kp == 50:
                 lat, lon = self.gnss.position(self.vehicle, t)
                 frames.append(
                     tr.encode("GNSSPositionRapid", {"Latitude": lat, "Longitude": lon}, t)
                 )
-            kc = round(COG_SOG_PERIOD / self.period)
             if k % kc == 50:
                 cog, sog = self.gnss.cog_sog(self.vehicle)
                 frames.append(
@@ -472,7 +539,7 @@ class PlantNode:
         return frames
 
     # ------------------------------------------------------------------ trace
-    def _record(self, t: float, drive: float, out: dict[str, float]) -> None:
+    def _record(self, t: float, drive: float, out: list[float]) -> None:
         m = self._meas
         v = self.vehicle
         off = self.wheel_offset
@@ -483,23 +550,23 @@ class PlantNode:
                 1.0 if self.cutoff_open else 0.0,
                 1.0 if self.onoff_on else 0.0,
                 self.fw_setpoint,
-                out["spool_position"],
+                out[SPOOL],
                 m["lvdt"],
-                out["pressure_a"],
-                out["pressure_b"],
-                out["flow_a"],
-                out["flow_b"],
-                out["cylinder_position"],
-                out["cylinder_velocity"],
-                out["front_axle_angle"],
-                out["wheel_angle_left"],
-                out["wheel_angle_right"],
+                out[P_A],
+                out[P_B],
+                out[Q_A],
+                out[Q_B],
+                out[X_CYL],
+                out[V_CYL],
+                out[DELTA],
+                out[LEFT],
+                out[RIGHT],
                 m["left"] + off["left"],
                 m["right"] + off["right"],
-                out["steering_wheel_angle"],
+                out[SWA],
                 m["sasa"],
-                out["hydraulic_power"],
-                out.get("control_flow", math.nan),
+                out[POWER],
+                out[Q_CF],
                 v.x,
                 v.y,
                 v.psi,

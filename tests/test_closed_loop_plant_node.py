@@ -96,3 +96,16 @@ def test_commands_through_the_codec_drive_the_plant(params):
     bad.data[0] ^= 0xFF
     n.receive(bad, 0.2)
     assert n.drive == pytest.approx(0.4)
+
+
+def test_output_vector_matches_outputs_by_name(params):
+    from plant.can_node import VECTOR, output_vector
+
+    p = Plant(params)
+    vec = output_vector(p)
+    p.set_inputs(solenoid_drive=-0.2, steering_wheel_rate=0.3)
+    p.advance(0.03)
+    o = p.outputs()
+    assert vec() == [o[n] for n in VECTOR]
+    slow = output_vector(Plant(params.replace({"effects.sensor_offset_flow_a": 0.5}, si=False)))
+    assert len(slow()) == len(VECTOR)
