@@ -158,6 +158,13 @@ def test_fault_trips_safely_and_in_time(name, results):
     # the broadcast ISO 11783-7 exit reason code
     codes = [c for t, _, c in res.guidance_status if t >= t_trip]
     assert iso in codes, f"{name}: GuidanceMachineStatus exit codes after the trip {codes}"
+    # a latched fault is on DM1 with its SPN/FMI
+    if state == "FAULT":
+        from firmware_sim.cutoff_logic import ExitReason
+
+        er = ExitReason[reason]
+        dtcs = [(spn, fmi) for t, spn, fmi in res.dm1 if t >= t_trip]
+        assert (er.spn, er.fmi) in dtcs, f"{name}: DM1 after the trip {dtcs}"
     # safe commands at the plant within 20 ms of detectability
     t_det = detectable_time(res)
     assert math.isfinite(t_det)
