@@ -42,9 +42,17 @@ def test_json_shape(demo):
     assert doc["sim_seconds"] > 80
 
 
-def test_every_target_met(demo):
+def test_tracking_targets_met(demo):
+    """Firmware + plant: final angle within 1 deg, rate within 10 %, spool opening < 50 %."""
     doc, _ = demo
-    bad = check_cases(doc["cases"])
+    bad = [b for b in check_cases(doc["cases"]) if "power" not in b]
+    assert not bad, "\n".join(bad)
+
+
+def test_power_targets_met(demo):
+    """Plant: max power 200-1150 W, mean 120-480 W, rising with engine speed and rate."""
+    doc, _ = demo
+    bad = [b for b in check_cases(doc["cases"]) if "power" in b]
     assert not bad, "\n".join(bad)
 
 
