@@ -17,10 +17,11 @@ tractor bus (250 kbit/s, J1939), as the ECUs of a tractor:
 Every millisecond it applies the latest valid commands (a command whose end-to-end check fails is
 ignored, as the valve I/O would), advances :class:`plant.model.Plant` by the elapsed time, moves
 the :class:`plant.vehicle.Vehicle` with the plant's front-axle angle, and sends what is due.
-Sensor readings (noise, resolution) come from :class:`plant.sensors.Sensors`.
+Sensor readings follow the channels of :class:`plant.sensors.Sensors` (noise sigma, resolution,
+sample rate), with the noise drawn in blocks from the node's own seeded generator.
 
-It records a trace of true and measured channels at 1 kHz (or every ``decimation``-th step) in a
-preallocated array: :meth:`trace` returns it as ``dict[str, np.ndarray]`` in SI units.
+It records a trace of true and measured channels at 1 kHz (or every ``decimation``-th step) as
+packed float64 rows: :meth:`trace` returns it as ``dict[str, np.ndarray]`` in SI units.
 
 Faults on the plant side are switched on and off by :meth:`set_fault` (the co-simulation does it
 by schedule): operator steering-wheel rate, a wheel-angle sensor offset, an LVDT reading forced
@@ -40,7 +41,7 @@ from dbc import Codec, load_database
 from plant.gnss import COG_SOG_PERIOD, POSITION_PERIOD, GnssReceiver
 from plant.vehicle import Vehicle
 
-# Channels of the trace, SI units; the order is the column order of the preallocated array.
+# Channels of the trace, SI units, in the column order of the packed rows.
 TRACE_CHANNELS = (
     "t",
     "solenoid_drive",  # -1..1 as received
@@ -316,6 +317,12 @@ class PlantNode:
     # ------------------------------------------------------------------ node API
     def receive(self, msg: can.Message, t: float) -> None:
         """Take the firmware's commands from the steering I/O bus; never raises."""
+        try:
+            self._receive(msg, t)
+        except Exception:  # a node must not raise into the executor (dbc.node.Node)
+            return
+
+    def _receive(self, msg: can.Message, t: float) -> None:
         if msg.is_extended_id:
             # Tractor bus: only the EHPV spool set-point (Proprietary A) is for the valve; the
             # plant records it (the spool tracking reference), the rest is not for the plant.
