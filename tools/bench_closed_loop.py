@@ -4,6 +4,7 @@ Firmware (MCU model and every task) + plant (hydraulics, sensors, vehicle, GNSS)
 CAN buses with every frame encoded, protected and decoded, on one core. A short warm-up run
 compiles and caches what is compiled; the timed runs are the paper's 1400 rpm / 38 deg /
 0.21 rad/s left case and 20 s of the AB-line field run (GNSS and path following included).
+Each is run ``repeat`` times (default 3) and the fastest run counts.
 ``rtf`` = simulated seconds / CPU seconds of this (single-threaded) process over both: the time
 on one core, which a machine shared with other jobs does not inflate the way it inflates the
 wall clock (reported as ``rtf_wall`` with ``--detail``). ``--daq`` adds the DAQ's 1 kHz frames
@@ -21,7 +22,9 @@ import click
 from tools.scenario import load_scenario, paper_case
 
 
-def measure_rtf(field_seconds: float = 20.0, daq: bool = False) -> dict[str, float]:
+def measure_rtf(
+    field_seconds: float = 20.0, daq: bool = False, repeat: int = 3
+) -> dict[str, float]:
     """Run the benchmark scenarios; return rtf overall and per scenario (CPU and wall)."""
     from tools.cosim import build
 
@@ -34,10 +37,13 @@ def measure_rtf(field_seconds: float = 20.0, daq: bool = False) -> dict[str, flo
     sim = cpu = wall = 0.0
     out: dict[str, float] = {}
     for name, sc in runs.items():
-        ex = build(replace(sc, daq_frames=daq))["executor"]
-        c0, w0 = time.process_time(), time.perf_counter()
-        ex.run(sc.duration)
-        c, w = time.process_time() - c0, time.perf_counter() - w0
+        c = w = float("inf")
+        for _ in range(repeat):  # best of `repeat`: the figure least disturbed by other jobs
+            ex = build(replace(sc, daq_frames=daq))["executor"]
+            c0, w0 = time.process_time(), time.perf_counter()
+            ex.run(sc.duration)
+            c = min(c, time.process_time() - c0)
+            w = min(w, time.perf_counter() - w0)
         sim += sc.duration
         cpu += c
         wall += w
