@@ -69,3 +69,18 @@ def test_cli_regress_json_on_shipped_golden(capsys):
 def test_cli_regress_unknown_scenario_is_one_line_error(capsys):
     assert main(["regress", "--scenario", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_cli_fails_with_a_readable_diff(golden, tmp_path, capsys):
+    import numpy as np
+
+    with np.load(golden / f"{NAME}.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    d = arrays["front_axle_angle"].copy()
+    d[len(d) // 2] += 1000  # 0.01 rad step in the stored angle from mid-run on
+    arrays["front_axle_angle"] = d
+    np.savez_compressed(tmp_path / f"{NAME}.npz", **arrays)
+    rc = main(["regress", "--scenario", NAME, "--golden-dir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "FAILED" in out and "front_axle_angle: max |diff|" in out and "tolerance" in out

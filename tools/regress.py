@@ -214,7 +214,14 @@ def run_suite(
     multiple=True,
     help="Run only this suite scenario (repeatable).",
 )
-def regress_cmd(update: bool, as_json: bool, only: tuple[str, ...]) -> int:
+@click.option(
+    "--golden-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=GOLDEN_DIR,
+    show_default=True,
+    help="Directory of the golden traces.",
+)
+def regress_cmd(update: bool, as_json: bool, only: tuple[str, ...], golden_dir: Path) -> int:
     """Run the firmware regression suite against the golden traces in tools/golden/."""
     from dbc.errors import ConfigError
 
@@ -223,7 +230,7 @@ def regress_cmd(update: bool, as_json: bool, only: tuple[str, ...]) -> int:
         if n not in SUITE:
             raise ConfigError(f"--scenario {n!r}: expected one of {', '.join(SUITE)}")
     echo = (lambda s: click.echo(s, err=True)) if as_json else click.echo
-    doc = run_suite(names, update=update, echo=echo)
+    doc = run_suite(names, update=update, golden_dir=golden_dir, echo=echo)
     if as_json:
         click.echo(
             json.dumps(
