@@ -6,10 +6,23 @@
 * Spool step responses (paper Fig. 8, Table 8): spool steps to 25/50/75 % of 4 mm at 900/1400/
   2200 rpm; rise time 10-90 %, settling time (5 % band), overshoot (Eq. 2), steady state of the
   flow, pressure and hydraulic power (Eq. 1) in hose A.
+* The field test on the stationary tractor (ramps to 16/38/54 deg at 0.16/0.21/0.26 rad/s) with
+  a plain angle loop standing in for the firmware: hydraulic power and spool opening.
 
-As in the paper's AMESim model the actuator carries a constant axial load (its Table 4 "estimated
-axial load"); here ``PAPER_AXIAL_LOAD`` (assumption) replaces the angle-dependent tyre load for
-these two tests so that a steady state exists.
+As in the paper's AMESim model the actuator carries a constant axial load for the first two
+tests (its Table 4 "estimated axial load"; here ``PAPER_AXIAL_LOAD``, an assumption calibrated
+with the step tests) so that a steady state exists.
+
+Where the step overshoot comes from in this model: with the EHPV closed the load-sense line is
+drained and the excess flow leaves through the priority valve's EF edge, which at full stroke
+throttles it; the stand-by pressure in the pump and CF lines therefore grows with the square of
+the pump flow (about 10 / 25 / 60 bar at 900 / 1400 / 2200 rpm). When the spool steps open,
+that stored pressure and the surplus pump flow drive a burst through the metering edge into the
+compliant hose while the priority spool (slowed by its pilot damping orifice) moves back to
+regulate: little at idle, where the pump hardly exceeds the demand, large at rated speed. The
+lightly damped solenoid-spool response adds to it; the cylinder's reflected wheel inertia makes
+the pressure overshoot larger than the flow overshoot. This is the paper's "supply flow / fluid
+inertia / low damping" explanation expressed with the components of the circuit.
 """
 
 from __future__ import annotations

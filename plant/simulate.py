@@ -55,14 +55,14 @@ def oil_columns(temp: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
 
 @njit(cache=True)
 def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u):
-    """Integrate over the grid ``t``; out[k] = outputs at t[k]. Returns failing index or -1."""
+    """Integrate over the grid ``t``; out[:, k] = outputs at t[k]. Returns failing index or -1."""
     nt = t.shape[0]
     n_in = U.shape[1]
     for k in range(n_in):
         u[k] = U[0, k]
     circuit.evaluate(z, u, P, work[0], aux)
     for k in range(aux.shape[0]):
-        out[0, k] = aux[k]
+        out[k, 0] = aux[k]
     for i in range(nt - 1):
         dt = t[i + 1] - t[i]
         nsub = math.ceil(dt / h_max - 1e-9)
@@ -78,7 +78,7 @@ def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u
                 meta[M_CODE] = st
                 return i + 1
         for k in range(aux.shape[0]):
-            out[i + 1, k] = aux[k]
+            out[k, i + 1] = aux[k]
     return -1
 
 
@@ -150,7 +150,7 @@ def divergence_message(t: float, st: dict, code: int) -> str:
 def _integrate(params: PlantParams, z0: np.ndarray, t: np.ndarray, U: np.ndarray, P=None):
     P = params.array() if P is None else P
     st = integrator.new_state(z0)
-    out = np.empty((t.shape[0], N_OUTPUTS))
+    out = np.empty((N_OUTPUTS, t.shape[0]))  # one contiguous row per output: no copies later
     u = np.empty(N_INPUTS)
     fail = run_loop(
         st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"],
@@ -224,7 +224,7 @@ def run_open_loop(
     out, st = _integrate(params, z0, t, U)
     res = {"time": t, "spool_setpoint": U[:, 0].copy()}
     for k, name in enumerate(OUTPUT_NAMES):
-        res[name] = out[:, k].copy()
+        res[name] = out[k]
     res.update(apply_calibration(params, res))
     res["final_state"] = st["z"].copy()
     res["stats"] = st["meta"].copy()
