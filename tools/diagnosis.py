@@ -17,7 +17,7 @@ Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
    samples (AR(1) correction of the residual autocorrelation, so coloured noise is not taken
    for evidence). A candidate is supported when its BIC drop against "no effect" is strong
    (> 10) on the training runs *and* its held-out log-likelihood gain is strong (> 10) on runs
-   the fit did not see. Supported candidates rank by held-out score; "no effect" is a real
+   the fit did not see. Supported candidates rank by the sum of the two; "no effect" is a real
    candidate and wins when nothing is supported.
 6. The winner's extended model goes to a parameter file; its gain is the held-out NRMSE and
    MAPE before and after, over the channels the effect changes.
@@ -357,6 +357,7 @@ class Fit:
     evals: int = 0
     grid: list[tuple[dict[str, float], float]] = field(default_factory=list)
     neff_fraction: dict[str, float] = field(default_factory=dict)
+    held_power: dict[str, list[float]] = field(default_factory=dict)
 
 
 def _score(replay: Replay, cand: Candidate, values, runs, channels) -> dict[str, tuple[float, int]]:
@@ -569,6 +570,21 @@ def _held_out(fit: Fit, replay: Replay, held, channels, baseline_held) -> None:
         "before": headline(held, baseline_held, fit.touched),
         "after": headline(held, held_sims, fit.touched),
     }
+    if not all(
+        "hydraulic_power" in h.data and "hydraulic_power" in s
+        for h, s in zip(held, held_sims, strict=True)
+    ):
+        return
+    fit.held_power = {  # the reference study's metric on the held-out runs, per run
+        "before": [
+            metrics.mape(h["hydraulic_power"], b["hydraulic_power"])
+            for h, b in zip(held, baseline_held, strict=True)
+        ],
+        "after": [
+            metrics.mape(h["hydraulic_power"], s["hydraulic_power"])
+            for h, s in zip(held, held_sims, strict=True)
+        ],
+    }
 
 
 # ----------------------------------------------------------------------------- the procedure
@@ -724,7 +740,9 @@ def diagnose(
         dheld = log_score(f.held_rss, neff_he) - held_none  # type: ignore[arg-type]
         supported = f.candidate.effect != "none" and dbic < -STRONG and dheld < -STRONG
         rows.append((f, dbic, dheld, supported))
-    sup = sorted([r for r in rows if r[3]], key=lambda r: r[2])
+    # supported candidates rank by their total evidence: the training BIC drop plus the
+    # held-out log-likelihood gain (both in units of -2 ln L)
+    sup = sorted([r for r in rows if r[3]], key=lambda r: r[1] + r[2])
     rest = sorted(
         [r for r in rows if not r[3] and r[0].candidate.effect != "none"], key=lambda r: r[2]
     )
@@ -746,6 +764,7 @@ def diagnose(
                     "k": f.candidate.k,
                     "evaluations": f.evals,
                     "channels": f.touched,
+                    "heldout_hydraulic_power_mape_pct": f.held_power,
                 },
                 "delta_bic": dbic,
                 "heldout": f.held_headline,

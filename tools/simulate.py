@@ -124,7 +124,8 @@ def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> n
     from plant.circuit import N_INPUTS, N_OUTPUTS
     from plant.simulate import run_loop
 
-    out = np.empty((t.shape[0], N_OUTPUTS))
+    by_time = _layout_by_time()
+    out = np.empty((t.shape[0], N_OUTPUTS) if by_time else (N_OUTPUTS, t.shape[0]))
     u = np.empty(N_INPUTS)
     args = [st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"]]
     if "backup" in _loop_args():
@@ -134,7 +135,35 @@ def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> n
         from dbc.errors import DivergenceError
 
         raise DivergenceError(f"plant diverged at t = {t[fail]:.6f} s")
-    return out
+    return out if by_time else out.T
+
+
+_LAYOUT: list[bool] = []
+
+
+def _layout_by_time() -> bool:
+    """True if the batch loop writes out[time, output], False for out[output, time].
+
+    Found once by a two-sample run into a buffer large enough for either layout.
+    """
+    if not _LAYOUT:
+        from plant import circuit
+        from plant.integrator import new_state
+        from plant.params import load_params
+        from plant.simulate import input_grid, run_loop
+
+        p = load_params()
+        n = circuit.N_OUTPUTS + 2
+        buf = np.full((n, n), np.nan)
+        t = np.array([0.0, 1e-3])
+        U = input_grid(p, t, 0.0, 150.0, 320.0)
+        st = new_state(circuit.initial_state(p))
+        args = [st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"]]
+        if "backup" in _loop_args():
+            args.append(st["backup"])
+        run_loop(*args, t, U, p.array(), P_step(p.array()), buf, np.empty(circuit.N_INPUTS))
+        _LAYOUT.append(bool(np.isfinite(buf[0, circuit.N_OUTPUTS - 1])))
+    return _LAYOUT[0]
 
 
 def _loop_args() -> tuple[str, ...]:
@@ -450,21 +479,30 @@ class PlantReplay:
 
     def _phase(self, run: Run) -> float:
         """Ripple phase of a run: least squares of its residual on the responses to a sine
-        ripple (one replay) and to its quadrature (Hilbert transform of that response)."""
-        from scipy.signal import hilbert
+        ripple (one replay) and to its quadrature (Hilbert transform of that response), all
+        band-passed around the ripple frequency z n / 60 (the ripple also shifts pressure
+        levels slowly; that part carries no phase)."""
+        from scipy import signal as sps
 
         if run.name in self.ripple_phase:
             return self.ripple_phase[run.name]
         cand = next(c for c in self.candidates() if c.effect == "pump_ripple")
         sim = self._nominal(run)
         d0 = self._replay(self.effect_params(cand, {"amplitude": 0.1}), run, 0.0)
+        fr = self.ripple_teeth * float(np.mean(run["engine_speed"])) / (2 * math.pi)
+        nyq = 0.5 / run.dt
+        band = [0.85 * fr / nyq, min(1.15 * fr / nyq, 0.98)]
+        if band[0] >= band[1]:
+            self.ripple_phase[run.name] = 0.0
+            return 0.0
+        sos = sps.butter(2, band, btype="bandpass", output="sos")
         rows_a, rows_b, rhs = [], [], []
         for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
-            x = d0[c] - sim[c]
-            w = 1.0 / max(float(np.std(x)), 1e-30)
+            x = sps.sosfiltfilt(sos, d0[c] - sim[c])
+            w = 1.0 / max(float(np.std(x)), 1e-30) * float(np.std(x) > 0)
             rows_a.append(x * w)
-            rows_b.append(-np.imag(hilbert(x)) * w)  # response to the cosine ripple
-            rhs.append((run[c] - sim[c]) * w)
+            rows_b.append(-np.imag(sps.hilbert(x)) * w)  # response to the cosine ripple
+            rhs.append(sps.sosfiltfilt(sos, run[c] - sim[c]) * w)
         A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
         coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
         self.ripple_phase[run.name] = float(math.atan2(coef[1], coef[0]))
