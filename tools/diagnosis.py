@@ -179,13 +179,14 @@ def effective_fraction(
 def headline(
     runs: Sequence[Run], sims: Sequence[Mapping[str, np.ndarray]], channels: Sequence[str]
 ) -> dict[str, float]:
-    """NRMSE (quadratic mean over channels of RMSE_c / |mean m_c|) and mean MAPE over channels."""
+    """NRMSE and MAPE of a run set: per run and channel (Eq. 3 and 5), then the quadratic mean
+    of the NRMSEs and the mean of the MAPEs (per run, because a left and a right turn have
+    means of opposite sign)."""
     nr, mp = [], []
-    for c in channels:
-        m = np.concatenate([r[c] for r in runs])
-        s = np.concatenate([np.asarray(x[c]) for x in sims])
-        nr.append(metrics.nrmse(m, s))
-        mp.append(metrics.mape(m, s))
+    for run, sim in zip(runs, sims, strict=True):
+        for c in channels:
+            nr.append(metrics.nrmse(run[c], sim[c]))
+            mp.append(metrics.mape(run[c], sim[c]))
     nr_a = np.asarray(nr)
     mp_a = np.asarray(mp)
     return {
