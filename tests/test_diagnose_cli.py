@@ -1,4 +1,5 @@
-"""ehpv diagnose end to end on files, its JSON, the model file, and the Dask executor."""
+"""ehpv diagnose end to end on files, its JSON, the model file, the Dask executor, and the
+effect catalogue it considers (ehpv effects)."""
 
 import json
 
@@ -68,3 +69,24 @@ def test_bad_scheduler_is_a_user_error(tmp_path, capsys):
 
     with pytest.raises(ConfigError, match="--workers -1"), make_executor(None, -1):
         pass
+
+
+# ehpv effects: the catalogue the diagnosis always considers
+
+NAMES = {"delay", "deadband", "hysteresis", "pump_ripple", "leakage", "oil_temperature", "air",
+         "steering_load", "sensor_offset", "sensor_gain"}  # fmt: skip
+
+
+def test_effects_json(capsys):
+    assert main(["effects", "--json"]) == 0
+    cat = json.loads(capsys.readouterr().out)
+    assert {e["name"] for e in cat} >= NAMES
+    for e in cat:
+        assert e["signature"] and e["parameters"]
+        for p in e["parameters"]:
+            assert set(p) == {"name", "unit", "min", "max"} and p["min"] < p["max"]
+
+
+def test_effects_text(capsys):
+    assert main(["effects"]) == 0
+    assert "pump_ripple" in capsys.readouterr().out

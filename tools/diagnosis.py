@@ -17,7 +17,9 @@ Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
    samples (AR(1) correction of the residual autocorrelation, so coloured noise is not taken
    for evidence). A candidate is supported when its BIC drop against "no effect" is strong
    (> 10) on the training runs *and* its held-out log-likelihood gain is strong (> 10) on runs
-   the fit did not see. Supported candidates rank by the sum of the two; "no effect" is a real
+   the fit did not see *and* it lowers the held-out NRMSE of the channels it changes by at
+   least 2 % (a gain worth a parameter). Supported candidates rank by the sum of the two
+   log-likelihood figures; "no effect" is a real
    candidate and wins when nothing is supported.
 6. The winner's extended model goes to a parameter file; its gain is the held-out NRMSE and
    MAPE before and after, over the channels the effect changes.
@@ -55,6 +57,8 @@ FIT_CHANNELS: tuple[str, ...] = (
 STRONG = 10.0  # BIC / log-likelihood difference taken as strong evidence (Kass & Raftery 1995)
 TOP_ALWAYS = 3  # best prescreened candidates always fitted in full
 MAX_FULL = 3  # at most this many full fits
+TOUCH = 2.0  # a channel is changed by an effect when the change exceeds 2 sigma of its noise
+MATERIAL = 0.02  # least relative held-out NRMSE reduction worth an extra model parameter
 
 
 @dataclass(frozen=True)
@@ -562,7 +566,7 @@ def _held_out(fit: Fit, replay: Replay, held, channels, baseline_held) -> None:
             )
         )
         ratio[c] = float(np.sqrt(np.mean(d * d)) / max(noise, 1e-300))
-        if ratio[c] > 1.0:
+        if ratio[c] > TOUCH:
             touched.append(c)
     if not touched and fit.candidate.effect != "none":
         touched = [max(ratio, key=lambda c: ratio[c])]
@@ -739,7 +743,14 @@ def diagnose(
         bic = log_score(f.train_rss, neff_tr) + k * math.log(n_tot)
         dbic = bic - bic_none
         dheld = log_score(f.held_rss, neff_he) - held_none  # type: ignore[arg-type]
-        supported = f.candidate.effect != "none" and dbic < -STRONG and dheld < -STRONG
+        h = f.held_headline
+        gain_rel = 1.0 - h["after"]["nrmse"] / h["before"]["nrmse"] if h["before"]["nrmse"] else 0.0
+        supported = (
+            f.candidate.effect != "none"
+            and dbic < -STRONG
+            and dheld < -STRONG
+            and gain_rel >= MATERIAL
+        )
         rows.append((f, dbic, dheld, supported))
     # supported candidates rank by their total evidence: the training BIC drop plus the
     # held-out log-likelihood gain (both in units of -2 ln L)
