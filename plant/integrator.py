@@ -22,8 +22,8 @@ from plant.params import ix
 _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
 
 # meta slots
-M_HPREV, M_GH, M_FRESH, M_REFRESH, M_NSTEP, M_NRHS, M_NJAC, M_NFAIL, M_HAVEPREV = range(9)
-N_META = 10  # one spare slot for the caller (simulate.M_CODE)
+M_HPREV, M_GH, M_FRESH, M_REFRESH, M_NSTEP, M_NRHS, M_NJAC, M_NFAIL, M_HAVEPREV, M_THETA = range(10)
+N_META = 11  # one spare slot for the caller (simulate.M_CODE)
 
 
 def new_state(z0: np.ndarray) -> dict:
@@ -179,11 +179,14 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
             # Hairer-Wanner test: the remaining error of a linearly converging iteration is
             # about err * theta / (1 - theta); a stale Jacobian must not fake convergence
             if it == 0:
-                if err <= 1e-2:
+                # first iterate: use the contraction rate seen at the last step (Hairer's eta)
+                th = meta[M_THETA]
+                if err <= 1e-2 or (th > 0.0 and th < 0.5 and err * th / (1.0 - th) <= 0.5):
                     converged = True
                     break
             else:
                 theta = err / err_old
+                meta[M_THETA] = theta if theta > 1e-3 else 1e-3
                 if theta >= 0.9:
                     break
                 if err * theta / (1.0 - theta) <= 1.0:

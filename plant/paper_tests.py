@@ -36,8 +36,11 @@ from plant.simulate import run_open_loop, settled_state
 
 RPM = math.pi / 30.0  # rpm -> rad/s
 LPM = 60000.0  # m^3/s -> L/min
-PAPER_AXIAL_LOAD = 3500.0  # N, assumption (the value of the paper's Table 4 is not known)
+PAPER_AXIAL_LOAD = 3650.0  # N, assumption (the value of the paper's Table 4 is not known)
 PAPER_OIL_TEMP = 313.15  # K (40 C), assumption: the paper's reference oil temperature
+# The stand-by burst of a spool step lasts a few ms: the reproduction integrates at 0.25 ms,
+# where its overshoots agree with the Radau reference; the real-time plant runs at 1 ms.
+STEP_TEST_INTEGRATOR_STEP = 0.25e-3  # s
 STEP_SPEEDS = (900.0, 1400.0, 2200.0)
 STEP_OPENINGS = (25.0, 50.0, 75.0)
 PRIORITY_OPENINGS = (25.0, 50.0, 75.0)
@@ -139,6 +142,12 @@ def step_run(
     """Spool step to ``spool_pct`` of the stroke at ``t_step`` from rest (cylinder at the right
     end), constant axial load; returns the run (arrays) with 'time' from the step."""
     p = paper_load(params)
+    p = p.replace(
+        {
+            "integrator.step": min(p["integrator.step"], STEP_TEST_INTEGRATOR_STEP),
+            "integrator.newton_tolerance": min(p["integrator.newton_tolerance"], 1e-5),
+        }
+    )
     x0 = -0.5 * p["cylinder.stroke"] + 0.01
     z0 = settled_state(p, rpm * RPM, oil_temp, x0)
     t = np.arange(0.0, duration + 1e-9, dt)

@@ -20,7 +20,7 @@ from plant.sensors import apply_calibration
 SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
 
 _IX_STEP = ix("integrator.step")
-M_CODE = integrator.M_HAVEPREV + 1  # spare meta slot: why the run stopped
+M_CODE = integrator.M_THETA + 1  # spare meta slot: why the run stopped
 _IX_DELAY = ix("effects.delay")
 _IX_HYST = ix("effects.hysteresis")
 _IX_HSU = ix("hydrostatic_unit.displacement")
