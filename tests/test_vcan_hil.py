@@ -26,6 +26,9 @@ pytestmark = pytest.mark.vcan
 
 SCALE = float(os.environ.get("EHPV_TIME_SCALE", "0.2"))
 SCENARIO = "paper_1400_021_left"
+STARTUP_S = 420.0  # s for a node process to import and build in the emulated guest
+GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
+RANDOM = ("-I", "r", "-L", "r", "-D", "r")
 FW_SA = 0x13
 FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
 
@@ -87,6 +90,7 @@ def paper_run(tmp_path_factory):
             time_scale=SCALE,
             log_dir=d,
             log_roles=("firmware",),
+            startup_s=STARTUP_S,
         )
     finally:
         _stop(dump)
@@ -202,10 +206,13 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
 def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(tmp_path):
     if shutil.which("cangen") is None:
         pytest.skip("cangen (can-utils) is not installed")
-    gens = [
-        subprocess.Popen(["cangen", "vcan0", "-e", "-g", "0.5", "-I", "r", "-L", "r", "-D", "r"]),
-        subprocess.Popen(["cangen", "vcan1", "-g", "0.5", "-I", "r", "-L", "r", "-D", "r"]),
-    ]
+    gens: list[subprocess.Popen] = []
+
+    def start_traffic(epoch: float) -> None:
+        # random ids, lengths and data on both buses, from the moment the nodes start
+        gens.append(subprocess.Popen(["cangen", "vcan0", "-e", "-g", GAP_MS, *RANDOM]))
+        gens.append(subprocess.Popen(["cangen", "vcan1", "-g", GAP_MS, *RANDOM]))
+
     try:
         doc = hil.run_hil(
             SCENARIO,
@@ -214,6 +221,8 @@ def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(tmp_path):
             time_scale=SCALE,
             log_dir=tmp_path,
             log_roles=("firmware",),
+            startup_s=STARTUP_S,
+            on_start=start_traffic,
         )
     finally:
         for g in gens:

@@ -198,6 +198,23 @@ def build_nodes(sc: Any) -> dict[str, Any]:
     return build(sc)
 
 
+def build_firmware_node(sc: Any) -> Any:
+    """The firmware node alone, configured from the scenario as :func:`tools.cosim.build` does
+    (mode, engagement, test ramp, path, vehicle), without building the plant: the firmware
+    process then never loads the plant's compiled kernels (minutes in the emulated VM)."""
+    from firmware_sim.config import load_firmware_config
+    from firmware_sim.node import FirmwareNode
+    from plant.params import load_params
+    from plant.vehicle import LocalFrame
+    from tools.cosim import firmware_overrides
+
+    params = load_params(sc.plant_params, sc.plant_overrides or None)
+    wheelbase = sc.wheelbase if sc.wheelbase is not None else params["linkage.wheelbase"]
+    frame = LocalFrame(sc.origin_lat, sc.origin_lon)
+    cfg = load_firmware_config(sc.firmware_config, firmware_overrides(sc, frame, wheelbase))
+    return FirmwareNode(cfg)
+
+
 def firmware_safe_state(fnode: Any) -> Callable[[float], list[can.Message]]:
     """The firmware's stop hook: safe state (cut-off closed, drive 0) and its final status.
 
@@ -294,8 +311,10 @@ def run_node_process(
 ) -> dict[str, Any]:
     """Run the plant or the firmware in this process; its report as a dict."""
     sc = load_hil_scenario(scenario, duration)
-    parts = build_nodes(sc)
-    inner = node = parts["plant_node"] if role == "plant" else parts["firmware_node"]
+    if role == "plant":
+        inner = node = build_nodes(sc)["plant_node"]
+    else:
+        inner = node = build_firmware_node(sc)
     transmit = transmit_policy(specs, allow_transmit)
     notice = listen_only_notice(specs, transmit)
     if notice:
@@ -446,6 +465,7 @@ def run_hil(
     spin_s: float = 0.0,
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
+    on_start: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary."""
     sc = load_hil_scenario(scenario, duration)
@@ -492,8 +512,19 @@ def run_hil(
             for r in ("plant", "firmware")
         }
         errs: dict[str, str] = {}
+
+        def forward(signum, frame):  # Ctrl-C / SIGTERM: each node stops cleanly (safe state)
+            for p in procs.values():
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGTERM)
+
+        old = {}
+        with contextlib.suppress(ValueError):  # not the main thread: no forwarding
+            old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            _start_together(procs, startup, lead)
+            start = _start_together(procs, startup, lead)
+            if on_start is not None:
+                on_start(start)
             deadline = time.monotonic() + lead + sc.duration / time_scale * 1.5 + 60.0
             for p in procs.values():
                 try:
@@ -502,6 +533,8 @@ def run_hil(
                     p.send_signal(signal.SIGTERM)
                     p.communicate(timeout=20)
         finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
             for r, p in procs.items():
                 if p.poll() is None:
                     with contextlib.suppress(ProcessLookupError):
@@ -523,7 +556,7 @@ def run_hil(
     return summarise(reports["plant"], reports["firmware"])
 
 
-def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: float) -> None:
+def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: float) -> float:
     """Wait until every node process says ``ehpv-ready``; send all one start epoch."""
     end = time.monotonic() + startup
     for r, p in procs.items():
@@ -537,13 +570,14 @@ def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: fl
                 if line.strip() == "ehpv-ready":
                     break
                 if line == "":
-                    return  # it ended: its status and stderr tell why
+                    return time.time()  # it ended: its status and stderr tell why
     start = time.time() + lead
     for p in procs.values():
         assert p.stdin is not None
         with contextlib.suppress(BrokenPipeError):
             p.stdin.write(f"{start!r}\n")
             p.stdin.flush()
+    return start
 
 
 # ---------------------------------------------------------------------------- CLI
