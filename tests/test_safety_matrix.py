@@ -87,9 +87,17 @@ def detectable_time(res) -> float:
         tr = res.trace
         t = tr["t"]
         stroke = res.firmware_config.lvdt_loop.stroke_m
+        # set-point as broadcast (EHPV_SpoolSetpoint) against the LVDT reading; the error has to
+        # stay beyond the limit for the whole debounce time
         err = np.abs(tr["spool_setpoint"] - tr["lvdt"]) / stroke
-        bad = np.nonzero((t >= f.at_s) & (err > cut.tracking_limit))[0]
-        return float(t[bad[0]]) + cut.tracking_debounce_s if bad.size else math.inf
+        over = (t >= f.at_s) & (err > cut.tracking_limit)
+        n = max(1, round(cut.tracking_debounce_s / float(t[1] - t[0])))
+        run = 0
+        for i in np.nonzero(t >= f.at_s)[0]:
+            run = run + 1 if over[i] else 0
+            if run > n:
+                return float(t[i])
+        return math.inf
     if f.kind == "operator_override":
         # The column moves from at_s. Replay the firmware's criterion on the SASA frames as
         # received: rate over the configured window, or angle moved since engagement, beyond
