@@ -479,16 +479,19 @@ class PlantReplay:
 
     def _phase(self, run: Run) -> float:
         """Ripple phase of a run: least squares of its residual on the responses to a sine
-        ripple (one replay) and to its quadrature (Hilbert transform of that response), all
-        band-passed around the ripple frequency z n / 60 (the ripple also shifts pressure
-        levels slowly; that part carries no phase)."""
+        and to a cosine ripple (two replays), all band-passed around the ripple frequency
+        z n / 60 (the ripple also shifts pressure levels slowly; that part carries no phase)."""
         from scipy import signal as sps
+
+        from tools.signatures import noise_floor
 
         if run.name in self.ripple_phase:
             return self.ripple_phase[run.name]
         cand = next(c for c in self.candidates() if c.effect == "pump_ripple")
         sim = self._nominal(run)
-        d0 = self._replay(self.effect_params(cand, {"amplitude": 0.1}), run, 0.0)
+        p_ref = self.effect_params(cand, {"amplitude": 0.1})
+        d0 = self._replay(p_ref, run, 0.0)
+        d90 = self._replay(p_ref, run, 0.5 * math.pi / self.ripple_teeth)  # cosine ripple
         fr = self.ripple_teeth * float(np.mean(run["engine_speed"])) / (2 * math.pi)
         nyq = 0.5 / run.dt
         band = [0.85 * fr / nyq, min(1.15 * fr / nyq, 0.98)]
@@ -499,9 +502,10 @@ class PlantReplay:
         rows_a, rows_b, rhs = [], [], []
         for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
             x = sps.sosfiltfilt(sos, d0[c] - sim[c])
-            w = 1.0 / max(float(np.std(x)), 1e-30) * float(np.std(x) > 0)
+            # weight by the channel's sensor noise: a response buried in noise says little
+            w = 1.0 / max(noise_floor(run[c] - sim[c], run.dt), 1e-30)
             rows_a.append(x * w)
-            rows_b.append(-np.imag(sps.hilbert(x)) * w)  # response to the cosine ripple
+            rows_b.append(sps.sosfiltfilt(sos, d90[c] - sim[c]) * w)
             rhs.append(sps.sosfiltfilt(sos, run[c] - sim[c]) * w)
         A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
         coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
