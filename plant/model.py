@@ -17,7 +17,7 @@ from plant import circuit, integrator
 from plant.circuit import N_INPUTS, OUTPUT_NAMES
 from plant.params import PlantParams
 from plant.sensors import apply_calibration
-from plant.simulate import divergence_message, settled_state
+from plant.simulate import divergence_message, settled_state, step_for_ripple
 
 
 class Plant:
@@ -136,7 +136,8 @@ class Plant:
             if dt == 0.0:
                 return
             raise ConfigError(f"advance(dt = {dt}): expected a positive time step [s]")
-        nsub = max(1, math.ceil(dt / self._h - 1e-9))
+        h_max = step_for_ripple(self._P, self._h, float(self._u[1]))
+        nsub = max(1, math.ceil(dt / h_max - 1e-9))
         h = dt / nsub
         st = self._st
         for _ in range(nsub):

@@ -24,6 +24,8 @@ M_CODE = integrator.M_THETA + 1  # spare meta slot: why the run stopped
 _IX_DELAY = ix("effects.delay")
 _IX_HYST = ix("effects.hysteresis")
 _IX_HSU = ix("hydrostatic_unit.displacement")
+_IX_RIP, _IX_RIPZ = ix("effects.pump_ripple"), ix("effects.pump_ripple_teeth")
+_IX_RIP0, _IX_RIPZ0 = ix("pump.ripple_amplitude"), ix("pump.teeth")
 
 
 @njit(cache=True)
@@ -58,6 +60,18 @@ def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u
     """Integrate over the grid ``t``; out[:, k] = outputs at t[k]. Returns failing index or -1."""
     nt = t.shape[0]
     n_in = U.shape[1]
+    # resolve the pump ripple when it is on (16 steps per ripple period)
+    amp = P[_IX_RIP] + P[_IX_RIP0]
+    if amp > 0.0:
+        z_teeth = P[_IX_RIPZ] if P[_IX_RIP] > 0.0 else P[_IX_RIPZ0]
+        n_max = 0.0
+        for k in range(nt):
+            if U[k, 1] > n_max:
+                n_max = U[k, 1]
+        if n_max > 0.0:
+            h_rip = 2.0 * math.pi / (16.0 * z_teeth * n_max)
+            if h_rip < h_max:
+                h_max = h_rip
     for k in range(n_in):
         u[k] = U[0, k]
     circuit.evaluate(z, u, P, work[0], aux)
@@ -134,6 +148,20 @@ def input_grid(
         theta[1:] = np.cumsum(0.5 * (n_eng[1:] + n_eng[:-1]) * np.diff(t))
     U[:, 8] = theta
     return U
+
+
+def step_for_ripple(P: np.ndarray, h: float, engine_speed_max: float) -> float:
+    """Integrator step that resolves the pump ripple (16 steps per period) when it is on.
+
+    The ripple runs at z n / (2 pi) Hz (150-500 Hz); a 0.5 ms implicit step would damp it
+    numerically, so runs with the ripple effect take the finer step they need.
+    """
+    amp = P[_IX_RIP] + P[_IX_RIP0]
+    if amp <= 0.0 or engine_speed_max <= 0.0:
+        return h
+    z = P[_IX_RIPZ] if P[_IX_RIP] > 0.0 else P[_IX_RIPZ0]
+    f = z * engine_speed_max / (2.0 * math.pi)
+    return min(h, 1.0 / (16.0 * f))
 
 
 def divergence_message(t: float, st: dict, code: int) -> str:
