@@ -40,8 +40,9 @@ def test_steps_on_the_deadline_grid_without_drift():
     with _bus("rt-grid") as bus:
         rep = RealtimeRunner(node, {"tractor": bus}).run(0.3)
     # every deadline is either stepped or counted as an overrun: none lost, none added
-    assert rep.steps + rep.overruns == 301
-    assert np.allclose(np.diff(node.t) % 1e-3, 0.0, atol=1e-9) or rep.overruns
+    assert rep.steps + rep.skipped == 301
+    assert rep.overruns >= rep.skipped
+    assert np.allclose(np.diff(node.t) % 1e-3, 0.0, atol=1e-9) or rep.skipped
     assert node.t[0] == 0.0
     assert abs(rep.drift_ms) < 20.0  # one late step at most, never accumulated
     assert set(rep.lateness_ms) == {"p50", "p99", "max"}

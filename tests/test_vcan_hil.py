@@ -7,6 +7,7 @@ simulated s per wall s); functional results come from here, timing figures from 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -24,8 +25,10 @@ from tools import hil
 
 pytestmark = pytest.mark.vcan
 
-SCALE = float(os.environ.get("EHPV_TIME_SCALE", "0.2"))
+# simulated s per wall s: the emulated guest runs Python 15-50x slower than the host
+SCALE = float(os.environ.get("EHPV_TIME_SCALE", "0.05"))
 SCENARIO = "paper_1400_021_left"
+REPLAY_S = 3.0  # simulated s of the recorded run replayed into the firmware (ramp under way)
 STARTUP_S = 420.0  # s for a node process to import and build in the emulated guest
 GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
@@ -139,16 +142,20 @@ def test_candump_of_the_run_decodes_with_no_unknown_frame(paper_run):
     }
 
 
-def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
-    if shutil.which("canplayer") is None:
-        pytest.skip("canplayer (can-utils) is not installed")
+def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
+    """canplayer plays the plant's side of the recorded run into a fresh firmware process
+    (at the recorded timing); with ``noise`` cangen floods both buses meanwhile."""
+    for tool in ("canplayer", "cangen"):
+        if shutil.which(tool) is None:
+            pytest.skip(f"{tool} (can-utils) is not installed")
     doc, d = paper_run
     epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
     # the plant's side of the recorded run: everything the firmware did not send
     lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
     keep = []
+    t_end = epoch0 + REPLAY_S / SCALE + 1.0
     for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
-        if not _is_fw(f):
+        if not _is_fw(f) and f.timestamp <= t_end:
             keep.append(ln)
     replay = tmp_path / "plant_side.log"
     replay.write_text("\n".join(keep) + "\n")
@@ -159,26 +166,39 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
         [
             *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
             *("--scenario", SCENARIO, "--time-scale", repr(SCALE), "--start-at", "-1"),
+            *("--duration", repr(REPLAY_S)),
             *("--log", str(fw_log), "--stats", str(stats)),
         ],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
+    gens = []
     try:
         assert proc.stdout.readline().strip() == "ehpv-ready"
         epoch1 = time.time() + 2.0
         proc.stdin.write(f"{epoch1!r}\n")
         proc.stdin.flush()
+        if noise:
+            gens.append(subprocess.Popen(["cangen", "vcan0", "-e", "-g", GAP_MS, *RANDOM]))
+            gens.append(subprocess.Popen(["cangen", "vcan1", "-g", GAP_MS, *RANDOM]))
         time.sleep(max(0.0, epoch1 + (first_ts - epoch0) - time.time()))
-        player = subprocess.run(["canplayer", "-I", str(replay)], check=False, timeout=600)
+        player = subprocess.run(["canplayer", "-I", str(replay)], check=False, timeout=900)
         assert player.returncode == 0
-        proc.communicate(timeout=600)
+        proc.communicate(timeout=900)
     finally:
+        for g in gens:
+            g.terminate()
+            g.wait(timeout=10)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0
+    return d, epoch0, epoch1, fw_log, json.loads(stats.read_text())
+
+
+def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
+    d, epoch0, epoch1, fw_log, _ = _replay_into_firmware(paper_run, tmp_path)
     orig = [f for f in can.LogReader(str(d / "firmware.log")) if not f.is_rx]
     again = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
     o, _ = _decode_all(orig)
@@ -203,42 +223,20 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
     assert float(np.sqrt(np.mean(err**2))) < 0.15 * float(np.max(np.abs(po[:, 1])) + 1e-6)
 
 
-def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(tmp_path):
-    if shutil.which("cangen") is None:
-        pytest.skip("cangen (can-utils) is not installed")
-    gens: list[subprocess.Popen] = []
-
-    def start_traffic(epoch: float) -> None:
-        # random ids, lengths and data on both buses, from the moment the nodes start
-        gens.append(subprocess.Popen(["cangen", "vcan0", "-e", "-g", GAP_MS, *RANDOM]))
-        gens.append(subprocess.Popen(["cangen", "vcan1", "-g", GAP_MS, *RANDOM]))
-
-    try:
-        doc = hil.run_hil(
-            SCENARIO,
-            hil.bus_specs("socketcan"),
-            duration=2.0,
-            time_scale=SCALE,
-            log_dir=tmp_path,
-            log_roles=("firmware",),
-            startup_s=STARTUP_S,
-            on_start=start_traffic,
-        )
-    finally:
-        for g in gens:
-            g.terminate()
-            g.wait(timeout=10)
-    fw = doc["result"]["firmware"]
-    plant = doc["nodes"]["plant"]
-    # the random frames were seen and rejected, and counted, on both sides
+def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, tmp_path):
+    # the firmware runs the manoeuvre from the replayed plant side while cangen floods both
+    # buses with random identifiers, lengths and data
+    _, _, _, fw_log, rep = _replay_into_firmware(paper_run, tmp_path, noise=True)
+    fw = rep["firmware"]
+    assert rep["stopped_by"] == "duration"
+    # the random frames were seen, filtered or rejected, and counted
     fw_rej = sum(sum(c["codec_rejections"].values()) for c in fw["can"].values())
     fw_filtered = sum(c["rx_filtered"] for c in fw["can"].values())
-    assert fw_filtered + fw_rej > 100
-    assert sum(sum(c.values()) for c in plant["codec_rejections"].values()) > 100
-    assert doc["nodes"]["firmware"]["extra"]["unknown_frames"] > 100
+    assert fw_filtered + fw_rej > 100, fw["can"]
+    assert rep["extra"]["unknown_frames"] > 100
     # no unsafe command: the cut-off opens only while the firmware says ENGAGED, never in
     # FAULT, every drive within -1..1, and the run ends closed and neutral
-    out = [f for f in can.LogReader(str(tmp_path / "firmware.log")) if not f.is_rx]
+    out = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
     decoded, _ = _decode_all(out)
     state = 0
     for _, dd in decoded:

@@ -142,7 +142,8 @@ class RealtimeReport:
     period_s: float
     time_scale: float
     steps: int
-    overruns: int
+    overruns: int  # deadlines missed (skipped) plus steps that ran past the next deadline
+    skipped: int  # deadlines missed: no step for them
     lateness_ms: dict[str, float]
     drift_ms: float
     drift_slope_ms_per_min: float
@@ -242,6 +243,8 @@ class RealtimeRunner:
         self._fds: dict[int, str] = {}
         self._threaded: list[str] = []
         self._t0 = 0.0
+        self._epoch = time.time()
+        self._last_rx = 0.0
 
     # ------------------------------------------------------------------ control
     def request_stop(self, why: str = "stop") -> None:
@@ -308,8 +311,14 @@ class RealtimeRunner:
         if self.filter_own and (msg.arbitration_id, msg.is_extended_id) in self._own_ids:
             self._count("rx_own")
             return
-        wall = time.time()
-        ts = msg.timestamp if msg.timestamp else wall
+        now = self.sim_now()
+        ts = msg.timestamp if msg.timestamp else time.time()
+        # The node sees the frame at its reception time (the interface's time stamp on the
+        # shared wall clock), not when this loop got round to it: a late step then still
+        # interleaves the frames with the events in between in their true order.
+        t_rx = (ts - self._epoch) * self.scale
+        t_rx = min(max(t_rx, self._last_rx), now)
+        self._last_rx = t_rx
         msg.channel = name
         self._count("rx")
         self.periods.add(msg, ts)
@@ -319,7 +328,7 @@ class RealtimeRunner:
             except Exception:
                 self._count("log_errors")
         try:
-            self.node.receive(msg, self.sim_now())
+            self.node.receive(msg, t_rx)
         except Exception:  # a node must not raise; count it and go on
             self._count("receive_exceptions")
 
@@ -388,8 +397,10 @@ class RealtimeRunner:
             self._t0 = self.clock()
         wall0 = time.time()
         epoch = wall0 + (self._t0 - self.clock())  # wall time of simulated t = 0
+        self._epoch = epoch
+        self._last_rx = 0.0
         # Frames arriving before the start are for nobody yet: drain and drop them.
-        k = steps = overruns = 0
+        k = steps = overruns = skipped = 0
         t_k = 0.0
         last_t = 0.0
         try:
@@ -406,6 +417,7 @@ class RealtimeRunner:
                 if lat >= pw:
                     missed = int(lat / pw)
                     overruns += missed
+                    skipped += missed
                     k += missed
                     continue
                 frames = node.step(t_k)
@@ -443,6 +455,7 @@ class RealtimeRunner:
             time_scale=scale,
             steps=steps,
             overruns=overruns,
+            skipped=skipped,
             lateness_ms=_quantiles_ms(lat),
             drift_ms=round(drift, 4),
             drift_slope_ms_per_min=round(slope, 5),
