@@ -360,7 +360,6 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
     dz[12] = cutoff_valve.opening_rate(c, c_target, P[_CT])
 
     # --- outputs -----------------------------------------------------------------------------
-    left, right = wheel_angles(delta, P[_LT], P[_LW])
     qa_in = flow_a if flow_a > 0.0 else 0.0
     qb_in = flow_b if flow_b > 0.0 else 0.0
     aux[0] = xs
@@ -371,8 +370,8 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
     aux[5] = xc
     aux[6] = vc
     aux[7] = delta
-    aux[8] = left
-    aux[9] = right
+    # aux[8], aux[9] (wheel angles) are filled once per accepted step by wheel_outputs
+
     aux[10] = (p_a * qa_in + p_b * qb_in) / P[_ETA]  # paper Eq. 1 on the supply-side hose
     aux[11] = q_cf
     aux[12] = q_pump
@@ -384,6 +383,14 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
     aux[18] = y
     aux[19] = c
     aux[20] = m_load
+
+
+@njit(cache=True)
+def wheel_outputs(aux: np.ndarray, P: np.ndarray) -> None:
+    """Fill the left/right wheel angles of ``aux`` from its front-axle angle (Ackermann)."""
+    left, right = wheel_angles(aux[7], P[_LT], P[_LW])
+    aux[8] = left
+    aux[9] = right
 
 
 def initial_state(params: PlantParams, cylinder_position: float = 0.0) -> np.ndarray:

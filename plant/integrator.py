@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from plant.circuit import N_OUTPUTS, N_STATES, STATE_SCALE, evaluate
+from plant.circuit import N_OUTPUTS, N_STATES, STATE_SCALE, evaluate, wheel_outputs
 from plant.params import ix
 
 _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
@@ -214,6 +214,7 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     meta[M_NSTEP] += 1.0
     meta[M_FRESH] = 0.0
     # aux holds the outputs of the last Newton iterate (within the Newton tolerance of z)
+    wheel_outputs(aux, P)
     return 0
 
 

@@ -62,6 +62,7 @@ class Plant:
         )
         self.set_inputs(engine_speed=engine_speed, oil_temp=oil_temp)
         circuit.evaluate(self._st["z"], self._u, self._P, self._st["work"][0], self._st["aux"])
+        circuit.wheel_outputs(self._st["aux"], self._P)
 
     def set_inputs(
         self,

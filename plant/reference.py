@@ -52,6 +52,7 @@ def outputs_on_grid(Z, tg, U, P):
     aux = np.empty(N_OUTPUTS)
     for k in range(n):
         circuit.evaluate(Z[:, k].copy(), U[k], P, dz, aux)
+        circuit.wheel_outputs(aux, P)
         out[k] = aux
     return out
 

@@ -75,6 +75,7 @@ def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u
     for k in range(n_in):
         u[k] = U[0, k]
     circuit.evaluate(z, u, P, work[0], aux)
+    circuit.wheel_outputs(aux, P)
     for k in range(aux.shape[0]):
         out[k, 0] = aux[k]
     for i in range(nt - 1):

@@ -40,7 +40,7 @@ def field_like_command(duration: float = 10.0, dt: float = 1e-3, seed: int = 0):
     return t, x
 
 
-def _bench(seconds: float = 10.0, reps: int = 3) -> dict:
+def _bench(seconds: float = 10.0, reps: int = 7) -> dict:
     from plant.params import load_params
     from plant.reference import nrmse, solve_reference
     from plant.simulate import run_open_loop, settled_state
