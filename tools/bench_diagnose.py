@@ -4,13 +4,15 @@ Makes the reference study's 18 cases (900 / 1400 / 2200 rpm x 0.16 / 0.21 / 0.26
 right) as field-like runs of 8 s at 1 kHz with the gear pump's ripple in the data (20 % peak to
 peak, z = 11: the physical level of hydraulics_facts.md), diagnoses them (local processes, one
 per core) and prints the wall time against the 120 s budget. The same runs cut to half their
-length are diagnosed too: the ratio of the two times shows how the cost grows with data length
-(linear: about 2).
+length are diagnosed too, and one replay of all runs (the unit of work of every candidate fit)
+is timed at both lengths: its ratio shows how the cost grows with data length (linear: about 2). The
+diagnosis' own ratio also depends on how many evaluations its fits needed on each data set.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 
@@ -61,6 +63,22 @@ def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> d
     assert result is not None
     samples = sum(len(r.t) for r in runs)
     ratio = times[1.0] / times[0.5]
+    # the unit of work of every fit: one replay of every run; timed alone at both lengths
+    # (best of three), so the scaling is not hidden by how many evaluations a fit needed
+    from tools.simulate import PlantReplay
+
+    rep = PlantReplay()
+    unit = {}
+    for frac in (1.0, 0.5):
+        data = [_cut(r, frac) for r in runs]
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for r in data:
+                rep._replay(rep.params, r, 0.0)
+            best = min(best, time.perf_counter() - t0)
+        unit[frac] = best
+    unit_ratio = unit[1.0] / unit[0.5]
     top = result.findings[0]
     return {
         "runs": len(runs),
@@ -72,7 +90,10 @@ def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> d
         "diagnose_s": round(times[1.0], 2),
         "diagnose_half_length_s": round(times[0.5], 2),
         "time_ratio_full_to_half": round(ratio, 3),
-        "linear_in_length": bool(1.5 <= ratio <= 2.5),
+        "replay_all_runs_s": round(unit[1.0], 3),
+        "replay_all_runs_half_length_s": round(unit[0.5], 3),
+        "replay_ratio_full_to_half": round(unit_ratio, 3),
+        "linear_in_length": bool(1.7 <= unit_ratio <= 2.3),
         "us_per_sample": round(1e6 * times[1.0] / samples, 2),
         "budget_s": BUDGET_S,
         "within_budget": bool(times[1.0] <= BUDGET_S),
@@ -97,7 +118,9 @@ def bench_diagnose_cmd(as_json: bool, duration: float, workers: int | None) -> N
         f"diagnose {res['runs']} runs x {res['duration_s']:g} s at 1 kHz: "
         f"{res['diagnose_s']:.1f} s "
         f"(budget {BUDGET_S:g} s: {'ok' if res['within_budget'] else 'OVER'}), half length "
-        f"{res['diagnose_half_length_s']:.1f} s, ratio {res['time_ratio_full_to_half']:.2f} "
-        f"({'linear' if res['linear_in_length'] else 'not linear'}); verdict {res['verdict']}: "
+        f"{res['diagnose_half_length_s']:.1f} s, ratio {res['time_ratio_full_to_half']:.2f}; one "
+        f"replay of all runs {res['replay_all_runs_s']:.2f} s vs "
+        f"{res['replay_all_runs_half_length_s']:.2f} s"
+        f" ({'linear' if res['linear_in_length'] else 'not linear'}); verdict {res['verdict']}: "
         f"{res['top_effect']} {res['top_parameters']}"
     )

@@ -110,6 +110,10 @@ def write_model_file(path: str | os.PathLike, d: Diagnosis, replay, force: bool 
         sec, name = e.key.split(".", 1)
         v = p.values[e.key] / e.si
         changed = not np.isclose(v, replay.params.values[e.key] / e.si, rtol=1e-12, atol=0)
+        chosen = (
+            d.best is not None and sec == "effects" and name.startswith(d.best.candidate.effect)
+        )
+        changed = changed or chosen
         if sec == "effects" and not changed:
             continue
         if sec != section:
