@@ -143,11 +143,12 @@ _EOPA, _EOBT, _EOPB, _EOAT = (
     ix("ehpv.overlap_pb"),
     ix("ehpv.overlap_at"),
 )
-_EEPS, _EDH, _ELK, _ELS = (
+_EEPS, _EDH, _ELK, _ELS, _EOT = (
     ix("ehpv.edge_smoothing"),
     ix("ehpv.edge_hydraulic_diameter"),
     ix("ehpv.clearance_leakage"),
     ix("ehpv.ls_pickup_travel"),
+    ix("ehpv.overtravel"),
 )
 _CA, _CT, _CDH = (
     ix("cutoff_valve.area_open"),
@@ -340,7 +341,7 @@ def evaluate(z: np.ndarray, u: np.ndarray, P: np.ndarray, dz: np.ndarray, aux: n
         q_cf - q_damp - q_dyn - q_pa - q_pb - q_pt - q_rel,
     )
     dz[6] = vs
-    dz[7] = ehpv_valve.spool_acceleration(xs, vs, x_ref, stroke, P[_EWN], P[_EZ])
+    dz[7] = ehpv_valve.spool_acceleration(xs, vs, x_ref, stroke, P[_EWN], P[_EZ], P[_EOT])
     dz[8] = hose.node_rate(
         oil.bulk_modulus(p_a, beta0, x_air, npoly, patm),
         v_a,

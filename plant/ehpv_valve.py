@@ -1,7 +1,10 @@
 """The EHPV: proportional 4/3 closed-centre spool valve driven by the solenoid, LVDT on the spool.
 
-Spool: second order to its set-point (x_ref = drive * stroke), x'' = wn^2 (x_ref - x) - 2 zeta
-wn x', held inside +-stroke by a stiff stop. Four metering edges P->A, B->T (open for x > 0) and
+Spool: second order to its set-point (x_ref = drive * stroke, limited to the rated stroke),
+x'' = wn^2 (x_ref - x) - 2 zeta wn x', held inside +-(stroke + over-travel) by a stiff stop: the
+mechanical stop (solenoid pole face) sits a little beyond the rated 4 mm so that the controller can
+always reach full opening, and a lightly damped step may carry the spool past the rated stroke.
+Four metering edges P->A, B->T (open for x > 0) and
 P->B, A->T (open for x < 0), each with its own area gradient (width) and overlap (+ dead band,
 - underlap), plus laminar radial-clearance leakage.
 """
@@ -15,18 +18,23 @@ from plant.orifice import softplus
 
 @njit(cache=True)
 def spool_acceleration(
-    x: float, v: float, x_ref: float, stroke: float, wn: float, zeta: float
+    x: float, v: float, x_ref: float, stroke: float, wn: float, zeta: float, overtravel: float
 ) -> float:
-    """x'' of the spool [m/s^2], with an end stop 100x stiffer than the drive beyond +-stroke."""
+    """x'' of the spool [m/s^2] (mass-spring-damper, second order to the set-point).
+
+    The set-point is limited to +-stroke (the rated stroke); the mechanical end stop, 100x
+    stiffer than the drive, acts beyond +-(stroke + overtravel).
+    """
     if x_ref > stroke:
         x_ref = stroke
     elif x_ref < -stroke:
         x_ref = -stroke
     a = wn * wn * (x_ref - x) - 2.0 * zeta * wn * v
-    if x > stroke:
-        a -= 100.0 * wn * wn * (x - stroke) + 20.0 * wn * v
-    elif x < -stroke:
-        a -= 100.0 * wn * wn * (x + stroke) + 20.0 * wn * v
+    x_stop = stroke + overtravel
+    if x > x_stop:
+        a -= 100.0 * wn * wn * (x - x_stop) + 20.0 * wn * v
+    elif x < -x_stop:
+        a -= 100.0 * wn * wn * (x + x_stop) + 20.0 * wn * v
     return a
 
 

@@ -20,9 +20,13 @@ the pump flow (about 10 / 25 / 60 bar at 900 / 1400 / 2200 rpm). When the spool 
 that stored pressure and the surplus pump flow drive a burst through the metering edge into the
 compliant hose while the priority spool (slowed by its pilot damping orifice) moves back to
 regulate: little at idle, where the pump hardly exceeds the demand, large at rated speed. The
-lightly damped solenoid-spool response adds to it; the cylinder's reflected wheel inertia makes
-the pressure overshoot larger than the flow overshoot. This is the paper's "supply flow / fluid
-inertia / low damping" explanation expressed with the components of the circuit.
+lightly damped solenoid-spool response adds to it: a step to 75 % (3 mm) overshoots to about
+4.3 mm, past the rated 4 mm stroke, so the EHPV's mechanical stop sits beyond it
+(``ehpv.overtravel``); a stop at exactly 4 mm would clip the spool's overshoot at 75 % only and
+cut that case's flow overshoot at 2200 rpm from about 14 % to 9 %. The cylinder's reflected
+wheel inertia makes the pressure overshoot larger than the flow overshoot. This is the paper's
+"supply flow / fluid inertia / low damping" explanation expressed with the components of the
+circuit.
 """
 
 from __future__ import annotations

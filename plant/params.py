@@ -107,6 +107,7 @@ SCHEMA: list[Entry] = [
     _e("ehpv.edge_hydraulic_diameter", "mm", 1e-3, 0.1, 20.0),
     _e("ehpv.clearance_leakage", "L/min/100bar", _LPM_100BAR, 0.0, 5.0, doc="per edge"),
     _e("ehpv.ls_pickup_travel", "mm", 1e-3, 0.01, 2.0),
+    _e("ehpv.overtravel", "mm", 1e-3, 0.0, 2.0, doc="end stop beyond the rated stroke"),
     # cut-off valve and on/off solenoid
     _e("cutoff_valve.area_open", "mm^2", 1e-6, 1.0, 500.0),
     _e("cutoff_valve.switching_time", "ms", 1e-3, 1.0, 1000.0),

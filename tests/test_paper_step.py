@@ -29,20 +29,7 @@ def test_flow_overshoot_above_5_percent_at_1400_in_two_of_three(cases):
     assert sum(_os(cases, 1400.0, s) > 5.0 for s in pt.STEP_OPENINGS) >= 2
 
 
-@pytest.mark.parametrize(
-    "spool",
-    [
-        25.0,
-        50.0,
-        pytest.param(
-            75.0,
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="known gap: the model gives about 9 % at 2200 rpm / 75 % (paper >= 12.2 %)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("spool", pt.STEP_OPENINGS)
 def test_flow_overshoot_at_least_12_percent_at_2200(cases, spool):
     assert _os(cases, 2200.0, spool) >= 12.0
 
