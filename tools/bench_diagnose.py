@@ -3,10 +3,11 @@
 Makes the reference study's 18 cases (900 / 1400 / 2200 rpm x 0.16 / 0.21 / 0.26 rad/s x left /
 right) as field-like runs of 8 s at 1 kHz with the gear pump's ripple in the data (20 % peak to
 peak, z = 11: the physical level of hydraulics_facts.md), diagnoses them (local processes, one
-per core) and prints the wall time against the 120 s budget. The same runs cut to half their
-length are diagnosed too, and one replay of all runs (the unit of work of every candidate fit)
-is timed at both lengths: its ratio shows how the cost grows with data length (linear: about 2). The
-diagnosis' own ratio also depends on how many evaluations its fits needed on each data set.
+per core) and prints the wall time against the 120 s budget. Half the data (every other case:
+each engine speed and rate, left turns) is diagnosed too, and one replay of all runs (the unit
+of work of every candidate fit) is timed for both sets: its ratio shows how the cost grows
+with data length (linear: about 2). The diagnosis' own ratio also depends on how many
+evaluations its fits needed on each data set.
 """
 
 from __future__ import annotations
@@ -35,13 +36,13 @@ def paper_matrix() -> list[PaperCase]:
     ]
 
 
-def _cut(run: Run, frac: float) -> Run:
-    k = int(len(run.t) * frac)
-    return Run(run.name, run.t[:k], {c: v[:k] for c, v in run.data.items()}, run.source)
+def _half(runs: list[Run]) -> list[Run]:
+    """Half the data of the same kind: every other case of the matrix (each rpm and rate)."""
+    return runs[::2]
 
 
 def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> dict:
-    """Generate, diagnose at full and half length; return the timings and the verdict."""
+    """Generate, diagnose all and half the data; return the timings and the verdict."""
     from tools.diagnose_cmd import diagnose_runs, make_executor
 
     t0 = time.perf_counter()
@@ -53,7 +54,7 @@ def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> d
     times = {}
     result = None
     for frac in (1.0, 0.5):
-        data = [_cut(r, frac) for r in runs] if frac < 1 else runs
+        data = _half(runs) if frac < 1 else runs
         t0 = time.perf_counter()
         with make_executor(None, n) as ex:
             d = diagnose_runs(data, executor=ex, progress=False)
@@ -70,7 +71,7 @@ def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> d
     rep = PlantReplay()
     unit = {}
     for frac in (1.0, 0.5):
-        data = [_cut(r, frac) for r in runs]
+        data = _half(runs) if frac < 1 else runs
         best = math.inf
         for _ in range(3):
             t0 = time.perf_counter()
@@ -88,10 +89,10 @@ def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> d
         "workers": n,
         "generate_s": round(t_gen, 2),
         "diagnose_s": round(times[1.0], 2),
-        "diagnose_half_length_s": round(times[0.5], 2),
+        "diagnose_half_data_s": round(times[0.5], 2),
         "time_ratio_full_to_half": round(ratio, 3),
         "replay_all_runs_s": round(unit[1.0], 3),
-        "replay_all_runs_half_length_s": round(unit[0.5], 3),
+        "replay_half_data_s": round(unit[0.5], 3),
         "replay_ratio_full_to_half": round(unit_ratio, 3),
         "linear_in_length": bool(1.7 <= unit_ratio <= 2.3),
         "us_per_sample": round(1e6 * times[1.0] / samples, 2),
@@ -117,10 +118,10 @@ def bench_diagnose_cmd(as_json: bool, duration: float, workers: int | None) -> N
     click.echo(
         f"diagnose {res['runs']} runs x {res['duration_s']:g} s at 1 kHz: "
         f"{res['diagnose_s']:.1f} s "
-        f"(budget {BUDGET_S:g} s: {'ok' if res['within_budget'] else 'OVER'}), half length "
-        f"{res['diagnose_half_length_s']:.1f} s, ratio {res['time_ratio_full_to_half']:.2f}; one "
+        f"(budget {BUDGET_S:g} s: {'ok' if res['within_budget'] else 'OVER'}), half the data "
+        f"{res['diagnose_half_data_s']:.1f} s, ratio {res['time_ratio_full_to_half']:.2f}; one "
         f"replay of all runs {res['replay_all_runs_s']:.2f} s vs "
-        f"{res['replay_all_runs_half_length_s']:.2f} s"
+        f"{res['replay_half_data_s']:.2f} s"
         f" ({'linear' if res['linear_in_length'] else 'not linear'}); verdict {res['verdict']}: "
         f"{res['top_effect']} {res['top_parameters']}"
     )
