@@ -5,8 +5,9 @@ magnitude inside the catalogue's range (uniformly over the upper 70 % of the spa
 side of "off", where the effect is visible above the sensor noise; the pump's tooth count in
 7..13, the counts whose ripple stays below the 1 kHz DAQ's Nyquist frequency at 2200 rpm) and,
 for sensor effects, the channel. ``ehpv simulate`` writes three noisy runs of the paper's test
-matrix at different oil temperatures to CSV files; ``diagnose`` reads only those files and
-always considers the full catalogue. Required: the top finding names the effect, its parameter
+matrix at oil temperatures of 30, 40 and 50 degC (a session warming up: a viscosity error is
+only visible where the oil is still viscous) to CSV files; ``diagnose`` reads only those files
+and always considers the full catalogue. Required: the top finding names the effect, its parameter
 lies within the tolerance stated in ``TOLERANCE`` (relative; for sensor_gain relative to
 gain - 1), and the held-out NRMSE drops by at least 30 %. With no effect hidden the verdict is
 "none" in at least 19 of 20 seeds.
@@ -28,7 +29,7 @@ from tools.diagnose_cmd import diagnose_files
 pytestmark = pytest.mark.slow
 
 # (scenario, oil temperature degC): training runs 0 and 2, held-out run 1
-CASES = [("paper:900:0.16:left", 40), ("paper:1400:0.21:right", 55), ("paper:2200:0.26:left", 70)]
+CASES = [("paper:900:0.16:left", 30), ("paper:1400:0.21:right", 40), ("paper:2200:0.26:left", 50)]
 DURATION = 4.0
 SECRET = 20261213  # base of the seeds that pick the hidden magnitudes; never passed on
 # tolerance on the fitted parameter, relative to the hidden value
