@@ -21,3 +21,4 @@ if [ "$want_vm" = 1 ]; then
 fi
 
 python3 -m pip install -q --disable-pip-version-check -e ".[dev,vm]"
+command -v pyenv >/dev/null && pyenv rehash || true
