@@ -400,12 +400,20 @@ class VirtualTimeExecutor:
             heapq.heappush(self._events, (bus.idle_at, self._DELIVER, self._seq, bus))
             return
         faults = bus.faults
+        queues = bus._queues
         while True:
-            won = bus.arbitrate()
-            if won is None:
+            if not bus._npending:
                 bus.transmitting = False
                 return
-            msg, sender = won
+            # arbitration (inlined VirtualBus.arbitrate: this is the hot path)
+            best = best_q = sender = None
+            for s, q in queues.items():
+                if q:
+                    k = q[0][1]
+                    if best is None or k < best:
+                        best, best_q, sender = k, q, s
+            bus._npending -= 1
+            msg = heapq.heappop(best_q)[2]
             kinds = _NO_KINDS
             delay_ns = 0
             corrupt = _NO_FAULTS
@@ -530,8 +538,11 @@ class VirtualTimeExecutor:
         end_ns = round(t_end * _NS)
         ev = self._events
         pop, push = heapq.heappop, heapq.heappush
-        STEP = self._STEP
+        STEP, DELIVER = self._STEP, self._DELIVER
         buses = self.buses
+        nodes = self.nodes
+        period_ns = self._period_ns
+        rx_cache = self._rx_cache
         dirty = self._dirty
         cur = self.now_ns
         while True:
@@ -548,21 +559,60 @@ class VirtualTimeExecutor:
             self.now_ns = cur
             _, kind, order, item = pop(ev)
             if kind == STEP:
-                node = self.nodes[order]
+                node = nodes[order]
                 frames = node.step(cur / _NS)
                 if frames:
+                    nname = node.name
                     for msg in frames:
-                        bus = self._bus_for(msg, node)
+                        ch = msg.channel
+                        bus = buses.get(ch) if ch is not None else None
+                        if bus is None:
+                            bus = self._bus_for(msg, node)
                         self._seq += 1
-                        bus.queue(msg, node.name, self._seq)
+                        # inlined VirtualBus.queue
+                        q = bus._queues.get(nname)
+                        if q is None:
+                            q = bus._queues[nname] = []
+                        if len(q) >= bus.tx_depth:
+                            bus._counts["tx_overflow"] += 1
+                        else:
+                            aid = msg.arbitration_id
+                            rtr = 1 if msg.is_remote_frame else 0
+                            if msg.is_extended_id:
+                                akey = ((aid >> 18) & 0x7FF, 1, aid & 0x3FFFF, rtr)
+                            else:
+                                akey = (aid & 0x7FF, 0, 0, rtr)
+                            key = (akey, self._seq)
+                            push(q, (key if bus._priority else self._seq, key, msg))
+                            bus._npending += 1
+                            bus.n_queued += 1
                         dirty.add(bus.name)
-                push(ev, (cur + self._period_ns[order], STEP, order, item + 1))
+                push(ev, (cur + period_ns[order], STEP, order, item + 1))
             elif type(item) is tuple:
                 if len(item) == 1:  # a delayed frame arrives
                     d = item[0]
                     self._hand_out(d.bus, d.msg, d.sender, d.kinds, d.corrupt, cur)
-                else:
+                elif item[3] or item[0].listeners:
                     self._deliver(item, cur)
+                else:
+                    # fast path of _deliver + _hand_out: no fault, no listener
+                    bus, msg, sender = item[0], item[1], item[2]
+                    if bus._npending:
+                        # arbitration for the next frame starts when the IFS ends
+                        self._seq += 1
+                        push(ev, (bus.idle_at, DELIVER, self._seq, bus))
+                    else:
+                        bus.transmitting = False
+                    t = cur / _NS
+                    msg.timestamp = t
+                    msg.channel = bus.name
+                    msg.is_rx = True
+                    receivers = rx_cache.get((bus.name, sender))
+                    if receivers is None:
+                        receivers = self._receivers(bus, sender)
+                    bus.n_delivered += 1
+                    for receive in receivers:
+                        receive(msg, t)
             else:  # the bus is free again after its IFS
                 item.transmitting = False
                 if item._npending:
