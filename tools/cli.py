@@ -37,6 +37,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "can": "tools.bench_can:bench_can_cmd",
         "closed-loop": "tools.bench_closed_loop:bench_closed_loop_cmd",
         "diagnose": "tools.bench_diagnose:bench_diagnose_cmd",
+        "hil": "tools.bench_hil:bench_hil_cmd",
     },
     "hil": {
         "plant": "tools.hil:hil_plant_cmd",
