@@ -75,6 +75,7 @@ REJECTION_REASONS = (
 _INF = math.inf
 _COMPILED: dict[int, tuple] = {}
 _EMPTY: dict = {}
+_Message = can.Message
 
 
 def compiled(m: MessageSpec) -> tuple:
@@ -159,12 +160,26 @@ class Codec:
         self._unpack: list = []
         self._crc: list = []
         self._cl = [0]
+        # per message, what the decode hot path needs, by PGN (29-bit) or id (11-bit)
+        self._rx_ext: dict[int, tuple] = {}
+        self._rx_std: dict[int, tuple] = {}
         for m in db.messages:
             self._tx_id[m.name] = fid = self._frame_id(m, None, None, None)
             pack, unpack, crc = compiled(m)
-            self._enc[m.name] = (m, pack, crc, fid, m.is_extended, m.length)
+            ctr_shift = m.counter.start if crc is not None else 0
+            self._enc[m.name] = (
+                m, pack, crc, fid, m.is_extended, m.length, ctr_shift, 8 * m.checksum_byte,
+            )  # fmt: skip
             self._unpack.append(unpack)
             self._crc.append(crc)
+            rx = (
+                m, m.index << 9, m.check_sa, m.default_sa, m.length, crc, unpack, ctr_shift,
+                m.e2e_mode, m.e2e_mode == E2E_OPTIONAL, m.timeout, m.name, m.pgn,
+            )  # fmt: skip
+            if m.is_extended:
+                self._rx_ext[m.pgn] = rx
+            else:
+                self._rx_std[m.frame_id] = rx
 
     # ------------------------------------------------------------------ encode
     def _frame_id(self, m: MessageSpec, sa, da, priority) -> int:
@@ -195,27 +210,24 @@ class Codec:
                 f"message {name!r} is not in {self.db.path.name}: expected one of "
                 f"{sorted(self._by_name)}"
             )
-        m, pack, crc, fid, ext, n = e
+        m, pack, crc, fid, ext, n, ctr_shift, crc_shift = e
         cl = self._cl
         v = pack(signals or _EMPTY, cl)
         if cl[0]:
             self.clamped[name] += cl[0]
             cl[0] = 0
         if crc is not None:
-            ctr = (self._tx_counter.get(name, -1) + 1) & 0xF
-            self._tx_counter[name] = ctr
-            v |= ctr << m.counter.start
-            v |= crc(v) << (8 * m.checksum_byte)
+            txc = self._tx_counter
+            ctr = (txc.get(name, -1) + 1) & 0xF
+            txc[name] = ctr
+            v |= ctr << ctr_shift
+            v |= crc(v) << crc_shift
         if sa is not None or da is not None or priority is not None:
             fid = self._frame_id(m, sa, da, priority)
-        return can.Message(
-            timestamp=t,
-            arbitration_id=fid,
-            is_extended_id=ext,
-            data=v.to_bytes(n, "little"),
-            channel=self.channel,
-            is_rx=False,
-            check=False,
+        # positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data, is_fd, is_rx): cheaper than keywords
+        return _Message(
+            t, fid, ext, False, False, self.channel, None, v.to_bytes(n, "little"), False, False
         )
 
     # ------------------------------------------------------------------ decode
@@ -237,54 +249,54 @@ class Codec:
             return None
         aid = msg.arbitration_id
         if msg.is_extended_id:
-            pf = (aid >> 16) & 0xFF
-            if pf < 240:
-                m = self._ext.get((aid >> 8) & 0x3FF00)
+            if (aid >> 16) & 0xFF < 240:
+                e = self._rx_ext.get((aid >> 8) & 0x3FF00)
                 da = (aid >> 8) & 0xFF
             else:
-                m = self._ext.get((aid >> 8) & 0x3FFFF)
+                e = self._rx_ext.get((aid >> 8) & 0x3FFFF)
                 da = 0xFF
-            sa = aid & 0xFF
-            if m is None:
+            if e is None:
                 rej["unknown_id"] += 1
                 return None
-            if m.check_sa and sa != m.default_sa:
+            m, key, check_sa, default_sa, n, crc, unpack, ctr_shift, e2e, opt, tmo, name, pgn = e
+            sa = aid & 0xFF
+            if check_sa and sa != default_sa:
                 rej["unexpected_sa"] += 1
                 return None
-            key = m.index << 9 | sa
+            key |= sa
         else:
-            m = self._std.get(aid)
-            if m is None:
+            e = self._rx_std.get(aid)
+            if e is None:
                 rej["unknown_id"] += 1
                 return None
+            m, key, check_sa, default_sa, n, crc, unpack, ctr_shift, e2e, opt, tmo, name, pgn = e
             sa = da = None
-            key = m.index << 9 | 0x100
+            key |= 0x100
         data = msg.data
-        n = m.length
         if msg.dlc != n:
             rej["bad_dlc"] += 1
             return None
-        if len(data) != n:
-            rej["truncated" if len(data) < n else "bad_dlc"] += 1
+        nd = len(data)
+        if nd != n:
+            rej["truncated" if nd < n else "bad_dlc"] += 1
             return None
         v = int.from_bytes(data, "little")
         protected = False
-        crc = self._crc[m.index]
         if crc is not None:
             protected = True
-            if m.e2e_mode == E2E_OPTIONAL and not self.strict_e2e:
+            if opt and not self.strict_e2e:
                 tail = data[m.unprotected_from :]
                 if not tail.strip(b"\xff") or not tail.strip(b"\x00"):
                     protected = False
-                    self.unprotected[m.name] += 1
+                    self.unprotected[name] += 1
             if protected:
                 if crc(v) != data[m.checksum_byte]:
                     rej["checksum"] += 1
                     return None
-                ctr = (v >> m.counter.start) & 0xF
-                last_c = self._rx_counter.get(key)
+                ctr = (v >> ctr_shift) & 0xF
+                rxc = self._rx_counter
+                last_c = rxc.get(key)
                 if last_c is not None:
-                    tmo = m.timeout
                     if tmo is not None and t - self._last_valid[key] > tmo:
                         if key not in self._timed_out:
                             rej["timeout"] += 1
@@ -295,27 +307,27 @@ class Codec:
                             rej["counter_repeat"] += 1
                             return None
                         if delta > m.max_delta:
-                            self._rx_counter[key] = ctr  # the next consecutive frame re-syncs
+                            rxc[key] = ctr  # the next consecutive frame re-syncs
                             rej["counter_jump"] += 1
                             return None
-                self._rx_counter[key] = ctr
+                rxc[key] = ctr
         if not protected:
             last_t = self._last_valid.get(key)
             if (
                 last_t is not None
-                and m.timeout is not None
-                and t - last_t > m.timeout
+                and tmo is not None
+                and t - last_t > tmo
                 and key not in self._timed_out
             ):
                 rej["timeout"] += 1
-        out = self._unpack[m.index](v, rej)
-        if m.e2e_mode and not protected:
+        out = unpack(v, rej)
+        if e2e and not protected:
             out["Counter"] = out["Checksum"] = None
         self._last_valid[key] = t
-        self._last_by_name[m.name] = t
+        self._last_by_name[name] = t
         if self._timed_out:
             self._timed_out.discard(key)
-        return Decoded(m.name, m.pgn, sa, da, out, t, protected)
+        return Decoded(name, pgn, sa, da, out, t, protected)
 
     # ------------------------------------------------------------------ freshness
     def age(self, name: str, t: float) -> float:
