@@ -49,6 +49,8 @@ class Plant:
         self._stroke = params["ehpv.stroke"]
         self._hsu = params["hydrostatic_unit.displacement"] / (2.0 * math.pi)
         self._queue: collections.deque = collections.deque()
+        self._sub_dt = self._sub_n = math.nan  # advance(): sub-step cache key
+        self._sub: tuple = (range(1), 0.0)
         self._backlash = 0.0
         self._drive = 0.0
         self._x_cmd = 0.0
@@ -137,18 +139,24 @@ class Plant:
             if dt == 0.0:
                 return
             raise ConfigError(f"advance(dt = {dt}): expected a positive time step [s]")
-        h_max = step_for_ripple(self._P, self._h, float(self._u[1]))
-        nsub = max(1, math.ceil(dt / h_max - 1e-9))
-        h = dt / nsub
+        u = self._u
+        n_eng = float(u[1])
+        if dt != self._sub_dt or n_eng != self._sub_n:
+            # sub-steps depend on dt and the engine speed only: recomputed when they change
+            h_max = step_for_ripple(self._P, self._h, n_eng)
+            nsub = max(1, math.ceil(dt / h_max - 1e-9))
+            self._sub = (range(nsub), dt / nsub)
+            self._sub_dt, self._sub_n = dt, n_eng
+        steps, h = self._sub
         st = self._st
-        for _ in range(nsub):
-            self._u[0] = self._spool_command()
-            self._theta += self._u[1] * h
-            self._u[8] = self._theta
-            code = integrator.advance(
-                st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"],
-                st["aux"], h, self._u, self._P, st["backup"],
-            )  # fmt: skip
+        z, z_prev, lu, piv, meta = st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"]
+        work, aux, backup, P = st["work"], st["aux"], st["backup"], self._P
+        adv = integrator.advance
+        for _ in steps:
+            u[0] = self._spool_command()
+            self._theta += u[1] * h
+            u[8] = self._theta
+            code = adv(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
             if code != 0:
                 raise DivergenceError(divergence_message(self.t + h, st, code))
             self.t += h
