@@ -592,10 +592,10 @@ class VirtualTimeExecutor:
                 if len(item) == 1:  # a delayed frame arrives
                     d = item[0]
                     self._hand_out(d.bus, d.msg, d.sender, d.kinds, d.corrupt, cur)
-                elif item[3] or item[0].listeners:
+                elif item[3]:
                     self._deliver(item, cur)
                 else:
-                    # fast path of _deliver + _hand_out: no fault, no listener
+                    # fast path of _deliver + _hand_out: no fault on this frame
                     bus, msg, sender = item[0], item[1], item[2]
                     if bus._npending:
                         # arbitration for the next frame starts when the IFS ends
@@ -611,6 +611,8 @@ class VirtualTimeExecutor:
                     if receivers is None:
                         receivers = self._receivers(bus, sender)
                     bus.n_delivered += 1
+                    if bus.listeners:
+                        bus._notify(msg)
                     for receive in receivers:
                         receive(msg, t)
             else:  # the bus is free again after its IFS

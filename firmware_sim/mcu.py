@@ -110,18 +110,22 @@ class Mcu:
 
     def pop_event(self) -> tuple[float, int, int, int]:
         """The next scheduler event (t [s], kind, task, job); advances ``next_time``."""
-        t_rel, kind, i, n = self._table[self._idx]
+        table = self._table
+        idx = self._idx
+        t_rel, kind, i, n = table[idx]
         t = self._base + t_rel
-        if self._k:
-            n += self._k * self.schedule.jobs_per_h[i]
-        self._idx += 1
-        if self._idx == len(self._table):
-            if self._table is self._pat:
-                self._k += 1
-                self._base = self._k * self.schedule.hyper_s
-            self._table = self._pat
-            self._idx = 0
-        self.next_time = self._base + self._table[self._idx][0]
+        k = self._k
+        if k:
+            n += k * self.schedule.jobs_per_h[i]
+        idx += 1
+        if idx == len(table):
+            if table is self._pat:
+                self._k = k = k + 1
+                self._base = k * self.schedule.hyper_s
+            table = self._table = self._pat
+            idx = 0
+        self._idx = idx
+        self.next_time = self._base + table[idx][0]
         return t, kind, i, n
 
     # -- watchdog -------------------------------------------------------------------------------
