@@ -78,6 +78,14 @@ _STEERING_COMMON: dict[str, _F] = {
     "mode": ("str", True, None, ("ramp", "path", "guidance", "idle")),
     "engage_s": ("float", False, 0.5, (0.0, 7200.0)),
 }
+_PATH: dict[str, _F] = {
+    "path": ("str", True, None, ("ab_line", "circle")),
+    "a_m": ("xy", False, None, (-1e5, 1e5)),
+    "b_m": ("xy", False, None, (-1e5, 1e5)),
+    "centre_m": ("xy", False, None, (-1e5, 1e5)),
+    "radius_m": ("float", False, None, (5.0, 1e4)),
+    "turn": ("str", False, "left", ("left", "right")),
+}
 _STEERING_MODE: dict[str, dict[str, _F]] = {
     "ramp": {
         "target_deg": ("float", True, None, (0.0, 54.0)),
@@ -85,22 +93,9 @@ _STEERING_MODE: dict[str, dict[str, _F]] = {
         "direction": ("str", True, None, ("left", "right")),
         "hold_s": ("float", False, 1.0, (0.0, 600.0)),
     },
-    "path": {
-        "path": ("str", True, None, ("ab_line", "circle")),
-        "a_m": ("xy", False, None, (-1e5, 1e5)),
-        "b_m": ("xy", False, None, (-1e5, 1e5)),
-        "centre_m": ("xy", False, None, (-1e5, 1e5)),
-        "radius_m": ("float", False, None, (5.0, 1e4)),
-        "turn": ("str", False, "left", ("left", "right")),
-    },
-    "guidance": {
-        "path": ("str", True, None, ("ab_line", "circle")),
-        "a_m": ("xy", False, None, (-1e5, 1e5)),
-        "b_m": ("xy", False, None, (-1e5, 1e5)),
-        "centre_m": ("xy", False, None, (-1e5, 1e5)),
-        "radius_m": ("float", False, None, (5.0, 1e4)),
-        "turn": ("str", False, "left", ("left", "right")),
-    },
+    "path": _PATH,
+    # the navigation controller follows the same path and sends ISO 11783-7 curvature
+    "guidance": _PATH,
     "idle": {},
 }
 _PLANT: dict[str, _F] = {
