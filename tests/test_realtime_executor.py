@@ -42,7 +42,10 @@ def test_steps_on_the_deadline_grid_without_drift():
     # every deadline is either stepped or counted as an overrun: none lost, none added
     assert rep.steps + rep.skipped == 301
     assert rep.overruns >= rep.skipped
-    assert np.allclose(np.diff(node.t) % 1e-3, 0.0, atol=1e-9) or rep.skipped
+    # every step lies on the 1 ms grid (a float remainder of k * 1e-3 can sit just below 1e-3,
+    # so compare with the nearest grid point rather than with the remainder)
+    ticks = np.asarray(node.t) / 1e-3
+    assert np.allclose(ticks, np.round(ticks), atol=1e-6)
     assert node.t[0] == 0.0
     assert abs(rep.drift_ms) < 20.0  # one late step at most, never accumulated
     assert set(rep.lateness_ms) == {"p50", "p99", "max"}
