@@ -24,6 +24,7 @@ import contextlib
 import json
 import os
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import click
@@ -86,40 +87,159 @@ def diagnose_files(
     return diagnose_runs(read_runs(paths), executor, progress)
 
 
-def write_model_file(path: str | os.PathLike, d: Diagnosis, replay, force: bool = False) -> Path:
-    """The extended model's parameter file (TOML, the plant file's format and units)."""
+def _selected(d: Diagnosis, replay) -> str:
+    if d.best is None:
+        return "no effect"
+    return f"{d.best.candidate.key} {replay.reported(d.best.candidate, d.best.values)}"
+
+
+def _fit_source(d: Diagnosis, replay) -> str:
+    return f"fitted by ehpv diagnose ({_selected(d, replay)}) on runs {', '.join(d.train)}"
+
+
+def extended_params(d: Diagnosis, replay):
+    """The base model of ``replay`` with the diagnosis's selected effect (if any) set; the
+    source text of every entry the selection changes names the fit."""
+    from plant.params import PlantParams
+
+    if d.best is None:
+        return replay.params
+    p = replay.effect_params(d.best.candidate, d.best.values)
+    src = _fit_source(d, replay)
+    eff = d.best.candidate.effect
+    sources = dict(p.sources)
+    for key, v in p.values.items():
+        if v != replay.params.values[key] or key.startswith(f"effects.{eff}"):
+            sources[key] = src
+    return PlantParams(p.values, sources, p.path)
+
+
+@dataclass
+class Pass:
+    """One pass of an iterated diagnosis: the model it started from and what it found."""
+
+    base: str  # the base model's file, or "nominal", or "pass N"
+    replay: object
+    diagnosis: Diagnosis
+
+    def to_json(self) -> dict:
+        d = self.diagnosis
+        top = d.findings[0] if d.findings else {}
+        return {
+            "base_model": self.base,
+            "verdict": d.verdict,
+            "effect": top.get("effect") if d.best is not None else "none",
+            "parameters": top.get("parameters", {}) if d.best is not None else {},
+            "delta_bic": top.get("delta_bic", 0.0) if d.best is not None else 0.0,
+            "heldout": top.get("heldout") if d.best is not None else None,
+        }
+
+
+def diagnose_passes(
+    runs: Sequence[Run],
+    replay,
+    passes: int = 1,
+    executor=None,
+    progress: bool | None = None,
+    base_name: str = "nominal",
+) -> list[Pass]:
+    """Iterated diagnosis: diagnose, extend the model by the selected effect, diagnose what the
+    extended model still misses, ... until the verdict is "none" or ``passes`` are done.
+
+    Every pass uses the same training / held-out split (:func:`tools.diagnosis.split_runs`),
+    so the held-out runs stay unseen by every fit. An effect already in the model is refitted
+    (from its current value) like any other candidate, so the passes also correct the levels
+    of earlier effects that a later one had biased: a block coordinate descent, with each step
+    accepted only on the training BIC and the held-out gain.
+    """
+    from tools.simulate import PlantReplay
+
+    if passes < 1:
+        raise ConfigError(f"--passes {passes}: expected 1 or more")
+    out: list[Pass] = []
+    for k in range(passes):
+        d = diagnose(runs, replay, executor=executor, progress=progress)
+        d.base_model = base_name if k == 0 else f"pass {k}"
+        out.append(Pass(d.base_model, replay, d))
+        if d.best is None:
+            break
+        replay = PlantReplay(extended_params(d, replay))
+    return out
+
+
+def overall_gain(runs: Sequence[Run], passes: Sequence[Pass]) -> dict:
+    """Held-out error of the first pass's base model against the final model, over every fitted
+    channel, and the held-out hydraulic-power MAPE per run (the reference study's metric)."""
+    from tools import metrics
+    from tools.diagnosis import FIT_CHANNELS, NONE, headline
+
+    first, last = passes[0], passes[-1]
+    by_name = {r.name: r for r in runs}
+    held = [by_name[n] for n in first.diagnosis.held]
+    before = [first.replay.simulate(r, NONE, {}) for r in held]
+    d = last.diagnosis
+    if d.best is not None:
+        after = [last.replay.simulate(r, d.best.candidate, d.best.values) for r in held]
+    else:
+        after = [last.replay.simulate(r, NONE, {}) for r in held]
+
+    def power(sims):
+        return [
+            metrics.mape(r["hydraulic_power"], s["hydraulic_power"])
+            for r, s in zip(held, sims, strict=True)
+        ]
+
+    return {
+        "runs": [r.name for r in held],
+        "channels": list(FIT_CHANNELS),
+        "before": headline(held, before, FIT_CHANNELS),
+        "after": headline(held, after, FIT_CHANNELS),
+        "hydraulic_power_mape_pct": {"before": power(before), "after": power(after)},
+    }
+
+
+def write_model_file(
+    path: str | os.PathLike,
+    d: Diagnosis,
+    replay,
+    force: bool = False,
+    history: Sequence[str] = (),
+) -> Path:
+    """The extended model's parameter file (TOML, the plant file's format and units).
+
+    ``history``: what earlier passes selected (their effects are in ``replay``'s base model).
+    """
     from plant.params import SCHEMA, load_params
 
     path = Path(path)
     if path.exists() and not force:
         raise DataError(f"{path}: exists; expected a new model file (use --force to overwrite)")
-    if d.best is not None:
-        p = replay.effect_params(d.best.candidate, d.best.values)
-        what = f"{d.best.candidate.key} {replay.reported(d.best.candidate, d.best.values)}"
-    else:
-        p = replay.params
-        what = "no effect (the nominal model)"
-    src_fit = f"fitted by ehpv diagnose ({what}) on runs {', '.join(d.train)}"
+    p = extended_params(d, replay)
+    what = _selected(d, replay)
+    base = replay.params
     lines = [
-        "# Extended plant model written by ehpv diagnose: the nominal parameters plus the",
-        f"# selected effect: {what}.",
+        "# Extended plant model written by ehpv diagnose: the base model",
+        f"# ({base.path}) plus the selected effect(s):",
+        *[f"#   pass {k + 1}: {h}" for k, h in enumerate(history)],
+        f"#   pass {len(history) + 1}: {what}",
         f"# Training runs: {', '.join(d.train)}; held-out runs: {', '.join(d.held)}.",
     ]
     section = None
     for e in SCHEMA:
         sec, name = e.key.split(".", 1)
         v = p.values[e.key] / e.si
-        changed = not np.isclose(v, replay.params.values[e.key] / e.si, rtol=1e-12, atol=0)
+        changed = not np.isclose(v, base.values[e.key] / e.si, rtol=1e-12, atol=0)
         chosen = (
             d.best is not None and sec == "effects" and name.startswith(d.best.candidate.effect)
         )
         changed = changed or chosen
-        if sec == "effects" and not changed:
+        # an effect entry is written when it is selected now or already on in the base model
+        if sec == "effects" and not changed and np.isclose(v, e.default, rtol=1e-12, atol=1e-12):
             continue
         if sec != section:
             lines.append(f"\n[{sec}]")
             section = sec
-        src = src_fit if changed else p.sources.get(e.key, "nominal")
+        src = p.sources.get(e.key, "nominal")
         src = src.replace("\\", "/").replace('"', "'")
         lines.append(f'{name} = {{ value = {v!r}, unit = "{e.unit}", source = "{src}" }}')
     text = "\n".join(lines) + "\n"
@@ -170,6 +290,7 @@ def _summary(d: Diagnosis) -> str:
         f"training runs: {', '.join(d.train)}",
         f"held-out runs: {', '.join(d.held)}",
         f"baseline: NRMSE {d.baseline['nrmse']:.4f}, MAPE {d.baseline['mape_pct']:.2f} %",
+        f"base model: {d.base_model or 'nominal'}",
         "signatures (training residuals):",
     ]
     for c, s in d.signatures.items():
@@ -192,8 +313,6 @@ def _summary(d: Diagnosis) -> str:
             f"{h['before']['nrmse']:.4f} -> {h['after']['nrmse']:.4f}, MAPE "
             f"{h['before']['mape_pct']:.2f} -> {h['after']['mape_pct']:.2f} %"
         )
-    if d.model_file:
-        lines.append(f"extended model: {d.model_file}")
     return "\n".join(lines)
 
 
@@ -202,25 +321,75 @@ def _summary(d: Diagnosis) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--report", type=click.Path(file_okay=False), help="Write figures and JSON here.")
 @click.option("--out-model", "out_model", type=click.Path(dir_okay=False), help="Extended model.")
+@click.option(
+    "--model",
+    "base_model",
+    type=click.Path(dir_okay=False),
+    help="Base plant parameter file (default: the nominal model), e.g. an earlier --out-model.",
+)
+@click.option(
+    "--passes",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Diagnose again from each extended model until the verdict is none, at most N times.",
+)
 @click.option("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786.")
 @click.option("--workers", type=int, default=None, help="Local worker processes (0: none).")
 @click.option("--force", is_flag=True, help="Overwrite the model file / a non-empty report.")
-def diagnose_cmd(runs, as_json, report, out_model, scheduler, workers, force) -> None:
-    """Find the effect the nominal model misses in RUN files, fit it, report the gain."""
+def diagnose_cmd(
+    runs, as_json, report, out_model, base_model, passes, scheduler, workers, force
+) -> None:
+    """Find the effect the model (nominal, or --model) misses in RUN files, fit it, report the
+    gain; with --passes N, go on from the extended model.
+
+    JSON: the first pass's result (``baseline``, ``verdict``, ``findings``), ``passes`` (one
+    entry per pass: its base model, verdict, selected effect and held-out gain), ``overall``
+    (held-out error of the starting model against the final one) and ``model_file`` (the
+    final model)."""
+    from plant.params import load_params
     from tools.simulate import PlantReplay
 
+    if passes < 1:
+        raise ConfigError(f"--passes {passes}: expected 1 or more")
     if out_model and Path(out_model).exists() and not force:
         raise DataError(f"{out_model}: exists; expected a new model file (use --force)")
+    replay = PlantReplay(load_params(base_model) if base_model else None)
     out = report_dir(report, force) if report else None
     data = read_runs(runs)
-    replay = PlantReplay()
     with make_executor(scheduler, workers) as ex:
-        d = diagnose(data, replay, executor=ex)
+        done = diagnose_passes(data, replay, passes, ex, base_name=base_model or "nominal")
+    first, last = done[0].diagnosis, done[-1]
     if out_model:
-        d.model_file = str(write_model_file(out_model, d, replay, force))
+        history = [_selected(p.diagnosis, p.replay) for p in done[:-1]]
+        first.model_file = str(
+            write_model_file(out_model, last.diagnosis, last.replay, force, history)
+        )
     if out is not None:
-        write_diagnosis_report(out, data, d, replay)
+        for k, p in enumerate(done):
+            sub = out if len(done) == 1 else out / f"pass{k + 1}"
+            sub.mkdir(parents=True, exist_ok=True)
+            write_diagnosis_report(sub, data, p.diagnosis, p.replay)
+    result = {
+        **first.to_json(),
+        "passes": [p.to_json() for p in done],
+        "overall": overall_gain(data, done),
+    }
     if as_json:
-        click.echo(json.dumps(d.to_json(), indent=2, default=float))
+        click.echo(json.dumps(result, indent=2, default=float))
     else:
-        click.echo(_summary(d))
+        for k, p in enumerate(done):
+            if len(done) > 1:
+                click.echo(f"== pass {k + 1}: base model {p.base}")
+            click.echo(_summary(p.diagnosis))
+        o = result["overall"]
+        pw = o["hydraulic_power_mape_pct"]
+        per_run = zip(pw["before"], pw["after"], strict=True)
+        click.echo(
+            f"held-out, every channel, {done[0].base} -> final model: NRMSE "
+            f"{o['before']['nrmse']:.4f} -> {o['after']['nrmse']:.4f}, MAPE "
+            f"{o['before']['mape_pct']:.2f} -> {o['after']['mape_pct']:.2f} %; hydraulic power "
+            "MAPE per run " + ", ".join(f"{a:.2f} -> {b:.2f}" for a, b in per_run) + " %"
+        )
+        if first.model_file:
+            click.echo(f"extended model: {first.model_file}")

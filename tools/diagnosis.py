@@ -634,6 +634,7 @@ class Diagnosis:
     fits: list[Fit]
     considered: list[str] = field(default_factory=list)  # every candidate prescreened
     model_file: str | None = None
+    base_model: str | None = None  # the parameter file diagnosed against (None: nominal)
 
     def to_json(self) -> dict:
         """The result as plain JSON data (non-finite numbers become null)."""
@@ -643,6 +644,7 @@ class Diagnosis:
                 "verdict": self.verdict,
                 "findings": self.findings,
                 "model_file": self.model_file,
+                "base_model": self.base_model,
             }
         )
 

@@ -343,16 +343,26 @@ def catalogue_candidates() -> list[Candidate]:
     return out
 
 
-class PlantReplay:
-    """The nominal plant as the diagnosis sees it (:class:`tools.diagnosis.Replay`).
+OSCILLATING = ("pump_ripple", "priority_instability")  # effects with a phase unknown per record
 
-    Sensor-effect candidates act on the DAQ channels only, so they reuse the cached nominal
-    replay of each run. The pump-ripple candidate takes its tooth count from the residual
-    spectrum (:meth:`prepare`) and a ripple phase per run (the pump's shaft angle at the start
-    of a record is unknown): a nuisance parameter found by least squares of the residual on the
-    responses to a sine and a cosine ripple. The priority-valve limit cycle is treated the same
-    way: its frequency from the summed fine periodograms of the training residuals (one
-    frequency for every engine speed), its phase per run from two replays.
+
+class PlantReplay:
+    """The plant as the diagnosis sees it (:class:`tools.diagnosis.Replay`).
+
+    The base model is the nominal parameter file unless ``params`` (e.g. an extended model
+    written by ``ehpv diagnose --out-model``) is given; the diagnosis then looks for what that
+    model still misses. Sensor-effect candidates act on the DAQ channels only, so they reuse the
+    cached base replay of each run. The pump-ripple candidate takes its tooth count from the
+    residual spectrum (:meth:`prepare`) and a ripple phase per run (the pump's shaft angle at
+    the start of a record is unknown): a nuisance parameter found by least squares of the
+    residual on the responses to a sine and a cosine ripple. The priority-valve limit cycle is
+    treated the same way: its frequency from the summed fine periodograms of the training
+    residuals (one frequency for every engine speed), its phase per run from two replays.
+
+    An oscillating effect that the base model already has keeps its frequency or tooth count;
+    its phase in each record is fitted the same way (:meth:`base_phases`), and its candidate is
+    a refit of its level only. Any effect of the base model is a candidate that starts, and is
+    "off", at the base model's value.
     """
 
     def __init__(self, params=None):
@@ -364,6 +374,8 @@ class PlantReplay:
         self.ripple_phase: dict[str, float] = {}
         self.oscillation_frequency = self.params["effects.priority_instability_frequency"]
         self.oscillation_phase: dict[str, float] = {}
+        self.base_oscillating = tuple(e for e in OSCILLATING if self.params[f"effects.{e}"] > 0)
+        self._base_phase: dict = {}
         self._cache: dict = {}
 
     def __getstate__(self):
@@ -372,21 +384,44 @@ class PlantReplay:
         return d
 
     def candidates(self) -> list[Candidate]:
-        return catalogue_candidates()
+        """Every catalogue candidate; an effect the base model already has is a refit of its
+        level, so its "off" point (``Param.neutral``) is the base model's value."""
+        from dataclasses import replace
+
+        from plant.effects import CATALOGUE
+        from plant.params import BY_KEY
+
+        out = []
+        for c in catalogue_candidates():
+            channel = dict(c.fixed).get("channel")
+            ps = []
+            for q in c.params:
+                key = CATALOGUE[c.effect].param(q.name).key.format(channel=channel)
+                v = self.params[key] / BY_KEY[key].si
+                if not math.isclose(v, q.neutral, rel_tol=1e-12, abs_tol=1e-12):
+                    q = replace(q, neutral=min(max(v, q.lo), q.hi))
+                ps.append(q)
+            out.append(replace(c, params=tuple(ps)))
+        return out
 
     def extra_dof(self, cand: Candidate, n_runs: int) -> int:
         """Parameters a candidate takes from the data besides its fitted ones (BIC's k)."""
-        if cand.effect in ("pump_ripple", "priority_instability"):
+        if cand.effect in self.base_oscillating:
+            return 0  # a refit: frequency or tooth count and phases are the base model's
+        if cand.effect in OSCILLATING:
             return 1 + n_runs  # tooth count or frequency, and a phase per run
         return 0
 
     def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
         """The parameters as the catalogue names them (ripple: with its tooth count)."""
         out = {k: float(v) for k, v in values.items() if not k.startswith("_")}
+        base = cand.effect in self.base_oscillating
         if cand.effect == "pump_ripple":
-            out["teeth"] = float(self.ripple_teeth)
+            z = self.params["effects.pump_ripple_teeth"] if base else self.ripple_teeth
+            out["teeth"] = float(z)
         if cand.effect == "priority_instability":
-            out["frequency"] = float(self.oscillation_frequency)
+            f = self.params["effects.priority_instability_frequency"]
+            out["frequency"] = float(f if base else self.oscillation_frequency)
         return out
 
     def effect_params(self, cand: Candidate, values: Mapping[str, float]):
@@ -398,16 +433,60 @@ class PlantReplay:
         v.update(self.reported(cand, values))
         return apply_effects(self.params, {cand.effect: v})
 
+    @staticmethod
+    def _key(run: Run) -> tuple:
+        return (run.name, len(run.t), float(run.t[0]))
+
     def _nominal(self, run: Run) -> dict[str, np.ndarray]:
-        key = (run.name, len(run.t), float(run.t[0]))
+        key = self._key(run)
         if key not in self._cache:
-            self._cache[key] = self._replay(self.params, run, 0.0)
+            self._cache[key] = self._replay(self.params, run)
         return self._cache[key]
 
-    def _replay(self, p, run: Run, phase: float, osc: float = 0.0) -> dict[str, np.ndarray]:
+    def _replay(
+        self, p, run: Run, shaft: float | None = None, osc: float | None = None
+    ) -> dict[str, np.ndarray]:
+        """Replay ``run`` with parameters ``p``; the pump's shaft angle and the limit cycle's
+        phase at t[0] default to those fitted for the base model's oscillating effects."""
+        if shaft is None or osc is None:
+            b_shaft, b_osc = self.base_phases(run)
+            shaft = b_shaft if shaft is None else shaft
+            osc = b_osc if osc is None else osc
         return replay_outputs(
-            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], phase, osc
+            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc
         )
+
+    def base_phases(self, run: Run) -> tuple[float, float]:
+        """Pump shaft angle and limit-cycle phase at t[0] [rad] for the base model's own
+        oscillating effects in ``run`` (0 for an effect the base model does not have).
+
+        Each is the least-squares phase of the record's residual against the base model with
+        both oscillations off, on the responses to a sine and a cosine oscillation of the base
+        model's level (:func:`_phase_fit`).
+        """
+        key = self._key(run)
+        if key in self._base_phase:
+            return self._base_phase[key]
+        shaft = osc = 0.0
+        if self.base_oscillating:
+            p = self.params
+            off = p.replace({"effects.pump_ripple": 0.0, "effects.priority_instability": 0.0})
+            sim = self._replay(off, run, 0.0, 0.0)
+            if "pump_ripple" in self.base_oscillating:
+                z = p["effects.pump_ripple_teeth"]
+                pr = p.replace({"effects.priority_instability": 0.0})
+                d0 = self._replay(pr, run, 0.0, 0.0)
+                d90 = self._replay(pr, run, 0.5 * math.pi / z, 0.0)  # cosine ripple
+                fr = z * float(np.mean(run["engine_speed"])) / (2 * math.pi)
+                shaft = _phase_fit(run, sim, d0, d90, fr) / z
+            if "priority_instability" in self.base_oscillating:
+                po = p.replace({"effects.pump_ripple": 0.0})
+                d0 = self._replay(po, run, 0.0, 0.0)
+                d90 = self._replay(po, run, 0.0, 0.5 * math.pi)
+                fr = p["effects.priority_instability_frequency"]
+                osc = _phase_fit(run, sim, d0, d90, fr)
+        self._base_phase[key] = (shaft, osc)
+        return shaft, osc
 
     def simulate(
         self, run: Run, cand: Candidate, values: Mapping[str, float]
@@ -419,15 +498,17 @@ class PlantReplay:
             from plant.sensors import apply_calibration
 
             res = dict(self._nominal(run))
-            true = {c: res[c] for c in DAQ}
-            true["hydraulic_power"] = res["hydraulic_power"]
+            true = {c: res[f"{c}_true"] for c in DAQ}
+            true["hydraulic_power"] = res["hydraulic_power_true"]
             res.update(apply_calibration(p, true))
             return res
+        if cand.effect in self.base_oscillating:  # a refit of the level: the base's phases
+            return self._replay(p, run)
         if cand.effect == "priority_instability":
-            return self._replay(p, run, 0.0, self._oscillation_phase(run))
-        # shaft angle offset: the ripple is sin(z * shaft angle)
-        phase = self._phase(run) / self.ripple_teeth if cand.effect == "pump_ripple" else 0.0
-        return self._replay(p, run, phase)
+            return self._replay(p, run, osc=self._oscillation_phase(run))
+        if cand.effect == "pump_ripple":  # shaft angle offset: the ripple is sin(z * angle)
+            return self._replay(p, run, shaft=self._phase(run) / self.ripple_teeth)
+        return self._replay(p, run)
 
     def prepare(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
         """Tooth count of the ripple candidate from the training residual spectra."""
@@ -509,8 +590,8 @@ class PlantReplay:
             self.params, {"priority_instability": {"amplitude": 0.1, "frequency": f0}}
         )
         sim = self._nominal(run)
-        d0 = self._replay(p_ref, run, 0.0, 0.0)
-        d90 = self._replay(p_ref, run, 0.0, 0.5 * math.pi)
+        d0 = self._replay(p_ref, run, osc=0.0)
+        d90 = self._replay(p_ref, run, osc=0.5 * math.pi)
         self.oscillation_phase[run.name] = _phase_fit(run, sim, d0, d90, f0)
         return self.oscillation_phase[run.name]
 
@@ -518,35 +599,14 @@ class PlantReplay:
         """Ripple phase of a run: least squares of its residual on the responses to a sine
         and to a cosine ripple (two replays), all band-passed around the ripple frequency
         z n / 60 (the ripple also shifts pressure levels slowly; that part carries no phase)."""
-        from scipy import signal as sps
-
-        from tools.signatures import noise_floor
-
         if run.name in self.ripple_phase:
             return self.ripple_phase[run.name]
-        cand = next(c for c in self.candidates() if c.effect == "pump_ripple")
-        sim = self._nominal(run)
+        cand = next(c for c in catalogue_candidates() if c.effect == "pump_ripple")
         p_ref = self.effect_params(cand, {"amplitude": 0.1})
-        d0 = self._replay(p_ref, run, 0.0)
-        d90 = self._replay(p_ref, run, 0.5 * math.pi / self.ripple_teeth)  # cosine ripple
+        d0 = self._replay(p_ref, run, shaft=0.0)
+        d90 = self._replay(p_ref, run, shaft=0.5 * math.pi / self.ripple_teeth)  # cosine ripple
         fr = self.ripple_teeth * float(np.mean(run["engine_speed"])) / (2 * math.pi)
-        nyq = 0.5 / run.dt
-        band = [0.85 * fr / nyq, min(1.15 * fr / nyq, 0.98)]
-        if band[0] >= band[1]:
-            self.ripple_phase[run.name] = 0.0
-            return 0.0
-        sos = sps.butter(2, band, btype="bandpass", output="sos")
-        rows_a, rows_b, rhs = [], [], []
-        for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
-            x = sps.sosfiltfilt(sos, d0[c] - sim[c])
-            # weight by the channel's sensor noise: a response buried in noise says little
-            w = 1.0 / max(noise_floor(run[c] - sim[c], run.dt), 1e-30)
-            rows_a.append(x * w)
-            rows_b.append(sps.sosfiltfilt(sos, d90[c] - sim[c]) * w)
-            rhs.append(sps.sosfiltfilt(sos, run[c] - sim[c]) * w)
-        A = np.column_stack([np.concatenate(rows_a), np.concatenate(rows_b)])
-        coef, *_ = np.linalg.lstsq(A, np.concatenate(rhs), rcond=None)
-        self.ripple_phase[run.name] = float(math.atan2(coef[1], coef[0]))
+        self.ripple_phase[run.name] = _phase_fit(run, self._nominal(run), d0, d90, fr)
         return self.ripple_phase[run.name]
 
 

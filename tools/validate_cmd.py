@@ -243,13 +243,32 @@ def _table(result: dict) -> str:
     show_default=True,
     help="Score the whole record, or (to-peak) up to the largest measured hydraulic power.",
 )
+@click.option(
+    "--model",
+    type=click.Path(dir_okay=False),
+    help="Plant parameter file to validate (default: the nominal model), e.g. a diagnosed one.",
+)
 def validate_cmd(
-    runs: tuple[str, ...], as_json: bool, report: str | None, force: bool, window: str
+    runs: tuple[str, ...],
+    as_json: bool,
+    report: str | None,
+    force: bool,
+    window: str,
+    model: str | None,
 ) -> None:
-    """Replay RUN files with their measured inputs and score the nominal model per channel."""
+    """Replay RUN files with their measured inputs and score the model per channel.
+
+    With ``--model`` the model is that parameter file; the phases of its oscillating effects
+    (pump ripple, limit cycle), unknown in any record, are fitted per run
+    (:meth:`tools.simulate.PlantReplay.base_phases`)."""
+    from plant.params import load_params
+    from tools.simulate import PlantReplay
+
+    replay = PlantReplay(load_params(model) if model else None)
     out = report_dir(report, force) if report else None
     data = read_runs(runs)
-    result, sims = validate_runs(data, window=window)
+    result, sims = validate_runs(data, replay, window=window)
+    result["model"] = model or "nominal"
     if out is not None:
         write_validation_report(out, data, sims, result)
     if as_json:
