@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from plant.effects import apply_effects
+from plant.effects import CATALOGUE, apply_effects
 from plant.params import load_params
 from tools.cli import main
 from tools.datafiles import read_runs
@@ -146,3 +146,75 @@ def test_bad_model_and_passes_are_refused(runs, tmp_path, capsys):
     assert main(["validate", runs[0], "--model", str(missing)]) == 2
     assert main(["diagnose", runs[0], "--passes", "0"]) == 2
     assert "--passes 0" in capsys.readouterr().err
+
+
+PAIR_SECRET = 2027  # seed of the hidden effect pairs and magnitudes; never passed on
+PAIRS = 10
+PAIRS_REQUIRED = 8
+
+
+def _found(hidden: dict, final) -> bool:
+    """Every hidden effect is in the final model, each parameter within TOLERANCE."""
+    from plant.params import BY_KEY
+    from tests.test_hidden_effects import TOLERANCE
+
+    for name, values in hidden.items():
+        eff = CATALOGUE[name]
+        channel = values.get("channel")
+        for p in eff.params:
+            if p.name not in values:
+                continue
+            key = p.key.format(channel=channel)
+            got = final[key] / BY_KEY[key].si
+            want = values[p.name]
+            if p.name == "teeth":
+                ok = round(got) == want
+            elif name == "sensor_gain":
+                ok = abs(got - want) <= TOLERANCE[name] * abs(want - 1.0)
+            elif name == "priority_instability" and p.name == "frequency":
+                ok = abs(got - want) <= 0.01 * want
+            else:
+                ok = abs(got - want) <= TOLERANCE[name] * abs(want)
+            if not ok:
+                return False
+    return True
+
+
+@pytest.mark.slow
+def test_two_hidden_effects_are_both_found(tmp_path):
+    """Two catalogue effects hidden at once (the pair, the magnitudes and the sensor channels
+    drawn from a seed the diagnosis never sees): iterated from the nominal model, the final
+    model holds both, each within the single-effect tolerance, in at least 8 of 10 draws."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from plant.effects import CATALOGUE as CAT
+    from tests.test_hidden_effects import CASES as HCASES
+    from tests.test_hidden_effects import DURATION, draw
+    from tools.diagnose_cmd import extended_params
+
+    rng = np.random.default_rng(PAIR_SECRET)
+    names = sorted(CAT)
+    outcomes = []
+    with ProcessPoolExecutor(2) as ex:
+        for k in range(PAIRS):
+            a, b = (str(x) for x in rng.choice(names, 2, replace=False))
+            seed = int(rng.integers(1_000_000))
+            hidden = {a: draw(a, seed), b: draw(b, seed + 1)}
+            paths = []
+            for i, (scenario, oil_c) in enumerate(HCASES):
+                path = str(tmp_path / f"pair{k}_run{i}.csv")
+                argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
+                argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
+                for e, v in hidden.items():
+                    argv += ["--effect", e + ":" + ",".join(f"{q}={x}" for q, x in v.items())]
+                assert main(argv) == 0
+                paths.append(path)
+            done = diagnose_passes(
+                read_runs(paths), PlantReplay(), passes=6, executor=ex, progress=False
+            )
+            last = done[-1]
+            final = extended_params(last.diagnosis, last.replay)
+            chosen = [p.diagnosis.best.candidate.key if p.diagnosis.best else "none" for p in done]
+            outcomes.append((hidden, chosen, _found(hidden, final)))
+    print(*outcomes, sep="\n")
+    assert sum(ok for *_, ok in outcomes) >= PAIRS_REQUIRED, outcomes
