@@ -38,7 +38,12 @@ class Plant:
         oil_temp: float = 313.15,
         cylinder_position: float = 0.0,
         initial_state: np.ndarray | None = None,
+        shaft_angle: float = 0.0,
+        oscillation_phase: float = 0.0,
     ):
+        """``shaft_angle`` [rad]: the pump shaft's angle at t = 0 (the ripple's phase);
+        ``oscillation_phase`` [rad]: the priority-valve limit cycle's phase at t = 0 (with
+        that effect on). A real record starts at an unknown phase of both."""
         self.params = params
         self.seed = seed  # the plant is deterministic; sensors take their own seed
         self._P = params.array()
@@ -46,7 +51,13 @@ class Plant:
         z0 = (
             np.array(initial_state, dtype=float)
             if initial_state is not None
-            else settled_state(params, engine_speed, oil_temp, cylinder_position)
+            else settled_state(
+                params,
+                engine_speed,
+                oil_temp,
+                cylinder_position,
+                oscillation_phase=oscillation_phase,
+            )
         )
         self._st = integrator.new_state(z0)
         self._u = np.zeros(N_INPUTS)
@@ -62,7 +73,7 @@ class Plant:
         self._backlash = 0.0
         self._drive = 0.0
         self._x_cmd = 0.0
-        self._theta = 0.0
+        self._theta = float(shaft_angle)
         self.steering_wheel_angle = 0.0
         self._sw_rate = 0.0
         self._calibrated = any(

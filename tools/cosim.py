@@ -267,8 +267,15 @@ def firmware_config_for(sc: Scenario, params: Any, extra: dict | None = None) ->
     return load_firmware_config(sc.firmware_config, over)
 
 
-def build(sc: Scenario, firmware_extra: dict | None = None) -> dict[str, Any]:
-    """Construct nodes, buses and the executor for scenario ``sc`` (nothing runs yet)."""
+def build(
+    sc: Scenario,
+    firmware_extra: dict | None = None,
+    plant_phases: tuple[float, float] = (0.0, 0.0),
+) -> dict[str, Any]:
+    """Construct nodes, buses and the executor for scenario ``sc`` (nothing runs yet).
+
+    ``plant_phases``: the pump shaft angle and the priority-valve limit cycle's phase at t = 0
+    [rad] (:class:`plant.model.Plant`)."""
     from plant.model import Plant
     from plant.params import load_params
 
@@ -283,7 +290,14 @@ def build(sc: Scenario, firmware_extra: dict | None = None) -> dict[str, Any]:
     FirmwareNode = _firmware_node_class()
     fw_cfg = firmware_config_for(sc, params, firmware_extra)
 
-    plant = Plant(params, seed=sc.seed, engine_speed=sc.engine_speed, oil_temp=sc.oil_temp)
+    plant = Plant(
+        params,
+        seed=sc.seed,
+        engine_speed=sc.engine_speed,
+        oil_temp=sc.oil_temp,
+        shaft_angle=plant_phases[0],
+        oscillation_phase=plant_phases[1],
+    )
     sensors = Sensors(params, seed=sc.seed + 1) if Sensors is not None else None
     vehicle = Vehicle(wheelbase=wheelbase, x=sc.start_x, y=sc.start_y, psi=sc.start_heading)
     moving = sc.speed != 0.0 or sc.mode in ("path", "guidance")

@@ -13,6 +13,11 @@ at a random angle (the ripple phase of a real record is unknown), and so does th
 valve's limit cycle when that effect is on. Effects switched on with
 ``--effect`` act in the plant; the file receives only their consequences.
 
+``--controller firmware`` (:func:`firmware_field_run`) records the same test through the
+firmware model over the virtual CAN buses instead: engaged at t = 0, its spool command the
+solenoid drive the plant received. A record in which the firmware trips is refused, since the
+channel schema carries no cut-off valve state for the replay.
+
 Replay (:class:`PlantReplay`): drive the plant with a run's measured spool command, engine
 speed and oil temperature, optionally with one catalogue effect, and return the channels as
 the DAQ would record them without noise (wheel angles held at their sensor rate).
@@ -310,6 +315,114 @@ def field_run(
         **meas,
     }
     return Run(case.name, t, data)
+
+
+FIRMWARE_ENGAGE = 0.0  # s: the firmware engages at once, so the cut-off valve is open from ~20 ms
+
+
+def firmware_field_run(
+    case: PaperCase,
+    effects: Mapping[str, Mapping[str, float | str]] | None = None,
+    *,
+    noise: bool = True,
+    seed: int = 0,
+    duration: float | None = None,
+    oil_temp_c: float = 50.0,
+) -> Run:
+    """A run of ``case`` through the firmware closed loop, as the paper's DAQ would record it.
+
+    The steering controller is the firmware model (``firmware_sim``: SASA fusion, angle loop,
+    LVDT spool loop, cut-off logic) in its test mode, coupled to the stepwise plant over the
+    two virtual CAN buses in virtual time (:func:`tools.cosim.build`), with ``effects`` on in
+    the plant. It engages at t = 0 and ramps at once: the replay assumes an open cut-off valve,
+    which the firmware opens within its first 25 ms, while the spool is still neutral. The DAQ
+    channels are the plant's true outputs through the same sensor model as :func:`field_run`;
+    the spool command is the solenoid drive the plant received, times the stroke. The pump's
+    shaft angle and the limit cycle's phase start at random values.
+    """
+    from plant.effects import apply_effects
+    from plant.params import SCHEMA, load_params
+    from plant.sensors import Sensors
+    from tools.cosim import build
+    from tools.scenario import scenario_from_dict
+
+    nominal = load_params()
+    p = apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
+    overrides = {
+        e.key: p.values[e.key] / e.si for e in SCHEMA if p.values[e.key] != nominal.values[e.key]
+    }
+    rng = np.random.default_rng(seed)
+    ramp = abs(case.target) / case.rate
+    dur = FIRMWARE_ENGAGE + ramp + HOLD if duration is None else float(duration)
+    phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    sensors = Sensors(p, seed=int(rng.integers(2**31)))
+    osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    if not noise:
+        for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
+            c.noise = 0.0
+            c.resolution = 0.0
+    sc = scenario_from_dict(
+        {
+            "scenario": {"name": case.name, "duration_s": dur, "seed": int(rng.integers(2**31))},
+            "tractor": {"engine_rpm": case.rpm, "oil_temp_c": oil_temp_c, "speed_m_s": 0.0},
+            "steering": {
+                "mode": "ramp",
+                "engage_s": FIRMWARE_ENGAGE,
+                "target_deg": math.degrees(abs(case.target)),
+                "rate_rad_s": case.rate,
+                "direction": case.direction,
+                "hold_s": HOLD,
+            },
+            "plant": {"overrides": overrides},
+        },
+        source=f"simulate --controller firmware {case.name}",
+    )
+    parts = build(sc, plant_phases=(phase, osc_phase))
+    parts["executor"].run(dur)
+    tr = parts["plant_node"].trace()
+    t = tr["t"] - tr["t"][0]
+    _check_engaged(case, t, tr, parts["firmware_node"])
+    n = len(t)
+    keys = ("spool_position", "wheel_angle_left", "wheel_angle_right", *DAQ)
+    meas: dict[str, np.ndarray] = {c: np.zeros(n) for c in ch.OUTPUT_CHANNELS}
+    for k in range(n):
+        rd = sensors.read({c: float(tr[c][k]) for c in keys}, float(t[k]))
+        for c in ch.OUTPUT_CHANNELS:
+            meas[c][k] = rd[c]
+    omega = np.full(n, case.rpm * math.pi / 30.0)
+    temp = np.full(n, oil_temp_c + 273.15)
+    data = {
+        "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", omega), RPM_RES)),
+        "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
+        "spool_command": tr["solenoid_drive"] * p["ehpv.stroke"],
+        **meas,
+    }
+    return Run(case.name, t, data)
+
+
+OPEN_WITHIN = 0.1  # s: the cut-off valve must be open by then in a firmware record
+
+
+def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
+    """ConfigError unless the cut-off valve opened at once and stayed open: the channel schema
+    has no cut-off state, so a record in which the firmware left ENGAGED would not replay."""
+    is_open = (tr["cutoff_cmd"] > 0.5) & (tr["onoff_cmd"] > 0.5)
+    report = firmware.report() if hasattr(firmware, "report") else {}
+    why = f"firmware state {report.get('state', '?')}, exit reason {report.get('exit_reason', '?')}"
+    first = int(np.argmax(is_open)) if is_open.any() else -1
+    if first < 0 or t[first] > OPEN_WITHIN:
+        raise ConfigError(
+            f"simulate --controller firmware {case.name}: the cut-off valve did not open within "
+            f"{OPEN_WITHIN:g} s ({why}); expected the firmware to engage at once"
+        )
+    closed = np.nonzero(~is_open[first:])[0]
+    if closed.size:
+        raise ConfigError(
+            f"simulate --controller firmware {case.name}: the firmware closed the cut-off valve "
+            f"at t = {t[first + closed[0]]:.3f} s ({why}); the record would not replay (the "
+            "channel schema has no cut-off state); expected effects the firmware loop "
+            "tolerates, or --controller tracker"
+        )
 
 
 # ----------------------------------------------------------------------------- replay
@@ -650,9 +763,19 @@ def _phase_fit(run: Run, sim, d0, d90, fr: float) -> float:
     "--duration", type=float, default=None, help="Record length [s] (default: ramp + 1 s)."
 )
 @click.option("--oil-temp", "oil_temp", type=float, default=50.0, show_default=True, help="[degC]")
+@click.option(
+    "--controller",
+    type=click.Choice(["tracker", "firmware"]),
+    default="tracker",
+    show_default=True,
+    help="tracker: 100 Hz rate tracker over the batch plant; firmware: the firmware model "
+    "over the virtual CAN buses.",
+)
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
-def simulate_cmd(scenario, effects, noise, seed, duration, oil_temp, out, force) -> None:
+def simulate_cmd(
+    scenario, effects, noise, seed, duration, oil_temp, controller, out, force
+) -> None:
     """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
     case = parse_scenario(scenario)
     eff: dict[str, dict] = {}
@@ -665,7 +788,8 @@ def simulate_cmd(scenario, effects, noise, seed, duration, oil_temp, out, force)
         from dbc.errors import DataError
 
         raise DataError(f"{out}: exists; expected a new output file (use --force to overwrite)")
-    run = field_run(
+    make = firmware_field_run if controller == "firmware" else field_run
+    run = make(
         case, eff, noise=noise == "default", seed=seed, duration=duration, oil_temp_c=oil_temp
     )
     path = write_run(run, out, force=force)

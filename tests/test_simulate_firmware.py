@@ -1,0 +1,114 @@
+"""Field-like records from the firmware closed loop (``ehpv simulate --controller firmware``).
+
+The firmware model (SASA fusion, angle loop, LVDT spool loop, cut-off logic) steers the
+stepwise plant over the virtual CAN buses; the DAQ record goes through the same sensor model as
+the tracker's runs. Checked: the record is bit-reproducible from its seed and replays through
+the batch plant to the sensor noise; without an effect the diagnosis says "none"; every
+catalogue effect hidden in such records (magnitude, and channel for sensors, from a seed the
+diagnosis never sees) is named and fitted within the single-effect tolerance; a record in which
+the firmware trips (the cut-off valve closes, which the channel schema cannot carry) is refused.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from plant.effects import CATALOGUE
+from plant.params import load_params
+from tests.test_hidden_effects import CASES, DURATION, TOLERANCE, draw
+from tools.cli import main
+from tools.diagnose_cmd import diagnose_files
+from tools.diagnosis import NONE
+from tools.simulate import PlantReplay, firmware_field_run, parse_scenario
+from tools.validate_cmd import validate_runs
+
+SECRET = 881  # base of the seeds of the hidden magnitudes; never passed on
+DELAY_MAX = 0.04  # s: a longer command delay trips the firmware's spool-tracking monitor
+
+
+def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
+    paths = []
+    for i, (scenario, oil_c) in enumerate(CASES):
+        path = str(tmp_path / f"run{i}.csv")
+        argv = ["simulate", "--scenario", scenario, "--controller", "firmware"]
+        argv += ["--seed", str(seed * 10 + i), "--duration", str(DURATION)]
+        argv += ["--oil-temp", str(oil_c), "--out", path]
+        if effect:
+            argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]
+        assert main(argv) == 0
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with ProcessPoolExecutor(2) as ex:
+        yield ex
+
+
+def test_record_is_reproducible_and_replays_to_the_noise():
+    case = parse_scenario("paper:1400:0.21:left")
+    a = firmware_field_run(case, seed=5, duration=3.0)
+    b = firmware_field_run(case, seed=5, duration=3.0)
+    c = firmware_field_run(case, seed=6, duration=3.0)
+    for k in a.data:
+        assert np.array_equal(a.data[k], b.data[k]), k
+    assert not np.array_equal(a.data["pressure_a"], c.data["pressure_a"])
+    assert np.max(np.abs(a.data["spool_command"])) > 2e-4  # the firmware steered
+    res, _ = validate_runs([a], PlantReplay())
+    hp = res["runs"][0]["channels"]["hydraulic_power"]
+    assert hp["nrmse"] < 0.03 and hp["r2"] > 0.998, hp
+    # the replay's residual is the sensor noise: flows within 1.5 sigma rms
+    sim = PlantReplay().simulate(a, NONE, {})
+    sigma = load_params()["sensors.flow_noise"]  # flow sensor noise [m^3/s]
+    r = a.data["flow_a"] - sim["flow_a"]
+    assert np.sqrt(np.mean(r**2)) < 1.5 * sigma
+
+
+def test_no_effect_gives_none(tmp_path, pool):
+    verdicts = []
+    for k in range(3):
+        sub = tmp_path / f"seed{k}"
+        sub.mkdir()
+        d = diagnose_files(
+            write_runs(sub, None, {}, SECRET + 100 + k), executor=pool, progress=False
+        )
+        verdicts.append(d.verdict)
+    assert verdicts == ["none"] * 3, verdicts
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", sorted(CATALOGUE))
+def test_hidden_effect_in_firmware_records(effect, tmp_path, pool):
+    seed = SECRET + sorted(CATALOGUE).index(effect)
+    hidden = draw(effect, seed)
+    if effect == "delay":
+        hidden["time"] = float(np.random.default_rng(seed).uniform(0.3, 1.0) * DELAY_MAX)
+    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    top = d.findings[0]
+    assert d.verdict == "effect" and top["effect"] == effect, d.findings[:3]
+    for name, want in hidden.items():
+        got = top["parameters"][name]
+        if name in ("channel", "teeth"):
+            assert got == want, (name, got, want)
+        elif name == "frequency":
+            assert got == pytest.approx(want, rel=0.01)
+        elif effect == "sensor_gain":
+            assert abs(got - want) <= TOLERANCE[effect] * abs(want - 1.0), (got, want)
+        else:
+            assert got == pytest.approx(want, rel=TOLERANCE[effect]), (name, got, want)
+    before, after = top["heldout"]["before"]["nrmse"], top["heldout"]["after"]["nrmse"]
+    assert after <= 0.7 * before, top["heldout"]
+
+
+def test_a_run_in_which_the_firmware_trips_is_refused(tmp_path, capsys):
+    out = tmp_path / "trip.csv"
+    argv = ["simulate", "--scenario", "paper:1400:0.21:right", "--controller", "firmware"]
+    argv += ["--effect", "delay:time=0.15", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "closed the cut-off valve" in err and "SPOOL_TRACKING" in err, err
+    assert not out.exists()
