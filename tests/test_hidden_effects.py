@@ -66,12 +66,15 @@ def draw(name: str, seed: int) -> dict:
     return v
 
 
-def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
+def write_runs(
+    tmp_path, effect: str | None, values: dict, seed: int, controller: str = "tracker"
+) -> list[str]:
     """Field-like runs through the ``ehpv simulate`` command, as CSV files."""
     paths = []
     for i, (scenario, oil_c) in enumerate(CASES):
         path = str(tmp_path / f"run{i}.csv")
-        argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
+        argv = ["simulate", "--scenario", scenario, "--controller", controller]
+        argv += ["--seed", str(seed * 10 + i)]
         argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
         if effect:
             argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]

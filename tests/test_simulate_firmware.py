@@ -18,7 +18,8 @@ import pytest
 
 from plant.effects import CATALOGUE
 from plant.params import load_params
-from tests.test_hidden_effects import CASES, DURATION, TOLERANCE, draw
+from tests import test_hidden_effects as single
+from tests.test_hidden_effects import TOLERANCE, draw
 from tools.cli import main
 from tools.diagnose_cmd import diagnose_files
 from tools.diagnosis import NONE
@@ -30,17 +31,7 @@ DELAY_MAX = 0.04  # s: a longer command delay trips the firmware's spool-trackin
 
 
 def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
-    paths = []
-    for i, (scenario, oil_c) in enumerate(CASES):
-        path = str(tmp_path / f"run{i}.csv")
-        argv = ["simulate", "--scenario", scenario, "--controller", "firmware"]
-        argv += ["--seed", str(seed * 10 + i), "--duration", str(DURATION)]
-        argv += ["--oil-temp", str(oil_c), "--out", path]
-        if effect:
-            argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]
-        assert main(argv) == 0
-        paths.append(path)
-    return paths
+    return single.write_runs(tmp_path, effect, values, seed, controller="firmware")
 
 
 @pytest.fixture(scope="module")

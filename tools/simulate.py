@@ -239,6 +239,33 @@ def valve_gain(params, rpm: float, temp_k: float) -> float:
     return _GAIN_CACHE[key]
 
 
+def _daq_sensors(p, rng: np.random.Generator, noise: bool):
+    """The run's random start (pump shaft angle, limit-cycle phase) and its DAQ sensor model,
+    drawn in that order from ``rng`` (shaft, sensor seed, phase: runs without the limit cycle
+    keep their noise)."""
+    from plant.sensors import Sensors
+
+    phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    sensors = Sensors(p, seed=int(rng.integers(2**31)))
+    osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    if not noise:
+        for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
+            c.noise = 0.0
+            c.resolution = 0.0
+    return phase, osc_phase, sensors
+
+
+def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas) -> Run:
+    """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution."""
+    data = {
+        "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", n_eng), RPM_RES)),
+        "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
+        "spool_command": cmd,
+        **meas,
+    }
+    return Run(case.name, t, data)
+
+
 def field_run(
     case: PaperCase,
     effects: Mapping[str, Mapping[str, float | str]] | None = None,
@@ -253,7 +280,6 @@ def field_run(
     from plant.effects import apply_effects
     from plant.integrator import new_state
     from plant.params import load_params
-    from plant.sensors import Sensors
     from plant.simulate import settled_state
 
     nominal = params if params is not None else load_params()
@@ -267,14 +293,7 @@ def field_run(
     omega = case.rpm * math.pi / 30.0
     n_eng = np.full(n, omega)
     temp = np.full(n, temp_k)
-    phase = float(rng.uniform(0.0, 2.0 * math.pi))
-    sensors = Sensors(p, seed=int(rng.integers(2**31)))
-    # drawn after the sensor seed, so runs without the limit cycle keep their noise
-    osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
-    if not noise:
-        for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
-            c.noise = 0.0
-            c.resolution = 0.0
+    phase, osc_phase, sensors = _daq_sensors(p, rng, noise)
     gain = valve_gain(nominal, case.rpm, temp_k)
     ctrl = RateTracker(
         gain, nominal["ehpv.overlap_pa"], 0.5 * nominal["ehpv.stroke"], kp=12.0 / gain * 1.0,
@@ -308,13 +327,7 @@ def field_run(
             for c in ch.OUTPUT_CHANNELS:
                 meas[c][i + k] = rd[c]
         i = j
-    data = {
-        "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", n_eng), RPM_RES)),
-        "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
-        "spool_command": cmd,
-        **meas,
-    }
-    return Run(case.name, t, data)
+    return _record(case, t, n_eng, temp, cmd, meas)
 
 
 FIRMWARE_ENGAGE = 0.0  # s: the firmware engages at once, so the cut-off valve is open from ~20 ms
@@ -342,7 +355,6 @@ def firmware_field_run(
     """
     from plant.effects import apply_effects
     from plant.params import SCHEMA, load_params
-    from plant.sensors import Sensors
     from tools.cosim import build
     from tools.scenario import scenario_from_dict
 
@@ -354,13 +366,7 @@ def firmware_field_run(
     rng = np.random.default_rng(seed)
     ramp = abs(case.target) / case.rate
     dur = FIRMWARE_ENGAGE + ramp + HOLD if duration is None else float(duration)
-    phase = float(rng.uniform(0.0, 2.0 * math.pi))
-    sensors = Sensors(p, seed=int(rng.integers(2**31)))
-    osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
-    if not noise:
-        for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
-            c.noise = 0.0
-            c.resolution = 0.0
+    phase, osc_phase, sensors = _daq_sensors(p, rng, noise)
     sc = scenario_from_dict(
         {
             "scenario": {"name": case.name, "duration_s": dur, "seed": int(rng.integers(2**31))},
@@ -391,13 +397,7 @@ def firmware_field_run(
             meas[c][k] = rd[c]
     omega = np.full(n, case.rpm * math.pi / 30.0)
     temp = np.full(n, oil_temp_c + 273.15)
-    data = {
-        "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", omega), RPM_RES)),
-        "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
-        "spool_command": tr["solenoid_drive"] * p["ehpv.stroke"],
-        **meas,
-    }
-    return Run(case.name, t, data)
+    return _record(case, t, omega, temp, tr["solenoid_drive"] * p["ehpv.stroke"], meas)
 
 
 OPEN_WITHIN = 0.1  # s: the cut-off valve must be open by then in a firmware record
