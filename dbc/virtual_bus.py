@@ -321,6 +321,24 @@ class VirtualBus:
             f(msg)
 
 
+def restamped(
+    msg: can.Message, timestamp: float, channel: str | None, *, is_rx: bool, data=None
+) -> can.Message:
+    """A copy of data frame ``msg`` with a new time stamp, channel and direction (and ``data``
+    in place of its bytes if given); the original frame is not changed."""
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        is_remote_frame=msg.is_remote_frame,
+        dlc=msg.dlc,
+        data=msg.data if data is None else data,
+        channel=channel,
+        is_rx=is_rx,
+        check=False,
+    )
+
+
 def corrupted(
     msg: can.Message, faults, timestamp: float, channel: str | None, *, is_rx: bool
 ) -> can.Message:
@@ -330,17 +348,7 @@ def corrupted(
     for f in faults:
         if f.byte < len(data):
             data[f.byte] ^= f.xor & 0xFF
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
-        dlc=msg.dlc,
-        data=data,
-        channel=channel,
-        is_rx=is_rx,
-        check=False,
-    )
+    return restamped(msg, timestamp, channel, is_rx=is_rx, data=data)
 
 
 @dataclass(slots=True)

@@ -106,32 +106,38 @@ def extended_params(d: Diagnosis, replay):
         return replay.params
     p = replay.effect_params(d.best.candidate, d.best.values)
     src = _fit_source(d, replay)
-    eff = d.best.candidate.effect
     sources = dict(p.sources)
-    for key, v in p.values.items():
-        if v != replay.params.values[key] or key.startswith(f"effects.{eff}"):
-            sources[key] = src
+    sources.update({key: src for key in _fitted_keys(d, replay, p)})
     return PlantParams(p.values, sources, p.path)
+
+
+def _fitted_keys(d: Diagnosis, replay, p) -> set[str]:
+    """Parameter keys the selection sets: those it changes and all of the selected effect's."""
+    if d.best is None:
+        return set()
+    eff = f"effects.{d.best.candidate.effect}"
+    base = replay.params.values
+    return {k for k, v in p.values.items() if v != base[k] or k.startswith(eff)}
 
 
 @dataclass
 class Pass:
-    """One pass of an iterated diagnosis: the model it started from and what it found."""
+    """One pass of an iterated diagnosis: the model it started from (``replay``) and what it
+    found (``diagnosis``, whose ``base_model`` names that model)."""
 
-    base: str  # the base model's file, or "nominal", or "pass N"
     replay: object
     diagnosis: Diagnosis
 
     def to_json(self) -> dict:
         d = self.diagnosis
-        top = d.findings[0] if d.findings else {}
+        top = d.findings[0] if d.best is not None else {}
         return {
-            "base_model": self.base,
+            "base_model": d.base_model,
             "verdict": d.verdict,
-            "effect": top.get("effect") if d.best is not None else "none",
-            "parameters": top.get("parameters", {}) if d.best is not None else {},
-            "delta_bic": top.get("delta_bic", 0.0) if d.best is not None else 0.0,
-            "heldout": top.get("heldout") if d.best is not None else None,
+            "effect": top.get("effect", "none"),
+            "parameters": top.get("parameters", {}),
+            "delta_bic": top.get("delta_bic", 0.0),
+            "heldout": top.get("heldout"),
         }
 
 
@@ -160,7 +166,7 @@ def diagnose_passes(
     for k in range(passes):
         d = diagnose(runs, replay, executor=executor, progress=progress)
         d.base_model = base_name if k == 0 else f"pass {k}"
-        out.append(Pass(d.base_model, replay, d))
+        out.append(Pass(replay, d))
         if d.best is None:
             break
         replay = PlantReplay(extended_params(d, replay))
@@ -225,16 +231,16 @@ def write_model_file(
         f"# Training runs: {', '.join(d.train)}; held-out runs: {', '.join(d.held)}.",
     ]
     section = None
+    fitted = _fitted_keys(d, replay, p)
     for e in SCHEMA:
         sec, name = e.key.split(".", 1)
         v = p.values[e.key] / e.si
-        changed = not np.isclose(v, base.values[e.key] / e.si, rtol=1e-12, atol=0)
-        chosen = (
-            d.best is not None and sec == "effects" and name.startswith(d.best.candidate.effect)
-        )
-        changed = changed or chosen
         # an effect entry is written when it is selected now or already on in the base model
-        if sec == "effects" and not changed and np.isclose(v, e.default, rtol=1e-12, atol=1e-12):
+        if (
+            sec == "effects"
+            and e.key not in fitted
+            and np.isclose(v, e.default, rtol=1e-12, atol=1e-12)
+        ):
             continue
         if sec != section:
             lines.append(f"\n[{sec}]")
@@ -350,7 +356,7 @@ def diagnose_cmd(
     from plant.params import load_params
     from tools.simulate import PlantReplay
 
-    if passes < 1:
+    if passes < 1:  # before anything is read or written (diagnose_passes checks it too)
         raise ConfigError(f"--passes {passes}: expected 1 or more")
     if out_model and Path(out_model).exists() and not force:
         raise DataError(f"{out_model}: exists; expected a new model file (use --force)")
@@ -380,13 +386,13 @@ def diagnose_cmd(
     else:
         for k, p in enumerate(done):
             if len(done) > 1:
-                click.echo(f"== pass {k + 1}: base model {p.base}")
+                click.echo(f"== pass {k + 1}: base model {p.diagnosis.base_model}")
             click.echo(_summary(p.diagnosis))
         o = result["overall"]
         pw = o["hydraulic_power_mape_pct"]
         per_run = zip(pw["before"], pw["after"], strict=True)
         click.echo(
-            f"held-out, every channel, {done[0].base} -> final model: NRMSE "
+            f"held-out, every channel, {first.base_model} -> final model: NRMSE "
             f"{o['before']['nrmse']:.4f} -> {o['after']['nrmse']:.4f}, MAPE "
             f"{o['before']['mape_pct']:.2f} -> {o['after']['mape_pct']:.2f} %; hydraulic power "
             "MAPE per run " + ", ".join(f"{a:.2f} -> {b:.2f}" for a, b in per_run) + " %"

@@ -71,6 +71,7 @@ import numpy as np
 from dbc import load_database
 from dbc.errors import ConfigError
 from dbc.node import Node
+from dbc.virtual_bus import restamped
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -369,17 +370,7 @@ class RealtimeRunner:
         if not self.transmit.get(name, False):
             self._count("tx_suppressed")
             return None
-        out = can.Message(
-            timestamp=time.time(),
-            arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            dlc=msg.dlc,
-            data=msg.data,
-            channel=name,
-            is_rx=False,
-            check=False,
-        )
+        out = restamped(msg, time.time(), name, is_rx=False)
         if self.filter_own:
             self._own_ids.add((msg.arbitration_id, msg.is_extended_id))
         raw = self._raw_send[name]

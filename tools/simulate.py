@@ -586,18 +586,12 @@ class PlantReplay:
             off = p.replace({"effects.pump_ripple": 0.0, "effects.priority_instability": 0.0})
             sim = self._replay(off, run, 0.0, 0.0)
             if "pump_ripple" in self.base_oscillating:
-                z = p["effects.pump_ripple_teeth"]
                 pr = p.replace({"effects.priority_instability": 0.0})
-                d0 = self._replay(pr, run, 0.0, 0.0)
-                d90 = self._replay(pr, run, 0.5 * math.pi / z, 0.0)  # cosine ripple
-                fr = z * float(np.mean(run["engine_speed"])) / (2 * math.pi)
-                shaft = _phase_fit(run, sim, d0, d90, fr) / z
+                z = p["effects.pump_ripple_teeth"]
+                shaft = self._fitted_phase(run, sim, pr, "pump_ripple", osc=0.0) / z
             if "priority_instability" in self.base_oscillating:
                 po = p.replace({"effects.pump_ripple": 0.0})
-                d0 = self._replay(po, run, 0.0, 0.0)
-                d90 = self._replay(po, run, 0.0, 0.5 * math.pi)
-                fr = p["effects.priority_instability_frequency"]
-                osc = _phase_fit(run, sim, d0, d90, fr)
+                osc = self._fitted_phase(run, sim, po, "priority_instability", shaft=0.0)
         self._base_phase[key] = (shaft, osc)
         return shaft, osc
 
@@ -690,36 +684,47 @@ class PlantReplay:
                 fr += 0.5 * (a - d) / den * float(freqs[1] - freqs[0])
         return float(min(max(fr, fp.min), fp.max))
 
-    def _oscillation_phase(self, run: Run) -> float:
-        """Phase of the limit cycle at the start of a run: least squares of its residual on the
-        responses to a sine and a cosine oscillation (two replays), band-passed around the
-        oscillation frequency (as :meth:`_phase` does for the ripple)."""
-        if run.name in self.oscillation_phase:
-            return self.oscillation_phase[run.name]
-        from plant.effects import apply_effects
+    def _fitted_phase(self, run: Run, sim, p, effect: str, **other: float) -> float:
+        """Phase [rad] at t[0] of ``effect`` in ``run`` (the ripple's as z times the shaft
+        angle): least squares of the residual against ``sim`` on the responses of parameters
+        ``p`` to a sine and a cosine oscillation (two replays, :func:`_phase_fit`); ``other``
+        holds the other oscillation's phase (default: the base model's)."""
+        if effect == "pump_ripple":
+            z = p["effects.pump_ripple_teeth"]
+            d0 = self._replay(p, run, shaft=0.0, **other)
+            d90 = self._replay(p, run, shaft=0.5 * math.pi / z, **other)  # cosine ripple
+            fr = z * float(np.mean(run["engine_speed"])) / (2 * math.pi)
+        else:
+            d0 = self._replay(p, run, osc=0.0, **other)
+            d90 = self._replay(p, run, osc=0.5 * math.pi, **other)
+            fr = p["effects.priority_instability_frequency"]
+        return _phase_fit(run, sim, d0, d90, fr)
 
-        f0 = self.oscillation_frequency
-        p_ref = apply_effects(
-            self.params, {"priority_instability": {"amplitude": 0.1, "frequency": f0}}
-        )
-        sim = self._nominal(run)
-        d0 = self._replay(p_ref, run, osc=0.0)
-        d90 = self._replay(p_ref, run, osc=0.5 * math.pi)
-        self.oscillation_phase[run.name] = _phase_fit(run, sim, d0, d90, f0)
+    def _oscillation_phase(self, run: Run) -> float:
+        """Phase of the limit-cycle candidate at the start of a run, at the frequency found
+        in the training residuals (:meth:`_fitted_phase`)."""
+        if run.name not in self.oscillation_phase:
+            from plant.effects import apply_effects
+
+            eff = {"amplitude": 0.1, "frequency": self.oscillation_frequency}
+            p_ref = apply_effects(self.params, {"priority_instability": eff})
+            self.oscillation_phase[run.name] = self._fitted_phase(
+                run, self._nominal(run), p_ref, "priority_instability"
+            )
         return self.oscillation_phase[run.name]
 
     def _phase(self, run: Run) -> float:
-        """Ripple phase of a run: least squares of its residual on the responses to a sine
-        and to a cosine ripple (two replays), all band-passed around the ripple frequency
-        z n / 60 (the ripple also shifts pressure levels slowly; that part carries no phase)."""
-        if run.name in self.ripple_phase:
-            return self.ripple_phase[run.name]
-        cand = next(c for c in catalogue_candidates() if c.effect == "pump_ripple")
-        p_ref = self.effect_params(cand, {"amplitude": 0.1})
-        d0 = self._replay(p_ref, run, shaft=0.0)
-        d90 = self._replay(p_ref, run, shaft=0.5 * math.pi / self.ripple_teeth)  # cosine ripple
-        fr = self.ripple_teeth * float(np.mean(run["engine_speed"])) / (2 * math.pi)
-        self.ripple_phase[run.name] = _phase_fit(run, self._nominal(run), d0, d90, fr)
+        """Ripple phase of the ripple candidate in a run, with the tooth count found in the
+        training residual spectra (:meth:`_fitted_phase`; the ripple also shifts pressure
+        levels slowly, a part the band-pass leaves out)."""
+        if run.name not in self.ripple_phase:
+            from plant.effects import apply_effects
+
+            eff = {"amplitude": 0.1, "teeth": float(self.ripple_teeth)}
+            p_ref = apply_effects(self.params, {"pump_ripple": eff})
+            self.ripple_phase[run.name] = self._fitted_phase(
+                run, self._nominal(run), p_ref, "pump_ripple"
+            )
         return self.ripple_phase[run.name]
 
 
