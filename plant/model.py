@@ -103,10 +103,7 @@ class Plant:
         unit), vehicle_speed [m/s].
         """
         if solenoid_drive is not None:
-            d = float(solenoid_drive)
-            if not math.isfinite(d):
-                raise ConfigError(f"input 'solenoid_drive' = {d}: expected -1..1")
-            self._drive = min(1.0, max(-1.0, d))
+            self.set_drive(solenoid_drive)
         if cutoff_open is not None:
             self._cutoff_open = bool(cutoff_open)
         elif not hasattr(self, "_cutoff_open"):
