@@ -115,9 +115,9 @@ def _fitted_keys(d: Diagnosis, replay, p) -> set[str]:
     """Parameter keys the selection sets: those it changes and all of the selected effect's."""
     if d.best is None:
         return set()
-    eff = f"effects.{d.best.candidate.effect}"
+    effs = tuple(f"effects.{e}" for e in d.best.candidate.effects)
     base = replay.params.values
-    return {k for k, v in p.values.items() if v != base[k] or k.startswith(eff)}
+    return {k for k, v in p.values.items() if v != base[k] or k.startswith(effs)}
 
 
 @dataclass

@@ -11,7 +11,10 @@ Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
    :func:`probe_job`) gives the share of the residual it can explain and a start value.
 4. "No effect", the three best prescreened candidates and any other candidate that both its
    signature and its score test support are fitted in full with scipy.optimize (bounded Brent
-   for one parameter, Nelder-Mead in the unit box for several) on the training runs.
+   for one parameter, Nelder-Mead in the unit box for several) on the training runs. A base
+   model with two or more effects also has the joint candidate: all their levels refitted
+   together (a refit one effect at a time, as iterated passes do, is a block coordinate
+   descent that stops short where the effects' residuals overlap); it is always fitted in full.
 5. Model selection. With unknown noise variance per channel the Gaussian log-likelihood gives
    ``BIC = sum_c N_c ln(RSS_c / N_c) + k ln N`` (Schwarz 1978), N_c counted as *effective*
    samples (AR(1) correction of the residual autocorrelation, so coloured noise is not taken
@@ -91,6 +94,14 @@ class Candidate:
     def k(self) -> int:
         return len(self.params)
 
+    @property
+    def effects(self) -> tuple[str, ...]:
+        """The catalogue effects the candidate sets: its own, or a joint refit's members (its
+        parameters are named ``effect.parameter``)."""
+        if self.effect != JOINT:
+            return (self.effect,)
+        return tuple(dict.fromkeys(q.name.split(".", 1)[0] for q in self.params))
+
     def neutral_u(self) -> list[float]:
         """Unit-box coordinates of the effect switched off."""
         return [(p.neutral - p.lo) / (p.hi - p.lo) for p in self.params]
@@ -104,6 +115,7 @@ class Candidate:
 
 
 NONE = Candidate("none", ())
+JOINT = "joint"  # a refit of the levels of every effect already in the base model, together
 
 
 class Replay(Protocol):
@@ -711,7 +723,8 @@ def diagnose(
     if use_tty:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(screened) + MAX_FULL + 1, desc="diagnose", unit="fit", file=sys.stderr)
+        n_full = MAX_FULL + 1 + sum(c.effect == JOINT for c in screened)
+        bar = tqdm(total=len(screened) + n_full, desc="diagnose", unit="fit", file=sys.stderr)
     tick = bar.update if bar else None
     if probe_runs is None:  # one run in three for the score test, 1 to 4 of them
         probe_runs = min(4, max(1, len(train) // 3))
@@ -731,6 +744,8 @@ def diagnose(
             break
         if plaus[g.candidate.key][0] >= 1.0 and gain[g.candidate.key] > STRONG:
             full.append(g)
+    # the joint refit has no signature of its own and a one-sided score test: always in full
+    full += [g for g in order if g.candidate.effect == JOINT and g not in full]
     none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
     jobs = [
         (

@@ -37,7 +37,7 @@ import numpy as np
 from dbc.errors import ConfigError
 from tools import channels as ch
 from tools.datafiles import Run, write_run
-from tools.diagnosis import NONE, Candidate, Param
+from tools.diagnosis import JOINT, NONE, Candidate, Param
 
 DAQ = ("pressure_a", "pressure_b", "flow_a", "flow_b")
 
@@ -498,35 +498,52 @@ class PlantReplay:
 
     def candidates(self) -> list[Candidate]:
         """Every catalogue candidate; an effect the base model already has is a refit of its
-        level, so its "off" point (``Param.neutral``) is the base model's value."""
+        level, so its "off" point (``Param.neutral``) is the base model's value. With two or
+        more plant effects in the base model, the joint refit of all their levels is one more
+        candidate (its parameters named ``effect.parameter``)."""
         from dataclasses import replace
 
         from plant.effects import CATALOGUE
         from plant.params import BY_KEY
 
         out = []
+        joint: list[Param] = []
         for c in catalogue_candidates():
             channel = dict(c.fixed).get("channel")
             ps = []
+            in_base = False
             for q in c.params:
                 key = CATALOGUE[c.effect].param(q.name).key.format(channel=channel)
                 v = self.params[key] / BY_KEY[key].si
                 if not math.isclose(v, q.neutral, rel_tol=1e-12, abs_tol=1e-12):
                     q = replace(q, neutral=min(max(v, q.lo), q.hi))
+                    in_base = True
                 ps.append(q)
             out.append(replace(c, params=tuple(ps)))
+            if in_base and channel is None:  # sensor effects act after the replay: left out
+                joint += [replace(q, name=f"{c.effect}.{q.name}") for q in ps]
+        if len({q.name.split(".", 1)[0] for q in joint}) >= 2:
+            sig = "the residuals of every effect already in the model, refitted together"
+            out.append(Candidate(JOINT, tuple(joint), sig))
         return out
 
     def extra_dof(self, cand: Candidate, n_runs: int) -> int:
         """Parameters a candidate takes from the data besides its fitted ones (BIC's k)."""
-        if cand.effect in self.base_oscillating:
+        if cand.effect in self.base_oscillating or cand.effect == JOINT:
             return 0  # a refit: frequency or tooth count and phases are the base model's
         if cand.effect in OSCILLATING:
             return 1 + n_runs  # tooth count or frequency, and a phase per run
         return 0
 
     def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
-        """The parameters as the catalogue names them (ripple: with its tooth count)."""
+        """The parameters as the catalogue names them (ripple: with its tooth count; a joint
+        refit: ``effect.parameter`` for each member)."""
+        if cand.effect == JOINT:
+            return {
+                f"{e}.{k}": v
+                for e, vals in self._members(values).items()
+                for k, v in self.reported(Candidate(e, ()), vals).items()
+            }
         out = {k: float(v) for k, v in values.items() if not k.startswith("_")}
         base = cand.effect in self.base_oscillating
         if cand.effect == "pump_ripple":
@@ -537,11 +554,23 @@ class PlantReplay:
             out["frequency"] = float(f if base else self.oscillation_frequency)
         return out
 
+    @staticmethod
+    def _members(values: Mapping[str, float]) -> dict[str, dict[str, float]]:
+        """A joint refit's values ``{"effect.parameter": v}`` grouped by effect."""
+        out: dict[str, dict[str, float]] = {}
+        for k, v in values.items():
+            e, name = k.split(".", 1)
+            out.setdefault(e, {})[name] = float(v)
+        return out
+
     def effect_params(self, cand: Candidate, values: Mapping[str, float]):
         from plant.effects import apply_effects
 
         if cand is NONE or cand.effect == "none":
             return self.params
+        if cand.effect == JOINT:
+            reported = self._members(self.reported(cand, values))
+            return apply_effects(self.params, reported)
         v: dict[str, float | str] = dict(cand.fixed)
         v.update(self.reported(cand, values))
         return apply_effects(self.params, {cand.effect: v})
@@ -609,7 +638,7 @@ class PlantReplay:
             true["hydraulic_power"] = res["hydraulic_power_true"]
             res.update(apply_calibration(p, true))
             return res
-        if cand.effect in self.base_oscillating:  # a refit of the level: the base's phases
+        if cand.effect in self.base_oscillating or cand.effect == JOINT:  # the base's phases
             return self._replay(p, run)
         if cand.effect == "priority_instability":
             return self._replay(p, run, osc=self._oscillation_phase(run))
