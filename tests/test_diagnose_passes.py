@@ -18,7 +18,7 @@ from plant.effects import CATALOGUE, apply_effects
 from plant.params import load_params
 from tools.cli import main
 from tools.datafiles import read_runs
-from tools.diagnose_cmd import diagnose_passes, write_model_file
+from tools.diagnose_cmd import diagnose_passes, extended_params, write_model_file
 from tools.diagnosis import FIT_CHANNELS, NONE, Diagnosis, headline
 from tools.simulate import PlantReplay
 
@@ -107,6 +107,38 @@ def test_from_the_true_model_the_verdict_is_none(runs):
     assert done[0].diagnosis.verdict == "none", done[0].diagnosis.findings[:3]
 
 
+@pytest.mark.parametrize(("limit_cycle", "ripple_factor"), [(0.28, 0.8), (0.22, 1.15)])
+def test_levels_off_in_a_base_with_both_are_refitted_jointly(runs, limit_cycle, ripple_factor):
+    """Both effects in the base model, both at the wrong level: the joint refit wins over the
+    one-at-a-time refits and puts both levels back within 5 %."""
+    hid = hidden_ripple()
+    p = apply_effects(
+        load_params(),
+        {
+            "pump_ripple": {**hid, "amplitude": hid["amplitude"] * ripple_factor},
+            "priority_instability": {**LIMIT_CYCLE, "amplitude": limit_cycle},
+        },
+    )
+    replay = PlantReplay(p)
+    assert "joint" in [c.effect for c in replay.candidates()]
+    assert "joint" not in [c.effect for c in PlantReplay().candidates()]
+    d = diagnose_passes(read_runs(runs), replay, passes=1, progress=False)[0].diagnosis
+    top = d.findings[0]
+    assert d.verdict == "effect" and top["effect"] == "joint", d.findings[:3]
+    got = top["parameters"]
+    assert got["pump_ripple.amplitude"] == pytest.approx(hid["amplitude"], rel=0.05)
+    assert got["pump_ripple.teeth"] == hid["teeth"]  # kept from the base model
+    assert got["priority_instability.amplitude"] == pytest.approx(0.25, rel=0.05)
+    before, after = top["heldout"]["before"]["nrmse"], top["heldout"]["after"]["nrmse"]
+    assert after <= 0.8 * before, top["heldout"]
+    ext = extended_params(d, replay)  # the model the next pass starts from has both levels
+    assert ext["effects.pump_ripple"] == pytest.approx(got["pump_ripple.amplitude"])
+    assert ext["effects.priority_instability"] == pytest.approx(
+        got["priority_instability.amplitude"]
+    )
+    assert "fitted by ehpv diagnose (joint" in ext.sources["effects.pump_ripple"]
+
+
 @pytest.mark.slow
 def test_passes_from_the_nominal_model_find_both(runs, tmp_path, capsys):
     out = tmp_path / "final.toml"
@@ -190,7 +222,6 @@ def test_two_hidden_effects_are_both_found(tmp_path):
     from plant.effects import CATALOGUE as CAT
     from tests.test_hidden_effects import CASES as HCASES
     from tests.test_hidden_effects import DURATION, draw
-    from tools.diagnose_cmd import extended_params
 
     rng = np.random.default_rng(PAIR_SECRET)
     names = sorted(CAT)

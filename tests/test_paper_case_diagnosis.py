@@ -2,7 +2,8 @@
 and the priority valve's limit cycle, diagnosed in passes from the nominal model.
 
 Checks what the README claims, on the same files: the first verdict names the limit cycle at
-its frequency, a later pass names the ripple with its tooth count, the passes end in "none",
+its frequency, a later pass names the ripple with its tooth count, a joint refit of both levels
+follows, the passes end in "none" with both levels within 5 %,
 and the final model, fitted on the 12 training runs only, scores the 6 held-out runs below the
 reference study's best hydraulic-power MAPE (7.45 %) where the nominal model does not.
 """
@@ -61,12 +62,14 @@ def test_readme_paper_case(paper_runs, tmp_path, capsys):
     assert first["parameters"]["frequency"] == pytest.approx(30.0, rel=0.01)
     assert first["parameters"]["amplitude"] == pytest.approx(0.25, rel=0.2)
     assert "pump_ripple" in verdicts[1:], verdicts
+    # once the model has both, their levels are refitted together (not one at a time)
+    assert "joint" in verdicts[2:], verdicts
     assert done[-1].diagnosis.verdict == "none", verdicts
     last = done[-1]
     final = extended_params(last.diagnosis, last.replay)
     assert final["effects.pump_ripple_teeth"] == 11
-    assert final["effects.pump_ripple"] == pytest.approx(0.2, rel=0.25)
-    assert final["effects.priority_instability"] == pytest.approx(0.25, rel=0.2)
+    assert final["effects.pump_ripple"] == pytest.approx(0.2, rel=0.05)
+    assert final["effects.priority_instability"] == pytest.approx(0.25, rel=0.05)
     # held-out runs (never fitted), scored as the study did: up to the end of the power ramp
     held = [r for r in data if r.name in set(done[0].diagnosis.held)]
     assert len(held) == 6
