@@ -116,6 +116,7 @@ class Candidate:
 
 NONE = Candidate("none", ())
 JOINT = "joint"  # a refit of the levels of every effect already in the base model, together
+JOINT_EVALS = 8  # its evaluations per parameter and max_evals: it follows correlated valleys
 
 
 class Replay(Protocol):
@@ -556,7 +557,7 @@ def refine_job(
             method="Nelder-Mead",
             options={
                 "initial_simplex": np.array(simplex),
-                "maxfev": max_evals * cand.k * 2,
+                "maxfev": max_evals * cand.k * (JOINT_EVALS if cand.effect == JOINT else 2),
                 "xatol": 3e-3,
                 "fatol": 0.5,
             },
