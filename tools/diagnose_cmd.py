@@ -155,8 +155,9 @@ def diagnose_passes(
     Every pass uses the same training / held-out split (:func:`tools.diagnosis.split_runs`),
     so the held-out runs stay unseen by every fit. An effect already in the model is refitted
     (from its current value) like any other candidate, so the passes also correct the levels
-    of earlier effects that a later one had biased: a block coordinate descent, with each step
-    accepted only on the training BIC and the held-out gain.
+    of earlier effects that a later one had biased; once the model has two or more effects,
+    their joint refit is a candidate too (one at a time alone would be a block coordinate
+    descent). Each step is accepted only on the training BIC and the held-out gain.
     """
     from tools.simulate import PlantReplay
 

@@ -38,6 +38,7 @@ import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -509,6 +510,10 @@ def _line_search(cost, un: float, u0: float, max_evals: int, f_un: float | None 
     return float(best)
 
 
+def _simulate_one(replay: Replay, cand: Candidate, values, run: Run) -> dict[str, np.ndarray]:
+    return replay.simulate(run, cand, values)
+
+
 def refine_job(
     replay: Replay,
     cand: Candidate,
@@ -519,19 +524,23 @@ def refine_job(
     baseline_held: Sequence[Mapping[str, np.ndarray]],
     max_evals: int = 6,
     none_rss: Mapping[str, tuple[float, int]] | None = None,
+    run_map: Callable | None = None,
 ) -> Fit:
     """Full fit inside the simulator on the training runs, then the held-out replay.
 
     ``none_rss`` (the nominal model's training RSS) saves the effect-off evaluation.
+    ``run_map`` (e.g. an executor's ``map``) spreads each evaluation's replays of the training
+    runs; the default replays them here, one after the other.
     """
     seen: dict[tuple, tuple] = {}
+    mapper = run_map if run_map is not None else map
 
     def cost_u(u) -> float:
         key = tuple(round(float(x), 12) for x in np.atleast_1d(u))
         if key not in seen:
             v = cand.values(list(key))
             try:
-                sims = [replay.simulate(r, cand, v) for r in train]
+                sims = list(mapper(partial(_simulate_one, replay, cand, v), train))
             except DivergenceError:  # this parameter value breaks the model: not a fit
                 seen[key] = ({c: (math.inf, 1) for c in channels}, {c: 1.0 for c in channels})
                 return math.inf
@@ -748,26 +757,25 @@ def diagnose(
     # the joint refit has no signature of its own and a one-sided score test: always in full
     full += [g for g in order if g.candidate.effect == JOINT and g not in full]
     none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
+
+    def refine_args(g: Fit) -> tuple:
+        return (replay, g.candidate, g.values, train, held, channels, base_held, 6)
+
     jobs = [
-        (
-            refine_job,
-            (
-                replay,
-                g.candidate,
-                g.values,
-                train,
-                held,
-                channels,
-                base_held,
-                6,
-                none_fit.train_rss,
-            ),
-        )
+        (refine_job, (*refine_args(g), none_fit.train_rss))
         for g in full
+        if g.candidate.effect != JOINT
     ]
     none_fit.neff_fraction = effective_fraction(train, base_train, channels)
     _held_out(none_fit, replay, held, channels, base_held)
     fits: list[Fit] = [none_fit, *_submit_all(executor, jobs, tick)]
+    # the joint refit is the longest fit by far: its replays go to the executor run by run
+    run_map = executor.map if executor is not None else None
+    for g in full:
+        if g.candidate.effect == JOINT:
+            fits.append(refine_job(*refine_args(g), none_fit.train_rss, run_map))
+            if tick:
+                tick(1)
     if bar:
         bar.close()
     # effective sample counts from the best training residual (closest to pure noise)
