@@ -139,6 +139,34 @@ def test_levels_off_in_a_base_with_both_are_refitted_jointly(runs, limit_cycle, 
     assert "fitted by ehpv diagnose (joint" in ext.sources["effects.pump_ripple"]
 
 
+def test_joint_refit_on_a_dask_cluster_gives_the_same_answer(runs):
+    """The joint refit spreads its replays over the executor (here a Dask cluster): the same
+    fit as in this process."""
+    from distributed import LocalCluster
+
+    from tools.diagnose_cmd import make_executor
+    from tools.diagnosis import diagnose
+
+    hid = hidden_ripple()
+    p = apply_effects(
+        load_params(),
+        {
+            "pump_ripple": {**hid, "amplitude": 0.8 * hid["amplitude"]},
+            "priority_instability": {**LIMIT_CYCLE, "amplitude": 0.28},
+        },
+    )
+    data = read_runs(runs)
+    ref = diagnose(data, PlantReplay(p), progress=False)
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as lc,
+        make_executor(lc.scheduler_address) as ex,
+    ):
+        got = diagnose(data, PlantReplay(p), executor=ex, progress=False)
+    assert ref.findings[0]["effect"] == got.findings[0]["effect"] == "joint"
+    assert got.findings[0]["parameters"] == ref.findings[0]["parameters"]
+    assert got.findings[0]["delta_bic"] == ref.findings[0]["delta_bic"]
+
+
 @pytest.mark.slow
 def test_passes_from_the_nominal_model_find_both(runs, tmp_path, capsys):
     out = tmp_path / "final.toml"
