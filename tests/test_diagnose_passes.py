@@ -240,6 +240,35 @@ def _found(hidden: dict, final) -> bool:
     return True
 
 
+def two_effect_draw(rng: np.random.Generator, folder, executor) -> tuple[dict, list[str], bool]:
+    """One draw of two hidden effects (the pair, the magnitudes and the sensor channels from
+    ``rng``), written as the hidden-effect test's runs into ``folder`` and diagnosed in passes
+    from the nominal model: (hidden effects, the passes' selections, both found)."""
+    from tests.test_hidden_effects import CASES as HCASES
+    from tests.test_hidden_effects import DURATION, draw
+
+    a, b = (str(x) for x in rng.choice(sorted(CATALOGUE), 2, replace=False))
+    seed = int(rng.integers(1_000_000))
+    hidden = {a: draw(a, seed), b: draw(b, seed + 1)}
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, (scenario, oil_c) in enumerate(HCASES):
+        path = str(folder / f"run{i}.csv")
+        argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
+        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
+        for e, v in hidden.items():
+            argv += ["--effect", e + ":" + ",".join(f"{q}={x}" for q, x in v.items())]
+        assert main(argv) == 0
+        paths.append(path)
+    done = diagnose_passes(
+        read_runs(paths), PlantReplay(), passes=6, executor=executor, progress=False
+    )
+    last = done[-1]
+    final = extended_params(last.diagnosis, last.replay)
+    chosen = [p.diagnosis.best.candidate.key if p.diagnosis.best else "none" for p in done]
+    return hidden, chosen, _found(hidden, final)
+
+
 @pytest.mark.slow
 def test_two_hidden_effects_are_both_found(tmp_path):
     """Two catalogue effects hidden at once (the pair, the magnitudes and the sensor channels
@@ -247,33 +276,8 @@ def test_two_hidden_effects_are_both_found(tmp_path):
     model holds both, each within the single-effect tolerance, in at least 8 of 10 draws."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from plant.effects import CATALOGUE as CAT
-    from tests.test_hidden_effects import CASES as HCASES
-    from tests.test_hidden_effects import DURATION, draw
-
     rng = np.random.default_rng(PAIR_SECRET)
-    names = sorted(CAT)
-    outcomes = []
     with ProcessPoolExecutor(2) as ex:
-        for k in range(PAIRS):
-            a, b = (str(x) for x in rng.choice(names, 2, replace=False))
-            seed = int(rng.integers(1_000_000))
-            hidden = {a: draw(a, seed), b: draw(b, seed + 1)}
-            paths = []
-            for i, (scenario, oil_c) in enumerate(HCASES):
-                path = str(tmp_path / f"pair{k}_run{i}.csv")
-                argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
-                argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
-                for e, v in hidden.items():
-                    argv += ["--effect", e + ":" + ",".join(f"{q}={x}" for q, x in v.items())]
-                assert main(argv) == 0
-                paths.append(path)
-            done = diagnose_passes(
-                read_runs(paths), PlantReplay(), passes=6, executor=ex, progress=False
-            )
-            last = done[-1]
-            final = extended_params(last.diagnosis, last.replay)
-            chosen = [p.diagnosis.best.candidate.key if p.diagnosis.best else "none" for p in done]
-            outcomes.append((hidden, chosen, _found(hidden, final)))
+        outcomes = [two_effect_draw(rng, tmp_path / f"pair{k}", ex) for k in range(PAIRS)]
     print(*outcomes, sep="\n")
     assert sum(ok for *_, ok in outcomes) >= PAIRS_REQUIRED, outcomes
