@@ -255,6 +255,32 @@ def _daq_sensors(p, rng: np.random.Generator, noise: bool):
     return phase, osc_phase, sensors
 
 
+def _with_effects(effects, params=None):
+    """(nominal parameters, the same with ``effects`` on); nominal = the plant file unless
+    ``params`` is given."""
+    from plant.effects import apply_effects
+    from plant.params import load_params
+
+    nominal = params if params is not None else load_params()
+    return nominal, apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
+
+
+SENSED = ("spool_position", "wheel_angle_left", "wheel_angle_right", *DAQ)  # the DAQ's inputs
+
+
+def _sense(
+    sensors, true: Mapping[str, np.ndarray], t: np.ndarray, meas: dict, start: int, first: int = 0
+) -> dict[str, float]:
+    """DAQ readings of the true outputs ``true`` (sample k at t[start + k], from k = ``first``)
+    into ``meas[c][start + k]``, one sample after the other; returns the last reading."""
+    rd: dict[str, float] = {}
+    for k in range(first, len(true[SENSED[0]])):
+        rd = sensors.read({c: float(true[c][k]) for c in SENSED}, float(t[start + k]))
+        for c in ch.OUTPUT_CHANNELS:
+            meas[c][start + k] = rd[c]
+    return rd
+
+
 def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas) -> Run:
     """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution."""
     data = {
@@ -277,13 +303,10 @@ def field_run(
     params=None,
 ) -> Run:
     """A run of ``case`` as the paper's DAQ would record it (see the module docstring)."""
-    from plant.effects import apply_effects
     from plant.integrator import new_state
-    from plant.params import load_params
     from plant.simulate import settled_state
 
-    nominal = params if params is not None else load_params()
-    p = apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
+    nominal, p = _with_effects(effects, params)
     rng = np.random.default_rng(seed)
     dur = case.duration if duration is None else float(duration)
     dt = 1e-3
@@ -304,7 +327,6 @@ def field_run(
     k_ctrl = round(CONTROL_PERIOD / dt)
     cmd = np.zeros(n)
     meas: dict[str, np.ndarray] = {c: np.zeros(n) for c in ch.OUTPUT_CHANNELS}
-    keys = ("spool_position", "wheel_angle_left", "wheel_angle_right", *DAQ)
     ramp_end = ENGAGE + abs(case.target) / case.rate
     rate_sign = case.rate * float(np.sign(case.target))
     u_now = 0.0
@@ -321,11 +343,7 @@ def field_run(
         cmd[i + 1 : j + 1] = u_now  # applied from the next sample on
         U = _inputs(p, t[: j + 1], cmd[: j + 1], n_eng[: j + 1], temp[: j + 1], phase)
         res = _outputs(p, _integrate_chunk(st, t[i : j + 1], U[i : j + 1], P))
-        cols = {c: res[c] for c in keys}
-        for k in range(0 if i == 0 else 1, j - i + 1):
-            rd = sensors.read({c: float(cols[c][k]) for c in keys}, float(t[i + k]))
-            for c in ch.OUTPUT_CHANNELS:
-                meas[c][i + k] = rd[c]
+        rd = _sense(sensors, res, t, meas, i, first=0 if i == 0 else 1)
         i = j
     return _record(case, t, n_eng, temp, cmd, meas)
 
@@ -353,13 +371,11 @@ def firmware_field_run(
     the spool command is the solenoid drive the plant received, times the stroke. The pump's
     shaft angle and the limit cycle's phase start at random values.
     """
-    from plant.effects import apply_effects
-    from plant.params import SCHEMA, load_params
+    from plant.params import SCHEMA
     from tools.cosim import build
     from tools.scenario import scenario_from_dict
 
-    nominal = load_params()
-    p = apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
+    nominal, p = _with_effects(effects)
     overrides = {
         e.key: p.values[e.key] / e.si for e in SCHEMA if p.values[e.key] != nominal.values[e.key]
     }
@@ -389,12 +405,8 @@ def firmware_field_run(
     t = tr["t"] - tr["t"][0]
     _check_engaged(case, t, tr, parts["firmware_node"])
     n = len(t)
-    keys = ("spool_position", "wheel_angle_left", "wheel_angle_right", *DAQ)
     meas: dict[str, np.ndarray] = {c: np.zeros(n) for c in ch.OUTPUT_CHANNELS}
-    for k in range(n):
-        rd = sensors.read({c: float(tr[c][k]) for c in keys}, float(t[k]))
-        for c in ch.OUTPUT_CHANNELS:
-            meas[c][k] = rd[c]
+    _sense(sensors, tr, t, meas, 0)
     omega = np.full(n, case.rpm * math.pi / 30.0)
     temp = np.full(n, oil_temp_c + 273.15)
     return _record(case, t, omega, temp, tr["solenoid_drive"] * p["ehpv.stroke"], meas)
