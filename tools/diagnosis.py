@@ -747,7 +747,7 @@ def diagnose(
     base_held = [replay.simulate(r, NONE, {}) for r in held]
     if hasattr(replay, "prepare"):  # data-derived choices: tooth count, per-run phases
         replay.prepare(train, held, base_train + base_held)
-    sig = training_signatures(train, base_train, replay.teeth)
+    sig = training_signatures(train, base_train, getattr(replay, "ripple_teeth", replay.teeth))
     cands = replay.candidates()
     plaus = {c.key: plausibility(c, sig) for c in cands}
     # sensor candidates: one channel each; keep the channel that its signature points at

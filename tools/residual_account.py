@@ -18,8 +18,9 @@ and each channel's residual r = measured - simulated is accounted for (:func:`ac
 - where: rms / noise during the rest before the manoeuvre, the ramp and the hold.
 
 A channel's residual is ``significant`` when it is material (rms at least RATIO_MIN times the
-noise) and not noise-like (Ljung-Box p below P_WHITE, or a narrow peak PEAK_MIN times the noise
-level). The account's ``unexplained`` rows group the significant channels: one sensor only, or
+noise) and not noise-like (Ljung-Box p, or that of its mean against the noise, below P_WHITE, or a
+narrow peak PEAK_MIN times the spectrum around it). The account's ``unexplained`` rows group
+the significant channels: one sensor only, or
 channels that are physically linked (the two hoses, the steering's motion), each with what its
 residual looks like.
 """
@@ -102,6 +103,7 @@ def channel_account(
     rms2 = noise2 = 0.0
     n_tot = 0
     q_sum, dof = 0.0, 0
+    z2_sum = 0.0
     peaks, shaft = [], []
     share = {"trend": [], "offset": [], "gain": [], "lag": []}
     tau, drift, offset = [], [], []
@@ -120,7 +122,9 @@ def channel_account(
         n_tot += rd.size
         q, k = sg.ljung_box(rd, LB_LAGS)
         q_sum, dof = q_sum + q, dof + k
-        pk = sg.band_peak(rd, dt, 5.0, 0.49 / dt)
+        if sigma > 0:  # the mean against the noise: an offset is white once it is removed
+            z2_sum += (float(np.mean(rd)) / sigma) ** 2 * rd.size
+        pk = sg.narrow_peak(rd, dt, 5.0)
         peaks.append(pk)
         shaft.append(float(np.mean(run["engine_speed"])) / (2.0 * math.pi))
         r_raw = m - s
@@ -143,6 +147,7 @@ def channel_account(
     rms = math.sqrt(rms2 / n_tot) if n_tot else 0.0
     ratio = rms / noise if noise > 0 else (math.inf if rms > 0 else 1.0)
     p_white = float(stats.chi2.sf(q_sum, dof)) if dof else 1.0
+    p_mean = float(stats.chi2.sf(z2_sum, len(runs)))
     best = max(peaks, key=lambda p: p["prominence"])
     prom = float(np.median([p["prominence"] for p in peaks]))
     freqs = [p["freq_hz"] for p in peaks]
@@ -151,7 +156,7 @@ def channel_account(
     spread = float(np.ptp(freqs)) if len(freqs) > 1 else 0.0
     order = _order(freqs, shaft, fs) if strong else None
     fixed = strong and spread <= 1.5 and (len(set(np.round(shaft, 1))) > 1 or order is None)
-    significant = ratio >= RATIO_MIN and (p_white < P_WHITE or strong)
+    significant = ratio >= RATIO_MIN and (min(p_white, p_mean) < P_WHITE or strong)
     shares = {k: float(np.median(v)) for k, v in share.items()}
     return {
         "channel": channel,
@@ -161,6 +166,7 @@ def channel_account(
         "ratio": ratio,
         "excess": math.sqrt(max(rms**2 - noise**2, 0.0)) * scale,
         "ljung_box": {"q": q_sum, "dof": dof, "p": p_white},
+        "mean_p": p_mean,
         "peak": {
             "freq_hz": float(best["freq_hz"]),
             "freq_per_run_hz": freqs,
@@ -201,7 +207,10 @@ def describe(acc: Mapping) -> str:
             words.append(
                 f"narrow peaks at {', '.join(f'{x:.1f}' for x in pk['freq_per_run_hz'])} Hz"
             )
-    kind = max(sh, key=lambda k: sh[k])
+    # the simplest shape that explains about as much as the best (a line in the signal also
+    # fits a constant)
+    top = max(sh.values())
+    kind = next(k for k in ("offset", "trend", "lag", "gain") if sh[k] >= top - 0.05)
     if sh[kind] >= 0.3:
         if kind == "lag":
             words.append(

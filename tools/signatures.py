@@ -111,7 +111,8 @@ def spectral_peak(
 
     Returns ``freq_hz`` (peak), ``order_hz`` = z * n / 60 with n = ``engine_speed`` [rad/s]
     converted to rev/min, ``ratio`` = freq / order, ``prominence`` = peak PSD / median PSD and
-    ``order_prominence`` = PSD near the engine order and its harmonics / median PSD (Welch).
+    ``order_prominence`` = PSD near the engine order and its harmonics / median PSD (Welch),
+    each looked for where the DAQ shows it (its alias above the Nyquist frequency).
     """
     r = np.asarray(residual, float)
     fs = 1.0 / dt
@@ -131,9 +132,11 @@ def spectral_peak(
     i = int(np.argmax(np.where(band, p, -np.inf)))
     df = f[1] - f[0]
     op = 0.0
+    from plant.sensors import apparent_frequency
+
     for h in (1, 2, 3):
-        fh = h * order
-        if fmin <= fh < fs / 2:
+        fh = apparent_frequency(h * order, fs)  # the DAQ folds orders above Nyquist
+        if fmin <= fh < 0.49 * fs:
             near = np.abs(f - fh) <= max(2.5 * df, 0.02 * fh)
             if np.any(near):
                 op = max(op, float(np.max(p[near])) / med)
@@ -168,6 +171,32 @@ def band_peak(
         return {"freq_hz": float("nan"), "prominence": 0.0}
     i = int(np.argmax(np.where(band, p, -np.inf)))
     return {"freq_hz": float(f[i]), "prominence": float(p[i] / med)}
+
+
+def narrow_peak(
+    residual: np.ndarray, dt: float, fmin: float = 5.0, fmax: float | None = None
+) -> dict[str, float]:
+    """The residual's strongest *narrow* spectral peak in [``fmin``, ``fmax``] Hz (default up to
+    just below Nyquist): Welch PSD in 1 s segments (1 Hz bins) over the running median of the
+    21 bins around each (and at least the median of the whole band), so that the red tail of a
+    slow error is not taken for a peak. Returns ``freq_hz`` and ``prominence``."""
+    r = np.asarray(residual, float)
+    fs = 1.0 / dt
+    nper = int(min(round(fs), len(r)))
+    if nper < 64:
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    f, p = sps.welch(r - r.mean(), fs=fs, nperseg=nper)
+    hi = 0.49 * fs if fmax is None else fmax
+    band = (f >= fmin) & (f <= hi)
+    if not np.any(band):
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    local = sps.medfilt(p, 21)
+    base = np.maximum(local, float(np.median(p[band])))
+    if not np.all(base[band] > 0):
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    q = np.where(band, p / np.where(base > 0, base, 1.0), -np.inf)
+    i = int(np.argmax(q))
+    return {"freq_hz": float(f[i]), "prominence": float(q[i])}
 
 
 def gain_small_large(
