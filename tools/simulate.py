@@ -555,7 +555,7 @@ class PlantReplay:
         ch = dict(cand.fixed).get("channel")
         return bool(self.params[f"effects.sensor_hum_{ch}"] > 0) if ch else False
 
-    def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
+    def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float | int]:
         """The parameters as the catalogue names them (ripple: with its tooth count; a joint
         refit: ``effect.parameter`` for each member)."""
         if cand.effect == JOINT:
@@ -568,7 +568,7 @@ class PlantReplay:
         base = cand.effect in self.base_oscillating
         if cand.effect == "pump_ripple":
             z = self.params["effects.pump_ripple_teeth"] if base else self.ripple_teeth
-            out["teeth"] = float(z)
+            out["teeth"] = int(round(z))  # a count
         if cand.effect == "priority_instability":
             f = self.params["effects.priority_instability_frequency"]
             out["frequency"] = float(f if base else self.oscillation_frequency)
