@@ -568,7 +568,7 @@ class PlantReplay:
         base = cand.effect in self.base_oscillating
         if cand.effect == "pump_ripple":
             z = self.params["effects.pump_ripple_teeth"] if base else self.ripple_teeth
-            out["teeth"] = int(round(z))  # a count
+            out["teeth"] = round(z)  # a count (round of a float is an int)
         if cand.effect == "priority_instability":
             f = self.params["effects.priority_instability_frequency"]
             out["frequency"] = float(f if base else self.oscillation_frequency)
