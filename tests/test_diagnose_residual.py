@@ -2,7 +2,8 @@
 outside the catalogue: the diagnosis must name the first and leave the second ``unexplained``
 on the right channel, never under a catalogue name.
 
-Three no-effect runs of the paper's test are written once by ``ehpv simulate``; each case
+Three no-effect runs of the paper's test are written once by ``ehpv simulate`` (those of
+``tests/test_hidden_effects``); each case
 changes copies of the CSV files here, on a channel and with a size drawn from a seed the
 diagnosis never sees (gain, offset, lag, drift and hum on a hose channel; an offset of a
 wheel-angle sensor and a gain error of the spool LVDT, which the catalogue does not have).
@@ -17,14 +18,12 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from tools.cli import main
+from tests.test_hidden_effects import write_runs
 from tools.datafiles import read_runs, write_run
 from tools.diagnose_cmd import diagnose_files
 
 pytestmark = pytest.mark.slow
 
-CASES = ["paper:900:0.16:left", "paper:2200:0.26:right", "paper:1400:0.21:left"]
-DURATION = 3.5
 SECRET = 20261217  # base of the seeds of the hidden channels and sizes; never passed on
 HOSE = ("pressure_a", "pressure_b", "flow_a", "flow_b")
 SI = {"pressure": 1e5, "flow": 1e-3 / 60.0}  # bar, L/min -> SI
@@ -32,14 +31,7 @@ SI = {"pressure": 1e5, "flow": 1e-3 / 60.0}  # bar, L/min -> SI
 
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
-    d = tmp_path_factory.mktemp("clean")
-    paths = []
-    for i, sc in enumerate(CASES):
-        path = str(d / f"run{i}.csv")
-        argv = ["simulate", "--scenario", sc, "--seed", str(70 + i), "--duration", str(DURATION)]
-        assert main([*argv, "--out", path]) == 0
-        paths.append(path)
-    return paths
+    return write_runs(tmp_path_factory.mktemp("clean"), None, {}, 7)
 
 
 @pytest.fixture(scope="module")

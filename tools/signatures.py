@@ -149,6 +149,15 @@ def spectral_peak(
     }
 
 
+def _welch_1s(residual: np.ndarray, dt: float, least: int):
+    """Welch PSD of the residual in 1 s segments (1 Hz bins), or None below ``least`` samples."""
+    r = np.asarray(residual, float)
+    nper = int(min(round(1.0 / dt), len(r)))
+    if nper < least:
+        return None
+    return sps.welch(r - r.mean(), fs=1.0 / dt, nperseg=nper)
+
+
 def band_peak(
     residual: np.ndarray, dt: float, fmin: float = 10.0, fmax: float = 60.0
 ) -> dict[str, float]:
@@ -159,12 +168,10 @@ def band_peak(
     limit cycle stands out of the sensor noise here; a slow model error (below ``fmin``) and
     the pump's orders (above ``fmax``) do not.
     """
-    r = np.asarray(residual, float)
-    fs = 1.0 / dt
-    nper = int(min(round(fs), len(r)))
-    if nper < 16:
+    fp = _welch_1s(residual, dt, 16)
+    if fp is None:
         return {"freq_hz": float("nan"), "prominence": 0.0}
-    f, p = sps.welch(r - r.mean(), fs=fs, nperseg=nper)
+    f, p = fp
     band = (f >= fmin) & (f <= fmax)
     med = float(np.median(p[band])) if np.any(band) else 0.0
     if med <= 0 or not np.isfinite(med):
@@ -180,13 +187,11 @@ def narrow_peak(
     just below Nyquist): Welch PSD in 1 s segments (1 Hz bins) over the running median of the
     21 bins around each (and at least the median of the whole band), so that the red tail of a
     slow error is not taken for a peak. Returns ``freq_hz`` and ``prominence``."""
-    r = np.asarray(residual, float)
-    fs = 1.0 / dt
-    nper = int(min(round(fs), len(r)))
-    if nper < 64:
+    fp = _welch_1s(residual, dt, 64)
+    if fp is None:
         return {"freq_hz": float("nan"), "prominence": 0.0}
-    f, p = sps.welch(r - r.mean(), fs=fs, nperseg=nper)
-    hi = 0.49 * fs if fmax is None else fmax
+    f, p = fp
+    hi = 0.49 / dt if fmax is None else fmax
     band = (f >= fmin) & (f <= hi)
     if not np.any(band):
         return {"freq_hz": float("nan"), "prominence": 0.0}
