@@ -153,9 +153,13 @@ def channel_account(
     freqs = [p["freq_hz"] for p in peaks]
     fs = 1.0 / runs[0].dt
     strong = prom >= PEAK_MIN
-    spread = float(np.ptp(freqs)) if len(freqs) > 1 else 0.0
-    order = _order(freqs, shaft, fs) if strong else None
-    fixed = strong and spread <= 1.5 and (len(set(np.round(shaft, 1))) > 1 or order is None)
+    # frequency and order from the runs that show the peak (an oscillation may die out at
+    # some operating points)
+    on = [k for k, p in enumerate(peaks) if p["prominence"] >= PEAK_MIN]
+    f_on, n_on = [freqs[k] for k in on], [shaft[k] for k in on]
+    spread = float(np.ptp(f_on)) if len(f_on) > 1 else 0.0
+    order = _order(f_on, n_on, fs) if strong else None
+    fixed = strong and spread <= 1.5 and (len(set(np.round(n_on, 1))) > 1 or order is None)
     significant = ratio >= RATIO_MIN and (min(p_white, p_mean) < P_WHITE or strong)
     shares = {k: float(np.median(v)) for k, v in share.items()}
     return {
@@ -202,7 +206,7 @@ def describe(acc: Mapping) -> str:
         if pk["engine_order"] is not None:
             words.append(f"periodic at {f:.1f} Hz, engine order {pk['engine_order']} (as sampled)")
         elif pk["fixed_frequency"]:
-            words.append(f"periodic at {f:.2f} Hz in every run, not an engine order")
+            words.append(f"periodic at {f:.2f} Hz in every run showing it, not an engine order")
         else:
             words.append(
                 f"narrow peaks at {', '.join(f'{x:.1f}' for x in pk['freq_per_run_hz'])} Hz"
@@ -250,14 +254,17 @@ def account(
     sig = [c for c in channels if per[c]["significant"]]
     rows = []
     left = list(sig)
-    while left:
-        c = left.pop(0)
-        group = [c]
-        for link in LINKS:
-            if c in link:
-                group += [o for o in left if o in link and o not in group]
-        left = [o for o in left if o not in group]
-        where = group[0] + " only" if len(group) == 1 else " and ".join(group) + " together"
+    while left:  # the significant channels that physical links join, transitively
+        group = [left.pop(0)]
+        grew = True
+        while grew:
+            grew = False
+            for o in list(left):
+                if any(o in link and any(g in link for g in group) for link in LINKS):
+                    group.append(o)
+                    left.remove(o)
+                    grew = True
+        where = group[0] + " only" if len(group) == 1 else ", ".join(group) + " together"
         rows.append(
             {
                 "channels": group,
