@@ -33,8 +33,8 @@ Procedure (J1939-81 4.4-4.5):
   Claim when the node has no address.
 
 :class:`AddressClaimer` is the state machine, driven by time and received frames, with no bus of
-its own; :class:`ClaimingNode` puts it in front of any :class:`dbc.node.Node` so the node's
-J1939 frames leave only from a claimed address.
+its own; :class:`dbc.address_layer.J1939Layer` puts it, the requests and the transport protocol
+in front of everything a node sends.
 """
 
 from __future__ import annotations
@@ -189,7 +189,7 @@ class AddressClaimer:
         preferred: int,
         *,
         wait_s: float = CLAIM_WAIT_S,
-        seed: int = 0,
+        seed: int | None = None,
         arbitrary_range: Iterable[int] = ARBITRARY_RANGE,
     ) -> None:
         if not 0 <= preferred <= 253:
@@ -197,7 +197,9 @@ class AddressClaimer:
         self.name = name
         self.preferred = preferred
         self.wait_s = wait_s
-        self._rng = random.Random(seed)
+        # J1939-81 4.4.4.3: the Cannot Claim delay is pseudo-random; seeded from the NAME, two
+        # contenders that lose together send their Cannot Claim at different times.
+        self._rng = random.Random(name.value if seed is None else seed)
         self._range = list(arbitrary_range)
         self.state = "idle"
         self.address = NULL
@@ -218,6 +220,15 @@ class AddressClaimer:
     def start(self, t: float) -> list[can.Message]:
         """Claim the preferred address."""
         return self._claim(self.preferred, t)
+
+    def assume(self, t: float) -> None:
+        """Hold the preferred address without claiming it (a node on a simulation bus that
+        does no network management, as every node of the virtual-time co-simulation)."""
+        self.state = "claimed"
+        self.address = self.preferred
+        self._candidate = self.preferred
+        self._claimed_at = t
+        self.log.append((t, "assumed", self.preferred))
 
     def _claim(self, sa: int, t: float) -> list[can.Message]:
         self.state = "claiming"
@@ -304,52 +315,3 @@ class AddressClaimer:
             if msg is not None:
                 for m in self.receive(msg, time.monotonic() - t0):
                     bus.send(m)
-
-
-class ClaimingNode:
-    """A node whose J1939 frames leave only from an address it has claimed (ISO 11783-5).
-
-    Frames on the tractor bus (29-bit) wait for the claim and carry the claimed source address;
-    11-bit frames (the steering I/O bus, no network management) pass unchanged. Without an
-    address (cannot claim) the node's tractor frames are dropped and counted.
-    """
-
-    def __init__(self, node, claimer: AddressClaimer) -> None:
-        self.node = node
-        self.claimer = claimer
-        self.name = node.name
-        self.period = node.period
-        self.offset = getattr(node, "offset", 0.0)
-        self.buses = getattr(node, "buses", ("tractor",))
-        self.suppressed = 0
-        self._out: list[can.Message] = []
-        self._started = False
-
-    def __getattr__(self, item):  # reports, codecs, hooks of the wrapped node
-        return getattr(self.node, item)
-
-    def receive(self, msg: can.Message, t: float) -> None:
-        if msg.is_extended_id:
-            self._out += self.claimer.receive(msg, t)
-        self.node.receive(msg, t)
-
-    def step(self, t: float) -> list[can.Message]:
-        out = self._out
-        self._out = []
-        if not self._started:
-            self._started = True
-            out += self.claimer.start(t)
-        out += self.claimer.poll(t)
-        frames = self.node.step(t)
-        ok = self.claimer.may_transmit(t)
-        sa = self.claimer.address
-        for m in frames or ():
-            if not m.is_extended_id:
-                out.append(m)
-            elif ok and sa != NULL:
-                if (m.arbitration_id & 0xFF) != sa:
-                    m.arbitration_id = (m.arbitration_id & ~0xFF) | sa
-                out.append(m)
-            else:
-                self.suppressed += 1
-        return out

@@ -30,13 +30,17 @@ and deadline misses, CAN/codec counters, filter rejections and the state-machine
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import deque
 
 import can
 
 from dbc import Codec, load_database
-from firmware_sim import status_tx
+from dbc.address_claim import Name
+from dbc.dm1 import PGN_DM1, decode_dm1, encode_dm1
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
+from firmware_sim import j1939_link, status_tx
 from firmware_sim.config import FirmwareConfig, load_firmware_config
 from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
 from firmware_sim.gps_target import (
@@ -58,14 +62,19 @@ E2E_REASONS = ("checksum", "counter_repeat")
 _EMPTY: list[can.Message] = []
 
 
-def acceptance_filters(codec: Codec, names: tuple[str, ...]) -> list[tuple[int, int, bool]]:
+def acceptance_filters(
+    codec: Codec, names: tuple[str, ...], own: int | None = -1
+) -> list[tuple[int, int, bool]]:
     """Identifier/mask filters that pass exactly the named messages of a codec's database.
 
-    11-bit: the id itself. J1939: the PGN (and, for PDU1, this node's address as destination),
-    any priority and any source address.
+    11-bit: the id itself. J1939: the PGN (and, for PDU1, ``own`` as destination: by default the
+    codec's node address, None for a node without an address, which then takes only frames to
+    the global address), any priority and any source address.
     """
     out = []
-    own = codec.sa if codec.sa is not None else 0xFF
+    if own == -1:
+        own = codec.sa
+    own = own if own is not None else 0xFF
     for n in names:
         m = codec.message(n)
         if not m.is_extended:
@@ -102,6 +111,7 @@ class FirmwareNode:
             bus: acceptance_filters(self.codec[bus], getattr(cfg.can, bus).rx_messages)
             for bus in self.buses
         }
+        filters["tractor"] += j1939_link.network_filters(self.codec["tractor"].sa)
         self.mcu = Mcu(cfg, filters)
         mcu = self.mcu
         ti = {n: i for i, n in enumerate(mcu.names)}
@@ -238,6 +248,16 @@ class FirmwareNode:
         self._tx_io = mcu.can["steering_io"]
         self._tx_tr = mcu.can["tractor"]
         self._ctrl = (mcu.can["tractor"], mcu.can["steering_io"])
+        # J1939 network management, requests, transport protocol: every tractor frame passes it
+        self.j1939 = j1939_link.make_layer(
+            Name.for_steering_controller(), self.codec["tractor"].sa, self._dm1_data,
+            self._follow_address,
+        )  # fmt: skip
+        self.dtcs = j1939_link.DtcTable()
+        self._last_inputs: SafetyInputs | None = None
+        self.gnss_fix: tuple | None = None  # (t, lat, lon, PGN) of the last position taken
+        self.gnss_fixes: dict[int, int] = {}  # PGN -> positions taken
+        self.peer_dm1: dict[int, dict] = {}  # source address -> last DM1 of another ECU
 
     # ------------------------------------------------------------------ operator / test hooks
     def set_engage_switch(self, on: bool) -> None:
@@ -281,7 +301,7 @@ class FirmwareNode:
             frames += self._tx_tr.transmit()
         except Exception:  # the status broadcast must never hold back the safe-state frames
             pass
-        return frames
+        return self.j1939.outgoing(frames, t)  # never from an address it does not hold
 
     # ------------------------------------------------------------------ node protocol
     def receive(self, msg: can.Message, t: float) -> None:
@@ -300,7 +320,15 @@ class FirmwareNode:
             return
 
     def step(self, t: float) -> list[can.Message]:
-        """Run every scheduler event up to ``t`` and return the frames that leave now."""
+        """Run every scheduler event up to ``t`` and return the frames that leave now (every
+        one through the J1939 layer)."""
+        j = self.j1939
+        frames = self._step(t)
+        if j.next_due <= t:
+            return j.poll(t) + j.outgoing(frames, t)
+        return j.outgoing(frames, t)
+
+    def _step(self, t: float) -> list[can.Message]:
         mcu = self.mcu
         pend = self._pending
         tt = t + 1e-12
@@ -379,7 +407,12 @@ class FirmwareNode:
             return
         codec = self.codec[bus]
         handlers = self._rx_handlers
+        j = self.j1939 if bus == "tractor" else None
         for ta, msg in ctrl.drain():
+            if j is not None and j.handles(msg):
+                for pg in j.receive(msg, ta):
+                    self._rx_pg(pg, ta)
+                continue
             dec = codec.decode(msg, ta)
             if dec is None:
                 self._rejected(bus, codec, msg, ta)
@@ -453,6 +486,32 @@ class FirmwareNode:
         if lat is not None and lon is not None:
             self.gnss_new = (lat, lon)
             self.rx_t["GNSSPositionRapid"] = t
+            self._took_fix(t, lat, lon, 129025)
+
+    def _took_fix(self, t: float, lat: float, lon: float, pgn: int) -> None:
+        self.gnss_fix = (t, lat, lon, pgn)
+        self.gnss_fixes[pgn] = self.gnss_fixes.get(pgn, 0) + 1
+
+    def _rx_pg(self, pg, t: float) -> None:
+        """A parameter group the J1939 layer completed (fast packet or transport protocol)."""
+        if pg.pgn == PGN_GNSS_POSITION_DATA:
+            g = gnss_position_data(pg.data)
+            if g is not None and g.has_fix:  # NMEA 2000 129029 as a position source
+                self.gnss_new = (g.lat, g.lon)
+                self.rx_t["GNSSPositionRapid"] = t
+                self._took_fix(t, g.lat, g.lon, PGN_GNSS_POSITION_DATA)
+        elif pg.pgn == PGN_DM1:
+            with contextlib.suppress(ValueError):
+                self.peer_dm1[pg.sa] = {"t": t, **decode_dm1(pg.data)}
+
+    def _follow_address(self, address: int | None) -> None:
+        """The tractor acceptance filters follow the held address (J1939-81)."""
+        ctrl = self.mcu.can["tractor"]
+        codec = self.codec["tractor"]
+        names = self.cfg.can.tractor.rx_messages
+        ctrl.filters = acceptance_filters(codec, names, own=address)
+        ctrl.filters += j1939_link.network_filters(address)
+        ctrl._accept_cache.clear()
 
     def _rx_cog(self, dec, t: float) -> None:
         s = dec.signals
@@ -584,7 +643,7 @@ class FirmwareNode:
         ov = self.mcu.can["tractor"].rx_overflow + self.mcu.can["steering_io"].rx_overflow
         if self.engage_at >= 0.0:
             self._engage_switch = t >= self.engage_at
-        inp = SafetyInputs(
+        inp = self._last_inputs = SafetyInputs(
             lvdt_age=t - rx["LVDT"],
             left_age=t - rx["WheelAngleLeft"],
             right_age=t - rx["WheelAngleRight"],
@@ -685,11 +744,25 @@ class FirmwareNode:
         if self._status_jobs % 10 == 0:
             self._send_dm1(t)
 
-    def _send_dm1(self, t: float) -> None:
+    def _active_dtcs(self):
         cut = self.cutoff
         f = cut.fault if self.state == State.FAULT else None
-        occ = cut.occurrences.get(f, 1) if f is not None else 0
-        self._tx_tr.queue(self.codec["tractor"].encode("DM1", status_tx.dm1(f, occ), t))
+        return self.dtcs.active(cut, f, self._last_inputs)
+
+    def _send_dm1(self, t: float) -> None:
+        dtcs = self._active_dtcs()
+        if len(dtcs) > 1:  # J1939-73: 2 + 4 n bytes, broadcast by the transport protocol (BAM)
+            lamps, flash = status_tx.dm1_lamps(True)
+            for m in self.j1939.send_pg(PGN_DM1, encode_dm1(dtcs, lamps, flash), t):
+                self._tx_tr.queue(m)
+            return
+        sig = status_tx.dm1(dtcs[0] if dtcs else None)
+        self._tx_tr.queue(self.codec["tractor"].encode("DM1", sig, t))
+
+    def _dm1_data(self, t: float) -> bytes:
+        """DM1 as a request is answered with it (the same content as the broadcast)."""
+        dtcs = self._active_dtcs()
+        return encode_dm1(dtcs, *status_tx.dm1_lamps(bool(dtcs)))
 
     def _background_finish(self, t: float) -> None:
         self.mcu.kick(t)
@@ -735,4 +808,19 @@ class FirmwareNode:
             "history": list(cut.history),
             "safe_events": list(self.safe_events),
             "not_ready": list(cut.not_ready),
+            "j1939": self.j1939.report(),
+            "gnss": {
+                "fixes": {str(k): v for k, v in self.gnss_fixes.items()},
+                "last": None
+                if self.gnss_fix is None
+                else dict(zip(("t", "lat_rad", "lon_rad", "pgn"), self.gnss_fix, strict=True)),
+            },
+            "peer_dm1": {f"0x{sa:02X}": d for sa, d in self.peer_dm1.items()},
+            "tx_clamped": {b: dict(c.clamped) for b, c in self.codec.items() if c.clamped},
+            # a value clamped to its DBC range in operation is a defect of the DBC or the code
+            "defects": [
+                f"{b}: {n} clamped {k} time(s)"
+                for b, c in self.codec.items()
+                for k, n in sorted(c.clamped.items())
+            ],
         }

@@ -9,13 +9,15 @@
 - SteeringControllerStatus (proprietary B, 100 ms): state, internal exit reason number, fused and
   target angle, CPU load (the task set's utilisation).
 - J1939-73 DM1 (every 1 s and at once when a fault latches): amber warning lamp and the active
-  fault's SPN/FMI/occurrence count; all zero with the lamps off when nothing is active.
+  DTCs' SPN/FMI/occurrence count (one frame for one DTC, the transport protocol for more); all
+  zero with the lamps off when nothing is active; the flash fields are "do not flash" (3).
 
 Each function returns the SI signal dict for ``Codec.encode``; the node sends them.
 """
 
 from __future__ import annotations
 
+from dbc.dm1 import Dtc
 from firmware_sim.cutoff_logic import ExitReason, State
 from firmware_sim.gps_target import angle_to_curvature
 
@@ -64,20 +66,26 @@ def steering_controller_status(
     }
 
 
-def dm1(fault: ExitReason | None, occurrences: int) -> dict[str, float]:
-    """Signals of J1939-73 DM1 for the active fault (or none)."""
-    active = fault is not None and fault.spn > 0
+def dm1_lamps(active: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """J1939-73 lamp status (protect, amber, red, MIL; amber on while a DTC is active) and
+    flash fields (all 3, "do not flash")."""
+    return (0, int(active), 0, 0), (LAMP_FLASH_NA,) * 4
+
+
+def dm1(dtc: Dtc | None) -> dict[str, float]:
+    """Signals of a single-frame J1939-73 DM1 for one active DTC (or none)."""
+    (p, a, r, m), (fp, fa, fr, fm) = dm1_lamps(dtc is not None)
     return {
-        "ProtectLampStatus": 0,
-        "AmberWarningLampStatus": int(active),
-        "RedStopLampStatus": 0,
-        "MalfunctionIndicatorLampStatus": 0,
-        "FlashProtectLamp": LAMP_FLASH_NA,
-        "FlashAmberWarningLamp": LAMP_FLASH_NA,
-        "FlashRedStopLamp": LAMP_FLASH_NA,
-        "FlashMalfunctionIndicatorLamp": LAMP_FLASH_NA,
-        "SPN": fault.spn if active else 0,
-        "FMI": fault.fmi if active else 0,
+        "ProtectLampStatus": p,
+        "AmberWarningLampStatus": a,
+        "RedStopLampStatus": r,
+        "MalfunctionIndicatorLampStatus": m,
+        "FlashProtectLamp": fp,
+        "FlashAmberWarningLamp": fa,
+        "FlashRedStopLamp": fr,
+        "FlashMalfunctionIndicatorLamp": fm,
+        "SPN": dtc.spn if dtc else 0,
+        "FMI": dtc.fmi if dtc else 0,
         "SPNConversionMethod": 0,
-        "OC": occurrences if active else 0,
+        "OC": dtc.oc if dtc else 0,
     }

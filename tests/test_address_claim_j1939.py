@@ -7,11 +7,11 @@ from dbc.address_claim import (
     NULL,
     PGN_ADDRESS_CLAIMED,
     AddressClaimer,
-    ClaimingNode,
     Name,
     claim_frame,
     request_frame,
 )
+from dbc.address_layer import J1939Layer, J1939Node
 from dbc.errors import ConfigError
 
 
@@ -158,7 +158,7 @@ class _Talker:
 
 
 def test_claiming_node_holds_j1939_frames_until_claimed():
-    node = ClaimingNode(_Talker(), AddressClaimer(Name(), 0x13))
+    node = J1939Node(_Talker(), J1939Layer(Name(), 0x13, claim=True))
     first = node.step(0.0)
     assert first[0].arbitration_id == 0x18EEFF13  # the claim goes first
     assert [m.arbitration_id for m in first[1:]] == [0x120]  # only the 11-bit frame

@@ -7,8 +7,11 @@ The ``.log`` writer here prints exactly can-utils' line,
 digits, ids as 3 (11-bit) or 8 (29-bit) upper-case hex digits, no direction suffix, ``R`` and
 the DLC for remote frames. python-can's reader reads it back.
 
-BLF and ASC number their channels; the ehpv bus names map to numbers through
-:data:`CHANNEL_NUMBERS` on writing and back on reading, so a two-bus log keeps its buses.
+BLF, ASC, TRC and MF4 number their channels; the ehpv bus names map to numbers through
+:data:`CHANNEL_NUMBERS` on writing (other names get the next numbers) and back on reading, with
+the map kept in a sidecar ``<log>.channels.json``, so a two-bus log keeps its buses. Reading
+takes logs as users have them (:mod:`tools.log_formats`): candump text with comments under any
+suffix, ``.trc``, an explicit format, and a channel map (``--map can0=tractor``).
 """
 
 from __future__ import annotations
@@ -23,11 +26,12 @@ import click
 
 from dbc.errors import ConfigError, DataError
 from dbc.node import Node
+from tools import log_formats
 
 #: bus name -> python-can channel number in BLF/ASC files (written there as number + 1).
 CHANNEL_NUMBERS: dict[str, int] = {"tractor": 0, "steering_io": 1}
-SUFFIXES = (".blf", ".asc", ".log", ".csv", ".mf4")
-_NUMBERED = (".blf", ".asc", ".mf4")
+SUFFIXES = (".blf", ".asc", ".log", ".csv", ".mf4", ".trc")
+_NUMBERED = (".blf", ".asc", ".mf4", ".trc")
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
 
@@ -78,9 +82,11 @@ class CandumpLogWriter(can.Listener):
 class _NumberedChannels(can.Listener):
     """Map bus names to channel numbers for formats that only store numbers."""
 
-    def __init__(self, writer: can.Listener) -> None:
+    def __init__(self, writer: can.Listener, path: str | Path | None = None) -> None:
         self.writer = writer
+        self.path = path
         self.numbers = dict(CHANNEL_NUMBERS)
+        self._used: set[str] = set()
 
     def on_message_received(self, msg: can.Message) -> None:
         ch = msg.channel
@@ -88,6 +94,7 @@ class _NumberedChannels(can.Listener):
             n = self.numbers.get(ch)
             if n is None:
                 n = self.numbers[ch] = max(self.numbers.values(), default=-1) + 1
+            self._used.add(ch)
             msg = can.Message(
                 timestamp=msg.timestamp,
                 arbitration_id=msg.arbitration_id,
@@ -107,6 +114,10 @@ class _NumberedChannels(can.Listener):
 
     def stop(self) -> None:
         self.writer.stop()
+        if self.path is not None and self._used:  # the format keeps numbers only
+            log_formats.write_sidecar(
+                self.path, {b: n for b, n in self.numbers.items() if b in self._used}
+            )
 
     def __enter__(self):
         return self
@@ -128,10 +139,11 @@ def open_writer(path: str | Path, channel: str = "vcan0", width: int = 0) -> can
     if suf == ".log":
         return CandumpLogWriter(path, channel=channel, width=width)
     try:
-        writer = can.Logger(str(path))
+        # python-can's ASC writer gets the header's milliseconds wrong (tools.log_formats)
+        writer = log_formats.AscWriter(str(path)) if suf == ".asc" else can.Logger(str(path))
     except Exception as exc:
         raise DataError(f"cannot write log {path}: {exc}") from None
-    return _NumberedChannels(writer) if suf in _NUMBERED else writer
+    return _NumberedChannels(writer, path) if suf in _NUMBERED else writer
 
 
 def write_log(path: str | Path, messages: Iterable[can.Message]) -> int:
@@ -148,21 +160,34 @@ def write_log(path: str | Path, messages: Iterable[can.Message]) -> int:
 
 
 def read_log(
-    path: str | Path, channel_names: dict[int, str] | None = None
+    path: str | Path,
+    channel_names: dict[int, str] | None = None,
+    *,
+    fmt: str | None = None,
+    channel_map: dict[str, str] | None = None,
 ) -> Iterator[can.Message]:
-    """Frames of a log file in file order; BLF/ASC channel numbers map back to bus names."""
-    suf = _suffix(path)
+    """Frames of a log file in file order; channel numbers map back to bus names (sidecar or
+    :data:`CHANNEL_NUMBERS`), then ``channel_map`` renames channels (``{"can0": "tractor"}``).
+    The format is ``fmt``, else the suffix's, else the content's (candump text)."""
     if not Path(path).is_file():
         raise DataError(f"log file {path} not found")
+    kind = log_formats.format_of(path, fmt)
     names = channel_names
-    if names is None and suf in _NUMBERED:
-        names = {v: k for k, v in CHANNEL_NUMBERS.items()}
-    kwargs = {"relative_timestamp": False} if suf == ".asc" else {}
+    if names is None and kind in log_formats.NUMBERED:
+        names = log_formats.read_sidecar(path) or {v: k for k, v in CHANNEL_NUMBERS.items()}
+    mapping = channel_map or {}
     try:
-        reader = can.LogReader(str(path), **kwargs)
+        if kind == "candump":
+            reader = log_formats.CandumpReader(path)
+        else:
+            reader = log_formats.python_can_reader(path, kind)
         for msg in reader:
             if names and isinstance(msg.channel, int) and msg.channel in names:
                 msg.channel = names[msg.channel]
+            if mapping:
+                new = mapping.get(str(msg.channel))
+                if new is not None:
+                    msg.channel = new
             yield msg
     except DataError:
         raise
@@ -254,10 +279,16 @@ def replay_into(
     return out
 
 
+#: ``--node`` shorthands: the project's own nodes with their default configuration.
+NODE_SHORTHANDS = {"firmware": "firmware_sim.node:FirmwareNode"}
+
+
 def _make_node(spec: str) -> Node:
-    """Build a node from ``"module:callable"`` (a class or factory taking no arguments)."""
+    """Build a node from ``"module:callable"`` (a class or factory taking no arguments) or a
+    shorthand of :data:`NODE_SHORTHANDS`."""
     import importlib
 
+    spec = NODE_SHORTHANDS.get(spec, spec)
     mod_name, _, attr = spec.partition(":")
     if not mod_name or not attr:
         raise ConfigError(f"--node {spec!r}: expected MODULE:CALLABLE")
@@ -309,7 +340,20 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
     "--node",
     "node_spec",
     default=None,
-    help="Replay into a node: MODULE:CALLABLE returning one (stepped at its period).",
+    help="Replay into a node: firmware or MODULE:CALLABLE returning one (stepped at its period).",
+)
+@click.option(
+    "--format",
+    "log_format",
+    type=click.Choice(log_formats.FORMATS),
+    default=None,
+    help="Log format [by suffix, else by content].",
+)
+@click.option(
+    "--map",
+    "channel_map",
+    default=None,
+    help="Log channels to bus names, e.g. can0=tractor,can1=steering_io.",
 )
 @click.option("--out", "out_log", default=None, help="With --node: log the node's frames here.")
 @click.option(
@@ -318,20 +362,46 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
     help="Needed to send on an interface other than virtual, udp_multicast or vcan.",
 )
 def replay_cmd(
-    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, out_log, allow_transmit
-) -> None:
+    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, log_format, channel_map,
+    out_log, allow_transmit,
+) -> None:  # fmt: skip
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
     if interface is None and dbc_name is None and node_spec is None:
         raise ConfigError(
             "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
         )
-    msgs = read_log(log)
+    mapping = log_formats.parse_map(channel_map)
+    msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:
+        from collections import Counter
+
         node = _make_node(node_spec)
-        sent = replay_into(node, msgs, realtime=not fast, speed=speed)
+        buses = tuple(getattr(node, "buses", ("tractor", "steering_io")))
+        log_formats.check_map_targets(mapping, buses)
+        seen: Counter[str] = Counter()
+
+        def counted(it):
+            for m in it:
+                seen[str(m.channel)] += 1
+                yield m
+
+        sent = replay_into(node, counted(msgs), realtime=not fast, speed=speed)
         if out_log:
             write_log(out_log, sent)
-        click.echo(json.dumps({"node": node.name, "frames_out": len(sent), "out": out_log}))
+        unmatched = sorted(c for c in seen if c not in buses)
+        if unmatched and not any(c in buses for c in seen):
+            click.echo(
+                f"replay: no frame of {log} is on a bus of the node {list(buses)} (channels "
+                f"{unmatched}); pass --map, e.g. --map {unmatched[0]}={buses[0]}",
+                err=True,
+            )
+        doc = {"node": node.name, "frames_out": len(sent), "out": out_log}
+        doc["channels"] = dict(seen)
+        rep = node.report() if hasattr(node, "report") else {}
+        for key in ("gnss", "j1939", "peer_dm1", "state", "defects"):
+            if key in rep:
+                doc[key] = rep[key]
+        click.echo(json.dumps(doc, default=str))
         return
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus

@@ -513,14 +513,13 @@ def run_node_process(
     notice = listen_only_notice(specs, transmit)
     if notice:
         click.echo(notice, err=True)
-    # On a shared J1939 bus the firmware first claims its source address (ISO 11783-5).
+    # On a shared J1939 bus (or with --claim on any) the firmware first claims its source
+    # address (ISO 11783-5); its J1939 layer, which every frame and the stop hook pass, keeps
+    # it from sending from an address it does not hold.
     do_claim = (not specs["tractor"].simulation) if claim is None else claim
-    claimer = None
-    if do_claim and role == "firmware" and transmit["tractor"]:
-        from dbc.address_claim import AddressClaimer, ClaimingNode, Name
-
-        claimer = AddressClaimer(Name.for_steering_controller(), node.codec["tractor"].sa)
-        node = ClaimingNode(node, claimer)
+    layer = getattr(inner, "j1939", None) if role == "firmware" else None
+    if layer is not None and do_claim and transmit["tractor"]:
+        layer.set_claim(True)
     timing = node_timing(role, inner, budget_s, spin_s)
     sched = set_realtime_priority(rt_priority)
     pinned = pin_to_cpu(cpu)
@@ -590,14 +589,8 @@ def run_node_process(
             **{f"rx_{n}": np.asarray(st) for n, st in runner.periods.stamps.items()},
         )
     out["buses"] = {n: dataclasses.asdict(s) for n, s in specs.items()}
-    if claimer is not None:
-        out["address_claim"] = {
-            "state": claimer.state,
-            "address": claimer.address,
-            "name": str(claimer.name),
-            "log": claimer.log,
-            "suppressed_frames": node.suppressed,
-        }
+    if layer is not None:
+        out["address_claim"] = layer.report()
     if role == "plant":
         out["schedule_realigned"] = getattr(inner, "realigned", 0)
         trace = inner.trace()
@@ -879,6 +872,12 @@ def _bus_options(f):
             help="simulated s per wall s (< 1 on slow machines; both nodes must agree)",
         ),
         click.option("--allow-transmit", is_flag=True, help="send on a non-simulation bus"),
+        click.option(
+            "--claim/--no-claim",
+            default=None,
+            help="firmware: claim its J1939 address first (ISO 11783-5) [on a non-simulation "
+            "bus; --claim on any interface, virtual and udp_multicast included]",
+        ),
         click.option("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)"),
         click.option(
             "--spin",
@@ -972,6 +971,7 @@ def _node_command(role: str):
             cpu=kw["cpu"],
             mlock=kw["mlock"],
             timeline_path=kw["timeline_path"],
+            claim=kw["claim"],
         )
         text = json.dumps(rep, indent=1)
         if kw["stats_path"] is not None:

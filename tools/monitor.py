@@ -8,8 +8,15 @@ of the DBC are converted to SI by the codec), the source addresses seen, and the
 (bad length, checksum, counter, out of range, ...) charged to the message they came under;
 frames of no known message are counted by identifier.
 
+Multi-frame parameter groups are reassembled as an observer: J1939-21 transport sessions (BAM
+and RTS/CTS, both directions, :class:`dbc.transport.Transport` with ``sniff=True``) and NMEA
+2000 fast packets (:mod:`dbc.fast_packet`); each completed group counts under its message (a
+DM1 shows its lamps and its whole DTC list, PGN 129029 its position) or under ``PGN <n>``.
+
 The monitor never transmits: it is safe on a tractor's bus. ``--duration`` and ``--json`` make
-it a tool for scripts: the summary is printed once at the end as JSON.
+it a tool for scripts: the summary is printed once at the end as JSON. ``--log FILE`` decodes a
+log file instead of a live bus (``--format``, ``--map can0=tractor`` as ``ehpv replay``). Values
+are printed at full precision (GNSS latitude in radians needs more than 6 decimals).
 """
 
 from __future__ import annotations
@@ -26,7 +33,10 @@ import can
 import click
 
 from dbc import Codec, load_database
+from dbc.dm1 import PGN_DM1, decode_dm1
 from dbc.errors import ConfigError
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA, FastPacketReceiver, gnss_position_data
+from dbc.transport import PGN_TP_CM, PGN_TP_DT, Transport
 
 
 @dataclass
@@ -44,6 +54,8 @@ class MessageView:
     last: dict[str, float | None] = field(default_factory=dict)
     sources: set[int] = field(default_factory=set)
     rejections: Counter = field(default_factory=Counter)
+    via: Counter = field(default_factory=Counter)  # single, bam, rts_cts, fast_packet
+    content: dict[str, Any] | None = None  # a DM1's lamps and DTCs, a 129029's fields
 
     def as_dict(self, elapsed: float) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -53,9 +65,11 @@ class MessageView:
             "count": self.count,
             "rate_hz": round(self.rate_hz, 3),
             "mean_rate_hz": round(self.count / elapsed, 3) if elapsed > 0 else None,
-            "last": {k: (None if v is None else round(v, 6)) for k, v in self.last.items()},
+            "last": dict(self.last),
             "sources": [f"0x{s:02X}" for s in sorted(self.sources)],
             "rejections": dict(self.rejections),
+            **({"via": dict(self.via)} if self.via else {}),
+            **({"content": self.content} if self.content is not None else {}),
         }
 
 
@@ -67,6 +81,12 @@ class BusMonitor:
         self.views: dict[str, MessageView] = {}
         self.unknown: dict[str, Counter] = {b: Counter() for b in bus_names}
         self.frames: Counter = Counter()
+        self.transport = {b: Transport(sniff=True, channel=b) for b in bus_names}
+        self.fast = {b: FastPacketReceiver() for b in bus_names}
+        self.multi_frame: Counter = Counter()  # TP.CM, TP.DT and fast-packet frames per bus
+        self._pgn_names = {
+            m.pgn: m.name for c in self.codecs.values() for m in c.db.messages if m.is_extended
+        }
         self._ids: dict[str, dict[tuple[int, bool], str | None]] = {b: {} for b in bus_names}
         self.t0 = time.monotonic()
         self._win_t = self.t0
@@ -100,6 +120,8 @@ class BusMonitor:
         t = time.monotonic() if t is None else t
         codec = self.codecs[bus]
         self.frames[bus] += 1
+        if msg.is_extended_id and self._multi_frame(bus, msg, t):
+            return
         before = Counter(codec.rejections)
         dec = codec.decode(msg, t - self.t0)
         name = dec.name if dec is not None else self._message_of(bus, msg)
@@ -125,6 +147,50 @@ class BusMonitor:
             v.rejections.update(codec.rejections - before)
         else:
             v.last = dict(dec.signals)
+            v.via["single"] += 1
+            if spec_pgn(msg) == PGN_DM1:
+                v.content = decode_dm1(bytes(msg.data))
+
+    def _multi_frame(self, bus: str, msg: can.Message, t: float) -> bool:
+        """Feed a TP.CM/TP.DT or fast-packet frame to its reassembler; True if it was one."""
+        pf = (msg.arbitration_id >> 16) & 0xFF
+        fp = self.fast[bus]
+        if pf in (PGN_TP_CM >> 8, PGN_TP_DT >> 8):
+            tp = self.transport[bus]
+            tp.receive(msg, t - self.t0)
+            tp.poll(t - self.t0)
+            done = tp.take()
+        elif fp.wants(msg):
+            fp.receive(msg, t - self.t0)
+            done = fp.take()
+        else:
+            return False
+        self.multi_frame[bus] += 1
+        for pg in done:
+            self._assembled(bus, pg, t)
+        return True
+
+    def _assembled(self, bus: str, pg, t: float) -> None:
+        name = self._pgn_names.get(pg.pgn, f"PGN {pg.pgn}")
+        v = self.views.get(name)
+        if v is None:
+            v = self.views[name] = MessageView(name, bus, pg.pgn)
+        v.count += 1
+        v.window += 1
+        v.first_t = t if v.first_t is None else v.first_t
+        v.last_t = t
+        v.sources.add(pg.sa)
+        v.via[pg.via] += 1
+        if pg.pgn == PGN_DM1:
+            try:
+                v.content = decode_dm1(pg.data)
+            except ValueError:
+                v.rejections["malformed"] += 1
+        elif pg.pgn == PGN_GNSS_POSITION_DATA:
+            g = gnss_position_data(pg.data)
+            v.content = None if g is None else dict(vars(g))
+        else:
+            v.content = {"data": pg.data.hex()}
 
     def tick(self, now: float | None = None) -> None:
         """Close a rate window: rate = frames since the last tick / its length."""
@@ -137,12 +203,14 @@ class BusMonitor:
             v.window = 0
         self._win_t = now
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, now: float | None = None) -> dict[str, Any]:
         """Everything as one JSON-ready document."""
-        elapsed = time.monotonic() - self.t0
+        elapsed = (time.monotonic() if now is None else now) - self.t0
         return {
             "elapsed_s": round(elapsed, 3),
             "frames": dict(self.frames),
+            "multi_frame": dict(self.multi_frame),
+            "transport_aborts": {b: tp.aborts for b, tp in self.transport.items() if tp.aborts},
             "messages": {n: v.as_dict(elapsed) for n, v in sorted(self.views.items())},
             "unknown": {b: dict(c) for b, c in self.unknown.items() if c},
             "rejections": {b: dict(c.rejections) for b, c in self.codecs.items()},
@@ -164,6 +232,34 @@ class BusMonitor:
             if c:
                 rows.append(f"unknown on {b}: {sum(c.values())} frames, {len(c)} ids")
         return "\n".join(rows)
+
+
+def spec_pgn(msg: can.Message) -> int | None:
+    """The PGN of a 29-bit frame (PDU1 without its destination), None for 11-bit."""
+    if not msg.is_extended_id:
+        return None
+    pgn = (msg.arbitration_id >> 8) & 0x3FFFF
+    return pgn & 0x3FF00 if (pgn >> 8) & 0xFF < 240 else pgn
+
+
+def monitor_log(path: str, fmt: str | None, mapping: dict[str, str], names: list[str]):
+    """Decode a log file's frames on the buses ``names`` (other channels are counted)."""
+    from tools.can_log import read_log
+
+    mon = BusMonitor(names)
+    first = last = None
+    for msg in read_log(path, fmt=fmt, channel_map=mapping):
+        t = msg.timestamp or 0.0
+        if first is None:
+            first = mon.t0 = mon._win_t = t
+        last = t
+        ch = str(msg.channel)
+        if ch in mon.codecs:
+            mon.feed(ch, msg, t)
+        else:
+            mon.unknown.setdefault(f"channel {ch}", Counter())["frames"] += 1
+    mon.tick(last if last is not None else mon.t0)
+    return mon, (last if last is not None else mon.t0)
 
 
 class _Inbox(can.Listener):
@@ -241,16 +337,33 @@ def monitor_buses(
 @click.option("--duration", type=float, default=None, help="s to listen (default: until Ctrl-C)")
 @click.option("--interval", type=float, default=1.0, show_default=True, help="s per refresh")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON summary at the end")
+@click.option("--log", "log_path", default=None, help="decode this log file instead of a bus")
+@click.option("--format", "log_format", default=None, help="log format [by suffix/content]")
+@click.option("--map", "channel_map", default=None, help="log channels to buses: can0=tractor")
 def monitor_cmd(
-    interface, tractor_channel, io_channel, which, bus_config, duration, interval, as_json
-) -> None:
-    """Decode a bus live through the DBCs: last value, rate and rejections per message.
+    interface, tractor_channel, io_channel, which, bus_config, duration, interval, as_json,
+    log_path, log_format, channel_map,
+) -> None:  # fmt: skip
+    """Decode a bus live (or a log, --log) through the DBCs: last value, rate and rejections
+    per message, multi-frame groups reassembled.
 
     Listens only, never transmits.
     """
     from pathlib import Path
 
     from tools.hil import bus_specs
+    from tools.log_formats import check_map_targets, parse_map
+
+    names = ["tractor", "steering_io"] if which == "both" else [which]
+    if log_path is not None:
+        mapping = parse_map(channel_map)
+        check_map_targets(mapping, ("tractor", "steering_io"))
+        mon, end = monitor_log(log_path, log_format, mapping, names)
+        if as_json:
+            click.echo(json.dumps(mon.summary(end), indent=1, default=str))
+        else:
+            click.echo(mon.table())
+        return
 
     if duration is not None and duration <= 0:
         raise ConfigError(f"--duration {duration}: expected > 0 s")
@@ -262,7 +375,6 @@ def monitor_cmd(
         {},
         Path(bus_config) if bus_config else None,
     )
-    names = ["tractor", "steering_io"] if which == "both" else [which]
     buses = {}
     try:
         for n in names:
