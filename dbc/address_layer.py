@@ -103,7 +103,7 @@ class J1939Layer:
     def _due(self, t: float) -> None:
         c = self.claimer
         due = self.transport.next_due
-        if self._out:
+        if self._out or not self._started:
             due = t
         if c.state == "claiming":
             due = min(due, c._claimed_at + c.wait_s)

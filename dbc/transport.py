@@ -251,6 +251,7 @@ class Transport:
     def poll(self, t: float) -> list[can.Message]:
         """Timeouts and BAM pacing up to ``t``."""
         out: list[can.Message] = []
+        t += 1e-9  # a timer due "at" t fires at t despite rounding
         for key, r in list(self._rx.items()):
             if t >= r.deadline:
                 del self._rx[key]
