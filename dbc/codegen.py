@@ -38,6 +38,14 @@ def _pack_source(m: MessageSpec) -> str:
     ]
     for i, s in enumerate(m.signals):
         x = f"x{i}"
+        if m.composite_spn and s.name == "SPN":
+            # the 19-bit SPN is packed whole below: its 16-bit field must not clamp it first
+            lines += [
+                f"    {x} = get({s.name!r})",
+                f"    if {x} is None or {x} != {x}:",
+                f"        v |= {s.na_raw << s.start}",
+            ]
+            continue
         lines += [
             f"    {x} = get({s.name!r})",
             f"    if {x} is None or {x} != {x}:",

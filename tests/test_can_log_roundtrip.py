@@ -228,6 +228,7 @@ def test_cli_replay_into_node(tmp_path, capsys):
     out = tmp_path / "out.blf"
     spec = "tests.test_can_log_roundtrip:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0
-    assert json.loads(capsys.readouterr().out)["frames_out"] == 4
-    assert [m.arbitration_id for m in read_log(out)] == [0x0CFF308A] * 4
+    # steps at 0, 50, 100, 150 ms in the 0.2 s log, then 0.1 s on: 200, 250 ms
+    assert json.loads(capsys.readouterr().out)["frames_out"] == 6
+    assert [m.arbitration_id for m in read_log(out)] == [0x0CFF308A] * 6
     assert main(["replay", str(path), "--node", "no_such_module:X"]) == 2

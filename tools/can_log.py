@@ -181,7 +181,10 @@ def read_log(
             reader = log_formats.CandumpReader(path)
         else:
             reader = log_formats.python_can_reader(path, kind)
+        one_based = kind == "trc"  # python-can writes TRC buses 1-based and reads them as is
         for msg in reader:
+            if one_based and isinstance(msg.channel, int):
+                msg.channel -= 1
             if names and isinstance(msg.channel, int) and msg.channel in names:
                 msg.channel = names[msg.channel]
             if mapping:
@@ -250,13 +253,18 @@ def replay_to_bus(
 
 
 def replay_into(
-    node: Node, messages: Iterable[can.Message], realtime: bool = False, speed: float = 1.0
+    node: Node,
+    messages: Iterable[can.Message],
+    realtime: bool = False,
+    speed: float = 1.0,
+    tail_s: float = 0.0,
 ) -> list[can.Message]:
     """Feed a log into ``node`` in log time, stepping it at its period; return what it sent.
 
     Times count from the first frame's timestamp: frames go to ``node.receive(msg, t)`` and
     ``node.step(t)`` runs at ``t = k * node.period`` in between; as in the virtual executor, a
-    frame stamped ``t`` is delivered before a step at the same ``t``.
+    frame stamped ``t`` is delivered before a step at the same ``t``. ``tail_s`` steps on after
+    the last frame (a node's slower tasks then still read what came last).
     """
     period = getattr(node, "period", None) or 0.0
     out: list[can.Message] = []
@@ -276,6 +284,11 @@ def replay_into(
             out.extend(node.step(tk) or ())
             k += 1
         node.receive(msg, t)
+    if t0 is not None and period and tail_s > 0:
+        end = t + tail_s
+        while k * period <= end:
+            out.extend(node.step(k * period) or ())
+            k += 1
     return out
 
 
@@ -385,7 +398,8 @@ def replay_cmd(
                 seen[str(m.channel)] += 1
                 yield m
 
-        sent = replay_into(node, counted(msgs), realtime=not fast, speed=speed)
+        # 0.1 s on: the firmware's 10 Hz tasks see the last frames too
+        sent = replay_into(node, counted(msgs), realtime=not fast, speed=speed, tail_s=0.1)
         if out_log:
             write_log(out_log, sent)
         unmatched = sorted(c for c in seen if c not in buses)
