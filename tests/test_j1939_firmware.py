@@ -125,3 +125,17 @@ def test_j1939_moved_address_is_used_for_every_frame_and_reported_to_the_filters
     # after the move: 250 ms of silence before normal traffic from the new address
     quiet = [f for f in out if 0.1 < f.timestamp < 0.349 and f.arbitration_id >> 16 != 0x18EE]
     assert quiet == [] and NULL not in seen
+
+
+def test_j1939_hil_firmware_claims_on_a_virtual_bus_with_claim(capsys):
+    import json
+
+    from tools.cli import main
+
+    args = ["hil", "firmware", "--interface", "virtual", "--claim", "--duration", "0.6", "--json"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    rep = json.loads(out[out.index("{") :])["address_claim"]
+    assert rep["claim"] and rep["state"] == "claimed" and rep["address"] == 0x13
+    assert [ev for _, ev, _ in rep["log"]] == ["claim", "claimed"]
+    assert rep["suppressed_frames"]["claiming"] > 0  # held back during the 250 ms

@@ -435,12 +435,20 @@ def replay_cmd(
     from collections import Counter
 
     from dbc import Codec
+    from dbc.reassembly import Reassembler
 
     codec = Codec(dbc_name)
+    names = {m.pgn: m.name for m in codec.db.messages if m.is_extended}
     counts: Counter[str] = Counter()
+    multi: Counter[str] = Counter()
+    asm = Reassembler()
     total = 0
     for msg in msgs:
         total += 1
+        done = asm.feed(msg, msg.timestamp or 0.0)
+        if done is not None:  # a transport or fast-packet frame: counted when complete
+            multi.update(f"{names.get(pg.pgn, f'PGN {pg.pgn}')} ({pg.via})" for pg in done)
+            continue
         d = codec.decode(msg)
         if d is not None:
             counts[d.name] += 1
@@ -449,6 +457,7 @@ def replay_cmd(
             {
                 "frames": total,
                 "decoded": dict(sorted(counts.items())),
+                "reassembled": dict(sorted(multi.items())),
                 "rejections": dict(sorted(codec.rejections.items())),
                 "unprotected": dict(codec.unprotected),
             },

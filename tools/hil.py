@@ -712,6 +712,7 @@ def run_hil(
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
     on_start: Callable[[float], None] | None = None,
+    claim: bool | None = None,
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary."""
     sc = load_hil_scenario(scenario, duration)
@@ -736,6 +737,8 @@ def run_hil(
         )
     if allow_transmit:
         common.append("--allow-transmit")
+    if claim is not None:
+        common.append("--claim" if claim else "--no-claim")
     # Both processes import and build for a few seconds (far longer in the emulated VM):
     # start them at one epoch after that, so they share one simulated clock from t = 0.
     from tools.vcan_vm import in_vm
@@ -1042,6 +1045,7 @@ def hil_run_cmd(**kw) -> None:
         mlock=kw["mlock"],
         timeline_dir=kw["timeline_dir"],
         startup_s=kw["startup"],
+        claim=kw["claim"],
     )
     if kw["compare"]:
         sc = load_hil_scenario(kw["scenario"], kw["duration"])

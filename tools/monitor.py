@@ -35,8 +35,8 @@ import click
 from dbc import Codec, load_database
 from dbc.dm1 import PGN_DM1, decode_dm1
 from dbc.errors import ConfigError
-from dbc.fast_packet import PGN_GNSS_POSITION_DATA, FastPacketReceiver, gnss_position_data
-from dbc.transport import PGN_TP_CM, PGN_TP_DT, Transport
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
+from dbc.reassembly import Reassembler
 
 
 @dataclass
@@ -81,9 +81,7 @@ class BusMonitor:
         self.views: dict[str, MessageView] = {}
         self.unknown: dict[str, Counter] = {b: Counter() for b in bus_names}
         self.frames: Counter = Counter()
-        self.transport = {b: Transport(sniff=True, channel=b) for b in bus_names}
-        self.fast = {b: FastPacketReceiver() for b in bus_names}
-        self.multi_frame: Counter = Counter()  # TP.CM, TP.DT and fast-packet frames per bus
+        self.reassembly = {b: Reassembler(b) for b in bus_names}
         self._pgn_names = {
             m.pgn: m.name for c in self.codecs.values() for m in c.db.messages if m.is_extended
         }
@@ -120,7 +118,10 @@ class BusMonitor:
         t = time.monotonic() if t is None else t
         codec = self.codecs[bus]
         self.frames[bus] += 1
-        if msg.is_extended_id and self._multi_frame(bus, msg, t):
+        done = self.reassembly[bus].feed(msg, t - self.t0)
+        if done is not None:
+            for pg in done:
+                self._assembled(bus, pg, t)
             return
         before = Counter(codec.rejections)
         dec = codec.decode(msg, t - self.t0)
@@ -150,25 +151,6 @@ class BusMonitor:
             v.via["single"] += 1
             if spec_pgn(msg) == PGN_DM1:
                 v.content = decode_dm1(bytes(msg.data))
-
-    def _multi_frame(self, bus: str, msg: can.Message, t: float) -> bool:
-        """Feed a TP.CM/TP.DT or fast-packet frame to its reassembler; True if it was one."""
-        pf = (msg.arbitration_id >> 16) & 0xFF
-        fp = self.fast[bus]
-        if pf in (PGN_TP_CM >> 8, PGN_TP_DT >> 8):
-            tp = self.transport[bus]
-            tp.receive(msg, t - self.t0)
-            tp.poll(t - self.t0)
-            done = tp.take()
-        elif fp.wants(msg):
-            fp.receive(msg, t - self.t0)
-            done = fp.take()
-        else:
-            return False
-        self.multi_frame[bus] += 1
-        for pg in done:
-            self._assembled(bus, pg, t)
-        return True
 
     def _assembled(self, bus: str, pg, t: float) -> None:
         name = self._pgn_names.get(pg.pgn, f"PGN {pg.pgn}")
@@ -209,8 +191,10 @@ class BusMonitor:
         return {
             "elapsed_s": round(elapsed, 3),
             "frames": dict(self.frames),
-            "multi_frame": dict(self.multi_frame),
-            "transport_aborts": {b: tp.aborts for b, tp in self.transport.items() if tp.aborts},
+            "multi_frame": {b: r.frames for b, r in self.reassembly.items() if r.frames},
+            "transport_aborts": {
+                b: r.transport.aborts for b, r in self.reassembly.items() if r.transport.aborts
+            },
             "messages": {n: v.as_dict(elapsed) for n, v in sorted(self.views.items())},
             "unknown": {b: dict(c) for b, c in self.unknown.items() if c},
             "rejections": {b: dict(c.rejections) for b, c in self.codecs.items()},
