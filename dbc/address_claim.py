@@ -197,7 +197,7 @@ class AddressClaimer:
         self.name = name
         self.preferred = preferred
         self.wait_s = wait_s
-        # J1939-81 4.4.4.3: the Cannot Claim delay is pseudo-random; seeded from the NAME, two
+        # J1939-81: the Cannot Claim delay is pseudo-random; seeded from the NAME, two
         # contenders that lose together send their Cannot Claim at different times.
         self._rng = random.Random(name.value if seed is None else seed)
         self._range = list(arbitrary_range)

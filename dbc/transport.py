@@ -10,7 +10,7 @@ Two PGNs carry it (J1939-21 5.10):
   packet padded with 0xFF).
 
 Modes: BAM to the global address (packets 50 to 200 ms apart, no handshake) and connection mode
-(RTS/CTS) to one destination. Timeouts (J1939-21 5.10.2.4): Tr = 200 ms (a response is due
+(RTS/CTS) to one destination. Timeouts (J1939-21 transport timing): Tr = 200 ms (a response is due
 within it), Th = 500 ms (a receiver holding a connection repeats CTS(0) within it),
 T1 = 750 ms (receiver: after a DT packet, when more are expected), T2 = 1250 ms (receiver:
 after its CTS), T3 = 1250 ms (sender: after the last packet of a block, waiting for CTS or
@@ -55,7 +55,7 @@ BAM_GAP_S = 0.050  # J1939-21: 50 to 200 ms between BAM data packets
 
 
 class AbortReason(IntEnum):
-    """Connection Abort reasons (J1939-21 5.10.3.5)."""
+    """Connection Abort reasons (J1939-21, Connection Abort control byte 255, byte 2)."""
 
     BUSY = 1  # already in one or more connection-managed sessions
     RESOURCES = 2  # system resources were needed for another task
@@ -105,6 +105,7 @@ class _Tx:
     deadline: float
     state: str = "wait_cts"  # "wait_cts", "hold", "wait_eoma", "bam"
     next_seq: int = 1
+    retransmits: int = 0
 
     @property
     def packets(self) -> int:
@@ -153,7 +154,10 @@ class Transport:
     """One node's J1939-21 transport protocol (see the module docstring).
 
     ``address`` is the node's own address (None: it holds none and takes no connection);
-    ``max_per_cts`` the packets this receiver allows per CTS; ``sniff`` makes it an observer.
+    ``max_per_cts`` the packets this receiver allows per CTS; ``max_retransmits`` how often a
+    sender resends packets a CTS asks for again before it aborts (reason 5); ``sniff`` makes
+    it an observer. A sender puts out a whole CTS block at once, so it never sees a CTS in the
+    middle of one (reason 4 is understood on reception, never sent).
     """
 
     def __init__(
@@ -161,12 +165,14 @@ class Transport:
         address: int | None = None,
         *,
         max_per_cts: int = 16,
+        max_retransmits: int = 2,
         bam_gap_s: float = BAM_GAP_S,
         sniff: bool = False,
         channel: str = "tractor",
     ) -> None:
         self.address = address
         self.max_per_cts = max(1, min(255, max_per_cts))
+        self.max_retransmits = max_retransmits
         self.bam_gap_s = bam_gap_s
         self.sniff = sniff
         self.channel = channel
@@ -338,15 +344,18 @@ class Transport:
                 s.state = "hold"
                 s.deadline = t + T4_S
                 return []
-            if s.state not in ("wait_cts", "hold"):
-                out = self._abort(s.sa, s.da, s.pgn, AbortReason.CTS_WHILE_DT, t, "sender")
-                return out + self._close_tx(s, t)
             if not 1 <= nxt <= s.packets:
                 out = self._abort(s.sa, s.da, s.pgn, AbortReason.BAD_SEQUENCE, t, "sender")
                 return out + self._close_tx(s, t)
+            if nxt < s.next_seq:  # the receiver asks again for packets it had
+                s.retransmits += 1
+                if s.retransmits > self.max_retransmits:
+                    out = self._abort(s.sa, s.da, s.pgn, AbortReason.RETRANSMIT_LIMIT, t, "sender")
+                    return out + self._close_tx(s, t)
             last = min(s.packets, nxt + n - 1)
             out = [self._dt(s, q, t) for q in range(nxt, last + 1)]
-            s.state = "wait_eoma" if last == s.packets else "wait_cts"
+            s.next_seq = max(s.next_seq, last + 1)
+            s.state = "wait_eoma" if s.next_seq > s.packets else "wait_cts"
             s.deadline = t + T3_S
             return out
         if ctrl == EOMA:

@@ -23,6 +23,7 @@ from dbc.address_claim import NULL, Name  # noqa: E402
 from dbc.address_layer import J1939Layer, J1939Node  # noqa: E402
 from dbc.dm1 import PGN_DM1, Dtc, decode_dm1, encode_dm1  # noqa: E402
 from dbc.requests import PGN_ACK, PGN_SOFTWARE_ID  # noqa: E402
+from dbc.transport import TR_S  # noqa: E402
 from firmware_sim.node import FirmwareNode  # noqa: E402
 
 OURS = Name.for_steering_controller()
@@ -212,8 +213,15 @@ def test_j1939_requests_answered_nacked_and_silent_with_can_j1939(channel):
         assert decode_dm1(dm1)["dtcs"] == [] and dm1[1] == 0xFF  # flash: "do not flash"
     acks = peer.of(PGN_ACK)
     assert [(sa, d[0], d[4], d[5:8]) for sa, d in acks] == [(SA, 1, PEER_SA, b"\xe5\xfe\x00")]
-    claims = [f for f in sniff.frames() if f.arbitration_id == 0x18EEFF13]
+    wire = sniff.frames()
+    claims = [f for f in wire if f.arbitration_id == 0x18EEFF13]
     assert len(claims) == 2 and bytes(claims[1].data) == OURS.to_bytes()  # claim, answer
+    # J1939-21 Tr: every answer within 200 ms of its request (the firmware reads its tractor
+    # FIFO at 100 Hz)
+    asked = [f for f in wire if f.arbitration_id == 0x18EA132A]
+    answered = [claims[1]] + [f for f in wire if f.arbitration_id & 0xFFFF00FF == 0x18E80013]
+    assert len(asked) == 4 and len(answered) == 2
+    assert max(a.timestamp for a in answered) - asked[0].timestamp < TR_S
 
 
 # ---------------------------------------------------------------------------- DM1 both ways

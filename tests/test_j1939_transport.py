@@ -99,7 +99,7 @@ def test_j1939_sender_aborts_on_t3_and_waits_t4_after_a_hold():
     assert ab.data[1] == AbortReason.TIMEOUT
 
 
-def test_j1939_bad_sequence_and_busy_and_cts_during_transfer_abort_with_their_reasons():
+def test_j1939_bad_sequence_busy_and_retransmit_limit_abort_with_their_reasons():
     tx, rx = Transport(0x13), Transport(0x20, max_per_cts=5)
     (rts,) = tx.send(0xEF00, PAYLOAD, 0x13, 0x20, 0.0)
     (cts,) = rx.receive(rts, 0.0)
@@ -113,14 +113,16 @@ def test_j1939_bad_sequence_and_busy_and_cts_during_transfer_abort_with_their_re
     other = frame(PGN_TP_CM, bytes([RTS, 30, 0, 5, 255, 0, 0xEE, 0]), 0x13, 0x20, 7)
     (ab,) = rx.receive(other, 0.0)
     assert ab.data[1] == AbortReason.BUSY and bytes(ab.data[5:]) == b"\x00\xee\x00"
-    # a CTS while the sender is still waiting for the end of the block it sent: abort 4
+    # a receiver may ask for packets again (retransmission); a third time ends it: abort 5
     tx = Transport(0x13)
     (rts,) = tx.send(0xEF00, PAYLOAD, 0x13, 0x20, 0.0)
-    cts2 = frame(PGN_TP_CM, bytes([CTS, 5, 1, 255, 255, 0, 0xEF, 0]), 0x20, 0x13, 7)
-    assert len(tx.receive(cts2, 0.0)) == 5
-    tx._tx[0x20].state = "sending"  # as while a block is still going out
-    (ab,) = tx.receive(cts2, 0.0)
-    assert ab.data[1] == AbortReason.CTS_WHILE_DT
+    cts_all = frame(PGN_TP_CM, bytes([CTS, 5, 1, 255, 255, 0, 0xEF, 0]), 0x20, 0x13, 7)
+    again = frame(PGN_TP_CM, bytes([CTS, 2, 4, 255, 255, 0, 0xEF, 0]), 0x20, 0x13, 7)
+    assert len(tx.receive(cts_all, 0.0)) == 5
+    assert [f.data[0] for f in tx.receive(again, 0.1)] == [4, 5]
+    assert [f.data[0] for f in tx.receive(again, 0.2)] == [4, 5]
+    (ab,) = tx.receive(again, 0.3)
+    assert ab.data[1] == AbortReason.RETRANSMIT_LIMIT and not tx.busy
 
 
 def test_j1939_oversize_and_one_session_per_destination():
