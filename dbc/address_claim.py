@@ -165,7 +165,7 @@ def request_frame(pgn: int, sa: int, da: int = GLOBAL, t: float = 0.0) -> can.Me
     )
 
 
-def _pdu1(msg: can.Message) -> tuple[int, int, int] | None:
+def pdu1_head(msg: can.Message) -> tuple[int, int, int] | None:
     """(PGN with PS cleared, destination, source) of a J1939 PDU1 frame, else None."""
     if not msg.is_extended_id:
         return None
@@ -257,7 +257,7 @@ class AddressClaimer:
             return []
 
     def _receive(self, msg: can.Message, t: float) -> list[can.Message]:
-        head = _pdu1(msg)
+        head = pdu1_head(msg)
         if head is None:
             return []
         pgn, da, sa = head

@@ -37,6 +37,8 @@ from enum import IntEnum
 
 import can
 
+from dbc.address_claim import pdu1_head
+
 PGN_TP_CM = 0xEC00  # 60416
 PGN_TP_DT = 0xEB00  # 60160
 GLOBAL = 0xFF
@@ -110,17 +112,6 @@ class _Tx:
     @property
     def packets(self) -> int:
         return (len(self.data) + 6) // 7
-
-
-def _pdu1(msg: can.Message) -> tuple[int, int, int] | None:
-    """(PF, destination, source) of a PDU1 frame, else None."""
-    if not msg.is_extended_id:
-        return None
-    aid = msg.arbitration_id
-    pf = (aid >> 16) & 0xFF
-    if pf >= 240:
-        return None
-    return pf, (aid >> 8) & 0xFF, aid & 0xFF
 
 
 def frame(
@@ -284,10 +275,11 @@ class Transport:
 
     def receive(self, msg: can.Message, t: float) -> list[can.Message]:
         """Handle a TP.CM or TP.DT frame (anything else is ignored); never raises."""
-        head = _pdu1(msg)
+        head = pdu1_head(msg)
         if head is None or len(msg.data) < 8:
             return []
-        pf, da, sa = head
+        pgn, da, sa = head
+        pf = pgn >> 8 & 0xFF
         try:
             if pf == PGN_TP_CM >> 8:
                 return self._on_cm(bytes(msg.data), sa, da, t)

@@ -10,6 +10,7 @@ a stop after a lost claim that sends nothing from the lost address.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import threading
 import time
@@ -249,20 +250,27 @@ def _layer_node(channel):
     return quiet, layer, Runner(J1939Node(quiet, layer), channel)
 
 
-def test_j1939_14_byte_dm1_to_can_j1939_by_bam_and_by_rts_cts(channel):
-    _quiet, layer, run = _layer_node(channel)
+@contextlib.contextmanager
+def _dm1_pair(channel):
+    """The layer node and a can-j1939 peer, both claimed; closed after the block."""
+    quiet, layer, run = _layer_node(channel)
     peer = Peer(channel, OURS.value + 3, PEER_SA)
     try:
         peer.start_and_wait()
         run.run(0.4)
+        yield quiet, layer, run, peer
+    finally:
+        peer.close()
+        run.close()
+
+
+def test_j1939_14_byte_dm1_to_can_j1939_by_bam_and_by_rts_cts(channel):
+    with _dm1_pair(channel) as (_, layer, run, peer):
         peer.ca.send_request(0, PGN_DM1, 0xFF)  # global request: answered by BAM
         run.run(0.5, until=lambda: peer.of(PGN_DM1))
         peer.ca.send_request(0, PGN_DM1, SA)  # to us: answered to the requester by RTS/CTS
         run.run(0.8, until=lambda: len(peer.of(PGN_DM1)) >= 2)
         run.run(0.05)
-    finally:
-        peer.close()
-        run.close()
     got = peer.of(PGN_DM1)
     assert len(DM1_3) == 14 and [d for _, d in got] == [DM1_3, DM1_3]
     modes = [m for _, _, _, m in layer.transport.sent]
@@ -271,11 +279,7 @@ def test_j1939_14_byte_dm1_to_can_j1939_by_bam_and_by_rts_cts(channel):
 
 
 def test_j1939_14_byte_dm1_from_can_j1939_by_bam_and_by_rts_cts(channel):
-    quiet, _layer, run = _layer_node(channel)
-    peer = Peer(channel, OURS.value + 3, PEER_SA)
-    try:
-        peer.start_and_wait()
-        run.run(0.4)
+    with _dm1_pair(channel) as (quiet, _, run, peer):
         peer.ecu.send_pgn(0, 0xFE, 0xCA, 6, PEER_SA, list(DM1_3))  # BAM
         run.run(0.6, until=lambda: quiet.pgs)
         # can-j1939's send_pgn broadcasts every PDU2 PGN; its connection-mode sender is used
@@ -291,9 +295,6 @@ def test_j1939_14_byte_dm1_from_can_j1939_by_bam_and_by_rts_cts(channel):
         run.run(0.8, until=lambda: len(quiet.pgs) >= 2)
         run.run(0.1)
         left = dict(dll._snd_buffer)
-    finally:
-        peer.close()
-        run.close()
     assert [(pg.pgn, pg.sa, pg.data, pg.via) for pg in quiet.pgs] == [
         (PGN_DM1, PEER_SA, DM1_3, "bam"),
         (PGN_DM1, PEER_SA, DM1_3, "rts_cts"),
