@@ -470,9 +470,11 @@ def _open_log(path: Path | None) -> can.Listener | None:
     path = Path(path)
     if path.exists() and path.is_dir():
         raise ConfigError(f"--log {path}: is a directory, expected a file (.log .asc .blf .csv)")
+    from tools.can_log import open_writer  # exact ASC times, bus names kept
+
     try:
-        return can.Logger(str(path))
-    except ValueError as exc:
+        return open_writer(path)
+    except ConfigError as exc:
         raise ConfigError(f"--log {path}: {exc}") from None
 
 
@@ -613,6 +615,7 @@ def run_node_process(
             "can": fw.get("can", {}),
             "e2e_errors": fw.get("e2e_errors"),
             "deadline_misses": fw.get("deadline_misses"),
+            "defects": fw.get("defects", []),  # e.g. a value clamped to its DBC range
         }
     return _jsonable(out)
 

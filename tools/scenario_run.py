@@ -9,7 +9,8 @@ Figures by steering mode:
   after the first ``SETTLE_DISTANCE_M`` (30 m, the issue's convergence budget) so they measure
   holding, not the approach.
 - every mode: the steering controller's state transitions (time, from, to, exit reason), safety
-  trips, the first cut-off command, CPU load and deadline misses, bus loads.
+  trips, the first cut-off command, CPU load, deadline misses and defects (a value clamped to
+  its DBC range in operation), bus loads.
 """
 
 from __future__ import annotations
@@ -125,6 +126,7 @@ def run_metrics(res: Any) -> dict[str, Any]:
         "cpu_load": round(float(fw.get("cpu_load", math.nan)), 4),
         "deadline_misses": fw.get("deadline_misses"),
         "e2e_errors": fw.get("e2e_errors"),
+        "defects": fw.get("defects", []),  # e.g. a value clamped to its DBC range
     }
     doc["buses"] = {
         name: {"load_pct": round(100.0 * b["load"], 2), "frames": b.get("frames_delivered", 0)}
@@ -194,6 +196,8 @@ def run_cmd(scenario: str, as_json: bool, plot_path: str | None) -> int:
     click.echo(f"  final state {s['final_state']}, exit reason {s['exit_reason']}")
     for h in s["transitions"]:
         click.echo(f"    t={h['t']:9.4f} s  {h['from']} -> {h['to']}  ({h['reason']})")
+    for d in doc["firmware"]["defects"]:
+        click.echo(f"  defect: {d}")
     if plot_path:
         click.echo(f"plot: {plot_path}")
     return 0
