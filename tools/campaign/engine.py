@@ -1,0 +1,138 @@
+"""Where a campaign's runs execute: in this process, a local Dask cluster or a Dask scheduler.
+
+``--workers N`` starts a ``distributed.LocalCluster`` of N single-threaded worker processes
+(the simulation is Python and numba code that holds the GIL: one run per process);
+``--scheduler tcp://HOST:8786`` uses any running cluster whose workers have ehpv installed;
+``--workers 0`` runs in this process. The campaign is scattered to every worker once; tasks
+are batches of run indices with explicit keys, kept at most two per worker thread in flight so
+that a 100,000-run campaign never holds more than a window of futures, and results come back
+in completion order (the table sorts them at the end).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from dbc.errors import ConfigError
+from tools.campaign.spec import Campaign
+from tools.campaign.worker import run_batch, warm
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A ``distributed.Client``: to ``scheduler`` if given, else to a new local cluster."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ConfigError(
+            "campaign on Dask needs dask.distributed (pip install 'ehpv[dask]'); "
+            "--workers 0 runs in this process"
+        ) from exc
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except OSError as exc:
+            raise ConfigError(
+                f"--scheduler {scheduler}: no Dask scheduler answers ({exc}); "
+                "expected tcp://HOST:8786"
+            ) from exc
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        silence_logs=logging.ERROR,
+    )
+    client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
+
+
+def _batches(todo: list[int], size: int) -> list[list[int]]:
+    return [todo[i : i + size] for i in range(0, len(todo), size)]
+
+
+def execute(
+    camp: Campaign,
+    todo: list[int],
+    on_result: Callable[[dict[str, Any]], None],
+    workers: int = 2,
+    scheduler: str | None = None,
+    batch: int = 1,
+) -> dict[str, Any]:
+    """Run the runs ``todo`` of ``camp``, calling ``on_result`` with each run's result as it
+    arrives; return the execution's figures (workers, start-up and run wall times)."""
+    if batch < 1:
+        raise ConfigError(f"--batch {batch}: expected 1 or more")
+    if workers < 0:
+        raise ConfigError(f"--workers {workers}: expected 0 (in process) or more")
+    stats: dict[str, Any] = {"executor": "in-process", "workers": 1, "startup_s": 0.0}
+    t0 = time.perf_counter()
+    if not todo:
+        stats["run_wall_s"] = 0.0
+        return stats
+    if workers == 0 and not scheduler:
+        stats["startup_s"] = warm(camp)
+        t1 = time.perf_counter()
+        for chunk in _batches(todo, batch):
+            for r in run_batch(camp, chunk):
+                on_result(r)
+        stats["run_wall_s"] = time.perf_counter() - t1
+        return stats
+    from distributed import as_completed
+
+    with dask_client(scheduler, workers) as client:
+        info = client.scheduler_info(n_workers=-1)
+        threads = sum(w.get("nthreads", 1) for w in info["workers"].values()) or 1
+        client.run(warm, camp)  # imports and kernels once per worker, before the runs' clock
+        stats.update(
+            executor=scheduler or "dask-local", workers=threads, startup_s=time.perf_counter() - t0
+        )
+        t1 = time.perf_counter()
+        camp_f = client.scatter(camp, broadcast=True)
+        pending = iter(_batches(todo, batch))
+        window = 2 * threads
+
+        def submit(chunk: list[int]) -> Any:
+            key = f"campaign-{camp.fingerprint[:12]}-{chunk[0]}-{len(chunk)}"
+            return client.submit(run_batch, camp_f, chunk, key=key, pure=False)
+
+        ac = as_completed([submit(c) for c in itertools.islice(pending, window)])
+        for fut in ac:
+            results = fut.result()
+            fut.release()
+            nxt = next(pending, None)
+            if nxt is not None:
+                ac.add(submit(nxt))
+            for r in results:
+                on_result(r)
+        stats["run_wall_s"] = time.perf_counter() - t1
+    return stats
+
+
+def progress_bar(total: int, initial: int, desc: str) -> Any:
+    """A tqdm bar on stderr when it is a terminal (else nothing is drawn)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        initial=initial,
+        desc=desc,
+        unit="run",
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+    )
