@@ -12,13 +12,15 @@ JSON (``--json``)::
     {"campaign", "table", "table_sha256", "runs", "resumed", "done_now",
      "execution": {"executor", "workers", "startup_s", "run_wall_s",
                    "throughput_runs_per_s", "sim_s_per_run", "total_s_per_run",
+                   "cpu_s_per_run", "cpu_share_pct",
                    "overhead_pct", "campaign_overhead_pct", "trace_mb_per_run",
                    "worker_max_rss_mb"},
      "requirements": {name: {"pass", "fail", "n/a", "pass_rate", "ci95"}}, "report"}
 
 ``overhead_pct`` is the time a worker spends per run outside the simulation (sampling,
 scenario check, building the nodes, figures, hashing), in % of the simulation's wall time;
-``campaign_overhead_pct`` is everything else too (scheduling, idle workers, writing the table)
+``cpu_share_pct`` is the CPU time the workers got over their wall time (below 100 % on a machine
+other jobs share); ``campaign_overhead_pct`` is everything else too (scheduling, idle workers, writing the table)
 over the runs' wall time: ``(workers x run_wall_s - sum of simulation times) / that sum``.
 """
 
@@ -55,6 +57,8 @@ def _execution(stats: dict[str, Any], results: list[dict[str, Any]]) -> dict[str
             throughput_runs_per_s=round(n / wall, 4),
             sim_s_per_run=round(sim / n, 4),
             total_s_per_run=round(total / n, 4),
+            cpu_s_per_run=round(sum(r["cpu_s"] for r in results) / n, 4),
+            cpu_share_pct=round(100.0 * sum(r["cpu_s"] for r in results) / total, 1),
             overhead_pct=round(100.0 * (total - sim) / sim, 3),
             campaign_overhead_pct=round(100.0 * (stats["workers"] * wall - sim) / sim, 3),
             trace_mb_per_run=round(sum(r["trace_bytes"] for r in results) / n / 1e6, 3),

@@ -415,20 +415,22 @@ def _base(src: str, here: Path, i: int, name: Any) -> tuple[str, dict]:
 
 
 def _corners(camp: Campaign) -> list[tuple[str, dict[str, Any]]]:
-    """Sample sets that reach every extreme: all low, all high, and each choice in turn."""
+    """Sample sets that reach every extreme: all low, each vary's every extreme with the
+    others low, all high (the label of a set names what it tries)."""
 
     def extreme(v: Vary, hi: bool) -> Any:
         if v.dist == "choice":
             return v.values[-1 if hi else 0]
         return v.high if hi else v.low
 
-    sets = [("low", {v.column: extreme(v, False) for v in camp.varies}),
-            ("high", {v.column: extreme(v, True) for v in camp.varies})]  # fmt: skip
-    for v in camp.varies:
-        if v.dist == "choice":
-            for j, x in enumerate(v.values):
-                for label, s in sets[:2]:
-                    sets.append((f"{v.column} = values[{j}], others {label}", {**s, v.column: x}))
+    low = {v.column: extreme(v, False) for v in camp.varies}
+    sets = [("all varies at their low", low)]
+    for k, v in enumerate(camp.varies):
+        xs = v.values if v.dist == "choice" else (v.low, v.high)
+        for j, x in enumerate(xs):
+            what = f"values[{j}]" if v.dist == "choice" else ("low", "high")[j]
+            sets.append((f"vary[{k}] {v.target} at its {what}, others low", {**low, v.column: x}))
+    sets.append(("all varies at their high", {v.column: extreme(v, True) for v in camp.varies}))
     return sets
 
 

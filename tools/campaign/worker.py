@@ -37,14 +37,15 @@ def warm(camp: Campaign | None = None) -> float:
 
 
 def run_one(camp: Campaign, run: int) -> dict[str, Any]:
-    """Run ``run`` of ``camp``: its table row, simulated wall time and total time [s].
+    """Run ``run`` of ``camp``: its table row, the simulation's wall time, the run's total
+    wall time and the CPU time the worker got for it [s].
 
     A plant that diverges is a failed run (every requirement "fail", the reason in
     ``trace_sha256``); a sampled value the scenario schema refuses is the campaign's error."""
     from tools.cosim import run_scenario
     from tools.scenario import scenario_from_dict
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     doc, row = sample(camp, run)
     try:
         sc = scenario_from_dict(doc, source=f"{camp.source}: run {run}")
@@ -74,6 +75,7 @@ def run_one(camp: Campaign, run: int) -> dict[str, Any]:
         "row": row,
         "sim_s": sim,
         "total_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
         "trace_bytes": trace_bytes,
         "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
     }

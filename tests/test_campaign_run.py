@@ -1,0 +1,191 @@
+"""ehpv campaign: tables identical however executed, resumable after SIGINT, replayable worst
+runs, and the output policy (never overwrite a table without --force)."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tools.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE = """
+[scenario]
+name = "ramp_short"
+duration_s = 2.0
+[tractor]
+engine_rpm = 1400
+speed_m_s = 0.0
+[steering]
+mode = "ramp"
+engage_s = 0.2
+target_deg = 16.0
+rate_rad_s = 0.26
+direction = "left"
+"""
+
+SPEC = """
+[campaign]
+name = "short"
+scenarios = ["base.toml"]
+runs = {runs}
+seed = 11
+
+[[vary]]
+target = "tractor.oil_temp_c"
+dist = "uniform"
+low = -20.0
+high = 80.0
+
+[[vary]]
+target = "effect.leakage.coefficient"
+dist = "normal"
+mean = 1.0
+std = 0.5
+low = 0.0
+high = 3.0
+
+[[vary]]
+target = "fault"
+dist = "choice"
+values = [{{ kind = "none" }}, {{ kind = "sensor_timeout", message = "LVDT" }}]
+
+[[vary]]
+target = "fault.at_s"
+dist = "uniform"
+low = 0.6
+high = 1.0
+
+[[requirement]]
+name = "angle"
+metric = "angle_error_deg"
+max = 0.5
+
+[[requirement]]
+name = "safe"
+metric = "time_to_safe_s"
+max = 0.1
+
+[[requirement]]
+name = "no_trip"
+metric = "false_trips"
+max = 0
+"""
+
+
+def _spec(tmp_path: Path, runs: int) -> Path:
+    (tmp_path / "base.toml").write_text(BASE)
+    p = tmp_path / "camp.toml"
+    p.write_text(SPEC.format(runs=runs))
+    return p
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_campaign_in_process_report_and_exact_replay(tmp_path, capsys):
+    spec = _spec(tmp_path, 4)
+    out, rep = tmp_path / "t.csv", tmp_path / "rep"
+    args = [str(spec), "--workers", "0", "--out", str(out), "--report", str(rep), "--json"]
+    assert main(["campaign", *args]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rows = _rows(out)
+    assert [int(r["run"]) for r in rows] == [0, 1, 2, 3]
+    faulted = [r for r in rows if r["fault"] != "none"]
+    clean = [r for r in rows if r["fault"] == "none"]
+    assert faulted and clean  # seed 11 draws both
+    # a fault is made safe quickly; runs without one have no time to the safe state
+    assert all(r["safe.verdict"] == "pass" and float(r["safe.value"]) < 0.1 for r in faulted)
+    assert all(r["safe.verdict"] == "n/a" for r in clean)
+    # the LVDT timeout stops the ramp: its angle error fails; clean runs reach the target
+    assert all(r["angle.verdict"] == "fail" for r in faulted)
+    assert all(r["angle.verdict"] == "pass" for r in clean)
+    req = doc["requirements"]["angle"]
+    assert (req["pass"], req["fail"]) == (len(clean), len(faulted))
+    assert 0.0 <= req["ci95"][0] <= req["pass_rate"] <= req["ci95"][1] <= 1.0
+    ex = doc["execution"]
+    assert ex["sim_s_per_run"] > 0 and ex["overhead_pct"] >= 0
+    summary = json.loads((rep / "summary.json").read_text())
+    assert (rep / "pass_rates.png").stat().st_size > 0
+    # the fault decides the angle error: every faulted run fails, no clean one does
+    fault = next(e for e in summary["sensitivity"]["angle"] if e["quantity"] == "fault")
+    assert fault["measure"] == "kruskal_epsilon2" and fault["share"] > 0.5
+    assert fault["fail_rate"] == {"none": 0.0, "sensor_timeout(message=LVDT)": 1.0}
+    worst = summary["worst"]["angle"]
+    assert len(worst) == len(faulted)
+    # the worst run's scenario file replays the run exactly (same trace hash)
+    w = worst[0]
+    row = next(r for r in rows if int(r["run"]) == w["run"])
+    res = subprocess.run(
+        [sys.executable, "-m", "tools", "run", w["scenario"], "--json"],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["trace_sha256"] == row["trace_sha256"]
+
+
+def test_existing_table_needs_resume_or_force(tmp_path, capsys):
+    spec = _spec(tmp_path, 2)
+    out = tmp_path / "t.csv"
+    base = ["campaign", str(spec), "--workers", "0", "--out", str(out)]
+    assert main(base) == 0
+    first = out.read_bytes()
+    assert main(base) == 2
+    assert "exists" in capsys.readouterr().err
+    assert out.read_bytes() == first
+    # a cut-off last row is dropped and its run redone on resume
+    out.write_bytes(first[:-20])
+    assert main([*base, "--resume"]) == 0
+    assert out.read_bytes() == first
+    # another campaign may not continue the table
+    spec.write_text(spec.read_text().replace("seed = 11", "seed = 12"))
+    assert main([*base, "--resume"]) == 2
+    assert "another campaign" in capsys.readouterr().err
+    assert main([*base, "--force"]) == 0
+    assert out.read_bytes() != first
+
+
+@pytest.mark.slow
+def test_sigint_half_way_then_resume_gives_the_uninterrupted_table(tmp_path):
+    runs = 12
+    spec = _spec(tmp_path, runs)
+    whole, cut = tmp_path / "whole.csv", tmp_path / "cut.csv"
+    assert main(["campaign", str(spec), "--workers", "0", "--out", str(whole)]) == 0
+    cmd = [sys.executable, "-m", "tools", "campaign", str(spec), "--workers", "1", "--out"]
+    p = subprocess.Popen([*cmd, str(cut)], env=_env(), stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and p.poll() is None:
+        if cut.exists() and len(cut.read_text().splitlines()) > 1 + runs // 2:
+            break
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "--resume" in err
+    done = len(_rows(cut))
+    assert runs // 2 <= done < runs
+    res = subprocess.run(
+        [*cmd, str(cut), "--resume", "--json"], env=_env(), capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["resumed"] == done and doc["done_now"] == runs - done
+    assert doc["execution"]["executor"] == "dask-local"
+    assert cut.read_bytes() == whole.read_bytes()
