@@ -12,24 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.test_campaign_spec import BASE
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-
-BASE = """
-[scenario]
-name = "ramp_short"
-duration_s = 2.0
-[tractor]
-engine_rpm = 1400
-speed_m_s = 0.0
-[steering]
-mode = "ramp"
-engage_s = 0.2
-target_deg = 16.0
-rate_rad_s = 0.26
-direction = "left"
-"""
 
 SPEC = """
 [campaign]

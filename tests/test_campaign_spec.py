@@ -1,4 +1,4 @@
-"""Campaign files: strict schema with one-line errors; per-run samples depend on (seed, run) only."""
+"""Campaign files: a strict schema with one-line errors; a run's samples depend on (seed, run)."""
 
 import math
 import tomllib
@@ -135,7 +135,11 @@ def test_sampled_document_is_a_valid_scenario_and_round_trips_through_toml(here)
             ["vary[0].target", "unknown plant parameter"],
         ),
         (
-            {"vary": [{"target": "plant.oil.air_fraction", "dist": "uniform", "low": 0, "high": 1}]},
+            {
+                "vary": [
+                    {"target": "plant.oil.air_fraction", "dist": "uniform", "low": 0, "high": 1}
+                ]
+            },
             ["vary[0]", "expected within 0 to 0.2"],
         ),
         (
@@ -145,7 +149,12 @@ def test_sampled_document_is_a_valid_scenario_and_round_trips_through_toml(here)
         (
             {
                 "vary": [
-                    {"target": "effect.sensor_offset.offset", "dist": "uniform", "low": 0, "high": 1}
+                    {
+                        "target": "effect.sensor_offset.offset",
+                        "dist": "uniform",
+                        "low": 0,
+                        "high": 1,
+                    }
                 ]
             },
             ["vary[0].channel", "pressure_a"],
@@ -178,10 +187,16 @@ def test_sampled_document_is_a_valid_scenario_and_round_trips_through_toml(here)
         (
             {
                 "vary": [
-                    {"target": "gnss.noise_m", "dist": "normal", "mean": 0.0, "std": 0.01,
-                     "low": 1.0, "high": 2.0}
+                    {
+                        "target": "gnss.noise_m",
+                        "dist": "normal",
+                        "mean": 0.0,
+                        "std": 0.01,
+                        "low": 1.0,
+                        "high": 2.0,
+                    }
                 ]
-            },  # fmt: skip
+            },
             ["vary[0]", "normal"],
         ),
         (

@@ -464,13 +464,17 @@ def load_scenario(path: str | Path) -> Scenario:
         p = SCENARIO_DIR / f"{p}.toml"
     if not p.is_file():
         raise ConfigError(f"scenario file {str(path)!r} not found")
+    return scenario_from_dict(read_toml(p), source=str(p))
+
+
+def read_toml(p: Path) -> dict[str, Any]:
+    """The parsed TOML file ``p``; a ConfigError naming it if it is not UTF-8 TOML."""
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a UTF-8 text file") from None
-    return scenario_from_dict(data, source=str(p))
 
 
 def paper_case(engine_rpm: float, rate_rad_s: float, target_deg: float, direction: str) -> Scenario:

@@ -3,16 +3,18 @@
 - Pass rate of each requirement over the runs it applies to, with the Wilson score interval
   (95 %, ``scipy.stats.binomtest(...).proportion_ci(method="wilson")``): unlike the normal
   approximation it stays inside [0, 1] and is sound at 0 or n passes.
-- Worst runs: the failing runs furthest beyond each limit, each written as a scenario TOML file that ``ehpv run`` replays exactly (the
-  sampled values and seeds written in; floats round-trip).
+- Worst runs: the failing runs furthest beyond each limit, each written as a scenario TOML file
+  that ``ehpv run`` replays exactly (the sampled values and seeds written in; floats
+  round-trip).
 - Sensitivity: for each requirement, each varied quantity's share of the rank variance of the
-  figure, so numeric and categorical quantities rank on one scale: Spearman's rho^2 for a
-  numeric quantity, the Kruskal-Wallis epsilon^2 = H / (n - 1) for a categorical one. For a
+  pass/fail outcome (of the figure itself when every run passes or every run fails), so
+  numeric and categorical quantities rank on one scale: Spearman's rho^2 for a numeric
+  quantity, the Kruskal-Wallis epsilon^2 = H / (n - 1) for a categorical one. For a
   numeric quantity with passes and failures, a logistic fit P(fail | x) = 1 / (1 + exp(-(a +
   b x))) gives the value where failure becomes more likely than not (x50 = -a / b), the
   "degrades past its target at" figure.
 - Figures (matplotlib): pass rates with their intervals; per requirement, the figure against
-  its two strongest drivers with the limit.
+  its two strongest numeric drivers with the limit, and the runs in the plane of those two.
 """
 
 from __future__ import annotations
@@ -88,18 +90,22 @@ def _x50(x: np.ndarray, fail: np.ndarray) -> float | None:
 
 
 def sensitivity(camp: Campaign, rows: list[dict[str, Any]], req: Requirement) -> list[dict]:
-    """Varied quantities ranked by their share of the rank variance of ``req``'s figure."""
+    """Varied quantities ranked by their share of the rank variance of ``req``'s failures."""
     from scipy.stats import kruskal, spearmanr
 
     use = [row for row in rows if row[f"{req.name}.verdict"] != "n/a"]
     if len(use) < 3:
         return []
-    y = np.array([row[f"{req.name}.value"] for row in use], dtype=float)
-    y = np.where(np.isnan(y), np.inf, y)  # a run that errored is the worst figure
     fail = np.array([row[f"{req.name}.verdict"] == "fail" for row in use])
+    against = "failure" if 0 < fail.sum() < fail.size else "figure"
+    if against == "failure":
+        y = fail.astype(float)
+    else:
+        y = np.array([row[f"{req.name}.value"] for row in use], dtype=float)
+        y = np.where(np.isnan(y), np.inf, y)  # a run that errored is the worst figure
     out = []
     for col, numeric in _drivers(camp):
-        entry: dict[str, Any] = {"quantity": col}
+        entry: dict[str, Any] = {"quantity": col, "against": against}
         if numeric:
             x = np.array([row[col] for row in use], dtype=float)
             if np.ptp(x) == 0.0 or np.ptp(y) == 0.0:
@@ -195,20 +201,22 @@ def rates_figure(rates: dict[str, dict[str, Any]], path: Path) -> Path:
 def driver_figure(
     camp: Campaign, rows: list[dict[str, Any]], req: Requirement, ranking: list[dict], path: Path
 ) -> Path | None:
-    """``req``'s figure against its (up to) two strongest numeric drivers, limit drawn."""
+    """``req``'s figure against its (up to) two strongest numeric drivers, limit drawn, and
+    pass/fail in the plane of the two."""
     top = [e for e in ranking if e["measure"] == "spearman_rho"][:2]
     use = [row for row in rows if row[f"{req.name}.verdict"] != "n/a"]
     if not top or not use:
         return None
     plt = _plt()
-    fig, axes = plt.subplots(1, len(top), figsize=(5.0 * len(top), 3.8), squeeze=False)
+    n_ax = len(top) + (len(top) == 2)
+    fig, axes = plt.subplots(1, n_ax, figsize=(5.0 * n_ax, 3.8), squeeze=False)
     y = np.array([row[f"{req.name}.value"] for row in use], dtype=float)
     fail = np.array([row[f"{req.name}.verdict"] == "fail" for row in use])
     finite = y[np.isfinite(y)]
     cap = float(np.max(finite)) * 1.2 if finite.size and np.max(finite) > 0 else 1.0
     yp = np.where(np.isfinite(y), y, cap)  # never converged / errored: drawn at the top
     log = bool(finite.size and np.min(finite) > 0 and np.max(finite) / np.min(finite) > 100)
-    for ax, e in zip(axes[0], top, strict=True):
+    for ax, e in zip(axes[0][: len(top)], top, strict=True):
         x = np.array([row[e["quantity"]] for row in use], dtype=float)
         ax.scatter(x[~fail], yp[~fail], s=10, c="tab:green", label="pass")
         ax.scatter(x[fail], yp[fail], s=10, c="tab:red", label="fail")
@@ -217,9 +225,18 @@ def driver_figure(
             ax.axvline(e["x50"], color="tab:orange", lw=1, label=f"P(fail)=0.5 at {e['x50']:.3g}")
         ax.set_xlabel(e["quantity"])
         ax.set_ylabel(req.metric)
-        ax.set_title(f"rho = {e['rho']:+.2f}", fontsize=9)
+        ax.set_title(f"rho = {e['rho']:+.2f} against {e['against']}", fontsize=9)
         if log:
             ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if len(top) == 2:  # where in the plane of the two drivers the runs fail
+        ax = axes[0][2]
+        x0, x1 = (np.array([row[e["quantity"]] for row in use], dtype=float) for e in top)
+        ax.scatter(x0[~fail], x1[~fail], s=10, c="tab:green", label="pass")
+        ax.scatter(x0[fail], x1[fail], s=10, c="tab:red", label="fail")
+        ax.set_xlabel(top[0]["quantity"])
+        ax.set_ylabel(top[1]["quantity"])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"{camp.name}: {req.name}")

@@ -61,7 +61,6 @@ import copy
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,7 +69,7 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools.campaign.metrics import METRICS
-from tools.scenario import FAULT_KINDS, SCENARIO_DIR, _section, scenario_from_dict
+from tools.scenario import FAULT_KINDS, SCENARIO_DIR, _section, read_toml, scenario_from_dict
 
 _CAMPAIGN = {
     "name": ("str", True, None, None),
@@ -403,9 +402,9 @@ def _base(src: str, here: Path, i: int, name: Any) -> tuple[str, dict]:
     if not p.is_file():
         raise ConfigError(f"{src}: {where} = {name!r}: scenario file not found (looked at {p})")
     try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{src}: {where}: {p} is not valid TOML ({exc})") from None
+        doc = read_toml(p)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: {where}: {exc}") from None
     for sec, key in (("plant", "params"), ("firmware", "config")):
         v = doc.get(sec, {}).get(key) if isinstance(doc.get(sec), dict) else None
         if isinstance(v, str) and not Path(v).is_absolute():
@@ -526,10 +525,4 @@ def load_campaign(path: str | Path, runs: int | None = None) -> Campaign:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"campaign file {str(path)!r} not found")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{p}: not a UTF-8 text file") from None
-    return campaign_from_dict(data, str(p), p.parent, runs)
+    return campaign_from_dict(read_toml(p), str(p), p.parent, runs)
