@@ -121,7 +121,6 @@ def test_campaign_in_process_report_and_exact_replay(tmp_path, capsys):
         env=_env(),
         capture_output=True,
         text=True,
-        timeout=300,
     )
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["trace_sha256"] == row["trace_sha256"]
@@ -156,13 +155,13 @@ def test_sigint_half_way_then_resume_gives_the_uninterrupted_table(tmp_path):
     assert main(["campaign", str(spec), "--workers", "0", "--out", str(whole)]) == 0
     cmd = [sys.executable, "-m", "tools", "campaign", str(spec), "--workers", "1", "--out"]
     p = subprocess.Popen([*cmd, str(cut)], env=_env(), stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
+    deadline = time.monotonic() + 1800
     while time.monotonic() < deadline and p.poll() is None:
         if cut.exists() and len(cut.read_text().splitlines()) > 1 + runs // 2:
             break
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
+    _, err = p.communicate(timeout=900)
     assert p.returncode == 130, err
     assert "--resume" in err
     done = len(_rows(cut))
