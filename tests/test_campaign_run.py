@@ -154,7 +154,14 @@ def test_sigint_half_way_then_resume_gives_the_uninterrupted_table(tmp_path):
     whole, cut = tmp_path / "whole.csv", tmp_path / "cut.csv"
     assert main(["campaign", str(spec), "--workers", "0", "--out", str(whole)]) == 0
     cmd = [sys.executable, "-m", "tools", "campaign", str(spec), "--workers", "1", "--out"]
-    p = subprocess.Popen([*cmd, str(cut)], env=_env(), stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [*cmd, str(cut)],
+        env=_env(),
+        stderr=subprocess.PIPE,
+        text=True,
+        # a shell's background job ignores SIGINT and its children inherit that: undo it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 1800
     while time.monotonic() < deadline and p.poll() is None:
         if cut.exists() and len(cut.read_text().splitlines()) > 1 + runs // 2:
