@@ -14,7 +14,7 @@ from tools.scenario import scenario_from_dict
 BASE = """
 [scenario]
 name = "ramp_short"
-duration_s = 1.4
+duration_s = 2.0
 [tractor]
 engine_rpm = 1400
 speed_m_s = 0.0

@@ -146,7 +146,7 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
         raise
     bar.close()
     table.close(sort=True)
-    rows = read_table(path, camp)
+    rows = [r for r in read_table(path, camp) if r["run"] < camp.runs]  # a longer table: its prefix
     from tools.campaign.report import pass_rates
 
     doc: dict[str, Any] = {
