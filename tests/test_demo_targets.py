@@ -123,8 +123,10 @@ def test_highest_maximum_and_rated_speed_gain_at_the_study_figures(demo):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (docs/paper_case.md, field power): at 900 rpm and 0.16 rad/s the maximum "
-    "comes at the end of the ramp, so the study's window is the whole ramp (mean about 170 W)",
+    reason="known gap (docs/paper_case.md, field power): the window's end flips between the "
+    "start-of-control peak and the end of the ramp where the two are within a few W (2200 rpm, "
+    "0.16 rad/s: 102 W right, 208 W left); where the end of the ramp wins the window is the "
+    "whole ramp (900 rpm, 0.16 rad/s: about 170 W)",
 )
 def test_lowest_mean_at_the_study_figure(demo):
     doc, _ = demo
