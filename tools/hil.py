@@ -450,7 +450,7 @@ def ramp_result(sc: Any, trace: dict[str, np.ndarray]) -> dict[str, float]:
 
         with contextlib.suppress(Exception):
             m = ramp_metrics(sc, trace)
-            res["mean_power_w"] = round(m["mean_power_w"], 3)  # over the ramp, as the paper
+            res["mean_power_w"] = round(m["mean_power_ramp_w"], 3)  # over the commanded ramp
             res["angle_error_deg"] = round(m["angle_error_deg"], 4)
             res["rate_achieved_rad_s"] = round(m["rate_achieved_rad_s"], 5)
     return res

@@ -19,10 +19,13 @@ bound, and prints the demo's figures in the study's window (:func:`tools.demo.ra
 - ``flowforce``: the steady flow force on the priority spool's EF edge at 2200 rpm, F = 2 Cq
   cos(69 deg) A dp = 27 N (A = 7.4 mm^2 for 40 L/min at 73 bar, Cq 0.7), added to the spring
   preload (it acts to close the EF edge, like the spring).
+- ``fluct``: the paper case's "field" fluctuations (README): the pump's flow ripple (20 % peak to
+  peak, 11 teeth, its amplitude proportional to the pump flow, so growing with engine speed) and
+  the priority valve's limit cycle (0.25 at 30 Hz).
 - ``const+step``: the study's own kind of load, a constant axial load on the cylinder (its
   Table 4), at the end-of-ramp level of 0.26 rad/s (2050 N m), with the step input.
 
-Run from the repository root (about 2 min on 2 cores)::
+Run from the repository root (about 2 min on 2 cores, shared)::
 
     python docs/experiments/field_power_candidates.py
 """
@@ -49,6 +52,15 @@ CANDIDATES = {
     "ef13": ({"priority_valve.ef_back_pressure": 13.0}, {}),
     "tank10": ({"hose.tank_pressure": 10.0}, {}),
     "flowforce": ({"priority_valve.spring_preload": 154.301 + 27.0}, {}),
+    "fluct": (
+        {
+            "effects.pump_ripple": 0.2,
+            "effects.pump_ripple_teeth": 11.0,
+            "effects.priority_instability": 0.25,
+            "effects.priority_instability_frequency": 30.0,
+        },
+        {},
+    ),
     "const+step": (
         {
             "steering_load.scrub_torque": 2050.0,
