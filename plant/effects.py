@@ -154,17 +154,25 @@ CATALOGUE: dict[str, Effect] = {
 }
 
 
+#: effect parameters that count something (teeth): whole numbers only
+COUNT_PARAMS = ("teeth",)
+
+
 def apply_effects(params: PlantParams, effects: dict[str, dict] | None) -> PlantParams:
     """Parameters with the named effects switched on (values in the effect's units).
 
     ``effects`` maps effect names to their parameters, e.g. ``{"pump_ripple": {"amplitude":
     0.2}, "sensor_offset": {"channel": "pressure_a", "offset": 2.0}}``; parameters left out take
-    their defaults. Unknown names, missing channels and out-of-range values raise ConfigError.
+    their defaults. A channel effect on a second channel is keyed ``NAME@CHANNEL`` (e.g.
+    ``"sensor_offset@flow_a"``): both act. Unknown names, missing channels, out-of-range or
+    non-integer counts, and two entries setting the same parameter raise ConfigError.
     """
     if not effects:
         return params
     overrides: dict[str, float] = {}
-    for name, values in effects.items():
+    set_by: dict[str, str] = {}
+    for key_name, values in effects.items():
+        name = key_name.split("@", 1)[0]
         if name not in CATALOGUE:
             raise ConfigError(
                 f"unknown effect {name!r}: expected one of {', '.join(sorted(CATALOGUE))}"
@@ -192,7 +200,19 @@ def apply_effects(params: PlantParams, effects: dict[str, dict] | None) -> Plant
                     f"effect {name!r} parameter {p.name!r} = {v!r}: expected {p.min:g} to "
                     f"{p.max:g} {p.unit}"
                 )
+            if p.name in COUNT_PARAMS and float(v) != int(v):
+                raise ConfigError(
+                    f"effect {name!r} parameter {p.name!r} = {v!r}: expected a whole number "
+                    f"(a count) from {p.min:g} to {p.max:g}"
+                )
             key = p.key.format(channel=channel)
+            if key in set_by:
+                raise ConfigError(
+                    f"effect {name!r} parameter {p.name!r}"
+                    + (f" on {channel!r}" if channel else "")
+                    + f" is also set by {set_by[key]!r}; expected each effect once"
+                )
+            set_by[key] = key_name
             overrides[key] = float(v)
     for key in overrides:
         if key not in BY_KEY:  # a catalogue/schema mismatch is a programming error

@@ -42,7 +42,7 @@ def jacobian_pattern(n_probe: int = 96, seed: int = 0) -> np.ndarray:
     on its phase). An entry is in the pattern if any probe moved it.
     """
     from plant.circuit import N_INPUTS, STATE_SCALE, initial_state, oil_inputs
-    from plant.effects import CATALOGUE
+    from plant.effects import CATALOGUE, COUNT_PARAMS
     from plant.params import load_params
 
     base = load_params()
@@ -50,7 +50,8 @@ def jacobian_pattern(n_probe: int = 96, seed: int = 0) -> np.ndarray:
     for e in CATALOGUE.values():
         for prm in e.params:
             if "{channel}" not in prm.key:
-                over[prm.key] = 0.5 * (prm.min + prm.max)
+                mid = 0.5 * (prm.min + prm.max)
+                over[prm.key] = float(round(mid)) if prm.name in COUNT_PARAMS else mid
     n = N_STATES
     rng = np.random.default_rng(seed)
     pat = np.zeros((n, n), dtype=bool)

@@ -213,6 +213,11 @@ SCHEMA: list[Entry] = [
     ),
 ]
 
+#: parameters that count something: a whole number in the file (11 or 11.0, never 11.5)
+COUNTS: frozenset[str] = frozenset(
+    {"pump.teeth", "integrator.max_newton", "effects.pump_ripple_teeth"}
+)
+
 BY_KEY: dict[str, Entry] = {e.key: e for e in SCHEMA}
 INDEX: dict[str, int] = {e.key: i for i, e in enumerate(SCHEMA)}
 N_PARAMS = len(SCHEMA)
@@ -264,6 +269,11 @@ def _checked(entry: Entry, value: object, where: str) -> float:
             f"{where}: parameter {entry.key!r} = {value!r}: expected a number in {entry.unit}"
         )
     v = float(value)
+    if entry.key in COUNTS and math.isfinite(v) and not v.is_integer():
+        raise ConfigError(
+            f"{where}: parameter {entry.key!r} = {value!r}: expected a whole number (a count) "
+            f"from {entry.lo:g} to {entry.hi:g}"
+        )
     if not math.isfinite(v) or v < entry.lo or v > entry.hi:
         raise ConfigError(
             f"{where}: parameter {entry.key!r} = {v:g} {entry.unit}: expected "
@@ -281,6 +291,8 @@ def load_params(path: str | Path | None = None, overrides: dict | None = None) -
     """
     p = Path(path) if path is not None else DEFAULT_PATH
     where = str(p)
+    if p.exists() and not p.is_file():  # a FIFO or device would block the read
+        raise ConfigError(f"plant parameter file {where}: not a regular file")
     try:
         raw = p.read_bytes()
     except OSError as exc:

@@ -134,16 +134,21 @@ def open_writer(path: str | Path, channel: str = "vcan0", width: int = 0) -> can
     return _NumberedChannels(writer) if suf in _NUMBERED else writer
 
 
-def write_log(path: str | Path, messages: Iterable[can.Message]) -> int:
-    """Write ``messages`` to ``path``; return how many."""
+def write_log(path: str | Path, messages: Iterable[can.Message], force: bool = False) -> int:
+    """Write ``messages`` to ``path`` (by :mod:`tools.outputs`: a new file unless ``force``,
+    through a temporary file renamed into place); return how many."""
+    from tools.outputs import atomic_path
+
+    _suffix(path)
     n = 0
-    w = open_writer(path)
-    try:
-        for msg in messages:
-            w.on_message_received(msg)
-            n += 1
-    finally:
-        w.stop()
+    with atomic_path(path, force, "log file") as tmp:
+        w = open_writer(tmp)
+        try:
+            for msg in messages:
+                w.on_message_received(msg)
+                n += 1
+        finally:
+            w.stop()
     return n
 
 
@@ -151,9 +156,12 @@ def read_log(
     path: str | Path, channel_names: dict[int, str] | None = None
 ) -> Iterator[can.Message]:
     """Frames of a log file in file order; BLF/ASC channel numbers map back to bus names."""
+    from tools.outputs import refuse_fifo
+
     suf = _suffix(path)
-    if not Path(path).is_file():
+    if not Path(path).exists():
         raise DataError(f"log file {path} not found")
+    refuse_fifo(path, "a CAN log file")
     names = channel_names
     if names is None and suf in _NUMBERED:
         names = {v: k for k, v in CHANNEL_NUMBERS.items()}
@@ -178,7 +186,9 @@ def record(
     channel: str | None = None,
     clock=time.monotonic,
 ) -> int:
-    """Record frames from ``bus`` to ``path`` until ``duration`` s or ``max_frames``."""
+    """Record frames from ``bus`` to ``path`` until ``duration`` s or ``max_frames``.
+
+    ``path`` is written as it comes (callers give a temporary file, see :func:`log_cmd`)."""
     w = open_writer(path, channel=channel or str(getattr(bus, "channel", "vcan0") or "vcan0"))
     n = 0
     t_end = None if duration is None else clock() + duration
@@ -286,12 +296,20 @@ def _open_bus(interface: str, channel: str, bitrate: int | None):
 @click.option("--duration", "-d", type=float, default=None, help="Seconds (default: Ctrl-C).")
 @click.option("--max-frames", "-n", type=int, default=None)
 @click.option("--name", default=None, help="Bus name to store as the channel (e.g. tractor).")
-def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> None:
-    """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix)."""
+@click.option("--force", is_flag=True, help="Overwrite an existing OUTPUT.")
+def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, force) -> None:
+    """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix).
+
+    The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
+    ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
+    from tools.outputs import atomic_path, check_file
+
     _suffix(output)
+    check_file(output, force, "log file")
     bus = _open_bus(interface, channel, bitrate)
     try:
-        n = record(bus, output, duration=duration, max_frames=max_frames, channel=name)
+        with atomic_path(output, force, "log file", keep_partial=True) as tmp:
+            n = record(bus, tmp, duration=duration, max_frames=max_frames, channel=name)
     finally:
         bus.shutdown()
     click.echo(f"{n} frames -> {output}")
@@ -312,25 +330,45 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
     help="Replay into a node: MODULE:CALLABLE returning one (stepped at its period).",
 )
 @click.option("--out", "out_log", default=None, help="With --node: log the node's frames here.")
+@click.option("--force", is_flag=True, help="Overwrite an existing --out file.")
 @click.option(
     "--allow-transmit",
     is_flag=True,
     help="Needed to send on an interface other than virtual, udp_multicast or vcan.",
 )
 def replay_cmd(
-    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, out_log, allow_transmit
+    log,
+    interface,
+    channel,
+    bitrate,
+    fast,
+    speed,
+    dbc_name,
+    node_spec,
+    out_log,
+    force,
+    allow_transmit,
 ) -> None:
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
+    from tools.outputs import check_file
+
     if interface is None and dbc_name is None and node_spec is None:
         raise ConfigError(
             "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
         )
+    if not (speed > 0 and speed < float("inf")):  # also refuses NaN
+        raise ConfigError(f"--speed {speed}: expected a finite time scale > 0")
+    if out_log:
+        if node_spec is None:
+            raise ConfigError("--out: expected --node (it logs the node's frames)")
+        _suffix(out_log)
+        check_file(out_log, force, "log file")
     msgs = read_log(log)
     if node_spec is not None:
         node = _make_node(node_spec)
         sent = replay_into(node, msgs, realtime=not fast, speed=speed)
         if out_log:
-            write_log(out_log, sent)
+            write_log(out_log, sent, force)
         click.echo(json.dumps({"node": node.name, "frames_out": len(sent), "out": out_log}))
         return
     if interface is not None:

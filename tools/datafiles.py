@@ -22,10 +22,11 @@ from __future__ import annotations
 
 import csv
 import difflib
+import hashlib
 import io
 import os
-import tempfile
 import warnings
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,8 @@ import numpy as np
 
 from dbc.errors import DataError
 from tools import channels as ch
+from tools.inputs import Account, Span, assemble
+from tools.outputs import atomic_path, refuse_fifo, write_bytes
 
 SAMPLE_RATE = 1000.0  # Hz, the reference DAQ's rate
 SPOOL_STROKE = 4e-3  # m, full spool stroke: SolenoidDrive 1.0 = 4 mm set-point (paper)
@@ -55,6 +58,7 @@ class Run:
     data: dict[str, np.ndarray]
     source: str = ""
     notes: list[str] = field(default_factory=list)
+    account: Account | None = None  # what the file measured and what of it this run uses
 
     def __getitem__(self, channel: str) -> np.ndarray:
         if channel == "time":
@@ -72,7 +76,12 @@ class Run:
 
     def copy(self) -> Run:
         return Run(
-            self.name, self.t.copy(), {k: v.copy() for k, v in self.data.items()}, self.source
+            self.name,
+            self.t.copy(),
+            {k: v.copy() for k, v in self.data.items()},
+            self.source,
+            list(self.notes),
+            self.account,
         )
 
 
@@ -107,65 +116,43 @@ def _check_columns(names: Iterable[str], source: str) -> None:
         )
 
 
-def _check_time(t: np.ndarray, source: str) -> None:
-    if len(t) < 2:
-        raise DataError(f"{source}: channel 'time' has {len(t)} sample(s); expected at least 2")
-    if not np.all(np.isfinite(t)):
-        i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise DataError(f"{source}: channel 'time' is not finite at sample {i}; expected numbers")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        i = int(np.flatnonzero(d <= 0)[0]) + 1
-        raise DataError(
-            f"{source}: channel 'time' is not monotonic at sample {i} "
-            f"(t = {t[i]:.6g} s after {t[i - 1]:.6g} s); expected strictly increasing time"
-        )
-
-
 def finish_run(
-    name: str, t: np.ndarray, data: dict[str, np.ndarray], source: str, rate: float | None = None
-) -> Run:
-    """Check a record, derive missing Eq. 1 power, resample to a uniform grid (with a warning).
+    name: str,
+    t: np.ndarray,
+    data: dict[str, np.ndarray],
+    source: str,
+    rate: float | None = None,
+    allow_gaps: bool = False,
+    fmt: str = "csv",
+) -> list[Run]:
+    """Channels on one shared time base -> the runs to use (one, or with ``allow_gaps`` the
+    pieces between excluded spans), Eq. 1 power derived where the file has none.
 
-    ``rate`` forces a resampling rate [Hz]; by default a uniform record is kept as it is and a
-    non-uniform one goes onto a grid at its median rate.
-    """
+    ``rate`` forces a grid rate [Hz]; by default a uniform record is kept as it is and a
+    non-uniform one goes onto a grid at its median rate (see :mod:`tools.inputs`)."""
     t = np.asarray(t, dtype=float)
-    _check_time(t, source)
-    for n, v in data.items():
-        if len(v) != len(t):
-            raise DataError(
-                f"{source}: channel {n!r} has {len(v)} samples but 'time' has {len(t)}; "
-                "expected equal lengths (truncated record?)"
+    series = {n: (t, np.asarray(v, float)) for n, v in data.items()}
+    if not series:
+        series = {"time": (t, t)}
+    return _runs_of(name, source, fmt, series, rate=rate, allow_gaps=allow_gaps)
+
+
+def _runs_of(name: str, source: str, fmt: str, series, **kw) -> list[Run]:
+    pieces, account = assemble(source, fmt, series, **kw)
+    runs = []
+    for k, p in enumerate(pieces):
+        data = dict(p.data)
+        data.pop("time", None)
+        if "hydraulic_power" not in data:
+            data["hydraulic_power"] = ch.hydraulic_power(
+                data["pressure_a"], data["pressure_b"], data["flow_a"], data["flow_b"]
             )
-        if not np.all(np.isfinite(v)):
-            i = int(np.flatnonzero(~np.isfinite(v))[0])
-            raise DataError(
-                f"{source}: channel {n!r} is empty or not finite at sample {i} "
-                f"(t = {t[i]:.6g} s); expected a number in {ch.file_unit(n)}"
-            )
-    if "hydraulic_power" not in data:
-        data["hydraulic_power"] = ch.hydraulic_power(
-            data["pressure_a"], data["pressure_b"], data["flow_a"], data["flow_b"]
-        )
-    d = np.diff(t)
-    med = float(np.median(d))
-    target = 1.0 / rate if rate else med
-    uniform = np.max(np.abs(d - med)) <= _JITTER * med
-    notes: list[str] = []
-    if (rate and abs(med - target) > _JITTER * target) or not uniform:
-        n = int(np.floor((t[-1] - t[0]) / target + 1e-9)) + 1
-        grid = t[0] + target * np.arange(n)
-        msg = (
-            f"{source}: time base is not uniform at {1.0 / target:.6g} Hz "
-            f"(median interval {med * 1e3:.4g} ms, worst {np.max(d) * 1e3:.4g} ms); "
-            f"resampled linearly onto {n} samples at {1.0 / target:.6g} Hz"
-        )
-        warnings.warn(msg, DataWarning, stacklevel=3)
-        notes.append(msg)
-        data = {k: np.interp(grid, t, v) for k, v in data.items()}
-        t = grid
-    return Run(name, t, {k: np.asarray(v, float) for k, v in data.items()}, source, notes)
+        label = name if len(pieces) == 1 else f"{name}@{p.t[0]:.3f}s"
+        runs.append(Run(label, p.t, data, source, list(account.notes), account))
+        if k == 0:
+            for note in account.notes:
+                warnings.warn(note, DataWarning, stacklevel=4)
+    return runs
 
 
 # ----------------------------------------------------------------------------- CSV
@@ -187,7 +174,9 @@ def _is_can_csv(first: str) -> bool:
     return first.replace(" ", "").lower().startswith("timestamp,arbitration_id")
 
 
-def read_csv(path: str | os.PathLike, rate: float | None = None) -> Run:
+def read_csv(
+    path: str | os.PathLike, rate: float | None = None, allow_gaps: bool = False
+) -> list[Run]:
     """Read a DAQ export: one header row ``name [unit]`` (or a name row and a unit row), then
     one row per sample; ``#`` lines are comments. Delimiter ``,``, ``;`` or tab."""
     path = Path(path)
@@ -247,7 +236,7 @@ def read_csv(path: str | os.PathLike, rate: float | None = None) -> Run:
         raise DataError(f"{src}: {bad or exc}") from exc
     cols = {n: ch.to_si(n, arr[:, i]) for i, n in enumerate(names)}
     t = cols.pop("time")
-    return finish_run(path.stem, t, cols, src, rate)
+    return finish_run(path.stem, t, cols, src, rate, allow_gaps)
 
 
 def _looks_numeric(line: str, delim: str) -> bool:
@@ -279,14 +268,17 @@ def write_csv(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
     buf = io.StringIO()
     fmt = ["%.6f"] + ["%.9g"] * (len(cols) - 1)
     np.savetxt(buf, np.column_stack(cols), delimiter=",", fmt=fmt, header=header, comments="")
-    return _atomic_write(path, buf.getvalue().encode(), force)
+    return write_bytes(path, buf.getvalue().encode(), force)
 
 
 # ----------------------------------------------------------------------------- MDF4
 
 
-def read_mdf(path: str | os.PathLike, rate: float | None = None) -> Run:
-    """Read an ASAM MDF4 file written by a DAQ or by :func:`write_mdf` (asammdf)."""
+def read_mdf(
+    path: str | os.PathLike, rate: float | None = None, allow_gaps: bool = False
+) -> list[Run]:
+    """Read an ASAM MDF4 file written by a DAQ or by :func:`write_mdf` (asammdf); channels on
+    different time bases are each checked for gaps and coverage (:mod:`tools.inputs`)."""
     from asammdf import MDF
 
     path = Path(path)
@@ -296,38 +288,36 @@ def read_mdf(path: str | os.PathLike, rate: float | None = None) -> Run:
     try:
         mdf = MDF(str(path))
     except Exception as exc:  # asammdf raises many kinds on a broken file
-        raise DataError(f"{src}: not a readable MDF4 file ({exc}); expected ASAM MDF 4.x") from exc
+        raise DataError(
+            f"{src}: not a readable MDF4 file ({_one_line(exc)}); expected ASAM MDF 4.x"
+        ) from exc
     try:
         names = [n for n in mdf.channels_db if not n.startswith("$") and n not in ("t", "time")]
         names = [n for n in names if not _is_master(mdf, n)]
         if any(n.startswith("CAN_DataFrame") for n in names):
             raise DataError(f"{src}: holds raw CAN frames; read it as a CAN log, expected channels")
         _check_columns(["time", *names], src)
-        sigs = {}
+        series = {}
         for n in names:
-            s = mdf.get(n)
+            try:
+                s = mdf.get(n)
+                ts, vs = np.asarray(s.timestamps, float), np.asarray(s.samples, float)
+            except DataError:
+                raise
+            except Exception as exc:  # a damaged data block
+                raise DataError(
+                    f"{src}: channel {n!r} unreadable ({_one_line(exc)}); expected ASAM MDF 4.x"
+                ) from exc
             ch.check_unit(n, s.unit or "", src)
-            sigs[n] = (np.asarray(s.timestamps, float), ch.to_si(n, np.asarray(s.samples, float)))
+            series[n] = (ts, ch.to_si(n, vs))
     finally:
         mdf.close()
-    t = next(iter(sigs.values()))[0]
-    same = all(len(ts) == len(t) and np.array_equal(ts, t) for ts, _ in sigs.values())
-    if not same:
-        lens = {n: len(ts) for n, (ts, _) in sigs.items()}
-        ref = max(lens, key=lambda n: lens[n])
-        t = sigs[ref][0]
-        _check_time(t, src)
-        msg = (
-            f"{src}: channels have different time bases; resampled onto {ref!r}'s {len(t)} samples"
-        )
-        warnings.warn(msg, DataWarning, stacklevel=2)
-        data = {}
-        for n, (ts, v) in sigs.items():
-            _check_time(ts, f"{src} channel {n!r}")
-            data[n] = np.interp(t, ts, v)
-    else:
-        data = {n: v for n, (_, v) in sigs.items()}
-    return finish_run(path.stem, t, data, src, rate)
+    return _runs_of(path.stem, src, "mdf4", series, rate=rate, allow_gaps=allow_gaps)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return (text[:160] + "...") if len(text) > 160 else (text or type(exc).__name__)
 
 
 def _is_master(mdf, name: str) -> bool:
@@ -343,7 +333,6 @@ def write_mdf(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
     from asammdf import MDF, Signal
 
     path = Path(path)
-    _refuse_existing(path, force)
     mdf = MDF(version="4.10")
     t = ch.from_si("time", run.t)
     sigs = [
@@ -357,15 +346,13 @@ def write_mdf(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
         for n in ch.CHANNEL_NAMES[1:]
     ]
     mdf.append(sigs, comment="ehpv run")
-    fd, tmp = tempfile.mkstemp(suffix=path.suffix or ".mf4", dir=path.parent or ".")
-    os.close(fd)
     try:
-        out = mdf.save(tmp, overwrite=True)
-        mdf.close()
-        os.replace(out, path)
+        with atomic_path(path, force) as tmp:
+            out = mdf.save(tmp, overwrite=True)
+            if Path(out) != tmp:  # asammdf may change the suffix
+                os.replace(out, tmp)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        mdf.close()
     return path
 
 
@@ -424,11 +411,56 @@ def _is_can_file(path: Path) -> bool:
     return False
 
 
-def read_can_log(path: str | os.PathLike, rate: float = SAMPLE_RATE) -> Run:
+def _names_by_id(codecs) -> dict[tuple[str, int], str]:
+    """(bus, arbitration id or PGN) -> message name, to charge a rejected frame to its message."""
+    out = {}
+    for bus, codec in codecs.items():
+        for m in codec.db.messages:
+            if m.is_extended:
+                out[(bus, m.pgn)] = m.name
+            else:
+                out[(bus, m.frame_id)] = m.name
+    return out
+
+
+def _message_of(names, bus: str, msg) -> str:
+    aid = msg.arbitration_id
+    if msg.is_extended_id:
+        pgn = (aid >> 8) & 0x3FFFF
+        key = pgn & 0x3FF00 if (pgn >> 8) & 0xFF < 240 else pgn
+    else:
+        key = aid
+    return names.get((bus, key), f"0x{aid:X}")
+
+
+def _truncation(path: Path, reader, n_frames: int, t_last: float) -> Span | None:
+    """A Span if the file says it is incomplete: a BLF with fewer objects or bytes than its
+    header counts, an ASC without its closing ``End TriggerBlock``."""
+    suf = path.suffix.lower()
+    if suf == ".blf":
+        expected = int(getattr(reader, "object_count", 0) or 0)
+        size = int(getattr(reader, "file_size", 0) or 0)
+        if n_frames < expected or (size and path.stat().st_size < size):
+            return Span("*", t_last, t_last, max(expected - n_frames, 0), "truncated")
+    if suf == ".asc":
+        with open(path, "rb") as f:
+            f.seek(max(path.stat().st_size - 256, 0))
+            tail = f.read().decode("latin-1").lower()
+        if "end triggerblock" not in tail:
+            return Span("*", t_last, t_last, 0, "truncated")
+    return None
+
+
+def read_can_log(
+    path: str | os.PathLike, rate: float = SAMPLE_RATE, allow_gaps: bool = False
+) -> list[Run]:
     """Read a python-can log, decode it through the DBC, hold each signal onto a ``rate`` grid.
 
-    CAN signals arrive at their own cycle times (1 ms to 100 ms), so the record is always
-    resampled (zero-order hold of the last valid value) and a :class:`DataWarning` says so.
+    CAN signals arrive at their own cycle times (1 ms to 100 ms), so the record is always put
+    on the grid by a zero-order hold of each signal's last valid frame (the account says so).
+    Frames the codec rejects (checksum, counter, DLC, ...) are counted per message and reason;
+    the holes they leave are spans like any gap (:mod:`tools.inputs`). Times are counted
+    from the first time every channel has a frame.
     """
     import can
 
@@ -437,28 +469,42 @@ def read_can_log(path: str | os.PathLike, rate: float = SAMPLE_RATE) -> Run:
     if not path.is_file():
         raise DataError(f"{src}: no such file; expected a CAN log")
     codecs = _codecs()
+    ids = _names_by_id(codecs)
     series: dict[tuple[str, str], tuple[list[float], list[float]]] = {}
+    bad_t: dict[str, list[float]] = {}
+    rejected: dict[str, dict[str, int]] = {}
     try:
         reader = can.LogReader(str(path))
-    except ValueError as exc:
-        raise DataError(f"{src}: {exc}; expected a CAN log (.asc .blf .log .trc .csv)") from exc
+    except Exception as exc:  # ValueError, BLFParseError, struct.error, UnicodeDecodeError...
+        raise DataError(
+            f"{src}: not a readable CAN log ({_one_line(exc)}); expected .asc .blf .log .trc .csv"
+        ) from exc
     n_frames = 0
     t_prev = -np.inf
+    broken: Exception | None = None
     try:
         for msg in reader:
             n_frames += 1
-            if msg.is_error_frame or msg.is_remote_frame:
-                continue
             bus = "tractor" if msg.is_extended_id else "steering_io"
             t = float(msg.timestamp)
+            if not np.isfinite(t):
+                raise DataError(f"{src}: frame {n_frames} has time stamp {t}; expected a number")
             if t < t_prev - 1e-6:
                 raise DataError(
                     f"{src}: frame {n_frames} (id 0x{msg.arbitration_id:X}) at t = {t:.6f} s comes "
                     f"after t = {t_prev:.6f} s; expected a log in time order"
                 )
             t_prev = max(t_prev, t)
+            before = Counter(codecs[bus].rejections)
             dec = codecs[bus].decode(msg, t)
             if dec is None:
+                reason = next(iter(codecs[bus].rejections - before), "rejected")
+                if reason in ("unknown_id", "error_frame", "remote_frame"):
+                    continue  # not a frame of the record's messages
+                name = _message_of(ids, bus, msg)
+                r = rejected.setdefault(name, {})
+                r[reason] = r.get(reason, 0) + 1
+                bad_t.setdefault(name, []).append(t)
                 continue
             for sig, val in dec.signals.items():
                 if val is None:
@@ -469,46 +515,70 @@ def read_can_log(path: str | os.PathLike, rate: float = SAMPLE_RATE) -> Run:
     except DataError:
         raise
     except Exception as exc:  # python-can readers raise ValueError/struct.error on broken lines
-        raise DataError(
-            f"{src}: unreadable after frame {n_frames} ({exc}); expected a complete CAN log"
-        ) from exc
+        broken = exc
     finally:
         stop = getattr(reader, "stop", None)
         if stop:
             stop()
+    truncated = None
+    if broken is not None:
+        if not allow_gaps or not np.isfinite(t_prev):
+            raise DataError(
+                f"{src}: unreadable after frame {n_frames} ({_one_line(broken)}); expected a "
+                "complete CAN log (--allow-gaps uses the frames before)"
+            ) from broken
+        truncated = Span("*", float(t_prev), float(t_prev), 0, "truncated")
+    elif np.isfinite(t_prev):
+        truncated = _truncation(path, reader, n_frames, float(t_prev))
     chosen: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    rejected_t: dict[str, np.ndarray] = {}
     for chan, sources in _CAN_SOURCES.items():
         for mname, sname, scale in sources:
             if (mname, sname) in series and len(series[(mname, sname)][0]) > 0:
                 ts, vs = series[(mname, sname)]
                 chosen[chan] = (np.asarray(ts), np.asarray(vs) * scale)
+                rejected_t[chan] = np.asarray(bad_t.get(mname, []))
                 break
         else:
             alts = " or ".join(f"{m}.{s}" for m, s, _ in sources)
             raise DataError(
                 f"{src}: channel {chan!r} is missing; expected valid frames of {alts} in the log "
-                f"({n_frames} frames read)"
+                f"({n_frames} frames read"
+                + (f", rejected: {_rejections(rejected)}" if rejected else "")
+                + ")"
             )
-    t0 = max(ts[0] for ts, _ in chosen.values())
-    t1 = min(ts[-1] for ts, _ in chosen.values())
-    if t1 - t0 < 2.0 / rate:
-        raise DataError(
-            f"{src}: the channels overlap for {max(t1 - t0, 0):.4g} s only; expected a record"
-        )
-    n = int(np.floor((t1 - t0) * rate + 1e-6)) + 1
-    grid = t0 + np.arange(n) / rate
-    data = {}
+    t0 = max(float(ts[0]) for ts, _ in chosen.values())
     for chan, (ts, vs) in chosen.items():
-        idx = np.searchsorted(ts, grid + 1e-9, side="right") - 1
-        data[chan] = vs[np.clip(idx, 0, len(vs) - 1)]
-    msg = (
-        f"{src}: CAN signals held onto a uniform {rate:.6g} Hz grid from {t0:.6g} s to {t1:.6g} s "
-        "(zero-order hold of each signal's last frame)"
+        if len(ts) < 2:
+            raise DataError(
+                f"{src}: channel {chan!r} has {len(ts)} frame(s); expected a record of frames"
+            )
+        chosen[chan] = (ts - t0, vs)
+        rejected_t[chan] = rejected_t[chan] - t0
+    if truncated is not None:
+        truncated = Span("*", truncated.t0 - t0, truncated.t1 - t0, truncated.count, "truncated")
+    note = (
+        f"{src}: CAN signals held onto a uniform {rate:.6g} Hz grid "
+        "(zero-order hold of each signal's last frame); times from t = "
+        f"{t0:.6f} s of the log"
     )
-    warnings.warn(msg, DataWarning, stacklevel=2)
-    run = finish_run(path.name.split(".")[0], grid - t0, data, src)
-    run.notes.append(msg)
-    return run
+    return _runs_of(
+        path.name.split(".")[0],
+        src,
+        "can" + path.suffix.lower(),
+        chosen,
+        rate=rate,
+        hold=True,
+        allow_gaps=allow_gaps,
+        rejected_t=rejected_t,
+        rejected=rejected,
+        truncated=truncated,
+        notes=[note],
+    )
+
+
+def _rejections(rejected: dict[str, dict[str, int]]) -> str:
+    return ", ".join(f"{m} {r} x{n}" for m, rs in sorted(rejected.items()) for r, n in rs.items())
 
 
 def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
@@ -518,7 +588,6 @@ def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Pat
     from dbc import Codec, load_database
 
     path = Path(path)
-    _refuse_existing(path, force)
     codecs: dict[str, Codec] = {}
     t = run.t
     frames: list[can.Message] = []
@@ -530,16 +599,9 @@ def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Pat
         for i in range(0, len(t), step):
             frames.append(codec.encode(mname, _signals_for(mname, run, i), t=float(t[i])))
     frames.sort(key=lambda m: m.timestamp)
-    fd, tmp = tempfile.mkstemp(suffix="".join(path.suffixes) or ".log", dir=path.parent or ".")
-    os.close(fd)
-    try:
-        with can.Logger(tmp) as logger:
-            for m in frames:
-                logger.on_message_received(m)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path, force) as tmp, can.Logger(str(tmp)) as logger:
+        for m in frames:
+            logger.on_message_received(m)
     return path
 
 
@@ -570,45 +632,44 @@ def _signals_for(mname: str, run: Run, i: int) -> dict[str, float]:
 # ----------------------------------------------------------------------------- dispatch
 
 
-def _refuse_existing(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise DataError(f"{path}: exists; expected a new output file (use --force to overwrite)")
-    if not path.parent.exists():
-        raise DataError(
-            f"{path}: directory {path.parent} does not exist; expected an existing directory"
-        )
-
-
-def _atomic_write(path: Path, payload: bytes, force: bool) -> Path:
-    _refuse_existing(path, force)
-    fd, tmp = tempfile.mkstemp(suffix=path.suffix, dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
-
-
-def read_run(path: str | os.PathLike, rate: float | None = None) -> Run:
-    """Read a run from CSV, MDF4 or a CAN log, chosen by the file's suffix (and content)."""
+def read_record(
+    path: str | os.PathLike, rate: float | None = None, allow_gaps: bool = False
+) -> list[Run]:
+    """Read a record from CSV, MDF4 or a CAN log, chosen by the file's suffix (and content):
+    one run, or with ``allow_gaps`` the pieces between the spans left out, each carrying the
+    file's :class:`tools.inputs.Account`. The file is only read, and must be a regular file
+    (a FIFO would block)."""
     path = Path(path)
     if not path.exists():
         raise DataError(
             f"{path}: no such file; expected a run file (.csv, .mf4, .asc, .blf, .log, .trc)"
         )
+    refuse_fifo(path, "a run file (.csv, .mf4, .asc, .blf, .log, .trc)")
     suf = path.suffix.lower()
+    if suf not in (".csv", *MDF_SUFFIXES) and not _is_can_file(path):
+        raise DataError(
+            f"{path}: unknown suffix {suf!r}; expected .csv, .mf4, .asc, .blf, .log or .trc"
+        )
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({exc.strerror}); expected a readable file") from None
     if _is_can_file(path):
-        return read_can_log(path, rate or SAMPLE_RATE)
-    if suf == ".csv":
-        return read_csv(path, rate)
-    if suf in MDF_SUFFIXES:
-        return read_mdf(path, rate)
-    raise DataError(
-        f"{path}: unknown suffix {suf!r}; expected .csv, .mf4, .asc, .blf, .log or .trc"
-    )
+        runs = read_can_log(path, rate or SAMPLE_RATE, allow_gaps)
+    elif suf == ".csv":
+        runs = read_csv(path, rate, allow_gaps)
+    else:
+        runs = read_mdf(path, rate, allow_gaps)
+    for r in runs:
+        r.account.sha256 = digest
+    return runs
+
+
+def read_run(path: str | os.PathLike, rate: float | None = None, allow_gaps: bool = False) -> Run:
+    """:func:`read_record` of a file that gives one run (with ``allow_gaps``, the longest
+    piece)."""
+    runs = read_record(path, rate, allow_gaps)
+    return max(runs, key=lambda r: len(r.t))
 
 
 def write_run(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
@@ -626,9 +687,22 @@ def write_run(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
     )
 
 
-def read_runs(paths: Iterable[str | os.PathLike]) -> list[Run]:
-    """Read several runs; names are made unique by appending an index where they clash."""
-    runs = [read_run(p) for p in paths]
+def read_runs(paths: Iterable[str | os.PathLike], allow_gaps: bool = False) -> list[Run]:
+    """Read several records (each may give several pieces with ``allow_gaps``). A file given
+    twice, by name or by content, is refused: it would be its own held-out data. Names are
+    made unique by appending an index where they clash."""
+    runs: list[Run] = []
+    seen_files: dict[str, str] = {}
+    for p in paths:
+        rec = read_record(p, allow_gaps=allow_gaps)
+        acc = rec[0].account
+        key = acc.sha256 if acc is not None and acc.sha256 else str(Path(p).resolve())
+        if key in seen_files:
+            raise DataError(
+                f"{p}: the same record as {seen_files[key]} (same content); expected each run once"
+            )
+        seen_files[key] = str(p)
+        runs += rec
     seen: dict[str, int] = {}
     for r in runs:
         k = seen.get(r.name, 0)
@@ -636,3 +710,13 @@ def read_runs(paths: Iterable[str | os.PathLike]) -> list[Run]:
         if k:
             r.name = f"{r.name}#{k}"
     return runs
+
+
+def accounts(runs: Iterable[Run]) -> list[dict]:
+    """The input account of every file behind ``runs`` (once per file), for JSON and reports."""
+    out, seen = [], set()
+    for r in runs:
+        if r.account is not None and id(r.account) not in seen:
+            seen.add(id(r.account))
+            out.append(r.account.to_json())
+    return out

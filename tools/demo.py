@@ -170,12 +170,14 @@ def run_demo(progress: bool = False, jobs: int = 1) -> tuple[dict[str, Any], lis
     return doc, results
 
 
-def plot_demo(results: list, path: str) -> None:
+def plot_demo(results: list, path: str, force: bool = False) -> None:
     """Front-axle angle, hydraulic power and spool opening of every case over time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from tools.outputs import save_figure
 
     fig, axes = plt.subplots(3, 3, figsize=(15, 10), sharex="col")
     for res in results:
@@ -200,7 +202,7 @@ def plot_demo(results: list, path: str) -> None:
         ax.grid(alpha=0.3)
     fig.suptitle("ehpv demo: paper test matrix, closed loop over CAN in virtual time")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, force, dpi=110)
     plt.close(fig)
 
 
@@ -214,11 +216,16 @@ def plot_demo(results: list, path: str) -> None:
     show_default=True,
     help="Worker processes (the cases are independent; results do not depend on it).",
 )
-def demo_cmd(as_json: bool, plot_path: str | None, jobs: int) -> int:
+@click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
+def demo_cmd(as_json: bool, plot_path: str | None, jobs: int, force: bool) -> int:
     """The paper's 18-case steering test, firmware and plant closed over CAN in virtual time."""
+    from tools.outputs import check_figure
+
+    if plot_path:
+        check_figure(plot_path, force)
     doc, results = run_demo(progress=not as_json, jobs=jobs)
     if plot_path:
-        plot_demo(results, plot_path)
+        plot_demo(results, plot_path, force)
     bad = check_cases(doc["cases"])
     if as_json:
         click.echo(json.dumps(doc, indent=2))

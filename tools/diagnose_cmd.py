@@ -21,7 +21,6 @@ winning effect's ``[effects]`` entries set (loadable by ``plant.params.load_para
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -30,10 +29,11 @@ from pathlib import Path
 import click
 import numpy as np
 
-from dbc.errors import ConfigError, DataError
-from tools.datafiles import Run, read_runs
+from dbc.errors import ConfigError
+from tools import outputs
+from tools.datafiles import Run, accounts, read_runs
 from tools.diagnosis import Diagnosis, diagnose
-from tools.validate_cmd import identity_figure, report_dir, spectrum_figure, time_figure, write_json
+from tools.validate_cmd import identity_figure, spectrum_figure, time_figure, write_json
 
 
 @contextlib.contextmanager
@@ -218,9 +218,7 @@ def write_model_file(
     """
     from plant.params import SCHEMA, load_params
 
-    path = Path(path)
-    if path.exists() and not force:
-        raise DataError(f"{path}: exists; expected a new model file (use --force to overwrite)")
+    path = outputs.check_file(path, force, "model file")
     p = extended_params(d, replay)
     what = _selected(d, replay)
     base = replay.params
@@ -250,14 +248,9 @@ def write_model_file(
         src = src.replace("\\", "/").replace('"', "'")
         lines.append(f'{name} = {{ value = {v!r}, unit = "{e.unit}", source = "{src}" }}')
     text = "\n".join(lines) + "\n"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    try:
+    with outputs.atomic_path(path, force, "model file") as tmp:
+        tmp.write_text(text)
         load_params(tmp)  # the file must load as a plant parameter file
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
@@ -344,8 +337,14 @@ def _summary(d: Diagnosis) -> str:
 @click.option("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786.")
 @click.option("--workers", type=int, default=None, help="Local worker processes (0: none).")
 @click.option("--force", is_flag=True, help="Overwrite the model file / a non-empty report.")
+@click.option(
+    "--allow-gaps",
+    is_flag=True,
+    help="Leave unmeasured spans (gaps, rejected frames, channels ending early) out of every "
+    "fit and metric instead of refusing the run; they are listed in the JSON and the report.",
+)
 def diagnose_cmd(
-    runs, as_json, report, out_model, base_model, passes, scheduler, workers, force
+    runs, as_json, report, out_model, base_model, passes, scheduler, workers, force, allow_gaps
 ) -> None:
     """Find the effect the model (nominal, or --model) misses in RUN files, fit it, report the
     gain; with --passes N, go on from the extended model.
@@ -359,11 +358,12 @@ def diagnose_cmd(
 
     if passes < 1:  # before anything is read or written (diagnose_passes checks it too)
         raise ConfigError(f"--passes {passes}: expected 1 or more")
-    if out_model and Path(out_model).exists() and not force:
-        raise DataError(f"{out_model}: exists; expected a new model file (use --force)")
+    if out_model:  # every output is checked before the diagnosis runs
+        outputs.check_file(out_model, force, "model file")
+    if report:
+        outputs.check_folder(report, force)
     replay = PlantReplay(load_params(base_model) if base_model else None)
-    out = report_dir(report, force) if report else None
-    data = read_runs(runs)
+    data = read_runs(runs, allow_gaps=allow_gaps)
     with make_executor(scheduler, workers) as ex:
         done = diagnose_passes(data, replay, passes, ex, base_name=base_model or "nominal")
     first, last = done[0].diagnosis, done[-1]
@@ -372,18 +372,21 @@ def diagnose_cmd(
         first.model_file = str(
             write_model_file(out_model, last.diagnosis, last.replay, force, history)
         )
-    if out is not None:
-        for k, p in enumerate(done):
-            sub = out if len(done) == 1 else out / f"pass{k + 1}"
-            sub.mkdir(parents=True, exist_ok=True)
-            write_diagnosis_report(sub, data, p.diagnosis, p.replay)
     result = {
         **first.to_json(),
         "passes": [p.to_json() for p in done],
         "overall": overall_gain(data, done),
+        "inputs": accounts(data),
     }
+    if report:
+        with outputs.report_folder(report, force) as out:
+            for k, p in enumerate(done):
+                sub = out if len(done) == 1 else out / f"pass{k + 1}"
+                sub.mkdir(parents=True, exist_ok=True)
+                write_diagnosis_report(sub, data, p.diagnosis, p.replay)
+            write_json(out / "inputs.json", result["inputs"])
     if as_json:
-        click.echo(json.dumps(result, indent=2, default=float))
+        click.echo(outputs.dumps(result, indent=2))
     else:
         for k, p in enumerate(done):
             if len(done) > 1:
@@ -400,3 +403,5 @@ def diagnose_cmd(
         )
         if first.model_file:
             click.echo(f"extended model: {first.model_file}")
+        for line in dict.fromkeys(r.account.summary() for r in data if r.account is not None):
+            click.echo(f"input: {line}")

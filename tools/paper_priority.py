@@ -11,11 +11,14 @@ import click
 @click.command("priority")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False), help="Write a PNG plot.")
+@click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
 @click.option(
     "--params", "params_file", type=click.Path(dir_okay=False), help="Plant parameter file."
 )
 @click.option("--speed-step", default=100.0, show_default=True, help="rpm between points.")
-def priority_cmd(as_json: bool, plot_file: str | None, params_file: str | None, speed_step):
+def priority_cmd(
+    as_json: bool, plot_file: str | None, params_file: str | None, speed_step, force: bool
+):
     """Priority-valve control flow (CF) vs engine speed at 25/50/75 % EHPV spool opening
     (600-2800 rpm) and vs oil temperature (20-100 C, full opening, 2200 rpm).
 
@@ -24,12 +27,15 @@ def priority_cmd(as_json: bool, plot_file: str | None, params_file: str | None, 
     """
     from plant.paper_tests import priority_report
     from plant.params import load_params
+    from tools.outputs import check_figure
 
     if not speed_step > 0:
         raise click.BadParameter("expected a positive number of rpm", param_hint="--speed-step")
+    if plot_file:
+        check_figure(plot_file, force)
     rep = priority_report(load_params(params_file), speed_step=float(speed_step))
     if plot_file:
-        _plot(rep, plot_file)
+        _plot(rep, plot_file, force)
     if as_json:
         click.echo(json.dumps(rep, indent=2))
     else:
@@ -42,8 +48,10 @@ def priority_cmd(as_json: bool, plot_file: str | None, params_file: str | None, 
             click.echo(f"  {row['oil_temp_c']:5.0f} C: {row['control_flow_lpm']:7.3f}")
 
 
-def _plot(rep: dict, path: str) -> None:
+def _plot(rep: dict, path: str, force: bool = False) -> None:
     import matplotlib
+
+    from tools.outputs import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -66,5 +74,5 @@ def _plot(rep: dict, path: str) -> None:
     a2.set_title("CF vs oil temperature (100 % spool, 2200 rpm)")
     a2.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, force, dpi=110)
     plt.close(fig)

@@ -11,10 +11,11 @@ import click
 @click.command("step")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False), help="Write a PNG plot.")
+@click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
 @click.option(
     "--params", "params_file", type=click.Path(dir_okay=False), help="Plant parameter file."
 )
-def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None):
+def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None, force: bool):
     """Spool steps to 25/50/75 % of 4 mm at 900/1400/2200 rpm (oil 40 C, constant axial load).
 
     Flow and pressure are those of the hose EHPV -> cylinder A; hydraulic power by the paper's
@@ -22,11 +23,14 @@ def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None):
     """
     from plant.paper_tests import step_report
     from plant.params import load_params
+    from tools.outputs import check_figure
 
+    if plot_file:
+        check_figure(plot_file, force)
     params = load_params(params_file)
     rep = step_report(params)
     if plot_file:
-        _plot(params, plot_file)
+        _plot(params, plot_file, force)
     if as_json:
         click.echo(json.dumps(rep, indent=2))
         return
@@ -43,13 +47,14 @@ def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None):
         click.echo(f"{c['engine_rpm']:5.0f} {c['spool_pct']:5.0f} | " + " | ".join(cells))
 
 
-def _plot(params, path: str) -> None:
+def _plot(params, path: str, force: bool = False) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from plant.paper_tests import LPM, STEP_OPENINGS, STEP_SPEEDS, step_run
+    from tools.outputs import save_figure
 
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=True)
     for j, rpm in enumerate(STEP_SPEEDS):
@@ -69,5 +74,5 @@ def _plot(params, path: str) -> None:
         ax.grid(alpha=0.3)
         ax.set_xlim(-0.02, 0.5)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, force, dpi=110)
     plt.close(fig)

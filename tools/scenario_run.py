@@ -134,12 +134,14 @@ def run_metrics(res: Any) -> dict[str, Any]:
     return doc
 
 
-def plot_run(res: Any, path: str) -> None:
+def plot_run(res: Any, path: str, force: bool = False) -> None:
     """Angle, spool and power over time; for field runs also the path and the cross-track."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from tools.outputs import save_figure
 
     sc = res.scenario
     tr = res.trace
@@ -165,7 +167,7 @@ def plot_run(res: Any, path: str) -> None:
     axes[1].legend(fontsize=8)
     fig.suptitle(f"ehpv run {sc.name}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, force, dpi=110)
     plt.close(fig)
 
 
@@ -173,15 +175,19 @@ def plot_run(res: Any, path: str) -> None:
 @click.argument("scenario", type=str)
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Write a PNG figure.")
-def run_cmd(scenario: str, as_json: bool, plot_path: str | None) -> int:
+@click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
+def run_cmd(scenario: str, as_json: bool, plot_path: str | None, force: bool) -> int:
     """Run SCENARIO (a TOML file, or a shipped name such as ab_line) closed loop in virtual time."""
     from tools.cosim import run_scenario
+    from tools.outputs import check_figure
 
+    if plot_path:
+        check_figure(plot_path, force)
     sc = load_scenario(scenario)
     res = run_scenario(sc)
     doc = run_metrics(res)
     if plot_path:
-        plot_run(res, plot_path)
+        plot_run(res, plot_path, force)
     if as_json:
         click.echo(json.dumps(doc, indent=2, default=_json_default))
         return 0

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +105,8 @@ def parse_effect(text: str) -> tuple[str, dict[str, float | str]]:
         if not eq:
             raise ConfigError(f"effect {text!r}: {item!r}: expected param=value")
         k = k.strip()
+        if k in values:
+            raise ConfigError(f"effect {text!r}: parameter {k!r} given twice; expected it once")
         if k == "channel":
             values[k] = v.strip()
             continue
@@ -113,6 +115,22 @@ def parse_effect(text: str) -> tuple[str, dict[str, float | str]]:
         except ValueError:
             raise ConfigError(f"effect {text!r}: {k} = {v!r}: expected a number") from None
     return name, values
+
+
+def parse_effects(texts: Sequence[str]) -> dict[str, dict[str, float | str]]:
+    """Several ``--effect`` texts -> the mapping :func:`plant.effects.apply_effects` takes; the
+    same effect twice is refused, a channel effect on two channels acts on both."""
+    out: dict[str, dict[str, float | str]] = {}
+    seen: set[tuple[str, object]] = set()
+    for text in texts:
+        name, values = parse_effect(text)
+        channel = values.get("channel")
+        if (name, channel) in seen:
+            where = f" on {channel!r}" if channel else ""
+            raise ConfigError(f"effect {text!r}: {name!r}{where} given twice; expected it once")
+        seen.add((name, channel))
+        out[name if name not in out else f"{name}@{channel}"] = values
+    return out
 
 
 def paper_target(t: np.ndarray | float, case: PaperCase) -> np.ndarray:
@@ -823,17 +841,23 @@ def simulate_cmd(
     scenario, effects, noise, seed, duration, oil_temp, controller, out, force
 ) -> None:
     """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
+    from plant.effects import apply_effects
+    from plant.params import load_params
+    from tools.outputs import check_file
+
     case = parse_scenario(scenario)
-    eff: dict[str, dict] = {}
-    for e in effects:
-        name, values = parse_effect(e)
-        eff[name] = values
+    eff = parse_effects(effects)
     if duration is not None and not 1.0 <= duration <= 600.0:
         raise ConfigError(f"--duration {duration:g}: expected 1 to 600 s")
-    if Path(out).exists() and not force:
-        from dbc.errors import DataError
-
-        raise DataError(f"{out}: exists; expected a new output file (use --force to overwrite)")
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: expected a whole number >= 0")
+    if Path(out).suffix.lower() not in (".csv", ".mf4", ".mdf", ".asc", ".blf", ".log", ".trc"):
+        raise ConfigError(
+            f"--out {out}: unknown suffix {Path(out).suffix!r}; expected .csv, .mf4, .asc, "
+            ".blf, .log or .trc"
+        )
+    check_file(out, force, "run file")
+    apply_effects(load_params(), eff)  # every effect checked before the run is simulated
     make = firmware_field_run if controller == "firmware" else field_run
     run = make(
         case, eff, noise=noise == "default", seed=seed, duration=duration, oil_temp_c=oil_temp

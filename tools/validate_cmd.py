@@ -18,7 +18,6 @@ out. The default scores the whole record.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -27,8 +26,8 @@ import numpy as np
 
 from dbc.errors import DataError
 from tools import channels as ch
-from tools import metrics
-from tools.datafiles import Run, read_runs
+from tools import metrics, outputs
+from tools.datafiles import Run, accounts, read_runs
 
 _PLOT = ("hydraulic_power", "pressure_a", "pressure_b", "flow_a", "flow_b", "wheel_angle_left")
 
@@ -42,20 +41,14 @@ def _plt():
     return plt
 
 
-def report_dir(path: str | Path, force: bool = False) -> Path:
-    """Create the report directory; refuse to write into a non-empty one without ``force``."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise DataError(f"{p}: exists and is not a directory; expected a report directory")
-    if p.exists() and any(p.iterdir()) and not force:
-        raise DataError(f"{p}: not empty; expected a new report directory (use --force)")
-    p.mkdir(parents=True, exist_ok=True)
-    return p
-
-
 def write_json(path: Path, payload: object) -> Path:
-    path.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    return path
+    """Strict JSON into a report folder (:func:`tools.outputs.write_json`)."""
+    return outputs.write_json(path, payload, force=True)
+
+
+def _save(fig, path: Path) -> Path:
+    """A report figure (the folder was checked when the report began)."""
+    return outputs.save_figure(fig, path, force=True, dpi=90)
 
 
 def time_figure(run: Run, sims: Mapping[str, Mapping[str, np.ndarray]], path: Path) -> Path:
@@ -72,7 +65,7 @@ def time_figure(run: Run, sims: Mapping[str, Mapping[str, np.ndarray]], path: Pa
     axes[0].set_title(run.name)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -111,7 +104,7 @@ def identity_figure(
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -134,7 +127,7 @@ def spectrum_figure(
     ax.set_ylabel(f"PSD of {channel} residual")
     ax.set_title(f"{run.name}: engine order z n/60 = {order:.1f} Hz (dotted, and harmonics)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -185,13 +178,14 @@ def validate_runs(
             }
         )
     hp = [r["channels"]["hydraulic_power"] for r in out_runs if "hydraulic_power" in r["channels"]]
+    hp = [x for x in hp if all(np.isfinite(x[k]) for k in ("mape_pct", "nrmse", "r2"))]
     summary = {}
     if hp:
         summary["hydraulic_power"] = {
             k: [float(min(x[k] for x in hp)), float(max(x[k] for x in hp))]
             for k in ("mape_pct", "nrmse", "r2", "u_p", "t_p")
         }
-    return {"runs": out_runs, "summary": summary}, sims
+    return {"runs": out_runs, "summary": summary, "inputs": accounts(runs)}, sims
 
 
 def write_validation_report(
@@ -237,6 +231,12 @@ def _table(result: dict) -> str:
 @click.option("--report", type=click.Path(file_okay=False), help="Write figures and JSON here.")
 @click.option("--force", is_flag=True, help="Write into a non-empty report directory.")
 @click.option(
+    "--allow-gaps",
+    is_flag=True,
+    help="Leave unmeasured spans (gaps, rejected frames, channels ending early) out of every "
+    "metric instead of refusing the run; they are listed in the JSON and the report.",
+)
+@click.option(
     "--window",
     type=click.Choice(WINDOWS),
     default="record",
@@ -255,6 +255,7 @@ def validate_cmd(
     force: bool,
     window: str,
     model: str | None,
+    allow_gaps: bool,
 ) -> None:
     """Replay RUN files with their measured inputs and score the model per channel.
 
@@ -264,16 +265,20 @@ def validate_cmd(
     from plant.params import load_params
     from tools.simulate import PlantReplay
 
+    if report:
+        outputs.check_folder(report, force)
     replay = PlantReplay(load_params(model) if model else None)
-    out = report_dir(report, force) if report else None
-    data = read_runs(runs)
+    data = read_runs(runs, allow_gaps=allow_gaps)
     result, sims = validate_runs(data, replay, window=window)
     result["model"] = model or "nominal"
-    if out is not None:
-        write_validation_report(out, data, sims, result)
+    if report:
+        with outputs.report_folder(report, force) as out:
+            write_validation_report(out, data, sims, result)
     if as_json:
-        click.echo(json.dumps(result, indent=2, default=float))
+        click.echo(outputs.dumps(result, indent=2))
     else:
         click.echo(_table(result))
-        if out is not None:
-            click.echo(f"report: {out}")
+        for line in dict.fromkeys(r.account.summary() for r in data if r.account is not None):
+            click.echo(f"input: {line}")
+        if report:
+            click.echo(f"report: {report}")
