@@ -13,5 +13,13 @@ class DataError(EhpvError):
     """A data file (CSV, MDF4, CAN log) is broken, truncated or has the wrong channels/units."""
 
 
+class SignalError(EhpvError):
+    """A run was stopped by a signal (SIGINT, SIGTERM); the CLI exits with 128 + its number."""
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.signum = signum
+
+
 class DivergenceError(EhpvError):
     """A simulation produced a non-finite state; carries the time and the state."""

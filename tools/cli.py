@@ -13,7 +13,7 @@ import sys
 
 import click
 
-from dbc.errors import EhpvError
+from dbc.errors import EhpvError, SignalError
 
 # name -> "module:attribute" of a click command, or a nested dict for a group.
 COMMANDS: dict[str, str | dict[str, str]] = {
@@ -101,17 +101,22 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the CLI, turn user errors into one line and exit code 2."""
     try:
         rv = cli.main(args=argv, prog_name="ehpv", standalone_mode=False)
+    except SignalError as exc:  # the signal's own exit status (130 for SIGINT)
+        click.echo(f"ehpv: {exc}", err=True)
+        return 128 + exc.signum
     except EhpvError as exc:
         click.echo(f"ehpv: error: {exc}", err=True)
         return 2
-    except click.exceptions.Abort:
-        click.echo("ehpv: aborted", err=True)
+    except (click.exceptions.Abort, KeyboardInterrupt):  # click turns Ctrl-C into Abort
+        click.echo("ehpv: stopped by SIGINT", err=True)
         return 130
+    except click.UsageError as exc:  # one line, like every other user error
+        where = exc.ctx.command_path if exc.ctx is not None else "ehpv"
+        click.echo(f"ehpv: error: {where}: {' '.join(exc.format_message().split())}", err=True)
+        return 2
     except click.ClickException as exc:
         exc.show()
         return exc.exit_code
-    except KeyboardInterrupt:
-        return 130
     return rv if isinstance(rv, int) else 0
 
 

@@ -719,8 +719,23 @@ def run_hil(
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
     on_start: Callable[[float], None] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Start plant and firmware as processes on one epoch, wait, return the summary."""
+    """Start plant and firmware as processes on one epoch, wait, return the summary.
+
+    The logs in ``log_dir`` follow :mod:`tools.outputs`: an existing ``plant.log`` or
+    ``firmware.log`` is refused unless ``force``, each node writes a temporary file there,
+    renamed into place when the run ends (also when it failed or was interrupted: what was
+    recorded is kept). SIGINT and SIGTERM are passed on to both nodes as they came; a run they
+    stopped is reported as stopped by that signal (:class:`dbc.errors.SignalError` if a node
+    could not finish its report)."""
+    from dbc.errors import SignalError
+    from tools.outputs import atomic_path, check_file, check_folder
+
+    if log_dir:  # a writable folder (it may hold other files); plant.log etc. new or --force
+        check_folder(log_dir, True, "log folder")
+        for r in log_roles:
+            check_file(log_dir / f"{r}.log", force, "log file")
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
     common = ["--scenario", scenario, "--duration", repr(sc.duration)]
@@ -750,14 +765,21 @@ def run_hil(
     startup = startup_s if startup_s is not None else (900.0 if in_vm() else 300.0)
     common += ["--start-at", "-1"]
     lead = 2.0 if in_vm() else 0.5  # s between the start message and t = 0
-    with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp:
+    got: list[int] = []  # signals received, in order
+    with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp, contextlib.ExitStack() as keep:
         tmpd = Path(tmp)
-        logs = {
-            r: (log_dir / f"{r}.log" if log_dir and r in log_roles else None)
-            for r in ("plant", "firmware")
-        }
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
+        logs = {
+            r: (
+                keep.enter_context(
+                    atomic_path(log_dir / f"{r}.log", force, "log file", keep_partial=True)
+                )
+                if log_dir and r in log_roles
+                else None
+            )
+            for r in ("plant", "firmware")
+        }
         if timeline_dir:
             timeline_dir.mkdir(parents=True, exist_ok=True)
         cpus = node_cpus(pin)
@@ -783,9 +805,10 @@ def run_hil(
         errs: dict[str, str] = {}
 
         def forward(signum, frame):  # Ctrl-C / SIGTERM: each node stops cleanly (safe state)
+            got.append(signum)
             for p in procs.values():
                 with contextlib.suppress(ProcessLookupError):
-                    p.send_signal(signal.SIGTERM)
+                    p.send_signal(signum)  # the signal as it came: the nodes report it
 
         old = {}
         with contextlib.suppress(ValueError):  # not the main thread: no forwarding
@@ -815,6 +838,18 @@ def run_hil(
         reports = {}
         for r, p in procs.items():
             f = tmpd / f"{r}.json"
+            if got and (p.returncode != 0 or not f.exists()):
+                name = signal.Signals(got[0]).name
+                status = (
+                    f"ended by {signal.Signals(-p.returncode).name}"
+                    if p.returncode < 0 and -p.returncode in signal.Signals._value2member_map_
+                    else f"status {p.returncode}"
+                )
+                raise SignalError(
+                    f"hil run: stopped by {name} before the {r} process finished its report "
+                    f"({status}); both nodes were stopped",
+                    got[0],
+                )
             if p.returncode != 0 or not f.exists():
                 tail = (errs.get(r) or "").strip().splitlines()[-5:]
                 raise ConfigError(
@@ -822,7 +857,10 @@ def run_hil(
                     + (" | ".join(tail) or "no output")
                 )
             reports[r] = json.loads(f.read_text())
-    return summarise(reports["plant"], reports["firmware"])
+    doc = summarise(reports["plant"], reports["firmware"])
+    if got:
+        doc["stopped_by"] = signal.Signals(got[0]).name
+    return doc
 
 
 def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: float) -> float:
@@ -975,9 +1013,9 @@ def _node_command(role: str):
         )
         text = json.dumps(rep, indent=1)
         if kw["stats_path"] is not None:
-            tmp = Path(str(kw["stats_path"]) + ".tmp")
-            tmp.write_text(text)
-            tmp.replace(kw["stats_path"])
+            from tools.outputs import write_text
+
+            write_text(kw["stats_path"], text, force=True)  # unique temporary file, renamed
         if kw["as_json"]:
             click.echo(text)
         else:
@@ -1009,6 +1047,7 @@ hil_firmware_cmd = _node_command("firmware")
     default=None,
     help="write plant.log and firmware.log (candump -L format) here",
 )
+@click.option("--force", is_flag=True, help="overwrite plant.log / firmware.log in --log-dir")
 @click.option(
     "--compare",
     is_flag=True,
@@ -1042,6 +1081,7 @@ def hil_run_cmd(**kw) -> None:
         mlock=kw["mlock"],
         timeline_dir=kw["timeline_dir"],
         startup_s=kw["startup"],
+        force=kw["force"],
     )
     if kw["compare"]:
         sc = load_hil_scenario(kw["scenario"], kw["duration"])
@@ -1061,6 +1101,11 @@ def hil_run_cmd(**kw) -> None:
         click.echo(f"result: {r}")
         if "result_dev_pct" in doc:
             click.echo(f"deviation from virtual time [%]: {doc['result_dev_pct']}")
+    if doc.get("stopped_by"):  # the report covers the run until the signal came
+        from dbc.errors import SignalError
+
+        name = doc["stopped_by"]
+        raise SignalError(f"hil run: stopped by {name}", int(signal.Signals[name]))
 
 
 def result_deviation(res: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:

@@ -85,7 +85,8 @@ class Span:
     def describe(self, source: str) -> str:
         what = _WHAT[self.reason]
         if self.reason == "truncated":
-            return f"{source}: file is truncated after t = {self.t0:.6g} s ({self.count} missing)"
+            lost = f" ({self.count} frames missing)" if self.count else ""
+            return f"{source}: file is truncated or unreadable after t = {self.t0:.6g} s{lost}"
         if self.reason == "implausible":
             lo, hi = PLAUSIBLE[self.channel]
             what += f" (outside {lo:g} to {hi:g} {ch.file_unit(self.channel)})"
@@ -182,10 +183,8 @@ def _runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1, strict=True))
 
 
-def channel_spans(
-    name: str, ts: np.ndarray, vs: np.ndarray, rejected_t: np.ndarray | None = None
-) -> list[Span]:
-    """Gaps (holes of rejected frames) and implausible values of one channel."""
+def gap_spans(name: str, ts: np.ndarray, rejected_t: np.ndarray | None = None) -> list[Span]:
+    """Holes in one time base: intervals over GAP_FACTOR median ones (rejected frames in it)."""
     out: list[Span] = []
     d = np.diff(ts)
     nominal = float(np.median(d))
@@ -196,11 +195,18 @@ def channel_spans(
         if rejected_t is not None and len(rejected_t):
             n_rej = int(np.count_nonzero((rejected_t > a) & (rejected_t < b)))
         out.append(Span(name, a, b, n_rej or missing, "rejected" if n_rej else "gap"))
-    if name in PLAUSIBLE:
-        lo, hi = ch.to_si(name, np.array(PLAUSIBLE[name]))
-        for i, j in _runs_of((vs < lo) | (vs > hi)):
-            out.append(Span(name, float(ts[i]), float(ts[j]), int(j - i + 1), "implausible"))
     return out
+
+
+def implausible_spans(name: str, ts: np.ndarray, vs: np.ndarray) -> list[Span]:
+    """Runs of samples outside the channel's :data:`PLAUSIBLE` range."""
+    if name not in PLAUSIBLE:
+        return []
+    lo, hi = ch.to_si(name, np.array(PLAUSIBLE[name]))
+    return [
+        Span(name, float(ts[i]), float(ts[j]), int(j - i + 1), "implausible")
+        for i, j in _runs_of((vs < lo) | (vs > hi))
+    ]
 
 
 def _finite(name: str, ts: np.ndarray, vs: np.ndarray, source: str) -> None:
@@ -248,8 +254,13 @@ def assemble(
         check_time(ts, source if len(series) == 1 or fmt == "csv" else f"{source} ({name})")
         _finite(name, ts, vs, source)
     spans: list[Span] = []
+    shared = _shared_time(series)
+    if shared is not None and not rejected_t:  # one time base: its gaps are every channel's
+        spans += gap_spans("time", shared)
     for name, (ts, vs) in series.items():
-        spans += channel_spans(name, ts, vs, (rejected_t or {}).get(name))
+        if shared is None or rejected_t:
+            spans += gap_spans(name, ts, (rejected_t or {}).get(name))
+        spans += implausible_spans(name, ts, vs)
     first = min(float(ts[0]) for ts, _ in series.values())
     last = max(float(ts[-1]) for ts, _ in series.values())
     for name, (ts, _) in series.items():

@@ -1,0 +1,320 @@
+"""Every output is safe to write: nothing the user has is destroyed, every target is checked
+before the work starts, writes are atomic with the umask's permissions, reports say when they
+are incomplete, and every user error is one line with exit status 2."""
+
+import errno
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dbc.errors import DataError
+from tests.test_datafiles_io import synthetic_run
+from tools.cli import main
+from tools.datafiles import write_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(capsys, *argv):
+    """Run the CLI in process: (status, stdout, stderr)."""
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _one_line_error(rc, err, *words):
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ehpv: error:"), err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def _user_file(path: Path, text: str = "the user's own data\n", mode: int = 0o640) -> Path:
+    path.write_text(text)
+    os.chmod(path, mode)
+    return path
+
+
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+# ---------------------------------------------------------------- existing data is not destroyed
+
+
+def test_log_refuses_an_existing_log_and_force_keeps_its_mode(tmp_path, capsys):
+    out = _user_file(tmp_path / "bus.log")
+    rc, _, err = _cli(capsys, "log", str(out), "-i", "virtual", "-c", "t", "-d", "0.05")
+    _one_line_error(rc, err, "bus.log", "exists", "--force")
+    assert out.read_text() == "the user's own data\n"
+    rc, o, err = _cli(capsys, "log", str(out), "-i", "virtual", "-c", "t", "-d", "0.05", "--force")
+    assert rc == 0, err
+    assert "frames" in o
+    assert stat.S_IMODE(out.stat().st_mode) == 0o640  # --force kept the file's permissions
+    assert not [p for p in tmp_path.iterdir() if p.name != "bus.log"]  # no temporary left
+
+
+def test_blf_log_is_not_truncated(tmp_path, capsys):
+    run = synthetic_run(n=300)
+    out = write_run(run, tmp_path / "rec.blf")
+    before = out.read_bytes()
+    rc, _, err = _cli(capsys, "log", str(out), "-i", "virtual", "-c", "t", "-d", "0.05")
+    _one_line_error(rc, err, "exists")
+    assert out.read_bytes() == before
+
+
+def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys):
+    _user_file(tmp_path / "plant.log")
+    t0 = time.monotonic()
+    rc, _, err = _cli(capsys, "hil", "run", "--log-dir", str(tmp_path), "--interface", "virtual")
+    _one_line_error(rc, err, "plant.log", "exists")
+    assert time.monotonic() - t0 < 5.0  # refused before any node process started
+    assert (tmp_path / "plant.log").read_text() == "the user's own data\n"
+
+
+def test_replay_out_refuses_an_existing_file_before_replaying(tmp_path, capsys):
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    out = _user_file(tmp_path / "out.log")
+    rc, _, err = _cli(
+        capsys, "replay", str(log), "--node", "tests.test_outputs_policy:_never", "--out", str(out)
+    )
+    _one_line_error(rc, err, "out.log", "exists")
+    assert out.read_text() == "the user's own data\n"
+
+
+def _never():  # a --node factory the replay must not reach
+    raise AssertionError("the output was not checked before the replay")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("run", "ab_line"),
+        ("priority",),
+        ("step",),
+        ("demo",),
+    ],
+)
+def test_every_plot_refuses_an_existing_file_before_the_work(tmp_path, capsys, argv):
+    fig = _user_file(tmp_path / "fig.png")
+    t0 = time.monotonic()
+    rc, _, err = _cli(capsys, *argv, "--plot", str(fig))
+    _one_line_error(rc, err, "fig.png", "exists")
+    assert time.monotonic() - t0 < 10.0  # refused before the simulation
+    assert fig.read_text() == "the user's own data\n"
+
+
+def test_out_model_leaves_the_users_tmp_file_alone(tmp_path):
+    from tools.diagnose_cmd import write_model_file
+    from tools.simulate import PlantReplay
+
+    mine = _user_file(tmp_path / "m.toml.tmp", "my notes\n")
+    d = types.SimpleNamespace(best=None, train=["a"], held=["b"])
+    path = write_model_file(tmp_path / "m.toml", d, PlantReplay())
+    assert path.is_file()
+    assert mine.read_text() == "my notes\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.toml", "m.toml.tmp"]
+
+
+def test_outputs_have_the_umasks_permissions_and_force_keeps_the_mode(tmp_path):
+    run = synthetic_run(n=100)
+    want = 0o666 & ~_umask()
+    for suffix in (".csv", ".mf4", ".log"):
+        p = write_run(run, tmp_path / f"new{suffix}")
+        assert stat.S_IMODE(p.stat().st_mode) == want, suffix
+        old = _user_file(tmp_path / f"old{suffix}", mode=0o640)
+        write_run(run, old, force=True)
+        assert stat.S_IMODE(old.stat().st_mode) == 0o640, suffix
+
+
+# ---------------------------------------------------------------- checked first, one line
+
+
+def test_out_model_in_a_missing_folder_is_refused_before_the_diagnosis(tmp_path, capsys):
+    import tools.diagnose_cmd as dc
+
+    run = write_run(synthetic_run(n=600), tmp_path / "a.csv")
+    called = []
+    orig = dc.diagnose_passes
+    dc.diagnose_passes = lambda *a, **k: called.append(1) or orig(*a, **k)
+    try:
+        rc, _, err = _cli(capsys, "diagnose", str(run), "--out-model", str(tmp_path / "no/m.toml"))
+    finally:
+        dc.diagnose_passes = orig
+    _one_line_error(rc, err, "m.toml", "does not exist")
+    assert not called
+
+
+@pytest.mark.parametrize("where", ["sys", "file", "ro"])
+def test_unwritable_report_is_one_line_before_reading(tmp_path, capsys, where):
+    run = write_run(synthetic_run(n=300), tmp_path / "a.csv")
+    plain = _user_file(tmp_path / "plain.txt")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)
+    target = {"sys": "/sys/ehpv-report", "file": str(plain / "rep"), "ro": str(ro / "rep")}[where]
+    if where == "ro" and os.access(ro, os.W_OK):
+        pytest.skip("running as a user who may write anywhere")
+    rc, _, err = _cli(capsys, "validate", str(run), "--report", target)
+    _one_line_error(rc, err, "rep")
+
+
+@pytest.mark.parametrize(
+    "target,words",
+    [
+        ("nodir/fig.png", ("does not exist",)),
+        ("fig.xyz", ("unknown suffix", ".xyz")),
+        ("plain.txt/fig.png", ("is a file",)),
+    ],
+)
+def test_plot_targets_are_checked(tmp_path, capsys, target, words):
+    _user_file(tmp_path / "plain.txt")
+    rc, _, err = _cli(capsys, "step", "--plot", str(tmp_path / target))
+    _one_line_error(rc, err, *words)
+
+
+def test_simulate_out_under_sys_or_a_file_is_one_line(tmp_path, capsys):
+    plain = _user_file(tmp_path / "plain.csv")
+    for target in ("/sys/run.csv", str(plain / "run.csv")):
+        rc, _, err = _cli(capsys, "simulate", "--scenario", "paper:1400:0.21:left", "--out", target)
+        _one_line_error(rc, err, "run.csv")
+
+
+class _FullDisk:
+    """A file object whose write fails as on a full disk."""
+
+    def __init__(self, *a, **k):
+        pass
+
+    def write(self, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    def flush(self):
+        pass
+
+    def fileno(self):
+        return 0
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_full_disk_is_one_error_and_leaves_nothing(tmp_path, monkeypatch):
+    import builtins
+
+    real_open = builtins.open
+
+    def fake_open(file, mode="r", *a, **k):
+        if "w" in mode and str(tmp_path) in str(file):
+            return _FullDisk()
+        return real_open(file, mode, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    monkeypatch.setattr(os, "fdopen", lambda fd, *a, **k: (os.close(fd), _FullDisk())[1])
+    with pytest.raises(DataError, match="No space left on device"):
+        write_run(synthetic_run(n=100), tmp_path / "r.csv")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_user_errors_are_one_line(tmp_path, capsys):
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    for speed in ("0", "-1", "nan"):
+        rc, _, err = _cli(capsys, "replay", str(log), "--decode", "steering_io", "--speed", speed)
+        _one_line_error(rc, err, "--speed")
+    rc, _, err = _cli(
+        capsys, "simulate", "--scenario", "paper:1400:0.21:left", "--seed", "-1", "--out", "x.csv"
+    )
+    _one_line_error(rc, err, "--seed")
+    garbage = tmp_path / "garbage.blf"
+    garbage.write_bytes(os.urandom(3000))
+    renamed = tmp_path / "renamed.blf"
+    renamed.write_bytes(write_run(synthetic_run(n=200), tmp_path / "x.csv").read_bytes())
+    for f in (garbage, renamed):
+        rc, _, err = _cli(capsys, "validate", str(f))
+        _one_line_error(rc, err, f.name)
+
+
+def test_a_fifo_as_input_is_refused_not_waited_on(tmp_path):
+    fifo = tmp_path / "run.csv"
+    os.mkfifo(fifo)
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools", "validate", str(fifo)],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "not a regular file" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------- complete or marked incomplete
+
+
+def test_report_interrupted_is_marked_incomplete(tmp_path, capsys, monkeypatch):
+    import tools.validate_cmd as vc
+
+    run = write_run(synthetic_run(n=600), tmp_path / "a.csv")
+
+    def interrupted(out, *a, **k):
+        vc.write_json(out / "validate.json", {"partial": True})
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(vc, "write_validation_report", interrupted)
+    rep = tmp_path / "rep"
+    rc = main(["validate", str(run), "--report", str(rep)])
+    assert rc == 130
+    assert (rep / "INCOMPLETE").is_file()
+    assert "KeyboardInterrupt" in (rep / "INCOMPLETE").read_text()
+    monkeypatch.undo()
+    rep2 = tmp_path / "rep2"
+    assert main(["validate", str(run), "--report", str(rep2), "--json"]) == 0
+    assert not (rep2 / "INCOMPLETE").exists() and (rep2 / "validate.json").is_file()
+    json.loads((rep2 / "validate.json").read_text())
+
+
+def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
+    """SIGINT while the nodes start: the run says it was stopped by SIGINT (exit 130)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools", "hil", "run", "--interface", "virtual", "--duration", "2"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # as from a terminal: Ctrl-C acts (a background job of a script inherits it ignored)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert "SIGINT" in err, err
+    assert "status -15" not in err and "SIGTERM" not in err
+    assert proc.returncode == 130, err
+
+
+def test_strict_json_maps_nan_to_null():
+    from tools.outputs import dumps
+
+    text = dumps({"r2": float("nan"), "x": [np.float64("inf"), 1.5, np.int64(3)]})
+    assert json.loads(text) == {"r2": None, "x": [None, 1.5, 3]}
