@@ -26,6 +26,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "effects": "tools.effects_cmd:effects_cmd",
     "validate": "tools.validate_cmd:validate_cmd",
     "diagnose": "tools.diagnose_cmd:diagnose_cmd",
+    "inputs": "tools.inputs_cmd:inputs_cmd",
     "monitor": "tools.monitor:monitor_cmd",
     "log": "tools.can_log:log_cmd",
     "replay": "tools.can_log:replay_cmd",

@@ -20,11 +20,14 @@ format: 29-bit frames on the tractor bus, 11-bit frames on the steering I/O bus.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import difflib
+import gc
 import hashlib
 import io
 import os
+import sys
 import warnings
 from collections import Counter
 from collections.abc import Iterable
@@ -285,12 +288,19 @@ def read_mdf(
     src = str(path)
     if not path.is_file():
         raise DataError(f"{src}: no such file; expected an MDF4 file")
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many kinds on a broken file
-        raise DataError(
-            f"{src}: not a readable MDF4 file ({_one_line(exc)}); expected ASAM MDF 4.x"
-        ) from exc
+    with open(path, "rb") as f:
+        if f.read(3) != b"MDF":
+            raise DataError(f"{src}: no MDF identification block; expected ASAM MDF 4.x")
+    why = ""
+    with _half_built_quiet():
+        try:
+            mdf = MDF(str(path))
+        except Exception as exc:  # asammdf raises many kinds on a broken file
+            why = _one_line(exc)
+        if why:
+            gc.collect(1)  # the half-built object sits in a young reference cycle
+    if why:
+        raise DataError(f"{src}: not a readable MDF4 file ({why}); expected ASAM MDF 4.x")
     try:
         names = [n for n in mdf.channels_db if not n.startswith("$") and n not in ("t", "time")]
         names = [n for n in names if not _is_master(mdf, n)]
@@ -313,6 +323,24 @@ def read_mdf(
     finally:
         mdf.close()
     return _runs_of(path.stem, src, "mdf4", series, rate=rate, allow_gaps=allow_gaps)
+
+
+@contextlib.contextmanager
+def _half_built_quiet():
+    """asammdf leaves a half-built object when a file does not open, whose ``__del__`` then
+    raises AttributeError as an "unraisable" exception; drop those, and only those."""
+    prev = sys.unraisablehook
+
+    def hook(u):
+        mod = getattr(u.object, "__module__", "") or ""
+        if not (isinstance(u.exc_value, AttributeError) and mod.startswith("asammdf")):
+            prev(u)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = prev
 
 
 def _one_line(exc: BaseException) -> str:
@@ -433,6 +461,22 @@ def _message_of(names, bus: str, msg) -> str:
     return names.get((bus, key), f"0x{aid:X}")
 
 
+def _log_reader(path: Path):
+    """python-can's reader for the suffix (``can.LogReader`` looks its plug-ins up at every
+    call, which costs more than reading a short log)."""
+    import can
+
+    readers = {
+        ".log": can.CanutilsLogReader,
+        ".asc": can.ASCReader,
+        ".blf": can.BLFReader,
+        ".csv": can.CSVReader,
+        ".trc": can.TRCReader,
+    }
+    cls = readers.get(path.suffix.lower())
+    return cls(str(path)) if cls is not None else can.LogReader(str(path))
+
+
 def _truncation(path: Path, reader, n_frames: int, t_last: float) -> Span | None:
     """A Span if the file says it is incomplete: a BLF with fewer objects or bytes than its
     header counts, an ASC without its closing ``End TriggerBlock``."""
@@ -462,7 +506,6 @@ def read_can_log(
     the holes they leave are spans like any gap (:mod:`tools.inputs`). Times are counted
     from the first time every channel has a frame.
     """
-    import can
 
     path = Path(path)
     src = str(path)
@@ -474,7 +517,7 @@ def read_can_log(
     bad_t: dict[str, list[float]] = {}
     rejected: dict[str, dict[str, int]] = {}
     try:
-        reader = can.LogReader(str(path))
+        reader = _log_reader(path)
     except Exception as exc:  # ValueError, BLFParseError, struct.error, UnicodeDecodeError...
         raise DataError(
             f"{src}: not a readable CAN log ({_one_line(exc)}); expected .asc .blf .log .trc .csv"
@@ -482,6 +525,7 @@ def read_can_log(
     n_frames = 0
     t_prev = -np.inf
     broken: Exception | None = None
+    seen = {bus: Counter() for bus in codecs}  # rejections up to the last rejected frame
     try:
         for msg in reader:
             n_frames += 1
@@ -495,10 +539,13 @@ def read_can_log(
                     f"after t = {t_prev:.6f} s; expected a log in time order"
                 )
             t_prev = max(t_prev, t)
-            before = Counter(codecs[bus].rejections)
-            dec = codecs[bus].decode(msg, t)
+            codec = codecs[bus]
+            dec = codec.decode(msg, t)
             if dec is None:
-                reason = next(iter(codecs[bus].rejections - before), "rejected")
+                now = codec.rejections
+                new = [k for k, v in now.items() if v != seen[bus].get(k, 0) and k != "timeout"]
+                seen[bus] = Counter(now)
+                reason = new[0] if new else "rejected"
                 if reason in ("unknown_id", "error_frame", "remote_frame"):
                     continue  # not a frame of the record's messages
                 name = _message_of(ids, bus, msg)

@@ -82,7 +82,8 @@ class Span:
     count: int
     reason: str
 
-    def describe(self, source: str) -> str:
+    def describe(self, source: str, also: Sequence[str] = ()) -> str:
+        """One line; ``also``: other channels with the same span."""
         what = _WHAT[self.reason]
         if self.reason == "truncated":
             lost = f" ({self.count} frames missing)" if self.count else ""
@@ -90,8 +91,11 @@ class Span:
         if self.reason == "implausible":
             lo, hi = PLAUSIBLE[self.channel]
             what += f" (outside {lo:g} to {hi:g} {ch.file_unit(self.channel)})"
+        who = f"channel {self.channel!r}"
+        if also:
+            who = "channels " + ", ".join(repr(c) for c in (self.channel, *also))
         return (
-            f"{source}: channel {self.channel!r} {what} from {self.t0:.6g} to {self.t1:.6g} s "
+            f"{source}: {who} {what} from {self.t0:.6g} to {self.t1:.6g} s "
             f"({self.count} {'samples' if self.reason in ('implausible', 'short') else 'missing'})"
         )
 
@@ -137,13 +141,17 @@ class Account:
 
     def summary(self) -> str:
         """One line for a text report."""
-        if not self.excluded:
-            return f"{self.file}: complete, {self.span_s[0]:.6g} to {self.span_s[1]:.6g} s"
-        spans = "; ".join(
-            f"{s.channel} {s.reason} {s.t0:.4g}-{s.t1:.4g} s ({s.count})" for s in self.excluded
+        used = ", ".join(f"{a:.6g} to {b:.6g} s" for a, b in self.used_s)
+        rej = "; ".join(
+            f"{m} {r} x{n}" for m, rs in sorted(self.rejected.items()) for r, n in rs.items()
         )
-        used = ", ".join(f"{a:.4g}-{b:.4g} s" for a, b in self.used_s)
-        return f"{self.file}: used {used}; left out: {spans}"
+        rej = f"; rejected frames: {rej}" if rej else ""
+        if not self.excluded:
+            return f"{self.file}: complete, used {used}{rej}"
+        spans = "; ".join(
+            f"{s.channel} {s.reason} {s.t0:.6g} to {s.t1:.6g} s ({s.count})" for s in self.excluded
+        )
+        return f"{self.file}: used {used}; left out: {spans}{rej}"
 
 
 def check_time(t: np.ndarray, source: str) -> None:
@@ -285,9 +293,14 @@ def assemble(
     )
     if account.excluded and not allow_gaps:
         s = account.excluded[0]
-        more = len(account.excluded) - 1
+        also = [
+            x.channel
+            for x in account.excluded[1:]
+            if (x.t0, x.t1, x.reason) == (s.t0, s.t1, s.reason) and x.channel != s.channel
+        ]
+        more = len(account.excluded) - 1 - len(also)
         raise DataError(
-            s.describe(source)
+            s.describe(source, also)
             + (f"; and {more} more span(s)" if more else "")
             + "; expected a complete record (--allow-gaps leaves such spans out)"
         )

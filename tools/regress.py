@@ -28,6 +28,7 @@ from typing import Any
 import click
 import numpy as np
 
+from tools.outputs import write_with
 from tools.scenario import SCENARIO_DIR, load_scenario
 
 GOLDEN_DIR = Path(__file__).with_name("golden")
@@ -113,8 +114,8 @@ def write_golden(name: str, res: Any, golden_dir: Path = GOLDEN_DIR) -> Path:
     }
     arrays["meta"] = np.array(json.dumps(meta))
     path = golden_dir / f"{name}.npz"
-    np.savez_compressed(path, **arrays)
-    return path
+    # --update replaces the golden on purpose; atomically, so an interrupted update keeps it
+    return write_with(path, lambda tmp: np.savez_compressed(tmp, **arrays), force=True)
 
 
 def read_golden(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

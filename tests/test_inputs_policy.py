@@ -1,0 +1,274 @@
+"""Every input honest or refused: what was not measured is never scored as if it were.
+
+Gaps, rejected CAN frames, channels that end early, truncated files and implausible values are
+refused in one line naming the file, the channel, the time span and the count, or, with
+--allow-gaps, cut out of every metric and fit and listed in the JSON. Counts are integers,
+effects and runs are given once."""
+
+import json
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+from dbc.errors import ConfigError, DataError
+from tests.test_datafiles_io import synthetic_run
+from tools import channels as ch
+from tools.cli import main
+from tools.datafiles import read_record, read_run, write_run
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def candump_lines(path):
+    """(time, line) of a candump -L log."""
+    out = []
+    for line in path.read_text().splitlines():
+        out.append((float(line[1 : line.index(")")]), line))
+    return out
+
+
+def can_without(tmp_path, name, keep):
+    """A copy of a 3 s candump log with only the lines ``keep(t, line)`` accepts."""
+    full = tmp_path / "full.log"
+    if not full.exists():
+        write_run(synthetic_run(n=3000), full)
+    lines = [ln for t, ln in candump_lines(full) if keep(t, ln)]
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def corrupt_lvdt(t, line, t0=1.0, t1=2.0):
+    """The line with its LVDT data byte 0 flipped (checksum fails) inside [t0, t1)."""
+    if " 110#" not in line or not t0 <= t < t1:
+        return line
+    head, data = line.rsplit("#", 1)
+    parts = data.split()
+    b = bytearray(bytes.fromhex(parts[0]))
+    b[0] ^= 0x55
+    return head + "#" + " ".join([b.hex().upper(), *parts[1:]])
+
+
+def mdf_with_short_channel(path, n=3200, short="pressure_a", keep=1000):
+    """An MDF4 record where one channel covers only its first ``keep`` samples."""
+    from asammdf import MDF, Signal
+
+    run = synthetic_run(n=n)
+    mdf = MDF(version="4.10")
+    sigs = []
+    for c in ch.CHANNEL_NAMES[1:]:
+        s = Signal(ch.from_si(c, run[c]), run.t, name=c, unit=ch.file_unit(c))
+        if c == short:
+            mdf.append([Signal(s.samples[:keep], run.t[:keep], name=c, unit=s.unit)])
+        else:
+            sigs.append(s)
+    mdf.append(sigs)
+    mdf.save(path, overwrite=True)
+    return path
+
+
+def _refused(p, *words):
+    with pytest.raises(DataError) as e:
+        read_record(p)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p.name) in msg
+    for w in words:
+        assert w in msg, msg
+    return msg
+
+
+# ------------------------------------------------------------------ CAN logs
+
+
+def test_can_second_without_frames_refused_or_left_out(tmp_path):
+    p = can_without(tmp_path, "sec.log", lambda t, ln: not 1.0 <= t < 2.0)
+    _refused(p, "no samples from", "to 2 s", "missing", "--allow-gaps")
+    runs = read_record(p, allow_gaps=True)
+    assert len(runs) == 2
+    acc = runs[0].account
+    assert not acc.to_json()["complete"]
+    assert all(s.t0 < 1.0 and s.t1 >= 2.0 for s in acc.excluded if s.reason == "gap")
+    for r in runs:  # no sample of any piece lies in the hole
+        assert not np.any((r.t > 1.0) & (r.t < 2.0))
+
+
+def test_can_message_missing_for_one_second(tmp_path):
+    p = can_without(tmp_path, "miss.log", lambda t, ln: not (" 200#" in ln and 1.0 <= t < 2.0))
+    msg = _refused(p, "pressure_a", "no samples from 0.999 to 2 s", "1000 missing")
+    assert "span" in msg
+    acc = read_record(p, allow_gaps=True)[0].account
+    assert {s.channel for s in acc.excluded} == {"pressure_a", "pressure_b", "flow_a", "flow_b"}
+
+
+def test_can_rejected_frames_are_counted_and_refused(tmp_path):
+    full = tmp_path / "full.log"
+    write_run(synthetic_run(n=3000), full)
+    p = tmp_path / "crc.log"
+    p.write_text("\n".join(corrupt_lvdt(t, ln) for t, ln in candump_lines(full)) + "\n")
+    _refused(p, "spool_position", "rejected", "1000")
+    runs = read_record(p, allow_gaps=True)
+    acc = runs[0].account
+    assert acc.rejected == {"LVDT": {"checksum": 1000}}
+    assert acc.to_json()["rejected_frames"]["LVDT"]["checksum"] == 1000
+    assert [s.reason for s in acc.excluded] == ["rejected"]
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_can_log_cut_in_half_is_refused(tmp_path, suffix):
+    full = write_run(synthetic_run(n=3000), tmp_path / f"full{suffix}")
+    b = full.read_bytes()
+    p = tmp_path / f"half{suffix}"
+    p.write_bytes(b[: len(b) // 2])
+    _refused(p, "truncated")
+    acc = read_record(p, allow_gaps=True)[0].account
+    assert acc.excluded[-1].reason == "truncated"
+
+
+def test_log_cut_mid_line_is_refused(tmp_path):
+    full = write_run(synthetic_run(n=3000), tmp_path / "full.log")
+    b = full.read_bytes()
+    cut = b.index(b"\n", len(b) // 2) + 9
+    p = tmp_path / "half.log"
+    p.write_bytes(b[:cut])
+    _refused(p, "unreadable")
+
+
+# ------------------------------------------------------------------ MDF4, CSV
+
+
+def test_mdf_channel_ending_early_is_not_held_to_the_end(tmp_path):
+    p = mdf_with_short_channel(tmp_path / "early.mf4")
+    _refused(p, "pressure_a", "ends early", "0.999 to 3.199 s")
+    run = read_run(p, allow_gaps=True)
+    assert run.t[-1] <= 0.999 + 1e-9  # only what pressure_a measured is scored
+    assert run.account.excluded[0].reason == "ends_early"
+
+
+def test_csv_gap_is_not_filled(tmp_path, capsys):
+    run = synthetic_run(n=3000)
+    run.t = run.t.copy()
+    run.t[1500:] += 1.0
+    p = write_run(run, tmp_path / "gap.csv")
+    _refused(p, "'time'", "no samples from 1.499 to 2.5 s", "1000 missing")
+    pieces = read_record(p, allow_gaps=True)
+    assert [len(r.t) for r in pieces] == [1500, 1500]  # the samples as measured, none made up
+    # the span is listed in the JSON of the command that used the run
+    rc = main(["validate", str(p), "--allow-gaps", "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    doc = json.loads(out)
+    (acc,) = doc["inputs"]
+    assert acc["complete"] is False
+    assert acc["excluded"][0] == {
+        "channel": "time",
+        "t0_s": pytest.approx(1.499),
+        "t1_s": pytest.approx(2.5),
+        "count": 1000,
+        "reason": "gap",
+    }
+    assert len(doc["runs"]) == 2
+
+
+def test_huge_value_refused_and_json_strict(tmp_path, capsys):
+    run = synthetic_run(n=1500)
+    run.data["pressure_a"] = run.data["pressure_a"].copy()
+    run.data["pressure_a"][700] = 1e305
+    p = write_run(run, tmp_path / "huge.csv")
+    rc = main(["validate", str(p), "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and "implausible" in err and "pressure_a" in err
+    assert out == ""
+    rc = main(["diagnose", str(p), "--json", "--workers", "0"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "implausible" in err and "delay" not in err
+
+
+def test_validate_json_has_no_nan(tmp_path, capsys):
+    run = synthetic_run(n=1500)
+    for c in ("flow_b", "pressure_b"):
+        run.data[c] = np.zeros_like(run.data[c])  # constant: R^2 and t-test undefined
+    p = write_run(run, tmp_path / "flat.csv")
+    assert main(["validate", str(p), "--json"]) == 0
+    out = capsys.readouterr().out
+
+    def no_constant(x):
+        raise AssertionError(f"{x} in the JSON")
+
+    json.loads(out, parse_constant=no_constant)
+
+
+@pytest.mark.parametrize("t_last", [1e6, 1e300])
+def test_bad_time_stamp_refused_before_any_grid(tmp_path, t_last):
+    import tracemalloc
+
+    run = synthetic_run(n=1000)
+    run.t = run.t.copy()
+    run.t[-1] = t_last
+    p = write_run(run, tmp_path / "late.csv")
+    tracemalloc.start()
+    try:
+        _refused(p, "'time'", "at most 3600 s")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6  # no grid of 1e9 samples was allocated
+
+
+# ------------------------------------------------------------------ counts, effects, runs
+
+
+def test_counts_are_integers(tmp_path):
+    from plant.effects import apply_effects
+    from plant.params import DEFAULT_PATH, load_params
+    from tools.simulate import parse_effects
+
+    with pytest.raises(ConfigError, match="whole number"):
+        apply_effects(load_params(), parse_effects(["pump_ripple:amplitude=0.2,teeth=16.49"]))
+    text = DEFAULT_PATH.read_text()
+    for key, bad in (("teeth", "11.5"), ("max_newton", "6.5")):
+        lines = [
+            re.sub(r"value = [0-9.]+", f"value = {bad}", ln) if ln.startswith(f"{key} =") else ln
+            for ln in text.splitlines()
+        ]
+        f = tmp_path / f"{key}.toml"
+        f.write_text("\n".join(lines) + "\n")
+        with pytest.raises(ConfigError, match=f"{key}.*whole number"):
+            load_params(f)
+    assert load_params(overrides={"pump.teeth": 12.0})["pump.teeth"] == 12.0
+
+
+def test_effects_given_once_and_both_channels_act():
+    from plant.effects import apply_effects
+    from plant.params import load_params
+    from tools.simulate import parse_effects
+
+    for texts in (
+        ["delay:time=0.01", "delay:time=0.02"],
+        ["delay:time=0.01,time=0.02"],
+        ["sensor_offset:channel=pressure_a,offset=1", "sensor_offset:channel=pressure_a,offset=2"],
+    ):
+        with pytest.raises(ConfigError, match="twice"):
+            parse_effects(texts)
+    eff = parse_effects(
+        ["sensor_offset:channel=pressure_a,offset=2", "sensor_offset:channel=flow_a,offset=1"]
+    )
+    p = apply_effects(load_params(), eff)
+    assert p.file_value("effects.sensor_offset_pressure_a") == 2.0
+    assert p.file_value("effects.sensor_offset_flow_a") == 1.0
+
+
+def test_a_run_given_twice_is_refused(tmp_path, capsys):
+    a = write_run(synthetic_run(n=800), tmp_path / "good1.csv")
+    b = tmp_path / "copy.csv"
+    b.write_bytes(a.read_bytes())
+    for argv in ([str(a), str(a)], [str(a), str(b)]):
+        rc = main(["diagnose", *argv, "--workers", "0"])
+        err = capsys.readouterr().err
+        assert rc == 2 and "same record" in err, err
