@@ -34,11 +34,11 @@ from dbc.errors import DataError
 from tests.test_datafiles_io import synthetic_run
 from tools.cli import main
 from tools.datafiles import write_run
-from tools.inputs import GAP_FACTOR
 
 N_FILES = int(os.environ.get("EHPV_FUZZ_FILES", "2000"))
 SEED = int(os.environ.get("EHPV_FUZZ_SEED", "1"))
 # share of the mutated files per base format (CAN logs cost the most to decode)
+GAP_FACTOR = 1.5  # the oracle's own: an interval over 1.5 median ones has lost a sample
 WEIGHTS = {".csv": 0.45, ".mf4": 0.2, ".log": 0.13, ".asc": 0.11, ".blf": 0.11}
 TEXT = (".csv", ".log", ".asc")
 ODD_NUMBERS = ["1e308", "-1e308", "1e-320", "nan", "inf", "-inf", "", "1e30", "-0", "0x1F", "1,5"]
@@ -238,6 +238,7 @@ def check_one(path: Path, allow_gaps: bool) -> str:
     return "used, complete" if acc["complete"] else "used, spans left out"
 
 
+@pytest.mark.slow
 def test_readers_fuzz(bases, tmp_path, capsys):
     rng = np.random.default_rng(SEED)
     suffixes = list(WEIGHTS)

@@ -227,10 +227,9 @@ def test_bad_time_stamp_refused_before_any_grid(tmp_path, t_last):
 def test_counts_are_integers(tmp_path):
     from plant.effects import apply_effects
     from plant.params import DEFAULT_PATH, load_params
-    from tools.simulate import parse_effects
 
     with pytest.raises(ConfigError, match="whole number"):
-        apply_effects(load_params(), parse_effects(["pump_ripple:amplitude=0.2,teeth=16.49"]))
+        apply_effects(load_params(), {"pump_ripple": {"amplitude": 0.2, "teeth": 16.49}})
     text = DEFAULT_PATH.read_text()
     for key, bad in (("teeth", "11.5"), ("max_newton", "6.5")):
         lines = [
@@ -244,24 +243,37 @@ def test_counts_are_integers(tmp_path):
     assert load_params(overrides={"pump.teeth": 12.0})["pump.teeth"] == 12.0
 
 
-def test_effects_given_once_and_both_channels_act():
-    from plant.effects import apply_effects
-    from plant.params import load_params
-    from tools.simulate import parse_effects
+def _simulate(capsys, out, *effects):
+    argv = ["simulate", "--scenario", "paper:1400:0.21:left", "--duration", "1"]
+    argv += ["--noise", "none", "--out", str(out)]
+    for e in effects:
+        argv += ["--effect", e]
+    rc = main(argv)
+    return rc, capsys.readouterr().err
 
-    for texts in (
-        ["delay:time=0.01", "delay:time=0.02"],
-        ["delay:time=0.01,time=0.02"],
-        ["sensor_offset:channel=pressure_a,offset=1", "sensor_offset:channel=pressure_a,offset=2"],
-    ):
-        with pytest.raises(ConfigError, match="twice"):
-            parse_effects(texts)
-    eff = parse_effects(
-        ["sensor_offset:channel=pressure_a,offset=2", "sensor_offset:channel=flow_a,offset=1"]
-    )
-    p = apply_effects(load_params(), eff)
-    assert p.file_value("effects.sensor_offset_pressure_a") == 2.0
-    assert p.file_value("effects.sensor_offset_flow_a") == 1.0
+
+@pytest.mark.parametrize(
+    "effects",
+    [
+        ("delay:time=0.01", "delay:time=0.02"),
+        ("delay:time=0.01,time=0.02",),
+        ("sensor_offset:channel=pressure_a,offset=1", "sensor_offset:channel=pressure_a,offset=2"),
+    ],
+)
+def test_an_effect_or_parameter_given_twice_is_refused(tmp_path, capsys, effects):
+    rc, err = _simulate(capsys, tmp_path / "x.csv", *effects)
+    assert rc == 2 and "twice" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_sensor_effects_on_two_channels_both_act(tmp_path, capsys):
+    two = ("sensor_offset:channel=pressure_a,offset=2", "sensor_offset:channel=flow_a,offset=1")
+    assert _simulate(capsys, tmp_path / "two.csv", *two)[0] == 0
+    assert _simulate(capsys, tmp_path / "nom.csv")[0] == 0
+    a, b = read_run(tmp_path / "two.csv"), read_run(tmp_path / "nom.csv")
+    assert np.mean(a["pressure_a"] - b["pressure_a"]) == pytest.approx(2e5, rel=1e-6)
+    assert np.mean(a["flow_a"] - b["flow_a"]) == pytest.approx(1 / 6e4, rel=1e-6)
+    assert np.mean(a["pressure_b"] - b["pressure_b"]) == pytest.approx(0.0, abs=1e-6)
 
 
 def test_a_run_given_twice_is_refused(tmp_path, capsys):

@@ -298,7 +298,7 @@ def read_mdf(
         except Exception as exc:  # asammdf raises many kinds on a broken file
             why = _one_line(exc)
         if why:
-            gc.collect(1)  # the half-built object sits in a young reference cycle
+            gc.collect()  # the half-built object sits in a reference cycle
     if why:
         raise DataError(f"{src}: not a readable MDF4 file ({why}); expected ASAM MDF 4.x")
     try:

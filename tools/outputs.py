@@ -49,6 +49,11 @@ FIGURE_SUFFIXES = (
     ".tif",
     ".tiff",
     ".webp",
+    ".gif",
+    ".avif",
+    ".pgf",
+    ".raw",
+    ".rgba",
 )
 
 
