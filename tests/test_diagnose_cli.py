@@ -11,7 +11,16 @@ from tools.cli import main
 from tools.diagnose_cmd import make_executor
 from tools.diagnosis import diagnose
 
-KEYS = {"baseline", "verdict", "findings", "model_file", "base_model", "passes", "overall"}
+KEYS = {
+    "baseline",
+    "verdict",
+    "findings",
+    "model_file",
+    "base_model",
+    "passes",
+    "overall",
+    "inputs",
+}
 
 
 @pytest.mark.slow

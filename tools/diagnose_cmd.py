@@ -11,7 +11,7 @@ JSON (``--json``)::
     {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "none",
      "findings": [{"effect", "parameters": {...}, "evidence": {...}, "delta_bic",
                    "heldout": {"before": {"nrmse", "mape_pct"}, "after": {...}}}],
-     "model_file"}
+     "model_file", "inputs": [the account of each run file, see tools.inputs]}
 
 ``findings`` is the ranking of every fitted candidate, "none" included; the first is the
 verdict. ``--out-model FILE`` writes the extended model: the plant parameter file with the

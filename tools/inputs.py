@@ -305,6 +305,13 @@ def assemble(
             + "; expected a complete record (--allow-gaps leaves such spans out)"
         )
     pieces = _pieces(source, series, account, rate, hold)
+    if not pieces and not account.excluded:
+        start = max(float(ts[0]) for ts, _ in series.values())
+        end = min(float(ts[-1]) for ts, _ in series.values())
+        raise DataError(
+            f"{source}: the channels overlap for {max(end - start, 0.0):.4g} s only; expected "
+            "a record in which every channel has samples"
+        )
     if not pieces:
         raise DataError(
             f"{source}: nothing left to use after leaving out {len(account.excluded)} span(s) "
