@@ -294,9 +294,9 @@ def test_report_interrupted_is_marked_incomplete(tmp_path, capsys, monkeypatch):
 
 
 def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
-    """SIGINT while the nodes start: the run says it was stopped by SIGINT (exit 130)."""
+    """SIGINT while the nodes start or run: the run says it was stopped by SIGINT (exit 130)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools", "hil", "run", "--interface", "virtual", "--duration", "2"],
+        [sys.executable, "-m", "tools", "hil", "run", "--interface", "virtual", "--duration", "60"],
         cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         stdout=subprocess.PIPE,
@@ -305,7 +305,13 @@ def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
         # as from a terminal: Ctrl-C acts (a background job of a script inherits it ignored)
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    time.sleep(4.0)
+    end = time.monotonic() + 120.0
+    while time.monotonic() < end:  # both node processes started: the signal goes on to them
+        kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True)
+        if len(kids.stdout.split()) >= 2:
+            break
+        time.sleep(0.2)
+    time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert "SIGINT" in err, err
