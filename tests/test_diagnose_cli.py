@@ -22,6 +22,7 @@ KEYS = {
     "base_model",
     "passes",
     "overall",
+    "inputs",
 }
 
 

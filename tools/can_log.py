@@ -133,8 +133,12 @@ def _suffix(path: str | Path) -> str:
     return suf
 
 
-def open_writer(path: str | Path, channel: str = "vcan0", width: int = 0) -> can.Listener:
-    """A listener writing ``path`` in the format its suffix names; ``.stop()`` closes it."""
+def open_writer(
+    path: str | Path, channel: str = "vcan0", width: int = 0, target: str | Path | None = None
+) -> can.Listener:
+    """A listener writing ``path`` in the format its suffix names; ``.stop()`` closes it.
+
+    ``target``: the name ``path`` will be renamed to (a temporary file's), for the sidecar."""
     suf = _suffix(path)
     if suf == ".log":
         return CandumpLogWriter(path, channel=channel, width=width)
@@ -143,19 +147,24 @@ def open_writer(path: str | Path, channel: str = "vcan0", width: int = 0) -> can
         writer = log_formats.AscWriter(str(path)) if suf == ".asc" else can.Logger(str(path))
     except Exception as exc:
         raise DataError(f"cannot write log {path}: {exc}") from None
-    return _NumberedChannels(writer, path) if suf in _NUMBERED else writer
+    return _NumberedChannels(writer, target or path) if suf in _NUMBERED else writer
 
 
-def write_log(path: str | Path, messages: Iterable[can.Message]) -> int:
-    """Write ``messages`` to ``path``; return how many."""
+def write_log(path: str | Path, messages: Iterable[can.Message], force: bool = False) -> int:
+    """Write ``messages`` to ``path`` (by :mod:`tools.outputs`: a new file unless ``force``,
+    through a temporary file renamed into place); return how many."""
+    from tools.outputs import atomic_path
+
+    _suffix(path)
     n = 0
-    w = open_writer(path)
-    try:
-        for msg in messages:
-            w.on_message_received(msg)
-            n += 1
-    finally:
-        w.stop()
+    with atomic_path(path, force, "log file") as tmp:
+        w = open_writer(tmp, target=path)
+        try:
+            for msg in messages:
+                w.on_message_received(msg)
+                n += 1
+        finally:
+            w.stop()
     return n
 
 
@@ -169,8 +178,11 @@ def read_log(
     """Frames of a log file in file order; channel numbers map back to bus names (sidecar or
     :data:`CHANNEL_NUMBERS`), then ``channel_map`` renames channels (``{"can0": "tractor"}``).
     The format is ``fmt``, else the suffix's, else the content's (candump text)."""
-    if not Path(path).is_file():
+    from tools.outputs import refuse_fifo
+
+    if not Path(path).exists():
         raise DataError(f"log file {path} not found")
+    refuse_fifo(path, "a CAN log file")  # a FIFO would block the reader
     kind = log_formats.format_of(path, fmt)
     names = channel_names
     if names is None and kind in log_formats.NUMBERED:
@@ -205,9 +217,13 @@ def record(
     max_frames: int | None = None,
     channel: str | None = None,
     clock=time.monotonic,
+    target: str | Path | None = None,
 ) -> int:
-    """Record frames from ``bus`` to ``path`` until ``duration`` s or ``max_frames``."""
-    w = open_writer(path, channel=channel or str(getattr(bus, "channel", "vcan0") or "vcan0"))
+    """Record frames from ``bus`` to ``path`` until ``duration`` s or ``max_frames``.
+
+    ``path`` is written as it comes (callers give a temporary file, see :func:`log_cmd`)."""
+    dev = channel or str(getattr(bus, "channel", "vcan0") or "vcan0")
+    w = open_writer(path, channel=dev, target=target)
     n = 0
     t_end = None if duration is None else clock() + duration
     try:
@@ -330,12 +346,22 @@ def _open_bus(interface: str, channel: str, bitrate: int | None):
 @click.option("--duration", "-d", type=float, default=None, help="Seconds (default: Ctrl-C).")
 @click.option("--max-frames", "-n", type=int, default=None)
 @click.option("--name", default=None, help="Bus name to store as the channel (e.g. tractor).")
-def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> None:
-    """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix)."""
+@click.option("--force", is_flag=True, help="Overwrite an existing OUTPUT.")
+def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, force) -> None:
+    """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix).
+
+    The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
+    ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
+    from tools.outputs import atomic_path, check_file
+
     _suffix(output)
+    check_file(output, force, "log file")
     bus = _open_bus(interface, channel, bitrate)
     try:
-        n = record(bus, output, duration=duration, max_frames=max_frames, channel=name)
+        with atomic_path(output, force, "log file", keep_partial=True) as tmp:
+            n = record(
+                bus, tmp, duration=duration, max_frames=max_frames, channel=name, target=output
+            )
     finally:
         bus.shutdown()
     click.echo(f"{n} frames -> {output}")
@@ -369,6 +395,7 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
     help="Log channels to bus names, e.g. can0=tractor,can1=steering_io.",
 )
 @click.option("--out", "out_log", default=None, help="With --node: log the node's frames here.")
+@click.option("--force", is_flag=True, help="Overwrite an existing --out file.")
 @click.option(
     "--allow-transmit",
     is_flag=True,
@@ -376,13 +403,22 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
 )
 def replay_cmd(
     log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, log_format, channel_map,
-    out_log, allow_transmit,
+    out_log, force, allow_transmit,
 ) -> None:  # fmt: skip
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
+    from tools.outputs import check_file
+
     if interface is None and dbc_name is None and node_spec is None:
         raise ConfigError(
             "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
         )
+    if not (speed > 0 and speed < float("inf")):  # also refuses NaN
+        raise ConfigError(f"--speed {speed}: expected a finite time scale > 0")
+    if out_log:
+        if node_spec is None:
+            raise ConfigError("--out: expected --node (it logs the node's frames)")
+        _suffix(out_log)
+        check_file(out_log, force, "log file")
     mapping = log_formats.parse_map(channel_map)
     msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:
@@ -401,7 +437,7 @@ def replay_cmd(
         # 0.1 s on: the firmware's 10 Hz tasks see the last frames too
         sent = replay_into(node, counted(msgs), realtime=not fast, speed=speed, tail_s=0.1)
         if out_log:
-            write_log(out_log, sent)
+            write_log(out_log, sent, force)
         unmatched = sorted(c for c in seen if c not in buses)
         if unmatched and not any(c in buses for c in seen):
             click.echo(
