@@ -34,13 +34,19 @@ SIMULATION_INTERFACES = ("virtual", "udp_multicast")
 
 
 def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
-    """``can.Bus(interface=..., channel=...)`` with a one-line :class:`ConfigError` on failure."""
+    """``can.Bus(interface=..., channel=...)`` with a one-line :class:`ConfigError` on failure
+    (udp_multicast confined to this host and group, :func:`dbc.wire.keep_on_host`)."""
     try:
-        return can.Bus(interface=interface, channel=channel, **kwargs)
+        bus = can.Bus(interface=interface, channel=channel, **kwargs)
     except Exception as exc:  # python-can raises interface-specific errors
         raise ConfigError(
             f"cannot open CAN bus interface={interface!r} channel={channel!r}: {exc}"
         ) from None
+    if interface == "udp_multicast":
+        from dbc.wire import keep_on_host
+
+        keep_on_host(bus)  # as the HIL's buses: on this host, this group only
+    return bus
 
 
 def is_simulation_bus(bus: can.BusABC) -> bool:

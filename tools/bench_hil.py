@@ -47,7 +47,7 @@ SCENARIO = "paper_1400_021_left"
 def bench_hil(
     duration: float = 60.0,
     *,
-    rt_priority: int = 0,
+    rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
     pin: bool = False,
@@ -141,7 +141,13 @@ def _all(x: Any) -> bool:
 
 @click.command("hil")
 @click.option("--duration", type=float, default=60.0, show_default=True, help="simulated s")
-@click.option("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of both nodes")
+@click.option(
+    "--rt-priority",
+    type=int,
+    default=-1,
+    show_default=True,
+    help="SCHED_FIFO priority of both nodes and the floor loop (-1: the best granted, 0: off)",
+)
 @click.option(
     "--spin", type=float, default=None, help="wall s of busy-wait before each output instant"
 )
@@ -150,7 +156,7 @@ def _all(x: Any) -> bool:
 )
 @click.option("--pin", is_flag=True, help="pin the plant and the firmware to a CPU each")
 @click.option(
-    "--mlock/--no-mlock", default=None, help="lock both nodes' memory [on with --rt-priority]"
+    "--mlock/--no-mlock", default=None, help="lock both nodes' memory [on unless --rt-priority 0]"
 )
 @click.option(
     "--timeline-dir",

@@ -271,10 +271,14 @@ def _make_node(spec: str) -> Node:
     return node
 
 
-def _open_bus(interface: str, channel: str, bitrate: int | None):
+def _open_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
     from dbc.pycan_adapter import open_bus
 
-    kw = {"bitrate": bitrate} if bitrate else {}
+    kw: dict = {"bitrate": bitrate} if bitrate else {}
+    if port is not None:
+        if interface != "udp_multicast":
+            raise ConfigError(f"--port {port}: only for the udp_multicast interface")
+        kw["port"] = port
     return open_bus(interface, channel, **kw)
 
 
@@ -283,13 +287,14 @@ def _open_bus(interface: str, channel: str, bitrate: int | None):
 @click.option("--interface", "-i", default="socketcan", show_default=True)
 @click.option("--channel", "-c", default="vcan0", show_default=True)
 @click.option("--bitrate", type=int, default=None, help="Bitrate for adapters that need it.")
+@click.option("--port", type=int, default=None, help="UDP port (udp_multicast; as ehpv hil).")
 @click.option("--duration", "-d", type=float, default=None, help="Seconds (default: Ctrl-C).")
 @click.option("--max-frames", "-n", type=int, default=None)
 @click.option("--name", default=None, help="Bus name to store as the channel (e.g. tractor).")
-def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> None:
+def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, name) -> None:
     """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix)."""
     _suffix(output)
-    bus = _open_bus(interface, channel, bitrate)
+    bus = _open_bus(interface, channel, bitrate, port)
     try:
         n = record(bus, output, duration=duration, max_frames=max_frames, channel=name)
     finally:
@@ -302,6 +307,7 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
 @click.option("--interface", "-i", default=None, help="python-can interface to replay onto.")
 @click.option("--channel", "-c", default="vcan0", show_default=True)
 @click.option("--bitrate", type=int, default=None)
+@click.option("--port", type=int, default=None, help="UDP port (udp_multicast; as ehpv hil).")
 @click.option("--fast", is_flag=True, help="As fast as possible instead of original timing.")
 @click.option("--speed", type=float, default=1.0, show_default=True, help="Time scale.")
 @click.option("--decode", "dbc_name", default=None, help="Decode into a codec (tractor, ...).")
@@ -318,7 +324,17 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name) -> 
     help="Needed to send on an interface other than virtual, udp_multicast or vcan.",
 )
 def replay_cmd(
-    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, out_log, allow_transmit
+    log,
+    interface,
+    channel,
+    bitrate,
+    port,
+    fast,
+    speed,
+    dbc_name,
+    node_spec,
+    out_log,
+    allow_transmit,
 ) -> None:
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
     if interface is None and dbc_name is None and node_spec is None:
@@ -336,7 +352,7 @@ def replay_cmd(
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus
 
-        bus = _open_bus(interface, channel, bitrate)
+        bus = _open_bus(interface, channel, bitrate, port)
         try:
             if not allow_transmit and not is_simulation_bus(bus):
                 raise ConfigError(

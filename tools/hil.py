@@ -35,10 +35,12 @@ Timing (:func:`node_timing`): both nodes send time-triggered. The plant computes
 the 0.5 ms before its instant and sends at it; the firmware computes from its LVDT loop's
 release and sends 0.25 ms later. That keeps the order of the loop as in virtual time (sensor
 frame before the loop's release, drive before the plant's next step) and makes the 1 ms
-frames' spacing independent of how long a step computes. ``--rt-priority`` (SCHED_FIFO) also
-locks the process's memory (``--no-mlock`` not); ``--pin`` (``hil run``) or ``--cpu`` (one
-node) pins a node to a CPU. ``--timeline`` writes every step's timing and every frame's
-reception stamp for analysis.
+frames' spacing independent of how long a step computes. Scheduling: by default each node
+takes the best policy the machine grants (:func:`tools.rt_floor.best_scheduling`: SCHED_FIFO
+and ``mlockall`` where permitted, else a short EEVDF slice; the report's ``scheduling`` says
+which); ``--rt-priority N`` asks for SCHED_FIFO at N, ``--rt-priority 0`` for plain
+SCHED_OTHER. ``--pin`` (``hil run``) or ``--cpu`` (one node) pins a node to a CPU.
+``--timeline`` writes every step's timing and every frame's reception stamp for analysis.
 
 Faults: a scenario's ``[[fault]]`` schedule is staged in the nodes at its simulated times
 (:func:`realtime_faults`): plant faults in the plant process, the watchdog hang in the firmware
@@ -74,14 +76,13 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from dbc.virtual_bus import corrupted
+from dbc.wire import keep_on_host
 from tools.realtime import (
     TIMELINE_COLUMNS,
     RealtimeReport,
     RealtimeRunner,
     is_simulation,
-    lock_memory,
     pin_to_cpu,
-    set_realtime_priority,
 )
 
 BUS_NAMES = ("tractor", "steering_io")
@@ -151,6 +152,7 @@ class BusSpec:
     channel: str
     bitrate: int
     kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    auto: bool = False  # udp_multicast with neither group nor port given: chosen per run
 
     @property
     def simulation(self) -> bool:
@@ -160,17 +162,29 @@ class BusSpec:
     def open(self) -> can.BusABC:
         """The open python-can bus; :class:`ConfigError` with the reason if it cannot open."""
         kw = dict(self.kwargs)
+        host_only = True
         if self.interface == "udp_multicast":
             kw.setdefault("port", UDP_PORTS.get(self.name, 43113))
+            host_only = bool(kw.pop("host_only", True))
         elif not self.simulation and self.interface != "socketcan":
             kw.setdefault("bitrate", self.bitrate)
         try:
-            return can.Bus(interface=self.interface, channel=self.channel, **kw)
+            bus = can.Bus(interface=self.interface, channel=self.channel, **kw)
         except Exception as exc:  # interface-specific errors
             raise ConfigError(
                 f"cannot open the {self.name} bus (interface={self.interface!r}, "
                 f"channel={self.channel!r}): {exc}"
             ) from None
+        if self.interface == "udp_multicast" and host_only:
+            keep_on_host(bus)
+        return bus
+
+    @property
+    def port(self) -> int | None:
+        """The UDP port of a udp_multicast bus, else None."""
+        if self.interface != "udp_multicast":
+            return None
+        return int(self.kwargs.get("port", UDP_PORTS.get(self.name, 43113)))
 
 
 def default_interface() -> str:
@@ -204,11 +218,18 @@ def bus_specs(
     channels: dict[str, str | None] | None = None,
     bitrates: dict[str, int | None] | None = None,
     config: Path | None = None,
+    ports: dict[str, int | None] | None = None,
 ) -> dict[str, BusSpec]:
-    """Both buses' settings: command line over config file over defaults."""
+    """Both buses' settings: command line over config file over defaults.
+
+    A udp_multicast bus given neither a group (channel) nor a port is marked ``auto``: ``hil
+    run`` then gives it a group and a port of its own (:func:`per_run_channels`); one node
+    alone (``hil plant``/``hil firmware``) uses the fixed defaults.
+    """
     cfg = read_bus_config(config)
     channels = channels or {}
     bitrates = bitrates or {}
+    ports = ports or {}
     out = {}
     for name in BUS_NAMES:
         table = dict(cfg.get(name, {}))
@@ -219,6 +240,14 @@ def bus_specs(
             raise ConfigError(f"interface {iface!r}: expected a python-can interface name")
         channel = channels.get(name) or table.pop("channel", None)
         table.pop("channel", None)
+        port = ports.get(name)
+        if port is not None:
+            if iface != "udp_multicast":
+                raise ConfigError(f"--{_flag(name)}-port {port}: only for udp_multicast buses")
+            if not 1 <= int(port) <= 65535:
+                raise ConfigError(f"--{_flag(name)}-port {port}: expected 1 to 65535")
+            table["port"] = int(port)
+        auto = iface == "udp_multicast" and channel is None and "port" not in table
         if channel is None:
             if iface not in DEFAULT_CHANNELS:
                 raise ConfigError(
@@ -229,7 +258,51 @@ def bus_specs(
         bitrate = bitrates.get(name) or table.pop("bitrate", None) or cfg.get("bitrate")
         table.pop("bitrate", None)
         bitrate = int(bitrate or BITRATES[name])
-        out[name] = BusSpec(name, iface, str(channel), bitrate, table)
+        out[name] = BusSpec(name, iface, str(channel), bitrate, table, auto)
+    return out
+
+
+def bus_notice(specs: dict[str, BusSpec]) -> str:
+    """One line naming the buses of a run as the bus options of ``ehpv monitor``/``log``."""
+    parts = []
+    for name, s in specs.items():
+        opt = f"--{_flag(name)}-channel {s.channel}"
+        if s.port is not None:
+            opt += f" --{_flag(name)}-port {s.port}"
+        parts.append(opt)
+    iface = {s.interface for s in specs.values()}
+    return f"ehpv: buses: --interface {'/'.join(sorted(iface))} " + " ".join(parts)
+
+
+def _flag(name: str) -> str:
+    return "tractor" if name == "tractor" else "io"
+
+
+def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, BusSpec]:
+    """``specs`` with every ``auto`` bus given a multicast group and a UDP port of this run.
+
+    Two runs on one host then never hear each other: the port is one the kernel hands out as
+    free (a socket bound to port 0), and the group a random one of 239.74.128.0/17 (each bus
+    socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
+    a port keep them, so tools can still join a run on known channels.
+    """
+    import random
+    import socket
+
+    rng = rng or random.SystemRandom()
+    out = {}
+    for name, s in specs.items():
+        if not s.auto:
+            out[name] = s
+            continue
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind(("", 0))
+            port = probe.getsockname()[1]
+        finally:
+            probe.close()
+        group = f"239.74.{rng.randrange(128, 256)}.{rng.randrange(1, 255)}"
+        out[name] = dataclasses.replace(s, channel=group, kwargs={**s.kwargs, "port": port})
     return out
 
 
@@ -487,7 +560,7 @@ def run_node_process(
     start_at: float | None,
     log_path: Path | None,
     trace_path: Path | None = None,
-    rt_priority: int = 0,
+    rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
     cpu: int | None = None,
@@ -522,11 +595,8 @@ def run_node_process(
         claimer = AddressClaimer(Name.for_steering_controller(), node.codec["tractor"].sa)
         node = ClaimingNode(node, claimer)
     timing = node_timing(role, inner, budget_s, spin_s)
-    sched = set_realtime_priority(rt_priority)
+    sched = node_scheduling(rt_priority, mlock)
     pinned = pin_to_cpu(cpu)
-    if mlock is None:
-        mlock = rt_priority > 0  # real-time priority asked: no page faults in the loop either
-    locked = lock_memory() if mlock else None
     buses = {n: s.open() for n, s in specs.items()}
     log = None
     try:
@@ -570,14 +640,15 @@ def run_node_process(
     out = rep.as_dict()
     out["role"] = role
     out["scenario"] = sc.name
-    out["scheduling"] = sched
+    out["scheduling"] = sched["policy"]
+    out["scheduling_refused"] = sched.get("refused", [])
     if sc.faults:
         out["faults"] = {
             "scheduled": [{"kind": f.kind, "at_s": f.at_s, **f.args} for f in sc.faults],
             "injected": injector.injected if injector is not None else {},
         }
     out["cpu"] = pinned
-    out["memory"] = locked
+    out["memory"] = sched["memory"]
     cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     out["cpu_pct"] = round(100.0 * cpu_s / rep.wall_s, 1) if rep.wall_s > 0 else None
     out["spin_s"] = timing.spin_s
@@ -622,6 +693,19 @@ def run_node_process(
             "deadline_misses": fw.get("deadline_misses"),
         }
     return _jsonable(out)
+
+
+def node_scheduling(rt_priority: int, mlock: bool | None) -> dict[str, Any]:
+    """Scheduling of a node process: ``rt_priority`` -1 (default) the best the machine grants
+    (:func:`tools.rt_floor.best_scheduling`: SCHED_FIFO and mlockall where permitted, else a
+    short EEVDF slice), > 0 SCHED_FIFO at that priority (same fall-back), 0 plain SCHED_OTHER.
+    ``mlock`` None: lock memory whenever a real-time policy is asked for."""
+    from tools.rt_floor import FIFO_PRIORITY, best_scheduling, lock_memory
+
+    if rt_priority == 0:
+        return {"policy": "SCHED_OTHER", "memory": lock_memory() if mlock else None}
+    prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
+    return best_scheduling(prio, mlock=True if mlock is None else mlock)
 
 
 def _jsonable(x: Any) -> Any:
@@ -710,7 +794,7 @@ def run_hil(
     time_scale: float,
     allow_transmit: bool = False,
     log_dir: Path | None = None,
-    rt_priority: int = 0,
+    rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
     pin: bool = False,
@@ -719,8 +803,12 @@ def run_hil(
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
     on_start: Callable[[float], None] | None = None,
+    announce: Callable[[dict[str, BusSpec]], None] | None = None,
 ) -> dict[str, Any]:
-    """Start plant and firmware as processes on one epoch, wait, return the summary."""
+    """Start plant and firmware as processes on one epoch, wait, return the summary.
+
+    ``announce`` gets the buses as they will be used (the per-run groups and ports) before
+    the nodes start, so a monitor or a logger can join the run."""
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
     common = ["--scenario", scenario, "--duration", repr(sc.duration)]
@@ -731,9 +819,13 @@ def run_hil(
         common += ["--budget", repr(budget_s)]
     if mlock is not None:
         common.append("--mlock" if mlock else "--no-mlock")
+    specs = per_run_channels(specs)
+    if announce is not None:
+        announce(specs)
     for name, s in specs.items():
-        flag = "--tractor-channel" if name == "tractor" else "--io-channel"
-        common += [flag, s.channel]
+        common += [f"--{_flag(name)}-channel", s.channel]
+        if s.port is not None:
+            common += [f"--{_flag(name)}-port", str(s.port)]
     ifaces = {s.interface for s in specs.values()}
     if len(ifaces) == 1:
         common += ["--interface", ifaces.pop()]
@@ -860,6 +952,18 @@ def _bus_options(f):
         ),
         click.option("--tractor-channel", default=None, help="channel of the tractor bus"),
         click.option("--io-channel", default=None, help="channel of the steering I/O bus"),
+        click.option(
+            "--tractor-port",
+            type=int,
+            default=None,
+            help="UDP port of the tractor bus (udp_multicast) [hil run: one of its own]",
+        ),
+        click.option(
+            "--io-port",
+            type=int,
+            default=None,
+            help="UDP port of the steering I/O bus (udp_multicast) [hil run: one of its own]",
+        ),
         click.option("--tractor-bitrate", type=int, default=None, help="bit/s [250000]"),
         click.option("--io-bitrate", type=int, default=None, help="bit/s [1000000]"),
         click.option(
@@ -879,7 +983,13 @@ def _bus_options(f):
             help="simulated s per wall s (< 1 on slow machines; both nodes must agree)",
         ),
         click.option("--allow-transmit", is_flag=True, help="send on a non-simulation bus"),
-        click.option("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)"),
+        click.option(
+            "--rt-priority",
+            type=int,
+            default=-1,
+            help="SCHED_FIFO priority; -1 (default): the best this machine grants (SCHED_FIFO "
+            "20 and mlockall where permitted, else a short EEVDF slice); 0: SCHED_OTHER",
+        ),
         click.option(
             "--spin",
             type=float,
@@ -898,7 +1008,7 @@ def _bus_options(f):
         click.option(
             "--mlock/--no-mlock",
             default=None,
-            help="lock the node's memory (mlockall) before the run [on with --rt-priority]",
+            help="lock the node's memory (mlockall) before the run [on unless --rt-priority 0]",
         ),
         click.option("--json", "as_json", is_flag=True, help="print the report as JSON"),
     ]
@@ -913,6 +1023,7 @@ def _specs_from(kw: dict[str, Any]) -> dict[str, BusSpec]:
         {"tractor": kw["tractor_channel"], "steering_io": kw["io_channel"]},
         {"tractor": kw["tractor_bitrate"], "steering_io": kw["io_bitrate"]},
         kw["bus_config"],
+        {"tractor": kw["tractor_port"], "steering_io": kw["io_port"]},
     )
 
 
@@ -1034,6 +1145,7 @@ def hil_run_cmd(**kw) -> None:
         duration=kw["duration"],
         time_scale=kw["time_scale"],
         allow_transmit=kw["allow_transmit"],
+        announce=lambda sp: click.echo(bus_notice(sp), err=True),
         log_dir=kw["log_dir"],
         rt_priority=kw["rt_priority"],
         spin_s=kw["spin"],

@@ -238,11 +238,22 @@ def monitor_buses(
     default=None,
     help="TOML interface settings (as ehpv hil)",
 )
+@click.option("--tractor-port", type=int, default=None, help="UDP port of the tractor bus")
+@click.option("--io-port", type=int, default=None, help="UDP port of the steering I/O bus")
 @click.option("--duration", type=float, default=None, help="s to listen (default: until Ctrl-C)")
 @click.option("--interval", type=float, default=1.0, show_default=True, help="s per refresh")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON summary at the end")
 def monitor_cmd(
-    interface, tractor_channel, io_channel, which, bus_config, duration, interval, as_json
+    interface,
+    tractor_channel,
+    io_channel,
+    which,
+    bus_config,
+    tractor_port,
+    io_port,
+    duration,
+    interval,
+    as_json,
 ) -> None:
     """Decode a bus live through the DBCs: last value, rate and rejections per message.
 
@@ -261,6 +272,7 @@ def monitor_cmd(
         {"tractor": tractor_channel, "steering_io": io_channel},
         {},
         Path(bus_config) if bus_config else None,
+        {"tractor": tractor_port, "steering_io": io_port},
     )
     names = ["tractor", "steering_io"] if which == "both" else [which]
     buses = {}

@@ -17,13 +17,15 @@ whose computing time varies (the plant's integrator, the firmware's 10 ms tasks 
 wire. Waiting for the output instant sleeps in ``select`` (receiving meanwhile) until ``spin``
 wall seconds before it and busy-waits the rest, because waking from ``select`` itself is late by
 tens to hundreds of microseconds. Frames are serialised before the wait where the interface
-allows it (udp_multicast: the datagram is packed ahead, only ``sendto`` runs at the instant), and
-the burst goes out shortest DBC cycle first, so the 1 ms frames lead. A step that is not done by
+allows it (udp_multicast and SocketCAN through :mod:`dbc.wire`: the datagram or ``can_frame`` is
+packed ahead, only the system call runs at the instant), and the burst goes out shortest DBC
+cycle first, so the 1 ms frames lead. A step that is not done by
 its output instant sends at once and is counted (``tx_late``). ``budget`` = 0 sends each step's
 frames as soon as it returns (compute time then shows on the wire).
 
 Reception. Between instants the runner waits on the buses' file descriptors (``select``;
-python-can's SocketCAN and udp_multicast buses have one), in the same thread, and hands every
+python-can's SocketCAN and udp_multicast buses have one, read there by :mod:`dbc.wire` without
+python-can's per-frame work), in the same thread, and hands every
 frame to ``node.receive(msg, t)`` with ``t`` the simulated time of its reception time stamp;
 everything received before a step's release reaches the node before that step. Buses without a
 descriptor (``virtual``, vendor drivers) are read by a python-can :class:`can.Notifier` thread
@@ -33,8 +35,12 @@ overruns and as ``skipped``, instead of bursting to catch up.
 Figures (:class:`RealtimeReport`, ms are wall milliseconds):
 
 - ``lateness_ms`` p50/p99/max: start of each step minus its release;
-- ``compute_ms``: the node's ``step`` call; ``tx_lateness_ms``: first frame of a burst handed
-  to the interface minus its output instant (for ``budget`` = 0: minus the release);
+- ``compute_ms``: the node's ``step`` call; ``work_ms``: all of a step's own work, the wall
+  time of receiving and delivering its frames (since the previous step), ``step``, packing and
+  sending, waits left out; ``work_cpu_ms``: the same on the thread's CPU clock, so time the
+  process was preempted is not counted (the lateness figures show that);
+- ``tx_lateness_ms``: first frame of a burst handed to the interface minus its output instant
+  (for ``budget`` = 0: minus the release);
 - ``overruns`` (skipped steps plus steps still busy at the next release), ``skipped`` (with
   ``skip_events``, the times the loop woke a period or more late, and ``longest_skip``),
   ``tx_late``;
@@ -53,7 +59,6 @@ the frame log is closed, so a run ended by SIGINT/SIGTERM leaves a complete log.
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import math
 import os
@@ -72,6 +77,7 @@ from dbc import load_database
 from dbc.errors import ConfigError
 from dbc.node import Node
 from dbc.virtual_bus import restamped
+from dbc.wire import wire_for
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -194,6 +200,8 @@ class RealtimeReport:
     stopped_by: str = "duration"
     compute_ms: dict[str, float] = field(default_factory=dict)
     tx_lateness_ms: dict[str, float] = field(default_factory=dict)
+    work_ms: dict[str, float] = field(default_factory=dict)
+    work_cpu_ms: dict[str, float] = field(default_factory=dict)
     tx_late: int = 0  # steps not done by their output instant (frames sent late)
     skip_events: int = 0  # times the loop found itself a period or more late (skipped >= 1)
     longest_skip: int = 0  # most steps skipped at once
@@ -246,23 +254,9 @@ TIMELINE_COLUMNS = (
     "tx_lateness",  # first frame handed to the interface minus the output instant (NaN: none)
     "tx_end",  # wall time after the last frame of the burst, after the start
     "frames",  # frames the step returned
+    "work",  # the step's own work: its frames' reception and delivery, step, packing, sending
+    "work_cpu",  # the same on the thread's CPU clock (time preempted by others left out)
 )
-
-
-def _raw_sender(bus: can.BusABC) -> tuple[Callable, Callable] | None:
-    """(pack, send datagram) for a python-can udp_multicast bus, else None.
-
-    The datagram (msgpack of the frame) can then be built before the output instant and only
-    the ``sendto`` runs at it; any other interface sends through ``bus.send``.
-    """
-    mc = getattr(bus, "_multicast", None)
-    if mc is None or not callable(getattr(mc, "send", None)):
-        return None
-    try:
-        from can.interfaces.udp_multicast.utils import pack_message
-    except ImportError:
-        return None
-    return pack_message, mc.send
 
 
 class RealtimeRunner:
@@ -333,8 +327,12 @@ class RealtimeRunner:
         self._t0 = 0.0
         self._epoch = time.time()
         self._last_rx = 0.0
-        self._raw_send = {n: _raw_sender(b) for n, b in self.buses.items()}
+        # direct socket I/O where the interface allows it (dbc.wire); python-can otherwise
+        self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
+        self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
+        self._rx_cpu = 0
         self._order: dict[tuple[int, bool], float] = {}
+        self._sinks = {n: (lambda msg, _n=n: self._deliver(_n, msg)) for n in self.buses}
         self.timeline = np.zeros((0, len(TIMELINE_COLUMNS)))
 
     # ------------------------------------------------------------------ control
@@ -360,7 +358,10 @@ class RealtimeRunner:
 
     # ------------------------------------------------------------------ I/O
     def _prepare(self, msg: can.Message) -> tuple[str, can.Message, bytes | None] | None:
-        """The frame as it will go out: (bus name, message, packed datagram or None)."""
+        """The frame as it will go out: (bus name, message, packed bytes or None).
+
+        On a bus with a :mod:`dbc.wire` the bytes are packed here, before the output instant,
+        and only the system call runs at it; elsewhere a copy for ``bus.send`` is made."""
         name = msg.channel
         if name not in self.buses:
             if len(self.buses) != 1:
@@ -370,46 +371,45 @@ class RealtimeRunner:
         if not self.transmit.get(name, False):
             self._count("tx_suppressed")
             return None
-        out = restamped(msg, time.time(), name, is_rx=False)
-        if self.filter_own:
+        wire = self._wires[name]
+        if self.filter_own and wire is None:  # a wire drops its own datagrams itself
             self._own_ids.add((msg.arbitration_id, msg.is_extended_id))
-        raw = self._raw_send[name]
-        payload = None
-        if raw is not None:
+        if wire is not None:
+            if msg.channel != name:
+                msg = restamped(msg, msg.timestamp, name, is_rx=False)
             try:
-                payload = raw[0](out)
+                return name, msg, wire.pack(msg, time.time())
             except Exception:
-                payload = None
-        return name, out, payload
+                self._wires[name] = None  # an unusual frame: python-can from now on
+        return name, restamped(msg, time.time(), name, is_rx=False), None
 
     def _emit(self, item: tuple[str, can.Message, bytes | None]) -> bool:
         name, out, payload = item
         try:
             if payload is not None:
-                self._raw_send[name][1](payload, 0.005)
+                self._wires[name].send(payload)
             else:
                 self.buses[name].send(out, timeout=0.005)
-        except (can.CanError, OSError, ValueError):
+        except (can.CanError, OSError, ValueError, AttributeError):
             self._count("tx_errors")
             return False
         return True
 
     def _logged(self, items: list, sent: list[bool]) -> None:
+        n = sum(sent)
+        if n:
+            self._count("tx", n)
+        if self.log is None:
+            return
         now = time.time()
-        n = 0
         for item, ok in zip(items, sent, strict=True):
             if not ok:
                 continue
-            n += 1
-            out = item[1]
-            out.timestamp = now
-            if self.log is not None:
-                try:
-                    self.log.on_message_received(out)
-                except Exception:
-                    self._count("log_errors")
-        if n:
-            self._count("tx", n)
+            out = restamped(item[1], now, item[0], is_rx=False)
+            try:
+                self.log.on_message_received(out)
+            except Exception:
+                self._count("log_errors")
 
     def send(self, msg: can.Message) -> None:
         """Send one frame now on the bus its ``channel`` names (never raises)."""
@@ -461,18 +461,29 @@ class RealtimeRunner:
                 ready, _, _ = select.select(list(self._fds), [], [], max(timeout, 0.0))
             except (InterruptedError, OSError, ValueError):
                 ready = []
-            for fd in ready:
-                name = self._fds[fd]
-                bus = self.buses[name]
-                for _ in range(256):  # bounded: a babbling bus cannot starve the loop
-                    try:
-                        msg = bus.recv(timeout=0.0)
-                    except (can.CanError, OSError, ValueError):
-                        self._count("rx_errors")
-                        break
-                    if msg is None:
-                        break
-                    self._deliver(name, msg)
+            if ready:
+                w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                for fd in ready:
+                    name = self._fds[fd]
+                    wire = self._wires[name]
+                    if wire is not None:
+                        try:
+                            wire.recv(self._sinks[name])
+                        except OSError:
+                            self._count("rx_errors")
+                        continue
+                    bus = self.buses[name]
+                    for _ in range(256):  # bounded: a babbling bus cannot starve the loop
+                        try:
+                            msg = bus.recv(timeout=0.0)
+                        except (can.CanError, OSError, ValueError):
+                            self._count("rx_errors")
+                            break
+                        if msg is None:
+                            break
+                        self._deliver(name, msg)
+                self._rx_wall += time.perf_counter_ns() - w0
+                self._rx_cpu += time.thread_time_ns() - c0
             timeout = 0.0
         if self._threaded:
             end = self.clock() + max(timeout, 0.0)
@@ -532,6 +543,7 @@ class RealtimeRunner:
         t_k = 0.0
         last_t = 0.0
         cycle = self._cycle
+        thread_ns = time.thread_time_ns
         try:
             while self._stop is None:
                 t_k = k * period + self.offset
@@ -552,28 +564,42 @@ class RealtimeRunner:
                     longest_skip = max(longest_skip, missed)
                     k += missed
                     continue
+                cpu0 = thread_ns()
                 frames = node.step(t_k)
                 c_end = clock()
                 tx0 = tx1 = math.nan
+                w_tx = 0.0
+                c_tx = 0
                 if frames:
                     if len(frames) > 1:
                         frames = sorted(frames, key=cycle)  # 1 ms frames lead the burst
                     items = [it for it in map(self._prepare, frames) if it is not None]
+                    p_end, cpu1 = clock(), thread_ns()
                     if items:
                         due = release + out_after
                         if tt:
-                            if clock() > due:
+                            if p_end > due:
                                 tx_late += 1
                             else:
                                 self._wait_until(due, spin_out)
+                        e_cpu = thread_ns()
                         tx0 = clock()
                         sent = [self._emit(it) for it in items]
                         tx1 = clock()
                         self._logged(items, sent)
+                        w_tx, c_tx = clock() - tx0, thread_ns() - e_cpu
                         tx0 -= due
+                else:
+                    p_end, cpu1 = c_end, thread_ns()
+                # the frames handled since the last step are this step's reception work
+                work = self._rx_wall * 1e-9 + (p_end - now) + w_tx
+                work_cpu = (self._rx_cpu + (cpu1 - cpu0) + c_tx) * 1e-9
+                self._rx_wall = self._rx_cpu = 0
                 if steps < n_max:
                     nf = len(frames) if frames else 0
-                    tl[steps] = (t_k, release - t0, lat, c_end - now, tx0, tx1 - t0, nf)
+                    tl[steps] = (
+                        t_k, release - t0, lat, c_end - now, tx0, tx1 - t0, nf, work, work_cpu,
+                    )  # fmt: skip
                 steps += 1
                 last_t = t_k
                 if clock() - release > pw:
@@ -588,6 +614,9 @@ class RealtimeRunner:
         finally:
             for n in notifiers:
                 n.stop(timeout=0.2)
+            own = sum(getattr(w, "own", 0) for w in self._wires.values() if w is not None)
+            if own:
+                self._count("rx_own", own)
             if gc_was:
                 gc.enable()
         wall_s = clock() - t0
@@ -617,6 +646,8 @@ class RealtimeRunner:
             wall_s=wall_s,
             stopped_by=stopped_by,
             compute_ms=_quantiles_ms(tl[:, 3]),
+            work_ms=_quantiles_ms(tl[:, 7]),
+            work_cpu_ms=_quantiles_ms(tl[:, 8]),
             tx_lateness_ms=_quantiles_ms(txl[np.isfinite(txl)]),
             tx_late=tx_late,
             skip_events=skip_events,
@@ -625,19 +656,6 @@ class RealtimeRunner:
             tx_phase_s=self.tx_phase,
             extra={"epoch": epoch, "wall_start": wall0, "unknown_frames": self.periods.unknown},
         )
-
-
-def set_realtime_priority(priority: int) -> str:
-    """Ask for SCHED_FIFO at ``priority`` (1-99); returns what was granted, never raises."""
-    if priority <= 0:
-        return "SCHED_OTHER"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError, AttributeError) as exc:
-        with contextlib.suppress(Exception):
-            os.nice(-5)
-        return f"SCHED_OTHER (SCHED_FIFO refused: {exc})"
 
 
 def pin_to_cpu(cpu: int | None) -> str | None:
@@ -649,18 +667,3 @@ def pin_to_cpu(cpu: int | None) -> str | None:
         return f"cpu {int(cpu)}"
     except (OSError, ValueError, AttributeError) as exc:
         return f"not pinned ({exc})"
-
-
-def lock_memory() -> str:
-    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page of this process is reclaimed or faulted
-    in lazily during the loop (POSIX.1b real-time practice); what was granted, never raises."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
-        if libc.mlockall(1 | 2) != 0:  # MCL_CURRENT | MCL_FUTURE (Linux values)
-            return f"not locked ({os.strerror(ctypes.get_errno())})"
-        return "locked"
-    except (OSError, AttributeError) as exc:
-        return f"not locked ({exc})"
