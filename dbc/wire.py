@@ -29,6 +29,7 @@ python-can's own ``recv``/``send`` then stay in use.
 from __future__ import annotations
 
 import contextlib
+import select
 import socket
 import struct
 from collections.abc import Callable
@@ -93,8 +94,16 @@ class Wire:
         raise NotImplementedError
 
     def recv(self, sink: Callable[[can.Message], None], limit: int = RX_BATCH) -> int:
-        """Hand every frame waiting on the socket (at most ``limit``) to ``sink``; how many."""
+        """Hand every frame waiting on the socket (at most ``limit``) to ``sink``; how many.
+
+        Call it when the socket is readable (``select``): it reads one datagram, then asks
+        ``poll`` whether another waits before reading again, because a read that finds nothing
+        raises ``BlockingIOError``, three times the cost of the ``poll`` in Python."""
         raise NotImplementedError
+
+    def _watch(self, sock: socket.socket) -> None:
+        self._poller = select.poll()
+        self._poller.register(sock.fileno(), select.POLLIN)
 
 
 # ---------------------------------------------------------------------------- udp_multicast
@@ -120,6 +129,7 @@ class UdpWire(Wire):
         self.channel = channel
         self.timestamped = bool(getattr(mc, "timestamp_nanosecond", False))
         self.sock.setblocking(False)
+        self._watch(self.sock)
         self.own = 0  # own datagrams looped back and dropped
         self._sent: dict[bytes, None] = {}  # the last datagrams sent, oldest first
         ch = _mp_str(channel) if channel is not None else b"\xc0"
@@ -191,8 +201,11 @@ class UdpWire(Wire):
         parse = self._parse
         head = self._head
         at = self._ext_at
+        more = self._poller.poll
         n = 0
         while n < limit:
+            if n and not more(0):
+                break
             try:
                 raw, anc, _flags, _addr = sock.recvmsg(4096, _ANC)
             except (BlockingIOError, InterruptedError):
@@ -246,6 +259,7 @@ class SocketcanWire(Wire):
         self.sock: socket.socket = bus.socket
         self.channel = channel
         self.sock.setblocking(False)
+        self._watch(self.sock)
 
     def pack(self, msg: can.Message, timestamp: float) -> bytes:
         cid = msg.arbitration_id
@@ -261,8 +275,11 @@ class SocketcanWire(Wire):
 
     def recv(self, sink: Callable[[can.Message], None], limit: int = RX_BATCH) -> int:
         sock = self.sock
+        more = self._poller.poll
         n = 0
         while n < limit:
+            if n and not more(0):
+                break
             try:
                 cf, anc, flags, _addr = sock.recvmsg(72, _ANC)  # CANFD_MTU
             except (BlockingIOError, InterruptedError):

@@ -308,6 +308,31 @@ class FirmwareNode:
             if t >= mcu.last_kick + mcu.watchdog_timeout:
                 return self._watchdog(t)
             return _EMPTY
+        self._run_events(tt, True)
+        self._t = t
+        out = self._watchdog(t) if t >= mcu.last_kick + mcu.watchdog_timeout else _EMPTY
+        tx_io, tx_tr = self._tx_io, self._tx_tr
+        if tx_io._tx or tx_tr._tx:
+            frames = tx_io.transmit() + tx_tr.transmit()
+            return out + frames if out else frames
+        return out
+
+    def idle(self, t: float) -> None:
+        """Run the scheduler events up to ``t`` now, without sending (a real-time executor's
+        idle time between steps). Their frames leave at the next :meth:`step`, as they would
+        have; the results are the same as when that step runs them, because every frame
+        received by ``t`` has been handed to :meth:`receive` before (the executor's order).
+        This is the MCU running its 10 and 100 ms tasks when they are released, instead of all
+        at once at the next 1 ms output."""
+        if self.mcu.next_time <= t:
+            self._run_events(t, False)
+
+    def _run_events(self, tt: float, flush: bool) -> None:
+        """Scheduler events up to ``tt``, received frames stored in time order between them;
+        with ``flush`` every pending frame is stored at the end (a step), else those after
+        ``tt`` stay pending."""
+        mcu = self.mcu
+        pend = self._pending
         # frames arrive in time order (the executor delivers them so); merge with the jobs
         k = 0
         npend = len(pend)
@@ -335,18 +360,14 @@ class FirmwareNode:
                 jobs[i] += 1
                 finishes[i](ev_t)
         if npend:
-            while k < npend:
-                ta, b, m = pend[k]
-                ctrl[b].store(m, ta)
-                k += 1
-            pend.clear()
-        self._t = t
-        out = self._watchdog(t) if t >= mcu.last_kick + mcu.watchdog_timeout else _EMPTY
-        tx_io, tx_tr = self._tx_io, self._tx_tr
-        if tx_io._tx or tx_tr._tx:
-            frames = tx_io.transmit() + tx_tr.transmit()
-            return out + frames if out else frames
-        return out
+            if flush:
+                while k < npend:
+                    ta, b, m = pend[k]
+                    ctrl[b].store(m, ta)
+                    k += 1
+                pend.clear()
+            elif k:
+                del pend[:k]
 
     def _watchdog(self, t: float) -> list[can.Message]:
         trip = self.mcu.watchdog_due(t)

@@ -86,7 +86,7 @@ def test_a_stop_signal_puts_the_firmware_in_the_safe_state_and_keeps_the_log(tmp
     proc = subprocess.Popen(
         [
             *(sys.executable, "-m", "tools", "hil", "firmware", "--config", str(cfg)),
-            *("--duration", "60", "--log", str(log), "--stats", str(stats)),
+            *("--duration", "60", "--log", str(log), "--stats", str(stats), "--force"),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -171,7 +171,7 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
             *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
             *("--scenario", SCENARIO, "--time-scale", repr(SCALE), "--start-at", "-1"),
             *("--duration", repr(REPLAY_S)),
-            *("--log", str(fw_log), "--stats", str(stats)),
+            *("--log", str(fw_log), "--stats", str(stats), "--skip-preflight"),
         ],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,

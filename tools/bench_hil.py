@@ -1,25 +1,34 @@
-"""Benchmark of the real-time HIL on this host: plant and firmware processes over udp_multicast.
+"""Benchmark of the real-time HIL on this host, judged against this machine's own floor.
 
 Runs the paper's 1400 rpm, 0.21 rad/s, left case (ramp to 38 deg, then hold) for ``--duration``
-seconds (60 by default) with ``ehpv hil run``, runs the same scenario in virtual time, and checks
-the targets:
+seconds (60 by default) with ``ehpv hil run`` (plant and firmware processes over
+udp_multicast), and beside it, from the same epoch, with the same scheduling and under the same
+load, the bare 1 kHz loop of :mod:`tools.rt_floor` (30 us of work a period, at a phase of the
+period where neither node wakes). ``--load N`` starts N CPU-bound processes at normal priority
+for the run and stops them after. Then the same scenario in virtual time, and the targets:
 
-- loop lateness p99 <= 0.5 ms at 1 kHz (both nodes);
-- drift of simulated against wall time <= 1 ms at the end;
-- every periodic message's period within 10 % of its DBC cycle time at p99;
+- the firmware never faulted;
+- skipped steps at most 0.1 % of the steps (both nodes);
+- loop lateness p99 (the worse node) at most the floor's lateness p99 + 0.1 ms;
+- every periodic message's period deviation p99 at most the floor's interval deviation p99 +
+  10 points (for a 1 ms message 10 points are 0.1 ms);
+- drift of simulated against wall time at most 1 ms at the end;
 - final front-axle angle, maximum and mean hydraulic power within 2 % of the virtual-time run.
 
-``python -m tools.bench_hil --json`` prints the figures, the targets and whether each is met;
+Beside them (``step_work``, ``work_target_met``): each node's own work per step (its frames'
+reception and delivery, the step, packing and sending; :mod:`tools.realtime` ``work_ms``)
+p50/p99/max in ms and as a fraction of the period, on the wall clock and on the thread's CPU
+clock, against the budget of 10 % of the period at p99.
+
+``python -m tools bench hil --json`` prints the figures, the targets and whether each is met;
 the exit status is 0 when all are met, 1 otherwise.
 
 The document also holds the load average before and after the run and the machine's CPU shares
 over it (``machine_cpu_pct``: busy, idle and steal from /proc/stat), because the figures depend
-on what else runs. On this 2-core virtual machine a saturated guest (other jobs using both
-cores) is frozen by its host for about 5 ms at a time, always in the last milliseconds before a
-100 ms boundary of the wall clock (a CPU quota refilled every 100 ms; steal rises with it):
-both nodes then skip about five steps at once (``skip_events``, ``longest_skip``), which no
-scheduling inside the guest can prevent, and which the period figures count. Compare figures
-only between runs at a similar load.
+on what else runs. On this 2-core virtual machine a saturated guest is frozen by its host for
+about 5 ms at a time (a CPU quota refilled every 100 ms; steal rises with it), which no
+scheduling inside the guest can prevent: the floor shows it too, which is why the HIL is judged
+against the floor measured at the same time.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -34,55 +44,67 @@ from typing import Any
 import click
 
 from tools import hil
+from tools.rt_floor import CpuLoad, FloorProcess
 
 TARGETS = {
-    "lateness_p99_ms": 0.5,
+    "skipped_pct": 0.1,
+    "lateness_p99_over_floor_ms": 0.1,
+    "period_dev_over_floor_points": 10.0,
     "drift_ms": 1.0,
-    "period_dev_pct_p99": 10.0,
     "result_dev_pct": 2.0,
+    "step_work_frac_p99": 0.10,
 }
 SCENARIO = "paper_1400_021_left"
+FLOOR_PHASE_S = 0.75e-3  # the floor loop wakes here in each period: after both nodes' outputs
 
 
 def bench_hil(
     duration: float = 60.0,
     *,
+    load: int = 0,
     rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
-    pin: bool = False,
+    pin: bool | None = None,
     mlock: bool | None = None,
     timeline_dir: Path | None = None,
     interface: str = "udp_multicast",
     compare: bool = True,
 ) -> dict[str, Any]:
-    """Run the benchmark; the ``hil run`` document plus the reference and the verdicts."""
+    """Run the benchmark; the ``hil run`` document plus the floor, the reference and the
+    verdicts."""
     specs = hil.bus_specs(interface)
-    load0 = _loadavg()
-    cpu0 = _cpu_times()
-    t0 = time.monotonic()
-    doc = hil.run_hil(
-        SCENARIO,
-        specs,
-        duration=duration,
-        time_scale=1.0,
-        rt_priority=rt_priority,
-        spin_s=spin_s,
-        budget_s=budget_s,
-        pin=pin,
-        mlock=mlock,
-        timeline_dir=timeline_dir,
-    )
-    doc["wall_s"] = round(time.monotonic() - t0, 2)
-    doc["load_average"] = {"before": load0, "after": _loadavg()}
-    doc["machine_cpu_pct"] = _cpu_share(cpu0, _cpu_times())
-    checks: dict[str, Any] = {
-        "lateness_p99_ms": doc["lateness_ms"]["p99"] <= TARGETS["lateness_p99_ms"],
-        "drift_ms": abs(doc["drift_ms"]) <= TARGETS["drift_ms"],
-        "period_dev_pct_p99": {
-            k: v <= TARGETS["period_dev_pct_p99"] for k, v in doc["period_dev_pct_p99"].items()
-        },
-    }
+    with tempfile.TemporaryDirectory(prefix="ehpv-bench-") as tmp, CpuLoad(load):
+        floor_proc = FloorProcess(duration, FLOOR_PHASE_S, rt_priority, str(Path(tmp) / "f.json"))
+        load0 = _loadavg()
+        cpu0 = _cpu_times()
+        t0 = time.monotonic()
+        try:
+            doc = hil.run_hil(
+                SCENARIO,
+                specs,
+                duration=duration,
+                time_scale=1.0,
+                rt_priority=rt_priority,
+                spin_s=spin_s,
+                budget_s=budget_s,
+                pin=pin,
+                mlock=mlock,
+                timeline_dir=timeline_dir,
+                on_start=floor_proc.start,
+                preflight=True,
+                force=True,
+            )
+        finally:
+            floor = floor_proc.result()
+        doc["wall_s"] = round(time.monotonic() - t0, 2)
+        doc["load_average"] = {"before": load0, "after": _loadavg()}
+        doc["machine_cpu_pct"] = _cpu_share(cpu0, _cpu_times())
+    doc["load"] = load
+    doc["floor"] = floor
+    doc["scheduling"] = {n: v.get("scheduling") for n, v in doc["nodes"].items()}
+    doc["step_work"] = step_work(doc)
+    checks = judge(doc, floor)
     if compare:
         sc = hil.load_hil_scenario(SCENARIO, duration)
         t1 = time.monotonic()
@@ -95,7 +117,58 @@ def bench_hil(
     doc["targets"] = TARGETS
     doc["checks"] = checks
     doc["all_met"] = _all(checks)
+    doc["work_target_met"] = all(
+        w["wall_frac_p99"] is not None and w["wall_frac_p99"] <= TARGETS["step_work_frac_p99"]
+        for w in doc["step_work"].values()
+    )
     return doc
+
+
+def step_work(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each node's own work per step, in ms and as a fraction of its (wall) period."""
+    out = {}
+    for name, n in doc["nodes"].items():
+        period_ms = n["period_s"] / n["time_scale"] * 1e3
+        wall, cpu = n.get("work_ms") or {}, n.get("work_cpu_ms") or {}
+
+        def frac(q: dict[str, Any], key: str, period_ms: float = period_ms) -> float | None:
+            v = q.get(key)
+            return None if v is None else round(v / period_ms, 4)
+
+        out[name] = {
+            "wall_ms": wall,
+            "cpu_ms": cpu,
+            "wall_frac_p99": frac(wall, "p99"),
+            "cpu_frac_p99": frac(cpu, "p99"),
+            "step_only_ms": n.get("compute_ms"),
+        }
+    return out
+
+
+def judge(doc: dict[str, Any], floor: dict[str, Any] | None) -> dict[str, Any]:
+    """The targets of the module docstring, each True or False (floor-relative ones False
+    when the floor could not be measured)."""
+    fw = doc["result"].get("firmware", {})
+    steps = sum(n["steps"] + n.get("skipped", 0) for n in doc["nodes"].values())
+    skipped_pct = 100.0 * doc["skipped"] / steps if steps else 100.0
+    doc["skipped_pct"] = round(skipped_pct, 4)
+    checks: dict[str, Any] = {
+        "no_firmware_fault": not fw.get("fault"),
+        "skipped_pct": skipped_pct <= TARGETS["skipped_pct"],
+        "drift_ms": abs(doc["drift_ms"] or 0.0) <= TARGETS["drift_ms"],
+    }
+    if floor is None or floor["lateness_ms"]["p99"] is None:
+        checks["lateness_p99_vs_floor"] = False
+        checks["period_dev_vs_floor"] = False
+        return checks
+    lat_limit = floor["lateness_ms"]["p99"] + TARGETS["lateness_p99_over_floor_ms"]
+    dev_limit = floor["interval_dev_pct_p99"] + TARGETS["period_dev_over_floor_points"]
+    doc["limits"] = {"lateness_p99_ms": round(lat_limit, 4), "period_dev_pct_p99": dev_limit}
+    checks["lateness_p99_vs_floor"] = doc["lateness_ms"]["p99"] <= lat_limit
+    checks["period_dev_vs_floor"] = {
+        k: v <= dev_limit for k, v in doc["period_dev_pct_p99"].items()
+    }
+    return checks
 
 
 def _loadavg() -> list[float] | None:
@@ -142,6 +215,13 @@ def _all(x: Any) -> bool:
 @click.command("hil")
 @click.option("--duration", type=float, default=60.0, show_default=True, help="simulated s")
 @click.option(
+    "--load",
+    type=click.IntRange(0, 64),
+    default=0,
+    show_default=True,
+    help="CPU-bound processes at normal priority to run beside the benchmark",
+)
+@click.option(
     "--rt-priority",
     type=int,
     default=-1,
@@ -154,7 +234,11 @@ def _all(x: Any) -> bool:
 @click.option(
     "--budget", type=float, default=None, help="simulated s from release to output (0: off)"
 )
-@click.option("--pin", is_flag=True, help="pin the plant and the firmware to a CPU each")
+@click.option(
+    "--pin/--no-pin",
+    default=None,
+    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
+)
 @click.option(
     "--mlock/--no-mlock", default=None, help="lock both nodes' memory [on unless --rt-priority 0]"
 )
@@ -168,11 +252,22 @@ def _all(x: Any) -> bool:
 @click.option("--no-compare", is_flag=True, help="skip the virtual-time reference run")
 @click.option("--json", "as_json", is_flag=True)
 def bench_hil_cmd(
-    duration, rt_priority, spin, budget, pin, mlock, timeline_dir, interface, no_compare, as_json
+    duration,
+    load,
+    rt_priority,
+    spin,
+    budget,
+    pin,
+    mlock,
+    timeline_dir,
+    interface,
+    no_compare,
+    as_json,
 ) -> None:
     """Real-time HIL benchmark: lateness, drift, message periods, result vs virtual time."""
     doc = bench_hil(
         duration,
+        load=load,
         rt_priority=rt_priority,
         spin_s=spin,
         budget_s=budget,
@@ -185,21 +280,39 @@ def bench_hil_cmd(
     if as_json:
         click.echo(json.dumps(doc, indent=1))
     else:
-        lat = doc["lateness_ms"]
-        click.echo(
-            f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms; overruns "
-            f"{doc['overruns']}; drift {doc['drift_ms']} ms"
-        )
-        click.echo(
-            f"skipped steps {doc.get('skipped')}, late outputs {doc.get('tx_late')}; load "
-            f"{doc['load_average']}, machine CPU [%] {doc['machine_cpu_pct']}"
-        )
-        click.echo(f"period deviation p99 [%]: {doc['period_dev_pct_p99']}")
-        click.echo(f"result: { {k: v for k, v in doc['result'].items() if k != 'firmware'} }")
-        if "result_dev_pct" in doc:
-            click.echo(f"vs virtual time [%]: {doc['result_dev_pct']}")
-        click.echo(f"all targets met: {doc['all_met']}")
+        for line in summary_lines(doc):
+            click.echo(line)
     sys.exit(0 if doc["all_met"] else 1)
+
+
+def summary_lines(doc: dict[str, Any]) -> list[str]:
+    """The text report: the HIL's figures beside the floor's, then the verdicts."""
+    lat = doc["lateness_ms"]
+    fl = doc.get("floor") or {}
+    fll = fl.get("lateness_ms", {})
+    out = [
+        f"load {doc['load']} processes; scheduling {doc['scheduling']}; load average "
+        f"{doc['load_average']}, machine CPU [%] {doc['machine_cpu_pct']}",
+        f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms; floor p50 "
+        f"{fll.get('p50')} p99 {fll.get('p99')} max {fll.get('max')} ms",
+        f"skipped {doc['skipped']} steps ({doc.get('skipped_pct')} %), overruns "
+        f"{doc['overruns']}, late outputs {doc.get('tx_late')}; drift {doc['drift_ms']} ms",
+        f"period deviation p99 [%]: {doc['period_dev_pct_p99']}; floor interval deviation "
+        f"p99 {fl.get('interval_dev_pct_p99')} %",
+    ]
+    for n, w in doc["step_work"].items():
+        out.append(
+            f"{n} step work [ms] wall {w['wall_ms']} cpu {w['cpu_ms']}; p99 = "
+            f"{w['wall_frac_p99']} (cpu {w['cpu_frac_p99']}) of the period"
+        )
+    out.append(f"result: { {k: v for k, v in doc['result'].items() if k != 'firmware'} }")
+    if "result_dev_pct" in doc:
+        out.append(f"vs virtual time [%]: {doc['result_dev_pct']}")
+    out.append(f"checks: {doc['checks']}")
+    out.append(
+        f"all targets met: {doc['all_met']}; step work within 10 %: {doc['work_target_met']}"
+    )
+    return out
 
 
 if __name__ == "__main__":

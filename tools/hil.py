@@ -84,6 +84,7 @@ from tools.realtime import (
     is_simulation,
     pin_to_cpu,
 )
+from tools.rt_floor import scheduling_for
 
 BUS_NAMES = ("tractor", "steering_io")
 BITRATES = {"tractor": 250_000, "steering_io": 1_000_000}
@@ -567,10 +568,17 @@ def run_node_process(
     mlock: bool | None = None,
     timeline_path: Path | None = None,
     claim: bool | None = None,
+    pin_if_fifo: bool = False,
+    preflight: bool = False,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Run the plant or the firmware in this process; its report as a dict."""
+    """Run the plant or the firmware in this process; its report as a dict.
+
+    ``preflight``: measure this machine first (:mod:`tools.preflight`) and refuse with one
+    line when it cannot hold ``time_scale``, unless ``force``."""
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
+    pre = run_preflight(sc, (role,), time_scale, rt_priority, force) if preflight else None
     if role == "plant":
         warm_up_plant(sc)
         inner = build_nodes(sc)["plant_node"]
@@ -595,8 +603,9 @@ def run_node_process(
         claimer = AddressClaimer(Name.for_steering_controller(), node.codec["tractor"].sa)
         node = ClaimingNode(node, claimer)
     timing = node_timing(role, inner, budget_s, spin_s)
-    sched = node_scheduling(rt_priority, mlock)
-    pinned = pin_to_cpu(cpu)
+    sched = scheduling_for(rt_priority, mlock)
+    fifo = sched["policy"].startswith("SCHED_FIFO")
+    pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
     buses = {n: s.open() for n, s in specs.items()}
     log = None
     try:
@@ -640,6 +649,8 @@ def run_node_process(
     out = rep.as_dict()
     out["role"] = role
     out["scenario"] = sc.name
+    if pre is not None:
+        out["preflight"] = pre
     out["scheduling"] = sched["policy"]
     out["scheduling_refused"] = sched.get("refused", [])
     if sc.faults:
@@ -695,17 +706,20 @@ def run_node_process(
     return _jsonable(out)
 
 
-def node_scheduling(rt_priority: int, mlock: bool | None) -> dict[str, Any]:
-    """Scheduling of a node process: ``rt_priority`` -1 (default) the best the machine grants
-    (:func:`tools.rt_floor.best_scheduling`: SCHED_FIFO and mlockall where permitted, else a
-    short EEVDF slice), > 0 SCHED_FIFO at that priority (same fall-back), 0 plain SCHED_OTHER.
-    ``mlock`` None: lock memory whenever a real-time policy is asked for."""
-    from tools.rt_floor import FIFO_PRIORITY, best_scheduling, lock_memory
+def run_preflight(
+    sc: Any, roles: tuple[str, ...], time_scale: float, rt_priority: int, force: bool
+) -> dict[str, Any]:
+    """:func:`tools.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr."""
+    from tools import preflight
 
-    if rt_priority == 0:
-        return {"policy": "SCHED_OTHER", "memory": lock_memory() if mlock else None}
-    prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
-    return best_scheduling(prio, mlock=True if mlock is None else mlock)
+    doc = preflight.measure(sc, roles, time_scale=time_scale, rt_priority=rt_priority)
+    preflight.check(doc, force)
+    note = preflight.warning(doc) if doc["holds"] else None
+    if not doc["holds"]:
+        note = "ehpv: warning: --force: " + preflight.refusal(doc)
+    if note:
+        click.echo(note, err=True)
+    return doc
 
 
 def _jsonable(x: Any) -> Any:
@@ -762,19 +776,27 @@ def _node_argv(
     log: Path | None,
     cpu: int | None = None,
     timeline: Path | None = None,
+    pin_if_fifo: bool = False,
 ) -> list[str]:
     argv = [sys.executable, "-m", "tools", "hil", role, *common, "--stats", str(stats)]
     if log is not None:
         argv += ["--log", str(log)]
     if cpu is not None:
         argv += ["--cpu", str(cpu)]
+        if pin_if_fifo:
+            argv.append("--pin-if-fifo")
     if timeline is not None:
         argv += ["--timeline", str(timeline)]
     return argv
 
 
-def node_cpus(pin: bool) -> dict[str, int | None]:
-    """CPUs for the plant and the firmware with ``--pin``: the first two this process may use."""
+def node_cpus(pin: bool | None) -> dict[str, int | None]:
+    """CPUs for the plant and the firmware with ``--pin`` (or by default, None): the first two
+    this process may use.
+
+    Pinned apart, two SCHED_FIFO nodes never share a CPU: on one CPU, their wake-ups plus the
+    time-triggered waits (about 90 % of it on a slow machine) run into the kernel's real-time
+    throttling (``sched_rt_runtime_us``, 95 %), which freezes both for tens of ms."""
     if not pin:
         return {"plant": None, "firmware": None}
     try:
@@ -797,21 +819,29 @@ def run_hil(
     rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
-    pin: bool = False,
+    pin: bool | None = None,
     mlock: bool | None = None,
     timeline_dir: Path | None = None,
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
     on_start: Callable[[float], None] | None = None,
     announce: Callable[[dict[str, BusSpec]], None] | None = None,
+    preflight: bool = False,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary.
 
     ``announce`` gets the buses as they will be used (the per-run groups and ports) before
-    the nodes start, so a monitor or a logger can join the run."""
+    the nodes start, so a monitor or a logger can join the run. ``preflight``: measure this
+    machine for both nodes first (:mod:`tools.preflight`; the figures go into the document as
+    ``preflight``) and refuse with one line when it cannot hold ``time_scale``, unless
+    ``force``."""
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
-    common = ["--scenario", scenario, "--duration", repr(sc.duration)]
+    pre = None
+    if preflight:
+        pre = run_preflight(sc, ("plant", "firmware"), time_scale, rt_priority, force)
+    common = ["--scenario", scenario, "--duration", repr(sc.duration), "--skip-preflight"]
     common += ["--time-scale", repr(time_scale), "--rt-priority", str(rt_priority)]
     if spin_s is not None:
         common += ["--spin", repr(spin_s)]
@@ -863,6 +893,7 @@ def run_hil(
                     logs[r],
                     cpus[r],
                     timeline_dir / f"{r}.npz" if timeline_dir else None,
+                    pin_if_fifo=pin is None,
                 ),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
@@ -914,7 +945,10 @@ def run_hil(
                     + (" | ".join(tail) or "no output")
                 )
             reports[r] = json.loads(f.read_text())
-    return summarise(reports["plant"], reports["firmware"])
+    doc = summarise(reports["plant"], reports["firmware"])
+    if pre is not None:
+        doc["preflight"] = pre
+    return doc
 
 
 def _start_together(procs: dict[str, subprocess.Popen], startup: float, lead: float) -> float:
@@ -1010,6 +1044,12 @@ def _bus_options(f):
             default=None,
             help="lock the node's memory (mlockall) before the run [on unless --rt-priority 0]",
         ),
+        click.option(
+            "--force",
+            is_flag=True,
+            help="start even when the preflight says this machine cannot hold the time scale",
+        ),
+        click.option("--skip-preflight", is_flag=True, hidden=True),
         click.option("--json", "as_json", is_flag=True, help="print the report as JSON"),
     ]
     for o in reversed(opts):
@@ -1053,6 +1093,9 @@ def _node_command(role: str):
     )
     @click.option("--cpu", type=int, default=None, help="pin this node's process to one CPU")
     @click.option(
+        "--pin-if-fifo", is_flag=True, help="with --cpu: pin only if SCHED_FIFO is granted"
+    )
+    @click.option(
         "--timeline",
         "timeline_path",
         type=click.Path(dir_okay=False, path_type=Path),
@@ -1081,8 +1124,11 @@ def _node_command(role: str):
             spin_s=kw["spin"],
             budget_s=kw["budget"],
             cpu=kw["cpu"],
+            pin_if_fifo=kw["pin_if_fifo"],
             mlock=kw["mlock"],
             timeline_path=kw["timeline_path"],
+            preflight=not kw["skip_preflight"],
+            force=kw["force"],
         )
         text = json.dumps(rep, indent=1)
         if kw["stats_path"] is not None:
@@ -1126,7 +1172,11 @@ hil_firmware_cmd = _node_command("firmware")
     help="also run the scenario in virtual time and give the deviation in %",
 )
 @click.option("--startup", type=float, default=None, help="s for both processes to get ready")
-@click.option("--pin", is_flag=True, help="pin the plant and the firmware to a CPU each")
+@click.option(
+    "--pin/--no-pin",
+    default=None,
+    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
+)
 @click.option(
     "--timeline-dir",
     type=click.Path(file_okay=False, path_type=Path),
@@ -1154,6 +1204,8 @@ def hil_run_cmd(**kw) -> None:
         mlock=kw["mlock"],
         timeline_dir=kw["timeline_dir"],
         startup_s=kw["startup"],
+        preflight=not kw["skip_preflight"],
+        force=kw["force"],
     )
     if kw["compare"]:
         sc = load_hil_scenario(kw["scenario"], kw["duration"])

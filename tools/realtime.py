@@ -34,11 +34,14 @@ overruns and as ``skipped``, instead of bursting to catch up.
 
 Figures (:class:`RealtimeReport`, ms are wall milliseconds):
 
-- ``lateness_ms`` p50/p99/max: start of each step minus its release;
+- ``lateness_ms`` p50/p99/max: wake-up for each step minus its release (before the frames
+  that arrived meanwhile are handled: that is the step's work);
 - ``compute_ms``: the node's ``step`` call; ``work_ms``: all of a step's own work, the wall
   time of receiving and delivering its frames (since the previous step), ``step``, packing and
   sending, waits left out; ``work_cpu_ms``: the same on the thread's CPU clock, so time the
-  process was preempted is not counted (the lateness figures show that);
+  process was preempted is not counted (the lateness figures show that); ``idle_work_ms``: a
+  node with ``idle(t)`` (the firmware) runs its slow tasks there, after a step's burst when at
+  least ``IDLE_MARGIN_S`` remain before the next release, so they leave the next step's work;
 - ``tx_lateness_ms``: first frame of a burst handed to the interface minus its output instant
   (for ``budget`` = 0: minus the release);
 - ``overruns`` (skipped steps plus steps still busy at the next release), ``skipped`` (with
@@ -202,6 +205,7 @@ class RealtimeReport:
     tx_lateness_ms: dict[str, float] = field(default_factory=dict)
     work_ms: dict[str, float] = field(default_factory=dict)
     work_cpu_ms: dict[str, float] = field(default_factory=dict)
+    idle_work_ms: dict[str, float] = field(default_factory=dict)
     tx_late: int = 0  # steps not done by their output instant (frames sent late)
     skip_events: int = 0  # times the loop found itself a period or more late (skipped >= 1)
     longest_skip: int = 0  # most steps skipped at once
@@ -245,6 +249,8 @@ def _fileno(bus: can.BusABC) -> int | None:
     return fd if isinstance(fd, int) and fd >= 0 else None
 
 
+IDLE_MARGIN_S = 0.3e-3  # wall s an idle() call must leave before the next release
+
 # Columns of :attr:`RealtimeRunner.timeline`, one row per step (s; wall s from the start).
 TIMELINE_COLUMNS = (
     "t_sim",  # simulated time of the step
@@ -256,6 +262,7 @@ TIMELINE_COLUMNS = (
     "frames",  # frames the step returned
     "work",  # the step's own work: its frames' reception and delivery, step, packing, sending
     "work_cpu",  # the same on the thread's CPU clock (time preempted by others left out)
+    "idle_work",  # the node's idle() after the burst: work done in the slack (NaN: none)
 )
 
 
@@ -544,6 +551,7 @@ class RealtimeRunner:
         last_t = 0.0
         cycle = self._cycle
         thread_ns = time.thread_time_ns
+        idle = getattr(node, "idle", None)
         try:
             while self._stop is None:
                 t_k = k * period + self.offset
@@ -553,9 +561,9 @@ class RealtimeRunner:
                 self._wait_until(release, spin_rel)
                 if self._stop is not None:
                     break
-                self._poll(0.0)  # whatever arrived before the release is there for the step
-                now = clock()
+                now = clock()  # woken: the lateness is the wake-up's, as the floor's
                 lat = now - release
+                self._poll(0.0)  # whatever arrived before the release is there for the step
                 if lat >= pw:
                     missed = int(lat / pw)
                     overruns += missed
@@ -564,7 +572,7 @@ class RealtimeRunner:
                     longest_skip = max(longest_skip, missed)
                     k += missed
                     continue
-                cpu0 = thread_ns()
+                s0, cpu0 = clock(), thread_ns()
                 frames = node.step(t_k)
                 c_end = clock()
                 tx0 = tx1 = math.nan
@@ -591,14 +599,25 @@ class RealtimeRunner:
                         tx0 -= due
                 else:
                     p_end, cpu1 = c_end, thread_ns()
+                # The node's slow tasks run now, in the slack before the next release, as an
+                # MCU runs them when released (FirmwareNode.idle); the frames received until
+                # now are delivered first, so they run on what they would see at the step.
+                w_idle = math.nan
+                if idle is not None and clock() < release + pw - IDLE_MARGIN_S:
+                    t_now = (clock() - t0) * scale
+                    self._poll(0.0)
+                    i0 = clock()
+                    idle(t_now)
+                    w_idle = clock() - i0
                 # the frames handled since the last step are this step's reception work
-                work = self._rx_wall * 1e-9 + (p_end - now) + w_tx
+                work = self._rx_wall * 1e-9 + (p_end - s0) + w_tx
                 work_cpu = (self._rx_cpu + (cpu1 - cpu0) + c_tx) * 1e-9
                 self._rx_wall = self._rx_cpu = 0
                 if steps < n_max:
                     nf = len(frames) if frames else 0
                     tl[steps] = (
-                        t_k, release - t0, lat, c_end - now, tx0, tx1 - t0, nf, work, work_cpu,
+                        t_k, release - t0, lat, c_end - s0, tx0, tx1 - t0, nf, work, work_cpu,
+                        w_idle,
                     )  # fmt: skip
                 steps += 1
                 last_t = t_k
@@ -648,6 +667,7 @@ class RealtimeRunner:
             compute_ms=_quantiles_ms(tl[:, 3]),
             work_ms=_quantiles_ms(tl[:, 7]),
             work_cpu_ms=_quantiles_ms(tl[:, 8]),
+            idle_work_ms=_quantiles_ms(tl[:, 9][np.isfinite(tl[:, 9])]),
             tx_lateness_ms=_quantiles_ms(txl[np.isfinite(txl)]),
             tx_late=tx_late,
             skip_events=skip_events,

@@ -19,8 +19,9 @@ same scheduling and load as the HIL and at the same time, are what the HIL's are
 - ``skipped``: deadlines passed by a whole period before the loop woke.
 
 ``python3 -m tools.rt_floor --duration 60 --start-at EPOCH --json`` runs the loop in its own
-process (the benchmark starts it beside the nodes, at the run's epoch, at a phase of the period
-where neither node wakes).
+process; with ``--start-at -1`` it says ``ehpv-ready`` and reads the epoch from its standard
+input, as the HIL's nodes do (the benchmark starts it before the nodes, so that it is loaded
+when the run begins, and runs it at a phase of the period where neither node wakes).
 
 Load (:class:`CpuLoad`). ``N`` CPU-bound processes at normal priority (a Python busy loop),
 started for a measurement and stopped after it: the condition of a shared machine, made on
@@ -112,6 +113,17 @@ def best_scheduling(priority: int = FIFO_PRIORITY, *, mlock: bool = True) -> dic
     return {"policy": policy, "memory": lock_memory() if mlock else None, "refused": refused}
 
 
+def scheduling_for(rt_priority: int, mlock: bool | None = None) -> dict[str, Any]:
+    """The scheduling a real-time process asks for by its ``--rt-priority``: -1 (default) the
+    best the machine grants (:func:`best_scheduling`), > 0 SCHED_FIFO at that priority (same
+    fall-back), 0 plain SCHED_OTHER. ``mlock`` None: lock memory whenever a real-time policy
+    is asked for."""
+    if rt_priority == 0:
+        return {"policy": "SCHED_OTHER", "memory": lock_memory() if mlock else None, "refused": []}
+    prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
+    return best_scheduling(prio, mlock=True if mlock is None else mlock)
+
+
 def normal_scheduling() -> None:
     """Back to plain SCHED_OTHER (after a measurement made at the nodes' policy)."""
     with contextlib.suppress(OSError, AttributeError):
@@ -165,7 +177,9 @@ def floor_loop(
     t0 = clock() + ((start_at - time.time()) if start_at is not None else 0.0) + phase_s
     n = max(1, int(duration_s / period_s))
     wake = np.full(n, np.nan)
-    k = skipped = 0
+    # started after the epoch (the process took its time to start): from the next deadline on
+    k = min(n, max(0, math.ceil((clock() - t0) / period_s)))
+    skipped = 0
     while k < n:
         deadline = t0 + k * period_s
         while True:
@@ -204,17 +218,40 @@ def floor_loop(
     )
 
 
-def floor_argv(
-    duration_s: float, start_at: float, phase_s: float, rt_priority: int, out: str
-) -> list[str]:
-    """The command line of the floor process (``python -m tools.rt_floor``)."""
-    return [
-        sys.executable,
-        "-m",
-        "tools.rt_floor",
-        *("--duration", repr(duration_s), "--start-at", repr(start_at)),
-        *("--phase", repr(phase_s), "--rt-priority", str(rt_priority), "--out", out),
-    ]
+class FloorProcess:
+    """The floor loop in its own process, loaded now, started at an epoch given later."""
+
+    def __init__(self, duration_s: float, phase_s: float, rt_priority: int, out: str) -> None:
+        self.out = out
+        self.duration_s = duration_s
+        argv = [
+            sys.executable,
+            "-m",
+            "tools.rt_floor",
+            *("--duration", repr(duration_s), "--start-at", "-1"),
+            *("--phase", repr(phase_s), "--rt-priority", str(rt_priority), "--out", out),
+        ]
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.ready = self.proc.stdout.readline().strip() == "ehpv-ready"
+
+    def start(self, epoch: float) -> None:
+        """Run the loop from ``epoch`` (``time.time()`` s) for its duration."""
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self.proc.stdin.write(f"{epoch!r}\n")
+            self.proc.stdin.flush()
+
+    def result(self) -> dict[str, Any] | None:
+        """The floor's figures (waits for the loop to end), or None if it failed."""
+        try:
+            self.proc.communicate(timeout=self.duration_s + 60.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+        try:
+            with open(self.out, encoding="utf-8") as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            return None
 
 
 # ---------------------------------------------------------------------------- load
@@ -262,9 +299,9 @@ class CpuLoad:
 @click.option(
     "--rt-priority",
     type=int,
-    default=FIFO_PRIORITY,
+    default=-1,
     show_default=True,
-    help="SCHED_FIFO priority if granted (0: SCHED_OTHER with a short slice)",
+    help="as ehpv hil: -1 the best scheduling granted, N SCHED_FIFO N, 0 SCHED_OTHER",
 )
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="write JSON here")
 @click.option("--json", "as_json", is_flag=True)
@@ -272,7 +309,11 @@ def floor_cmd(duration, start_at, phase, period, rt_priority, out, as_json) -> N
     """Measure this machine's 1 kHz timing floor (a bare sleep loop doing 30 us of work)."""
     if not duration > 0 or not period > 0:
         raise click.BadParameter("--duration and --period: expected > 0 s")
-    sched = best_scheduling(rt_priority) if rt_priority >= 0 else {"policy": "SCHED_OTHER"}
+    sched = scheduling_for(rt_priority, mlock=False)
+    if start_at is not None and start_at < 0:
+        click.echo("ehpv-ready")
+        sys.stdout.flush()
+        start_at = float(sys.stdin.readline())
     f = floor_loop(
         duration, period_s=period, start_at=start_at, phase_s=phase, scheduling=sched["policy"]
     )
