@@ -13,9 +13,12 @@ writes the bus's own socket directly, in the same format, so every other program
   so the map decodes with ``msgpack.unpackb`` to the same values); receiving parses datagrams of
   that template layout with one :mod:`struct` unpack and anything else (another program's
   python-can) with ``msgpack.unpackb``. The kernel's ``SO_TIMESTAMPNS`` stamp is the reception
-  time, as in python-can. Multicast loops every datagram back to its sender's own socket too:
-  the wire recognises its own datagrams by their bytes (each carries its send time) and drops
-  them before parsing (``own`` counts them), where python-can would deliver them.
+  time, as in python-can. Multicast loops every datagram back to its sender's own socket too,
+  where python-can would deliver it: the wire sends from a socket of its own (an ephemeral
+  source port) and attaches a classic BPF socket filter (``SO_ATTACH_FILTER``: UDP source port
+  equal to that port -> drop) to the receiving socket, so the kernel drops its own datagrams
+  before they are queued. Where the filter cannot be attached, it recognises them by their
+  bytes (each carries its send time) and drops them before parsing (``own`` counts them).
 - ``socketcan`` (:class:`SocketcanWire`): Linux ``struct can_frame`` (``<linux/can.h>``: 32-bit
   ``can_id`` with the EFF/RTR/ERR flags, ``len``, three pad bytes, 8 data bytes) read with
   ``recvmsg`` and its ``SO_TIMESTAMPNS`` stamp, written with ``send``.
@@ -29,6 +32,7 @@ python-can's own ``recv``/``send`` then stay in use.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import select
 import socket
 import struct
@@ -41,6 +45,8 @@ _new = object.__new__
 _TS = struct.Struct("@ll")  # struct timespec of SO_TIMESTAMPNS
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _ANC = socket.CMSG_SPACE(_TS.size) if hasattr(socket, "CMSG_SPACE") else 0
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
+_BPF_INSN = struct.Struct("HBBI")  # struct sock_filter: code, jt, jf, k
 RX_BATCH = 256  # frames read per call at most: a babbling bus cannot starve the loop
 
 
@@ -130,8 +136,11 @@ class UdpWire(Wire):
         self.timestamped = bool(getattr(mc, "timestamp_nanosecond", False))
         self.sock.setblocking(False)
         self._watch(self.sock)
-        self.own = 0  # own datagrams looped back and dropped
-        self._sent: dict[bytes, None] = {}  # the last datagrams sent, oldest first
+        self.own = 0  # own datagrams looped back and dropped here (not by the kernel's filter)
+        self._sent: dict[bytes, None] | None = {}  # the last datagrams sent, oldest first
+        self.tx = self.sock
+        if getattr(mc, "ip_version", 4) == 4:
+            self._own_socket(mc)
         ch = _mp_str(channel) if channel is not None else b"\xc0"
         # python-can's map (pack_message), fields in its order; the timestamp a float 64, the
         # identifier a uint 32 and the data a bin 8: the three parts that change per frame.
@@ -189,12 +198,36 @@ class UdpWire(Wire):
         st, rest = lay
         return st.pack(self._head, timestamp, self._mid, msg.arbitration_id, rest, data, self._tail)
 
+    def _own_socket(self, mc: object) -> None:
+        """Send from a socket of its own and have the kernel drop what it sends (BPF)."""
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            ip = socket.IPPROTO_IP
+            tx.setsockopt(ip, socket.IP_MULTICAST_TTL, int(getattr(mc, "hop_limit", 1)))
+            tx.setsockopt(
+                ip, socket.IP_MULTICAST_IF, self.sock.getsockopt(ip, socket.IP_MULTICAST_IF, 4)
+            )
+            tx.bind(("", 0))
+            port = tx.getsockname()[1]
+            # ldh [0] (UDP source port); jeq #port -> ret 0 (drop), else ret 0x40000 (keep)
+            code = ((0x28, 0, 0, 0), (0x15, 0, 1, port), (0x06, 0, 0, 0), (0x06, 0, 0, 0x40000))
+            self._bpf = ctypes.create_string_buffer(b"".join(_BPF_INSN.pack(*c) for c in code))
+            prog = struct.pack("HL", len(code), ctypes.addressof(self._bpf))
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, prog)
+        except (OSError, struct.error):
+            tx.close()
+            return
+        tx.setblocking(False)
+        self.tx = tx
+        self._sent = None  # the kernel drops our own datagrams now
+
     def send(self, payload: bytes) -> None:
         sent = self._sent
-        sent[payload] = None
-        if len(sent) > 256:  # a datagram comes back within microseconds; keep a few
-            del sent[next(iter(sent))]
-        self.sock.sendto(payload, self.dest)
+        if sent is not None:
+            sent[payload] = None
+            if len(sent) > 256:  # a datagram comes back within microseconds; keep a few
+                del sent[next(iter(sent))]
+        self.tx.sendto(payload, self.dest)
 
     def recv(self, sink: Callable[[can.Message], None], limit: int = RX_BATCH) -> int:
         sock = self.sock
@@ -202,6 +235,7 @@ class UdpWire(Wire):
         head = self._head
         at = self._ext_at
         more = self._poller.poll
+        own = self._sent
         n = 0
         while n < limit:
             if n and not more(0):
@@ -211,8 +245,8 @@ class UdpWire(Wire):
             except (BlockingIOError, InterruptedError):
                 break
             n += 1
-            if raw in self._sent:
-                del self._sent[raw]
+            if own is not None and raw in own:
+                del own[raw]
                 self.own += 1
                 continue
             ts = _stamp(anc) if anc else None

@@ -1,8 +1,13 @@
 """SocketCAN (vcan0 = tractor, vcan1 = steering I/O): plant and firmware as separate processes.
 
 Run inside the CI VM (``python3 -m tools.vcan_vm test``) or on any Linux box with vcan0/vcan1.
-The guest is emulated and slow, so the nodes run at a declared time scale (``EHPV_TIME_SCALE``,
-simulated s per wall s); functional results come from here, timing figures from the host run.
+The guest is emulated and slow, so the nodes run at a time scale (simulated s per wall s) chosen
+from the preflight's figures measured here, inside the guest (:mod:`tools.preflight`): half the
+largest scale that holds, at most 1 (``EHPV_TIME_SCALE`` overrides it). Below the declared
+minimum ``MIN_SCALE`` the closed loop cannot be run meaningfully: the test then skips with the
+figures, and under CI (``CI=true``) fails instead, because this is the one test of the whole
+loop over SocketCAN and a required check that cannot run must not pass. Functional results come
+from here, timing figures from the host run.
 """
 
 from __future__ import annotations
@@ -25,9 +30,25 @@ from tools import hil
 
 pytestmark = pytest.mark.vcan
 
-# simulated s per wall s: the emulated guest runs Python 15-50x slower than the host
-SCALE = float(os.environ.get("EHPV_TIME_SCALE", "0.04"))
 SCENARIO = "paper_1400_021_left"
+MIN_SCALE = 0.01  # declared minimum (simulated s per wall s): a 10 s case in 1000 s of wall time
+SCALE_MARGIN = 0.5  # of the preflight's largest scale that holds
+CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+def _choose_scale() -> tuple[float, dict | None]:
+    """The time scale for this guest, and the preflight figures it came from."""
+    given = os.environ.get("EHPV_TIME_SCALE")
+    if given:
+        return float(given), None
+    from tools import preflight
+
+    sc = hil.load_hil_scenario(SCENARIO, None)
+    pre = preflight.measure(sc, ("plant", "firmware"), time_scale=1.0)
+    scale = min(1.0, SCALE_MARGIN * pre["max_time_scale"])
+    return float(f"{scale:.2g}"), pre
+
+
 REPLAY_S = 3.0  # simulated s of the recorded run replayed into the firmware (ramp under way)
 STARTUP_S = 420.0  # s for a node process to import and build in the emulated guest
 GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
@@ -66,7 +87,7 @@ def _series(decoded, name, signal):
 
 def _candump(path: Path) -> subprocess.Popen:
     if shutil.which("candump") is None:
-        pytest.skip("candump (can-utils) is not installed")
+        _cannot_run("candump (can-utils) is not installed")
     f = open(path, "w")  # noqa: SIM115 - closed by _stop
     p = subprocess.Popen(["candump", "-L", "vcan0", "vcan1"], stdout=f)
     p._ehpv_file = f  # type: ignore[attr-defined]
@@ -81,8 +102,36 @@ def _stop(p: subprocess.Popen) -> None:
     p._ehpv_file.close()  # type: ignore[attr-defined]
 
 
+def _cannot_run(reason: str) -> None:
+    """Skip, or under CI fail: a required check that cannot run must not pass."""
+    if CI:
+        pytest.fail(f"required closed-loop test cannot run: {reason}")
+    pytest.skip(reason)
+
+
+def _say(request, line: str) -> None:
+    tr = request.config.pluginmanager.get_plugin("terminalreporter")
+    if tr is not None:
+        tr.write_line(line)
+
+
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory):
+def paper_run(tmp_path_factory, request):
+    scale, pre = _choose_scale()
+    fig = None
+    if pre is not None:
+        fig = {
+            "max_time_scale": pre["max_time_scale"],
+            "wakeup_p99_ms": pre["wakeup_lateness_ms"]["p99"],
+            "work_p99_ms": {n: v["work_ms"]["p99"] for n, v in pre["nodes"].items()},
+            "scheduling": pre["scheduling"],
+        }
+    _say(request, f"ehpv vcan paper case: time scale {scale} chosen from preflight {fig}")
+    if scale < MIN_SCALE:
+        _cannot_run(
+            f"this guest holds time scale {scale} < the declared minimum {MIN_SCALE} "
+            f"(preflight {fig})"
+        )
     d = tmp_path_factory.mktemp("paper")
     dump = _candump(d / "candump.log")
     try:
@@ -90,7 +139,7 @@ def paper_run(tmp_path_factory):
             SCENARIO,
             hil.bus_specs("socketcan"),
             duration=None,
-            time_scale=SCALE,
+            time_scale=scale,
             log_dir=d,
             log_roles=("firmware",),
             startup_s=STARTUP_S,
@@ -102,19 +151,17 @@ def paper_run(tmp_path_factory):
 
 def test_paper_case_completes_over_vcan(paper_run):
     doc, _ = paper_run
+    scale = doc["time_scale"]
     res = doc["result"]
     fw = res["firmware"]
     skipped = {n: doc["nodes"][n]["skipped"] for n in ("plant", "firmware")}
-    if fw["fault"] and fw["fault"].endswith("TIMEOUT") and max(skipped.values()) > 20:
-        # The emulated guest could not keep the declared time scale (deadlines skipped, so
-        # frames genuinely missing): a verdict on the host's speed, not on the HIL.
-        pytest.skip(f"guest too slow for time scale {SCALE}: {fw['fault']}, skipped {skipped}")
-    assert fw["fault"] is None, fw
+    # the scale was chosen from this guest's own figures: no skip for slowness any more
+    assert fw["fault"] is None, (scale, skipped, fw)
     assert any(h[2] == "ENGAGED" for h in fw["history"]), fw["history"]
     # 38 deg left, held: the firmware's test mode reached its target
     assert res["final_angle_deg"] == pytest.approx(38.0, abs=1.5), res
     assert res["max_power_w"] > 50.0
-    assert doc["time_scale"] == SCALE
+    assert scale >= MIN_SCALE
     for node in ("plant", "firmware"):
         assert doc["nodes"][node]["buses"]["tractor"]["channel"] == "vcan0"
         assert doc["nodes"][node]["stopped_by"] == "duration"
@@ -153,11 +200,12 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
         if shutil.which(tool) is None:
             pytest.skip(f"{tool} (can-utils) is not installed")
     doc, d = paper_run
+    scale = doc["time_scale"]
     epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
     # the plant's side of the recorded run: everything the firmware did not send
     lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
     keep = []
-    t_end = epoch0 + REPLAY_S / SCALE + 1.0
+    t_end = epoch0 + REPLAY_S / scale + 1.0
     for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
         if not _is_fw(f) and f.timestamp <= t_end:
             keep.append(ln)
@@ -169,7 +217,7 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     proc = subprocess.Popen(
         [
             *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
-            *("--scenario", SCENARIO, "--time-scale", repr(SCALE), "--start-at", "-1"),
+            *("--scenario", SCENARIO, "--time-scale", repr(scale), "--start-at", "-1"),
             *("--duration", repr(REPLAY_S)),
             *("--log", str(fw_log), "--stats", str(stats), "--skip-preflight"),
         ],
@@ -203,6 +251,7 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
 
 def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
     d, epoch0, epoch1, fw_log, rep = _replay_into_firmware(paper_run, tmp_path)
+    scale = paper_run[0]["time_scale"]
     why = {k: rep["firmware"].get(k) for k in ("history", "fault", "can", "deadline_misses")} | {
         k: rep.get(k) for k in ("skipped", "skip_events", "tx_late", "lateness_ms")
     }
@@ -216,15 +265,15 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
     assert [int(x) for x in np.unique(so[:, 1])] == [int(x) for x in np.unique(sa[:, 1])], why
     fo = _series(o, "SteeringControllerStatus", "FusedAngle")
     fa = _series(a, "SteeringControllerStatus", "FusedAngle")
-    to = (fo[:, 0] - epoch0) * SCALE
-    ta = (fa[:, 0] - epoch1) * SCALE
+    to = (fo[:, 0] - epoch0) * scale
+    ta = (fa[:, 0] - epoch1) * scale
     both = (to > 0.2) & (to < min(to[-1], ta[-1]) - 0.2)
     diff = np.abs(np.interp(to[both], ta, fa[:, 1]) - fo[both, 1])
     assert math.degrees(float(np.max(diff))) < 2.0
     # the spool set-point it commands from the same inputs
     po = _series(o, "EHPV_SpoolSetpoint", "SpoolSetpoint")
     pa = _series(a, "EHPV_SpoolSetpoint", "SpoolSetpoint")
-    tpo, tpa = (po[:, 0] - epoch0) * SCALE, (pa[:, 0] - epoch1) * SCALE
+    tpo, tpa = (po[:, 0] - epoch0) * scale, (pa[:, 0] - epoch1) * scale
     sel = (tpo > 0.2) & (tpo < min(tpo[-1], tpa[-1]) - 0.2)
     err = np.interp(tpo[sel], tpa, pa[:, 1]) - po[sel, 1]
     assert float(np.sqrt(np.mean(err**2))) < 0.4 * float(np.max(np.abs(po[:, 1])) + 1e-6)

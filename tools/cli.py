@@ -38,6 +38,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "closed-loop": "tools.bench_closed_loop:bench_closed_loop_cmd",
         "diagnose": "tools.bench_diagnose:bench_diagnose_cmd",
         "hil": "tools.bench_hil:bench_hil_cmd",
+        "hil-steps": "tools.bench_hil_steps:bench_hil_steps_cmd",
     },
     "hil": {
         "plant": "tools.hil:hil_plant_cmd",

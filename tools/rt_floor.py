@@ -178,7 +178,8 @@ def floor_loop(
     n = max(1, int(duration_s / period_s))
     wake = np.full(n, np.nan)
     # started after the epoch (the process took its time to start): from the next deadline on
-    k = min(n, max(0, math.ceil((clock() - t0) / period_s)))
+    late_start = clock() - t0
+    k = min(n, math.ceil(late_start / period_s)) if late_start > 0.5 * period_s else 0
     skipped = 0
     while k < n:
         deadline = t0 + k * period_s

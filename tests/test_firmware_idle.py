@@ -1,0 +1,45 @@
+"""FirmwareNode.idle: slow tasks run between steps give exactly the outputs of running them in
+the next step (the real-time runner calls it in its slack)."""
+
+import numpy as np
+
+from dbc.virtual_bus import restamped
+from tools import hil
+
+
+def _closed_loop(idle_after: float | None, steps: int = 1500):
+    sc = hil.load_hil_scenario("paper_1400_021_left", steps * 1e-3)
+    nodes = hil.build_nodes(sc)
+    pn, fn = nodes["plant_node"], nodes["firmware_node"]
+    sent = []
+    fw_out: list = []
+    for k in range(steps):
+        t = k * 1e-3
+        for m in fw_out:
+            pn.receive(restamped(m, t, m.channel, is_rx=True), t)
+        for m in pn.step(t):
+            fn.receive(restamped(m, t, m.channel, is_rx=True), t)
+        tf = t + fn.offset
+        fw_out = fn.step(tf)
+        sent += [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in fw_out]
+        if idle_after is not None:
+            fn.idle(tf + idle_after)
+    return sent, fn.report()["history"], pn.trace()["front_axle_angle"]
+
+
+def test_idle_between_steps_changes_no_frame_and_no_state():
+    a = _closed_loop(None)
+    b = _closed_loop(0.25e-3)
+    assert a[0] == b[0]  # every frame: time, id and bytes
+    assert a[1] == b[1] and any(h[2] == "ENGAGED" for h in a[1])
+    assert np.array_equal(a[2], b[2])
+
+
+def test_idle_runs_the_slow_tasks_before_the_step():
+    sc = hil.load_hil_scenario("paper_1400_021_left", 0.1)
+    fn = hil.build_firmware_node(sc)
+    fn.step(fn.offset)
+    before = list(fn.mcu.jobs)
+    fn.idle(fn.offset + 0.9e-3)  # past the 10 ms tasks' releases at 0.3 ms, before the next loop
+    assert sum(fn.mcu.jobs) > sum(before)
+    assert fn.step(1e-3 + fn.offset)  # the loop's drive still leaves at its step

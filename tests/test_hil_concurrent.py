@@ -1,0 +1,51 @@
+"""Two `ehpv hil run` on one host at once, with the default bus options: neither hears the other."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.slow
+def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    # --force: this test is about the buses, not about whether a loaded machine holds the time
+    # scale (the preflight still runs and its figures are in the report)
+    argv = [sys.executable, "-m", "tools", "hil", "run", "--duration", "1.5", "--json", "--force"]
+    procs = [
+        subprocess.Popen(
+            argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
+    docs, errs = [], []
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        docs.append(json.loads(out))
+        errs.append(err)
+    buses = [d["nodes"]["plant"]["buses"] for d in docs]
+    for name in ("tractor", "steering_io"):
+        a, b = (bs[name] for bs in buses)
+        assert a["interface"] == "udp_multicast"
+        assert (a["channel"], a["kwargs"]["port"]) != (b["channel"], b["kwargs"]["port"])
+    for d, err in zip(docs, errs, strict=True):
+        assert "ehpv: buses: --interface udp_multicast" in err  # how to join the run
+        assert "preflight" in d
+        plant, fw = d["nodes"]["plant"], d["nodes"]["firmware"]
+        # each firmware heard one plant: one LVDT frame per plant step, not two (a firmware
+        # step after skipped ones runs the missed loop jobs: a drive frame for each)
+        assert 0.9 * plant["steps"] < fw["rx_counts"]["LVDT"] <= plant["steps"] + 2
+        fw_loops = fw["steps"] + fw["skipped"]
+        assert 0.9 * fw["steps"] < plant["rx_counts"]["SolenoidDrive"] <= 1.05 * fw_loops + 10
+        assert fw["extra"]["unknown_frames"] == 0 and plant["extra"]["unknown_frames"] == 0
+        # no frame failed the end-to-end check: a second sender's rolling counters would
+        rejections = [b["codec_rejections"] for b in d["result"]["firmware"]["can"].values()]
+        rejections += list(plant["codec_rejections"].values())
+        for rej in rejections:
+            assert sum(rej.get(r, 0) for r in ("counter_repeat", "counter_jump")) <= 20, rej
