@@ -56,6 +56,7 @@ import can
 from dbc.codegen import compile_message
 from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
 from dbc.errors import ConfigError
+from dbc.wire import new_message
 
 REJECTION_REASONS = (
     "unknown_id",
@@ -75,8 +76,6 @@ REJECTION_REASONS = (
 _INF = math.inf
 _COMPILED: dict[int, tuple] = {}
 _EMPTY: dict = {}
-_Message = can.Message
-_new = object.__new__
 
 
 def compiled(m: MessageSpec) -> tuple:
@@ -250,22 +249,8 @@ class Codec:
             v |= crc(v) << crc_shift
         if sa is not None or da is not None or priority is not None:
             fid = self._frame_id(m, sa, da, priority)
-        # The same can.Message the constructor makes (data a bytearray, dlc its length, TX
-        # flags), with its slots set directly: a third cheaper than Message.__init__.
-        msg = _new(_Message)
-        msg.timestamp = t
-        msg.arbitration_id = fid
-        msg.is_extended_id = ext
-        msg.is_remote_frame = False
-        msg.is_error_frame = False
-        msg.channel = self.channel
-        msg.is_fd = False
-        msg.is_rx = False
-        msg.bitrate_switch = False
-        msg.error_state_indicator = False
-        msg.data = bytearray(v.to_bytes(n, "little"))
-        msg.dlc = n
-        return msg
+        # the same can.Message the constructor makes, its slots set directly (dbc.wire)
+        return new_message(t, fid, ext, bytearray(v.to_bytes(n, "little")), self.channel, False)
 
     # ------------------------------------------------------------------ decode
     def decode(self, msg: can.Message, t: float | None = None) -> Decoded | None:

@@ -183,18 +183,9 @@ class UdpWire(Wire):
         if lay is None or msg.is_remote_frame or msg.is_error_frame or msg.channel != self.channel:
             from can.interfaces.udp_multicast.utils import pack_message
 
-            out = can.Message(
-                timestamp=timestamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                dlc=msg.dlc,
-                data=msg.data,
-                channel=msg.channel,
-                check=False,
-            )
-            return pack_message(out)
+            from dbc.virtual_bus import restamped
+
+            return pack_message(restamped(msg, timestamp, msg.channel, is_rx=False))
         st, rest = lay
         return st.pack(self._head, timestamp, self._mid, msg.arbitration_id, rest, data, self._tail)
 

@@ -8,7 +8,8 @@ spends about two seconds on this machine as it is (its load, the scheduling the 
    delivery, the step, packing and sending; the firmware's slow tasks run in its ``idle``
    after the output, as in a run) over some 600 steps of a throwaway copy of the
    node, fed the frames its peer would send (synthetic, encoded by the DBC codec) through a
-   private udp_multicast group on this host (:mod:`dbc.wire`, the real-time I/O path), with a
+   private udp_multicast group on this host (:mod:`dbc.wire`, the real-time I/O path; where
+   multicast is not available, as in the CI VM, a datagram socket pair per bus), with a
    pause between steps as in a run, so that caches are as cold as they will be.
 
 The budget. In a run both nodes send time-triggered (:func:`tools.hil.node_timing`): the plant
@@ -32,12 +33,14 @@ exit status 2) naming the figures and the largest scale, unless ``--force``.
 from __future__ import annotations
 
 import math
+import socket
 import time
 from typing import Any
 
 import numpy as np
 
 from dbc.errors import ConfigError
+from dbc.wire import SocketcanWire
 from tools.rt_floor import floor_loop, normal_scheduling, quantiles_ms, scheduling_for
 
 STEPS = 600
@@ -98,28 +101,33 @@ def _peer_frames(role: str, sc: Any) -> Any:
 def _node(role: str, sc: Any) -> Any:
     from tools import hil
 
-    if role == "plant":
-        hil.warm_up_plant(sc)
+    if role == "plant":  # its first steps load the compiled kernels: left out of the figures
         return hil.build_nodes(sc)["plant_node"]
     return hil.build_firmware_node(sc)
 
 
-def step_work(role: str, sc: Any, steps: int = STEPS) -> np.ndarray:
-    """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps."""
+def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
+    """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps, and the
+    node."""
     from tools import hil
     from tools.realtime import RealtimeRunner
 
     node = _node(role, sc)
     peer = _peer_frames(role, sc)
-    specs = hil.per_run_channels(hil.bus_specs("udp_multicast"))
-    buses = {n: s.open() for n, s in specs.items()}
-    pbuses = {n: s.open() for n, s in specs.items()}
+    try:
+        specs = hil.per_run_channels(hil.bus_specs("udp_multicast"))
+        buses = {n: s.open() for n, s in specs.items()}
+        pbuses = {n: s.open() for n, s in specs.items()}
+    except ConfigError:  # no multicast here (a VM without a network): a socket pair per bus
+        buses, pbuses = _socket_pairs()
     try:
         mine = RealtimeRunner(node, buses)
         other = RealtimeRunner(_Null(node.period), pbuses)
         for r in (mine, other):
             for n, b in r.buses.items():
                 r._fds[b.fileno()] = n  # the runner's select set, as in a run
+                if isinstance(b, _PairBus):
+                    r._wires[n] = SocketcanWire(b, n)
         mine._t0 = other._t0 = time.monotonic()
         mine._epoch = other._epoch = time.time()
         pc = time.perf_counter
@@ -143,10 +151,33 @@ def step_work(role: str, sc: Any, steps: int = STEPS) -> np.ndarray:
             if idle is not None:  # the slow tasks, in the slack after the output (a run's way)
                 idle(k * node.period + offset + 0.25e-3)
             other._poll(0.0)  # the peer drains what this node sent
-        return out[steps // 10 :]  # the first steps load code and caches once
+        return out[steps // 10 :], node  # the first steps load code and caches once
     finally:
         for b in (*buses.values(), *pbuses.values()):
             b.shutdown()
+
+
+class _PairBus:
+    """One end of a datagram socket pair, standing for a bus where multicast is not available:
+    the frames cross as Linux ``can_frame`` structs (:class:`dbc.wire.SocketcanWire`), with the
+    same system calls per frame as on SocketCAN."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.socket = sock
+
+    def fileno(self) -> int:
+        return self.socket.fileno()
+
+    def shutdown(self) -> None:
+        self.socket.close()
+
+
+def _socket_pairs() -> tuple[dict[str, _PairBus], dict[str, _PairBus]]:
+    mine, peer = {}, {}
+    for n in ("tractor", "steering_io"):
+        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        mine[n], peer[n] = _PairBus(a), _PairBus(b)
+    return mine, peer
 
 
 class _Null:
@@ -177,14 +208,15 @@ def measure(
     sched = scheduling_for(rt_priority, mlock=False)
     try:
         floor = floor_loop(FLOOR_S, scheduling=sched["policy"])
-        work = {r: step_work(r, sc) for r in roles}
+        measured = {r: step_work(r, sc) for r in roles}
     finally:
         if not keep_scheduling:
             normal_scheduling()
     from tools.hil import build_firmware_node
     from tools.vcan_vm import in_vm
 
-    fnode = build_firmware_node(sc)
+    work = {r: w for r, (w, _) in measured.items()}
+    fnode = measured["firmware"][1] if "firmware" in measured else build_firmware_node(sc)
     hold = hold_times(fnode)
     lat = floor.lateness_ms
     lat99 = (lat["p99"] or 0.0) * 1e-3
