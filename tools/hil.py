@@ -882,7 +882,7 @@ def run_hil(
             log_dir.mkdir(parents=True, exist_ok=True)
         if timeline_dir:
             timeline_dir.mkdir(parents=True, exist_ok=True)
-        cpus = node_cpus(pin)
+        cpus = node_cpus(pin is not False)  # None: pinned when SCHED_FIFO is granted
         errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115
         procs = {
             r: subprocess.Popen(

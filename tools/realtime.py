@@ -62,6 +62,7 @@ the frame log is closed, so a run ended by SIGINT/SIGTERM leaves a complete log.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import os
@@ -250,6 +251,7 @@ def _fileno(bus: can.BusABC) -> int | None:
 
 
 IDLE_MARGIN_S = 0.3e-3  # wall s an idle() call must leave before the next release
+RX_GUARD_S = 0.1e-3  # wall s before an instant in which no frame is handled
 
 # Columns of :attr:`RealtimeRunner.timeline`, one row per step (s; wall s from the start).
 TIMELINE_COLUMNS = (
@@ -503,13 +505,23 @@ class RealtimeRunner:
                 self._deliver(*item)
 
     def _wait_until(self, deadline: float, spin: float) -> None:
-        """Receive until ``spin`` before ``deadline``, then busy-wait to it."""
+        """Receive until ``RX_GUARD_S`` + ``spin`` before ``deadline``, sleep to ``spin``
+        before it, then busy-wait to it.
+
+        In the guard window frames are left in the socket: handling one there (tens to a
+        hundred microseconds on a slow machine) would make the instant late; they are handled
+        right after it, as the step's reception work, with everything else that arrived."""
         clock = self.clock
+        guard = spin + RX_GUARD_S
         while True:
             remaining = deadline - clock()
             if remaining <= spin or self._stop:
                 break
-            self._poll(remaining - spin)
+            if remaining <= guard:
+                with contextlib.suppress(InterruptedError, OSError, ValueError):
+                    select.select([], [], [], remaining - spin)
+                continue
+            self._poll(remaining - guard)
         while clock() < deadline and not self._stop:
             pass
 
