@@ -72,3 +72,27 @@ def test_round_down_keeps_two_digits():
     assert preflight._round_down(2.3000001) == 2.3
     assert preflight._round_down(0.0567) == 0.056
     assert preflight._round_down(float("inf")) == float("inf")
+
+
+def test_measure_where_multicast_cannot_open_uses_socket_pairs(monkeypatch):
+    def no_multicast(*args, **kwargs):
+        raise ConfigError("could not create or configure socket")
+
+    monkeypatch.setattr(hil, "bus_specs", no_multicast)
+    sc = hil.load_hil_scenario("paper_1400_021_left", 1.0)
+    doc = preflight.measure(sc, ("firmware",), time_scale=1.0, rt_priority=0)
+    w = doc["nodes"]["firmware"]["work_ms"]
+    assert 0.0 < w["p50"] <= w["p99"] <= w["max"]
+    assert doc["max_time_scale"] > 0 and doc["scheduling"] == "SCHED_OTHER"
+    assert set(doc) >= {"holds", "order_holds", "wakeup_lateness_ms", "lvdt_timeout_ms"}
+
+
+@pytest.mark.slow
+def test_hil_run_refuses_a_time_scale_the_machine_cannot_hold_in_one_line(capsys):
+    from tools.cli import main
+
+    # time scale 9: 1 ms of simulated time in 0.11 ms of wall time, beyond any machine here
+    assert main(["hil", "run", "--duration", "0.5", "--time-scale", "9", "--rt-priority", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot hold time scale 9" in err[0]
+    assert "largest time scale that holds" in err[0] and "--force" in err[0]

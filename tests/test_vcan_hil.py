@@ -2,8 +2,9 @@
 
 Run inside the CI VM (``python3 -m tools.vcan_vm test``) or on any Linux box with vcan0/vcan1.
 The guest is emulated and slow, so the nodes run at a time scale (simulated s per wall s) chosen
-from the preflight's figures measured here, inside the guest (:mod:`tools.preflight`): half the
-largest scale that holds, at most 1 (``EHPV_TIME_SCALE`` overrides it). Below the declared
+from the preflight's figures measured here, inside the guest (:mod:`tools.preflight`): the
+largest scale that holds (each node's wake-up p99 + step work p99 within half the period), at
+most 1 (``EHPV_TIME_SCALE`` overrides it). Below the declared
 minimum ``MIN_SCALE`` the closed loop cannot be run meaningfully: the test then skips with the
 figures, and under CI (``CI=true``) fails instead, because this is the one test of the whole
 loop over SocketCAN and a required check that cannot run must not pass. Functional results come
@@ -31,8 +32,10 @@ from tools import hil
 pytestmark = pytest.mark.vcan
 
 SCENARIO = "paper_1400_021_left"
-MIN_SCALE = 0.01  # declared minimum (simulated s per wall s): a 10 s case in 1000 s of wall time
-SCALE_MARGIN = 0.5  # of the preflight's largest scale that holds
+# Declared minimum (simulated s per wall s): the 5.16 s paper case in about 17 minutes of wall
+# time. The emulated guest measured 0.013 here (step work p99 about 36 ms a node).
+MIN_SCALE = 0.005
+SCALE_MARGIN = 1.0  # of the preflight's largest scale, which keeps half the period free
 CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
 

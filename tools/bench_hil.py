@@ -157,6 +157,9 @@ def judge(doc: dict[str, Any], floor: dict[str, Any] | None) -> dict[str, Any]:
         "skipped_pct": skipped_pct <= TARGETS["skipped_pct"],
         "drift_ms": abs(doc["drift_ms"] or 0.0) <= TARGETS["drift_ms"],
     }
+    if floor is not None and floor.get("wakeups"):
+        n = floor["wakeups"] + floor["skipped"]
+        doc["floor_skipped_pct"] = round(100.0 * floor["skipped"] / n, 4)
     if floor is None or floor["lateness_ms"]["p99"] is None:
         checks["lateness_p99_vs_floor"] = False
         checks["period_dev_vs_floor"] = False
@@ -295,7 +298,8 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
         f"{doc['load_average']}, machine CPU [%] {doc['machine_cpu_pct']}",
         f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms; floor p50 "
         f"{fll.get('p50')} p99 {fll.get('p99')} max {fll.get('max')} ms",
-        f"skipped {doc['skipped']} steps ({doc.get('skipped_pct')} %), overruns "
+        f"skipped {doc['skipped']} steps ({doc.get('skipped_pct')} %; floor "
+        f"{doc.get('floor_skipped_pct')} %), overruns "
         f"{doc['overruns']}, late outputs {doc.get('tx_late')}; drift {doc['drift_ms']} ms",
         f"period deviation p99 [%]: {doc['period_dev_pct_p99']}; floor interval deviation "
         f"p99 {fl.get('interval_dev_pct_p99')} %",
