@@ -53,7 +53,7 @@ def _choose_scale() -> tuple[float, dict | None]:
 
 
 REPLAY_S = 3.0  # simulated s of the recorded run replayed into the firmware (ramp under way)
-STARTUP_S = 420.0  # s for a node process to import and build in the emulated guest
+STARTUP_S = 900.0  # s for a node process to import and build in the emulated guest
 GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
 FW_SA = 0x13

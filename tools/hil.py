@@ -603,6 +603,12 @@ def run_node_process(
         claimer = AddressClaimer(Name.for_steering_controller(), node.codec["tractor"].sa)
         node = ClaimingNode(node, claimer)
     timing = node_timing(role, inner, budget_s, spin_s)
+    if mlock is None:
+        from tools.vcan_vm import in_vm
+
+        # In the emulated VM mlockall faults in every mapped page of every library over 9p:
+        # minutes of start-up, for no timing benefit there (the guest is for function).
+        mlock = None if not in_vm() else False
     sched = scheduling_for(rt_priority, mlock)
     fifo = sched["policy"].startswith("SCHED_FIFO")
     pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
