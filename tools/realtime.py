@@ -577,7 +577,8 @@ class RealtimeRunner:
                 lat = now - release
                 self._poll(0.0)  # whatever arrived before the release is there for the step
                 if lat >= pw:
-                    missed = int(lat / pw)
+                    # never count deadlines past the end of the run as skipped
+                    missed = min(int(lat / pw), int((duration - t_k) / period + 1e-9) + 1)
                     overruns += missed
                     skipped += missed
                     skip_events += 1
