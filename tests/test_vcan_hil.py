@@ -20,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import can
@@ -113,6 +114,9 @@ def _cannot_run(reason: str) -> None:
 
 
 def _say(request, line: str) -> None:
+    """``line`` in the CI log whatever the outcome: a warning (the summary lists it on a pass,
+    where captured output is not shown) and the terminal."""
+    warnings.warn(line, UserWarning, stacklevel=2)
     tr = request.config.pluginmanager.get_plugin("terminalreporter")
     if tr is not None:
         tr.write_line(line)
