@@ -331,10 +331,14 @@ def _make_node(spec: str) -> Node:
     return node
 
 
-def _open_bus(interface: str, channel: str, bitrate: int | None):
+def _open_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
     from dbc.pycan_adapter import open_bus
 
-    kw = {"bitrate": bitrate} if bitrate else {}
+    kw: dict = {"bitrate": bitrate} if bitrate else {}
+    if port is not None:
+        if interface != "udp_multicast":
+            raise ConfigError(f"--port {port}: only for the udp_multicast interface")
+        kw["port"] = port
     return open_bus(interface, channel, **kw)
 
 
@@ -343,11 +347,12 @@ def _open_bus(interface: str, channel: str, bitrate: int | None):
 @click.option("--interface", "-i", default="socketcan", show_default=True)
 @click.option("--channel", "-c", default="vcan0", show_default=True)
 @click.option("--bitrate", type=int, default=None, help="Bitrate for adapters that need it.")
+@click.option("--port", type=int, default=None, help="UDP port (udp_multicast; as ehpv hil).")
 @click.option("--duration", "-d", type=float, default=None, help="Seconds (default: Ctrl-C).")
 @click.option("--max-frames", "-n", type=int, default=None)
 @click.option("--name", default=None, help="Bus name to store as the channel (e.g. tractor).")
 @click.option("--force", is_flag=True, help="Overwrite an existing OUTPUT.")
-def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, force) -> None:
+def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, name, force) -> None:
     """Record a python-can bus to OUTPUT (.blf .asc .log .csv .mf4, by suffix).
 
     The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
@@ -356,7 +361,7 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, for
 
     _suffix(output)
     check_file(output, force, "log file")
-    bus = _open_bus(interface, channel, bitrate)
+    bus = _open_bus(interface, channel, bitrate, port)
     try:
         with atomic_path(output, force, "log file", keep_partial=True) as tmp:
             n = record(
@@ -372,6 +377,7 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, for
 @click.option("--interface", "-i", default=None, help="python-can interface to replay onto.")
 @click.option("--channel", "-c", default="vcan0", show_default=True)
 @click.option("--bitrate", type=int, default=None)
+@click.option("--port", type=int, default=None, help="UDP port (udp_multicast; as ehpv hil).")
 @click.option("--fast", is_flag=True, help="As fast as possible instead of original timing.")
 @click.option("--speed", type=float, default=1.0, show_default=True, help="Time scale.")
 @click.option("--decode", "dbc_name", default=None, help="Decode into a codec (tractor, ...).")
@@ -402,8 +408,8 @@ def log_cmd(output, interface, channel, bitrate, duration, max_frames, name, for
     help="Needed to send on an interface other than virtual, udp_multicast or vcan.",
 )
 def replay_cmd(
-    log, interface, channel, bitrate, fast, speed, dbc_name, node_spec, log_format, channel_map,
-    out_log, force, allow_transmit,
+    log, interface, channel, bitrate, port, fast, speed, dbc_name, node_spec, log_format,
+    channel_map, out_log, force, allow_transmit,
 ) -> None:  # fmt: skip
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
     from tools.outputs import check_file
@@ -456,7 +462,7 @@ def replay_cmd(
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus
 
-        bus = _open_bus(interface, channel, bitrate)
+        bus = _open_bus(interface, channel, bitrate, port)
         try:
             if not allow_transmit and not is_simulation_bus(bus):
                 raise ConfigError(

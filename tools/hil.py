@@ -35,10 +35,12 @@ Timing (:func:`node_timing`): both nodes send time-triggered. The plant computes
 the 0.5 ms before its instant and sends at it; the firmware computes from its LVDT loop's
 release and sends 0.25 ms later. That keeps the order of the loop as in virtual time (sensor
 frame before the loop's release, drive before the plant's next step) and makes the 1 ms
-frames' spacing independent of how long a step computes. ``--rt-priority`` (SCHED_FIFO) also
-locks the process's memory (``--no-mlock`` not); ``--pin`` (``hil run``) or ``--cpu`` (one
-node) pins a node to a CPU. ``--timeline`` writes every step's timing and every frame's
-reception stamp for analysis.
+frames' spacing independent of how long a step computes. Scheduling: by default each node
+takes the best policy the machine grants (:func:`tools.rt_floor.best_scheduling`: SCHED_FIFO
+and ``mlockall`` where permitted, else a short EEVDF slice; the report's ``scheduling`` says
+which); ``--rt-priority N`` asks for SCHED_FIFO at N, ``--rt-priority 0`` for plain
+SCHED_OTHER. ``--pin`` (``hil run``) or ``--cpu`` (one node) pins a node to a CPU.
+``--timeline`` writes every step's timing and every frame's reception stamp for analysis.
 
 Faults: a scenario's ``[[fault]]`` schedule is staged in the nodes at its simulated times
 (:func:`realtime_faults`): plant faults in the plant process, the watchdog hang in the firmware
@@ -74,15 +76,15 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from dbc.virtual_bus import corrupted
+from dbc.wire import keep_on_host
 from tools.realtime import (
     TIMELINE_COLUMNS,
     RealtimeReport,
     RealtimeRunner,
     is_simulation,
-    lock_memory,
     pin_to_cpu,
-    set_realtime_priority,
 )
+from tools.rt_floor import scheduling_for
 
 BUS_NAMES = ("tractor", "steering_io")
 BITRATES = {"tractor": 250_000, "steering_io": 1_000_000}
@@ -151,6 +153,7 @@ class BusSpec:
     channel: str
     bitrate: int
     kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    auto: bool = False  # udp_multicast with neither group nor port given: chosen per run
 
     @property
     def simulation(self) -> bool:
@@ -160,17 +163,29 @@ class BusSpec:
     def open(self) -> can.BusABC:
         """The open python-can bus; :class:`ConfigError` with the reason if it cannot open."""
         kw = dict(self.kwargs)
+        host_only = True
         if self.interface == "udp_multicast":
             kw.setdefault("port", UDP_PORTS.get(self.name, 43113))
+            host_only = bool(kw.pop("host_only", True))
         elif not self.simulation and self.interface != "socketcan":
             kw.setdefault("bitrate", self.bitrate)
         try:
-            return can.Bus(interface=self.interface, channel=self.channel, **kw)
+            bus = can.Bus(interface=self.interface, channel=self.channel, **kw)
         except Exception as exc:  # interface-specific errors
             raise ConfigError(
                 f"cannot open the {self.name} bus (interface={self.interface!r}, "
                 f"channel={self.channel!r}): {exc}"
             ) from None
+        if self.interface == "udp_multicast" and host_only:
+            keep_on_host(bus)
+        return bus
+
+    @property
+    def port(self) -> int | None:
+        """The UDP port of a udp_multicast bus, else None."""
+        if self.interface != "udp_multicast":
+            return None
+        return int(self.kwargs.get("port", UDP_PORTS.get(self.name, 43113)))
 
 
 def default_interface() -> str:
@@ -204,11 +219,18 @@ def bus_specs(
     channels: dict[str, str | None] | None = None,
     bitrates: dict[str, int | None] | None = None,
     config: Path | None = None,
+    ports: dict[str, int | None] | None = None,
 ) -> dict[str, BusSpec]:
-    """Both buses' settings: command line over config file over defaults."""
+    """Both buses' settings: command line over config file over defaults.
+
+    A udp_multicast bus given neither a group (channel) nor a port is marked ``auto``: ``hil
+    run`` then gives it a group and a port of its own (:func:`per_run_channels`); one node
+    alone (``hil plant``/``hil firmware``) uses the fixed defaults.
+    """
     cfg = read_bus_config(config)
     channels = channels or {}
     bitrates = bitrates or {}
+    ports = ports or {}
     out = {}
     for name in BUS_NAMES:
         table = dict(cfg.get(name, {}))
@@ -219,6 +241,14 @@ def bus_specs(
             raise ConfigError(f"interface {iface!r}: expected a python-can interface name")
         channel = channels.get(name) or table.pop("channel", None)
         table.pop("channel", None)
+        port = ports.get(name)
+        if port is not None:
+            if iface != "udp_multicast":
+                raise ConfigError(f"--{_flag(name)}-port {port}: only for udp_multicast buses")
+            if not 1 <= int(port) <= 65535:
+                raise ConfigError(f"--{_flag(name)}-port {port}: expected 1 to 65535")
+            table["port"] = int(port)
+        auto = iface == "udp_multicast" and channel is None and "port" not in table
         if channel is None:
             if iface not in DEFAULT_CHANNELS:
                 raise ConfigError(
@@ -229,7 +259,51 @@ def bus_specs(
         bitrate = bitrates.get(name) or table.pop("bitrate", None) or cfg.get("bitrate")
         table.pop("bitrate", None)
         bitrate = int(bitrate or BITRATES[name])
-        out[name] = BusSpec(name, iface, str(channel), bitrate, table)
+        out[name] = BusSpec(name, iface, str(channel), bitrate, table, auto)
+    return out
+
+
+def bus_notice(specs: dict[str, BusSpec]) -> str:
+    """One line naming the buses of a run as the bus options of ``ehpv monitor``/``log``."""
+    parts = []
+    for name, s in specs.items():
+        opt = f"--{_flag(name)}-channel {s.channel}"
+        if s.port is not None:
+            opt += f" --{_flag(name)}-port {s.port}"
+        parts.append(opt)
+    iface = {s.interface for s in specs.values()}
+    return f"ehpv: buses: --interface {'/'.join(sorted(iface))} " + " ".join(parts)
+
+
+def _flag(name: str) -> str:
+    return "tractor" if name == "tractor" else "io"
+
+
+def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, BusSpec]:
+    """``specs`` with every ``auto`` bus given a multicast group and a UDP port of this run.
+
+    Two runs on one host then never hear each other: the port is one the kernel hands out as
+    free (a socket bound to port 0), and the group a random one of 239.74.128.0/17 (each bus
+    socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
+    a port keep them, so tools can still join a run on known channels.
+    """
+    import random
+    import socket
+
+    rng = rng or random.SystemRandom()
+    out = {}
+    for name, s in specs.items():
+        if not s.auto:
+            out[name] = s
+            continue
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind(("", 0))
+            port = probe.getsockname()[1]
+        finally:
+            probe.close()
+        group = f"239.74.{rng.randrange(128, 256)}.{rng.randrange(1, 255)}"
+        out[name] = dataclasses.replace(s, channel=group, kwargs={**s.kwargs, "port": port})
     return out
 
 
@@ -489,17 +563,24 @@ def run_node_process(
     start_at: float | None,
     log_path: Path | None,
     trace_path: Path | None = None,
-    rt_priority: int = 0,
+    rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
     cpu: int | None = None,
     mlock: bool | None = None,
     timeline_path: Path | None = None,
     claim: bool | None = None,
+    pin_if_fifo: bool = False,
+    preflight: bool = False,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Run the plant or the firmware in this process; its report as a dict."""
+    """Run the plant or the firmware in this process; its report as a dict.
+
+    ``preflight``: measure this machine first (:mod:`tools.preflight`) and refuse with one
+    line when it cannot hold ``time_scale``, unless ``force``."""
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
+    pre = run_preflight(sc, (role,), time_scale, rt_priority, force) if preflight else None
     if role == "plant":
         warm_up_plant(sc)
         inner = build_nodes(sc)["plant_node"]
@@ -523,11 +604,15 @@ def run_node_process(
     if layer is not None and do_claim and transmit["tractor"]:
         layer.set_claim(True)
     timing = node_timing(role, inner, budget_s, spin_s)
-    sched = set_realtime_priority(rt_priority)
-    pinned = pin_to_cpu(cpu)
     if mlock is None:
-        mlock = rt_priority > 0  # real-time priority asked: no page faults in the loop either
-    locked = lock_memory() if mlock else None
+        from tools.vcan_vm import in_vm
+
+        # In the emulated VM mlockall faults in every mapped page of every library over 9p:
+        # minutes of start-up, for no timing benefit there (the guest is for function).
+        mlock = None if not in_vm() else False
+    sched = scheduling_for(rt_priority, mlock)
+    fifo = sched["policy"].startswith("SCHED_FIFO")
+    pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
     buses = {n: s.open() for n, s in specs.items()}
     log = None
     try:
@@ -571,14 +656,17 @@ def run_node_process(
     out = rep.as_dict()
     out["role"] = role
     out["scenario"] = sc.name
-    out["scheduling"] = sched
+    if pre is not None:
+        out["preflight"] = pre
+    out["scheduling"] = sched["policy"]
+    out["scheduling_refused"] = sched.get("refused", [])
     if sc.faults:
         out["faults"] = {
             "scheduled": [{"kind": f.kind, "at_s": f.at_s, **f.args} for f in sc.faults],
             "injected": injector.injected if injector is not None else {},
         }
     out["cpu"] = pinned
-    out["memory"] = locked
+    out["memory"] = sched["memory"]
     cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     out["cpu_pct"] = round(100.0 * cpu_s / rep.wall_s, 1) if rep.wall_s > 0 else None
     out["spin_s"] = timing.spin_s
@@ -618,6 +706,22 @@ def run_node_process(
             "defects": fw.get("defects", []),  # e.g. a value clamped to its DBC range
         }
     return _jsonable(out)
+
+
+def run_preflight(
+    sc: Any, roles: tuple[str, ...], time_scale: float, rt_priority: int, force: bool
+) -> dict[str, Any]:
+    """:func:`tools.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr."""
+    from tools import preflight
+
+    doc = preflight.measure(sc, roles, time_scale=time_scale, rt_priority=rt_priority)
+    preflight.check(doc, force)
+    note = preflight.warning(doc) if doc["holds"] else None
+    if not doc["holds"]:
+        note = "ehpv: warning: --force: " + preflight.refusal(doc)
+    if note:
+        click.echo(note, err=True)
+    return doc
 
 
 def _jsonable(x: Any) -> Any:
@@ -674,19 +778,27 @@ def _node_argv(
     log: Path | None,
     cpu: int | None = None,
     timeline: Path | None = None,
+    pin_if_fifo: bool = False,
 ) -> list[str]:
     argv = [sys.executable, "-m", "tools", "hil", role, *common, "--stats", str(stats)]
     if log is not None:
         argv += ["--log", str(log)]
     if cpu is not None:
         argv += ["--cpu", str(cpu)]
+        if pin_if_fifo:
+            argv.append("--pin-if-fifo")
     if timeline is not None:
         argv += ["--timeline", str(timeline)]
     return argv
 
 
-def node_cpus(pin: bool) -> dict[str, int | None]:
-    """CPUs for the plant and the firmware with ``--pin``: the first two this process may use."""
+def node_cpus(pin: bool | None) -> dict[str, int | None]:
+    """CPUs for the plant and the firmware with ``--pin`` (or by default, None): the first two
+    this process may use.
+
+    Pinned apart, two SCHED_FIFO nodes never share a CPU: on one CPU, their wake-ups plus the
+    time-triggered waits (about 90 % of it on a slow machine) run into the kernel's real-time
+    throttling (``sched_rt_runtime_us``, 95 %), which freezes both for tens of ms."""
     if not pin:
         return {"plant": None, "firmware": None}
     try:
@@ -706,15 +818,17 @@ def run_hil(
     time_scale: float,
     allow_transmit: bool = False,
     log_dir: Path | None = None,
-    rt_priority: int = 0,
+    rt_priority: int = -1,
     spin_s: float | None = None,
     budget_s: float | None = None,
-    pin: bool = False,
+    pin: bool | None = None,
     mlock: bool | None = None,
     timeline_dir: Path | None = None,
     startup_s: float | None = None,
     log_roles: tuple[str, ...] = ("plant", "firmware"),
     on_start: Callable[[float], None] | None = None,
+    announce: Callable[[dict[str, BusSpec]], None] | None = None,
+    preflight: bool = False,
     force: bool = False,
     claim: bool | None = None,
 ) -> dict[str, Any]:
@@ -725,7 +839,13 @@ def run_hil(
     renamed into place when the run ends (also when it failed or was interrupted: what was
     recorded is kept). SIGINT and SIGTERM are passed on to both nodes as they came; a run they
     stopped is reported as stopped by that signal (:class:`dbc.errors.SignalError` if a node
-    could not finish its report)."""
+    could not finish its report).
+
+    ``announce`` gets the buses as they will be used (the per-run groups and ports) before
+    the nodes start, so a monitor or a logger can join the run. ``preflight``: measure this
+    machine for both nodes first (:mod:`tools.preflight`; the figures go into the document as
+    ``preflight``) and refuse with one line when it cannot hold ``time_scale``, unless
+    ``force``."""
     from dbc.errors import SignalError
     from tools.outputs import atomic_path, check_file, check_folder
 
@@ -735,7 +855,10 @@ def run_hil(
             check_file(log_dir / f"{r}.log", force, "log file")
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
-    common = ["--scenario", scenario, "--duration", repr(sc.duration)]
+    pre = None
+    if preflight:
+        pre = run_preflight(sc, ("plant", "firmware"), time_scale, rt_priority, force)
+    common = ["--scenario", scenario, "--duration", repr(sc.duration), "--skip-preflight"]
     common += ["--time-scale", repr(time_scale), "--rt-priority", str(rt_priority)]
     if spin_s is not None:
         common += ["--spin", repr(spin_s)]
@@ -743,9 +866,13 @@ def run_hil(
         common += ["--budget", repr(budget_s)]
     if mlock is not None:
         common.append("--mlock" if mlock else "--no-mlock")
+    specs = per_run_channels(specs)
+    if announce is not None:
+        announce(specs)
     for name, s in specs.items():
-        flag = "--tractor-channel" if name == "tractor" else "--io-channel"
-        common += [flag, s.channel]
+        common += [f"--{_flag(name)}-channel", s.channel]
+        if s.port is not None:
+            common += [f"--{_flag(name)}-port", str(s.port)]
     ifaces = {s.interface for s in specs.values()}
     if len(ifaces) == 1:
         common += ["--interface", ifaces.pop()]
@@ -781,7 +908,7 @@ def run_hil(
         }
         if timeline_dir:
             timeline_dir.mkdir(parents=True, exist_ok=True)
-        cpus = node_cpus(pin)
+        cpus = node_cpus(pin is not False)  # None: pinned when SCHED_FIFO is granted
         errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115
         procs = {
             r: subprocess.Popen(
@@ -792,6 +919,7 @@ def run_hil(
                     logs[r],
                     cpus[r],
                     timeline_dir / f"{r}.npz" if timeline_dir else None,
+                    pin_if_fifo=pin is None,
                 ),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
@@ -859,6 +987,8 @@ def run_hil(
     doc = summarise(reports["plant"], reports["firmware"])
     if got:
         doc["stopped_by"] = signal.Signals(got[0]).name
+    if pre is not None:
+        doc["preflight"] = pre
     return doc
 
 
@@ -897,6 +1027,18 @@ def _bus_options(f):
         ),
         click.option("--tractor-channel", default=None, help="channel of the tractor bus"),
         click.option("--io-channel", default=None, help="channel of the steering I/O bus"),
+        click.option(
+            "--tractor-port",
+            type=int,
+            default=None,
+            help="UDP port of the tractor bus (udp_multicast) [hil run: one of its own]",
+        ),
+        click.option(
+            "--io-port",
+            type=int,
+            default=None,
+            help="UDP port of the steering I/O bus (udp_multicast) [hil run: one of its own]",
+        ),
         click.option("--tractor-bitrate", type=int, default=None, help="bit/s [250000]"),
         click.option("--io-bitrate", type=int, default=None, help="bit/s [1000000]"),
         click.option(
@@ -922,7 +1064,13 @@ def _bus_options(f):
             help="firmware: claim its J1939 address first (ISO 11783-5) [on a non-simulation "
             "bus; --claim on any interface, virtual and udp_multicast included]",
         ),
-        click.option("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)"),
+        click.option(
+            "--rt-priority",
+            type=int,
+            default=-1,
+            help="SCHED_FIFO priority; -1 (default): the best this machine grants (SCHED_FIFO "
+            "20 and mlockall where permitted, else a short EEVDF slice); 0: SCHED_OTHER",
+        ),
         click.option(
             "--spin",
             type=float,
@@ -941,8 +1089,15 @@ def _bus_options(f):
         click.option(
             "--mlock/--no-mlock",
             default=None,
-            help="lock the node's memory (mlockall) before the run [on with --rt-priority]",
+            help="lock the node's memory (mlockall) before the run [on unless --rt-priority 0]",
         ),
+        click.option(
+            "--force",
+            is_flag=True,
+            help="start even when the preflight says this machine cannot hold the time scale "
+            "(hil run: also overwrite plant.log / firmware.log in --log-dir)",
+        ),
+        click.option("--skip-preflight", is_flag=True, hidden=True),
         click.option("--json", "as_json", is_flag=True, help="print the report as JSON"),
     ]
     for o in reversed(opts):
@@ -956,6 +1111,7 @@ def _specs_from(kw: dict[str, Any]) -> dict[str, BusSpec]:
         {"tractor": kw["tractor_channel"], "steering_io": kw["io_channel"]},
         {"tractor": kw["tractor_bitrate"], "steering_io": kw["io_bitrate"]},
         kw["bus_config"],
+        {"tractor": kw["tractor_port"], "steering_io": kw["io_port"]},
     )
 
 
@@ -985,6 +1141,9 @@ def _node_command(role: str):
     )
     @click.option("--cpu", type=int, default=None, help="pin this node's process to one CPU")
     @click.option(
+        "--pin-if-fifo", is_flag=True, help="with --cpu: pin only if SCHED_FIFO is granted"
+    )
+    @click.option(
         "--timeline",
         "timeline_path",
         type=click.Path(dir_okay=False, path_type=Path),
@@ -1013,8 +1172,11 @@ def _node_command(role: str):
             spin_s=kw["spin"],
             budget_s=kw["budget"],
             cpu=kw["cpu"],
+            pin_if_fifo=kw["pin_if_fifo"],
             mlock=kw["mlock"],
             timeline_path=kw["timeline_path"],
+            preflight=not kw["skip_preflight"],
+            force=kw["force"],
             claim=kw["claim"],
         )
         text = json.dumps(rep, indent=1)
@@ -1053,14 +1215,17 @@ hil_firmware_cmd = _node_command("firmware")
     default=None,
     help="write plant.log and firmware.log (candump -L format) here",
 )
-@click.option("--force", is_flag=True, help="overwrite plant.log / firmware.log in --log-dir")
 @click.option(
     "--compare",
     is_flag=True,
     help="also run the scenario in virtual time and give the deviation in %",
 )
 @click.option("--startup", type=float, default=None, help="s for both processes to get ready")
-@click.option("--pin", is_flag=True, help="pin the plant and the firmware to a CPU each")
+@click.option(
+    "--pin/--no-pin",
+    default=None,
+    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
+)
 @click.option(
     "--timeline-dir",
     type=click.Path(file_okay=False, path_type=Path),
@@ -1079,6 +1244,7 @@ def hil_run_cmd(**kw) -> None:
         duration=kw["duration"],
         time_scale=kw["time_scale"],
         allow_transmit=kw["allow_transmit"],
+        announce=lambda sp: click.echo(bus_notice(sp), err=True),
         log_dir=kw["log_dir"],
         rt_priority=kw["rt_priority"],
         spin_s=kw["spin"],
@@ -1087,6 +1253,7 @@ def hil_run_cmd(**kw) -> None:
         mlock=kw["mlock"],
         timeline_dir=kw["timeline_dir"],
         startup_s=kw["startup"],
+        preflight=not kw["skip_preflight"],
         force=kw["force"],
         claim=kw["claim"],
     )
