@@ -6,8 +6,8 @@ Figures by steering mode:
 - ``path`` / ``guidance`` (field runs): cross-track error of the true rear-axle centre against
   the path. ``convergence_distance_m`` is the distance driven after engagement until the error
   stays within ``CONVERGED_M`` for the rest of the run; ``xte_rms_m`` / ``xte_max_m`` are taken
-  after the first ``SETTLE_DISTANCE_M`` (30 m, the issue's convergence budget) so they measure
-  holding, not the approach.
+  after the first ``SETTLE_DISTANCE_M`` (30 m, the convergence budget of the guidance
+  requirement) so they measure holding, not the approach.
 - every mode: the steering controller's state transitions (time, from, to, exit reason), safety
   trips, the first cut-off command, CPU load, deadline misses and defects (a value clamped to
   its DBC range in operation), bus loads.
