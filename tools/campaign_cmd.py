@@ -112,9 +112,9 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
         raise ConfigError(f"--worst {worst}: expected 0 or more")
     rep_dir = None
     if report:
-        from tools.validate_cmd import report_dir
+        from tools.outputs import check_folder
 
-        rep_dir = report_dir(report, force)
+        rep_dir = check_folder(report, force)  # before any run: a bad target costs nothing
     path = Path(out) if out else Path(f"{camp.name}.csv")
     table = ResultTable(path, camp, resume=resume, force=force)
     todo = [i for i in range(camp.runs) if i not in table.done]
@@ -162,10 +162,11 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
     }
     if rep_dir is not None:
         from tools.campaign.report import write_report
-        from tools.validate_cmd import write_json
+        from tools.outputs import report_folder, write_json
 
-        summary = write_report(camp, rows, rep_dir, worst)
-        write_json(rep_dir / "summary.json", {**summary, "execution": doc["execution"]})
+        with report_folder(rep_dir, force=True) as folder:  # checked above; INCOMPLETE until done
+            summary = write_report(camp, rows, folder, worst)
+            write_json(folder / "summary.json", {**summary, "execution": doc["execution"]}, True)
         doc["report"] = str(rep_dir)
         doc["sensitivity"] = {
             k: [
