@@ -20,7 +20,8 @@ task drains the tractor FIFO (100 Hz), each frame decoded by the ``dbc`` codec (
 included). Sent: ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms and on every state change)
 on steering_io; ``EHPV_SpoolSetpoint`` (10 ms), ``GuidanceMachineStatus`` and
 ``SteeringControllerStatus`` (100 ms), ``DM1`` (1 s and on change) on tractor (contents:
-:mod:`firmware_sim.status_tx`).
+:mod:`firmware_sim.status_tx`); their cycles are the DBC's, their phases in jobs of the sending
+task :data:`SENT_BY_TASK` those of :mod:`dbc.schedule`.
 
 Operator and test hooks: ``set_engage_switch(on, t=None)``, ``request_reset()``,
 ``hang_main_loop(t0, t1)``, ``stall_cpu(t0, t1)``. ``report()`` returns per-task load, response
@@ -39,7 +40,9 @@ import can
 from dbc import Codec, load_database
 from dbc.address_claim import Name
 from dbc.dm1 import PGN_DM1, decode_dm1, encode_dm1
+from dbc.errors import ConfigError
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
+from dbc.schedule import slot
 from firmware_sim import j1939_link, status_tx
 from firmware_sim.config import FirmwareConfig, load_firmware_config
 from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
@@ -57,6 +60,16 @@ from firmware_sim.sasa_filter import ColumnRate, SasaFilter
 from firmware_sim.steering_angle_loop import SteeringAngleLoop
 
 NODE = "SteeringController"
+# Each periodic message and the task whose finish sends it; when: dbc.schedule.
+SENT_BY_TASK = {
+    "SolenoidDrive": "lvdt_loop",
+    "CutoffCommand": "cutoff_logic",
+    "EHPV_SpoolSetpoint": "steering_angle_loop",
+    "GuidanceMachineStatus": "status_tx",
+    "SteeringControllerStatus": "status_tx",
+    "DM1": "status_tx",
+}
+_ON_EVERY_KTH = ("CutoffCommand", "DM1")  # sent on some jobs of their task, not on each
 DEG = math.pi / 180.0
 E2E_REASONS = ("checksum", "counter_repeat")
 _EMPTY: list[can.Message] = []
@@ -215,6 +228,16 @@ class FirmwareNode:
         self._p_changed = False
         self._cutoff_jobs = 0
         self._status_jobs = 0
+        # (every, at) in jobs of its sending task of each periodic message (dbc.schedule)
+        self._every = {
+            msg: slot(msg).steps(cfg.tasks[task].period_s) for msg, task in SENT_BY_TASK.items()
+        }
+        for msg, task in SENT_BY_TASK.items():
+            if msg not in _ON_EVERY_KTH and self._every[msg] != (1, 0):
+                raise ConfigError(
+                    f"firmware config: tasks.{task}.period_s = {cfg.tasks[task].period_s} "
+                    f"must be the DBC cycle of {msg} ({slot(msg).cycle} s): it sends on every job"
+                )
         self._dtc_sent: tuple | None = None
         self._engaged_at: float | None = None
         self._pending: list[tuple[float, int, can.Message]] = []
@@ -709,9 +732,10 @@ class FirmwareNode:
     def _cutoff_finish(self, t: float) -> None:
         st = self._p_state
         self.state = st
-        self._cutoff_jobs += 1
+        n, (every, at) = self._cutoff_jobs, self._every["CutoffCommand"]
+        self._cutoff_jobs = n + 1
         io = self.codec["steering_io"]
-        if self._p_changed or self._cutoff_jobs % 2 == 0:
+        if self._p_changed or n % every == at:
             on = int(st == State.ENGAGED)
             self._tx_io.queue(
                 io.encode("CutoffCommand", {"CutoffOpen": on, "OnOffSolenoid": on}, t)
@@ -730,7 +754,8 @@ class FirmwareNode:
         pass
 
     def _status_finish(self, t: float) -> None:
-        self._status_jobs += 1
+        n, (every, at) = self._status_jobs, self._every["DM1"]
+        self._status_jobs = n + 1
         tr = self.codec["tractor"]
         cut = self.cutoff
         st = self.state
@@ -762,7 +787,7 @@ class FirmwareNode:
                 t,
             )
         )
-        if self._status_jobs % 10 == 0:
+        if n % every == at:
             self._send_dm1(t)
 
     def _active_dtcs(self):

@@ -14,6 +14,10 @@ tractor bus (250 kbit/s, J1939), as the ECUs of a tractor:
   (10 ms), ``WBSD`` (100 ms), ``CutoffState`` (100 ms), ``GNSSPositionRapid`` (100 ms),
   ``GNSSCogSogRapid`` (250 ms).
 
+The cycles are the DBC's and the phases those of :mod:`dbc.schedule` (the 10 ms sensors at
+1, 6, 3 and 8 ms of their period, as unsynchronised ECUs send); :data:`SENT` is the order of the
+frames within a step.
+
 Every millisecond it applies the latest valid commands (a command whose end-to-end check fails is
 ignored, as the valve I/O would), advances :class:`plant.model.Plant` by the elapsed time, moves
 the :class:`plant.vehicle.Vehicle` with the plant's front-axle angle, and sends what is due.
@@ -38,7 +42,8 @@ import can
 import numpy as np
 
 from dbc import Codec, load_database
-from plant.gnss import COG_SOG_PERIOD, POSITION_PERIOD, GnssReceiver
+from dbc.schedule import timetable
+from plant.gnss import GnssReceiver
 from plant.layout import VECTOR_NAMES
 from plant.vehicle import Vehicle
 
@@ -74,17 +79,22 @@ _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
 _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
 
-# Sending schedule: message -> (period in plant steps, offset in steps). Offsets spread the
-# 10 ms sensors over the period as unsynchronised ECUs would.
-_SCHEDULE_STEPS = {
-    "WheelAngleLeft": (10, 1),
-    "WheelAngleRight": (10, 6),
-    "VDC2": (10, 3),
-    "EEC1": (10, 8),
-    "WBSD": (100, 20),
-    "CutoffState": (100, 40),
-    "DAQ_Status": (100, 60),
-}
+# What the node sends, in the order of its frames within a step; when: dbc.schedule.
+SENT = (
+    "LVDT",
+    "DAQ_Hydraulics",
+    "WheelAngleLeft",
+    "WheelAngleRight",
+    "VDC2",
+    "EEC1",
+    "WBSD",
+    "CutoffState",
+    "DAQ_Status",
+    "GNSSPositionRapid",
+    "GNSSCogSogRapid",
+)
+_DAQ = ("DAQ_Hydraulics", "DAQ_Status")  # sent only with daq_frames
+_GNSS = ("GNSSPositionRapid", "GNSSCogSogRapid")  # sent only with a GNSS receiver
 
 
 class _Gauss:
@@ -192,7 +202,25 @@ class PlantNode:
         self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
         self._t_last: float | None = None
         self._first = True
-        self._gnss_steps = (round(POSITION_PERIOD / period), round(COG_SOG_PERIOD / period))
+        sent = tuple(
+            n
+            for n in SENT
+            if (daq_frames or n not in _DAQ) and (gnss is not None or n not in _GNSS)
+        )
+        self._timetable = timetable(sent, period)
+        self._encoders = {
+            "LVDT": self._lvdt,
+            "DAQ_Hydraulics": self._daq_hydraulics,
+            "WheelAngleLeft": self._wheel_left,
+            "WheelAngleRight": self._wheel_right,
+            "VDC2": self._vdc2,
+            "EEC1": self._eec1,
+            "WBSD": self._wbsd,
+            "CutoffState": self._cutoff_state,
+            "DAQ_Status": self._daq_status,
+            "GNSSPositionRapid": self._gnss_position,
+            "GNSSCogSogRapid": self._gnss_cog_sog,
+        }
         self._valves: tuple | None = None  # (cutoff_open, onoff_on, operator_rate) last set
         self._drive_in: float | None = None
         self._outputs = output_vector(plant)
@@ -344,8 +372,9 @@ class PlantNode:
             return msg
         return codec.encode(name, signals, t)
 
-    def _measure(self, out: list[float], k: int, t: float) -> None:
-        """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution)."""
+    def _measure(self, out: list[float], due: tuple[str, ...], t: float) -> None:
+        """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution);
+        a wheel-angle or column sensor is read when its frame is due."""
         s = self.sensors
         m = self._meas
         g = self._gauss
@@ -356,126 +385,108 @@ class PlantNode:
             m["sasa"] = out[SWA]
         else:
             m["lvdt"] = read_channel(s.lvdt, out[SPOOL], t, g)
-            k10 = k % 10
-            if k10 == 1:
+            if "WheelAngleLeft" in due:
                 m["left"] = read_channel(s.wheel_left, out[LEFT], t, g)
-            elif k10 == 6:
+            if "WheelAngleRight" in due:
                 m["right"] = read_channel(s.wheel_right, out[RIGHT], t, g)
-            elif k10 == 3:
+            if "VDC2" in due:
                 m["sasa"] = read_channel(s.sasa, out[SWA], t, g)
         if self.lvdt_override is not None:
             m["lvdt"] = self.lvdt_override
 
     def _frames(self, t: float, k: int, out: list[float]) -> list[can.Message]:
-        self._measure(out, k, t)
+        table = self._timetable
+        due = table[k % len(table)]
+        self._measure(out, due, t)
+        enc = self._encoders
+        return [enc[name](t, out) for name in due]
+
+    def _lvdt(self, t: float, out: list[float]) -> can.Message:
         m = self._meas
-        io, tr = self._io, self._tr
-        frames = [self._send(io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)]
-        if self.daq_frames:
-            d = self._daq
-            g = self._gauss
-            if d is None:
-                daq = {
-                    "PressureA": out[P_A],
-                    "PressureB": out[P_B],
-                    "FlowA": out[Q_A],
-                    "FlowB": out[Q_B],
-                }
-            else:
-                daq = {
-                    "PressureA": read_channel(d[0], out[P_A], t, g),
-                    "PressureB": read_channel(d[1], out[P_B], t, g),
-                    "FlowA": read_channel(d[2], out[Q_A], t, g),
-                    "FlowB": read_channel(d[3], out[Q_B], t, g),
-                }
-            frames.append(io.encode("DAQ_Hydraulics", daq, t))
-        k10 = k % 10
-        if k10 == 1:
-            frames.append(
-                self._send(
-                    tr,
-                    "WheelAngleLeft",
-                    {"WheelAngle": m["left"] + self.wheel_offset["left"], "SensorStatus": 0},
-                    t,
-                )
-            )
-        elif k10 == 6:
-            frames.append(
-                self._send(
-                    tr,
-                    "WheelAngleRight",
-                    {"WheelAngle": m["right"] + self.wheel_offset["right"], "SensorStatus": 0},
-                    t,
-                )
-            )
-        elif k10 == 3:
-            v = self.vehicle
-            frames.append(
-                tr.encode(
-                    "VDC2",
-                    {
-                        "SteeringWheelAngle": m["sasa"],
-                        "SteeringWheelTurnCounter": 0,
-                        "SteeringWheelAngleSensorType": 1,
-                        "YawRate": v.yaw_rate,
-                        "LateralAcceleration": v.yaw_rate * v.speed,
-                        "LongitudinalAcceleration": 0.0,
-                    },
-                    t,
-                )
-            )
-        elif k10 == 8:
-            frames.append(tr.encode("EEC1", {"EngineSpeed": self.engine_speed}, t))
-        k100 = k % 100
-        if k100 == 20:
-            v = self.vehicle
-            frames.append(
-                tr.encode(
-                    "WBSD",
-                    {
-                        "WheelBasedSpeed": abs(v.speed),
-                        "WheelBasedDistance": v.distance,
-                        "MachineDirection": 1 if v.speed >= 0.0 else 0,
-                    },
-                    t,
-                )
-            )
-        elif k100 == 40:
-            frames.append(
-                tr.encode(
-                    "CutoffState",
-                    {
-                        "CutoffValveOpen": int(self.cutoff_open),
-                        "OnOffSolenoidOn": int(self.onoff_on),
-                    },
-                    t,
-                )
-            )
-        elif k100 == 60 and self.daq_frames:
-            frames.append(
-                io.encode(
-                    "DAQ_Status",
-                    {"OilTemperature": self.oil_temp, "EngineSpeedDaq": self.engine_speed},
-                    t,
-                )
-            )
-        if self.gnss is not None:
-            kp, kc = self._gnss_steps
-            if k % kp == 50:
-                lat, lon = self.gnss.position(self.vehicle, t)
-                frames.append(
-                    tr.encode("GNSSPositionRapid", {"Latitude": lat, "Longitude": lon}, t)
-                )
-            if k % kc == 50:
-                cog, sog = self.gnss.cog_sog(self.vehicle)
-                frames.append(
-                    tr.encode(
-                        "GNSSCogSogRapid",
-                        {"SID": self.gnss.sid, "CogReference": 0, "COG": cog, "SOG": sog},
-                        t,
-                    )
-                )
-        return frames
+        return self._send(self._io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)
+
+    def _daq_hydraulics(self, t: float, out: list[float]) -> can.Message:
+        d = self._daq
+        g = self._gauss
+        if d is None:
+            daq = {
+                "PressureA": out[P_A],
+                "PressureB": out[P_B],
+                "FlowA": out[Q_A],
+                "FlowB": out[Q_B],
+            }
+        else:
+            daq = {
+                "PressureA": read_channel(d[0], out[P_A], t, g),
+                "PressureB": read_channel(d[1], out[P_B], t, g),
+                "FlowA": read_channel(d[2], out[Q_A], t, g),
+                "FlowB": read_channel(d[3], out[Q_B], t, g),
+            }
+        return self._io.encode("DAQ_Hydraulics", daq, t)
+
+    def _wheel_left(self, t: float, out: list[float]) -> can.Message:
+        angle = self._meas["left"] + self.wheel_offset["left"]
+        return self._send(self._tr, "WheelAngleLeft", {"WheelAngle": angle, "SensorStatus": 0}, t)
+
+    def _wheel_right(self, t: float, out: list[float]) -> can.Message:
+        angle = self._meas["right"] + self.wheel_offset["right"]
+        return self._send(self._tr, "WheelAngleRight", {"WheelAngle": angle, "SensorStatus": 0}, t)
+
+    def _vdc2(self, t: float, out: list[float]) -> can.Message:
+        v = self.vehicle
+        return self._tr.encode(
+            "VDC2",
+            {
+                "SteeringWheelAngle": self._meas["sasa"],
+                "SteeringWheelTurnCounter": 0,
+                "SteeringWheelAngleSensorType": 1,
+                "YawRate": v.yaw_rate,
+                "LateralAcceleration": v.yaw_rate * v.speed,
+                "LongitudinalAcceleration": 0.0,
+            },
+            t,
+        )
+
+    def _eec1(self, t: float, out: list[float]) -> can.Message:
+        return self._tr.encode("EEC1", {"EngineSpeed": self.engine_speed}, t)
+
+    def _wbsd(self, t: float, out: list[float]) -> can.Message:
+        v = self.vehicle
+        return self._tr.encode(
+            "WBSD",
+            {
+                "WheelBasedSpeed": abs(v.speed),
+                "WheelBasedDistance": v.distance,
+                "MachineDirection": 1 if v.speed >= 0.0 else 0,
+            },
+            t,
+        )
+
+    def _cutoff_state(self, t: float, out: list[float]) -> can.Message:
+        return self._tr.encode(
+            "CutoffState",
+            {"CutoffValveOpen": int(self.cutoff_open), "OnOffSolenoidOn": int(self.onoff_on)},
+            t,
+        )
+
+    def _daq_status(self, t: float, out: list[float]) -> can.Message:
+        return self._io.encode(
+            "DAQ_Status",
+            {"OilTemperature": self.oil_temp, "EngineSpeedDaq": self.engine_speed},
+            t,
+        )
+
+    def _gnss_position(self, t: float, out: list[float]) -> can.Message:
+        lat, lon = self.gnss.position(self.vehicle, t)
+        return self._tr.encode("GNSSPositionRapid", {"Latitude": lat, "Longitude": lon}, t)
+
+    def _gnss_cog_sog(self, t: float, out: list[float]) -> can.Message:
+        cog, sog = self.gnss.cog_sog(self.vehicle)
+        return self._tr.encode(
+            "GNSSCogSogRapid",
+            {"SID": self.gnss.sid, "CogReference": 0, "COG": cog, "SOG": sog},
+            t,
+        )
 
     # ------------------------------------------------------------------ trace
     def _record(self, t: float, drive: float, out: list[float]) -> None:

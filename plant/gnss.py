@@ -24,10 +24,8 @@ import math
 import numpy as np
 
 from dbc.errors import ConfigError
+from dbc.schedule import slot
 from plant.vehicle import LocalFrame, Vehicle
-
-POSITION_PERIOD = 0.1  # s, NMEA 2000 129025 Position Rapid Update (10 Hz)
-COG_SOG_PERIOD = 0.25  # s, NMEA 2000 129026 COG/SOG Rapid Update (4 Hz)
 
 
 class GnssReceiver:
@@ -79,7 +77,9 @@ class GnssReceiver:
         w = self._rng.standard_normal(2)
         if self.tau <= 0.0:
             return sigma * float(w[0]), sigma * float(w[1])
-        dt = POSITION_PERIOD if self._last_t is None else max(t - self._last_t, 0.0)
+        # before the first fix: one cycle of NMEA 2000 129025 Position Rapid Update
+        last = self._last_t
+        dt = slot("GNSSPositionRapid").cycle if last is None else max(t - last, 0.0)
         a = math.exp(-dt / self.tau)
         b = sigma * math.sqrt(1.0 - a * a)
         self._n = [a * self._n[0] + b * float(w[0]), a * self._n[1] + b * float(w[1])]

@@ -62,7 +62,8 @@ def pure_pursuit_curvature(
 
 
 class NavigationNode:
-    """A navigation controller node (tractor bus): GNSS in, GuidanceSystemCmd out every 100 ms."""
+    """A navigation controller node (tractor bus): GNSS in, GuidanceSystemCmd out every DBC cycle
+    (100 ms)."""
 
     def __init__(
         self,
@@ -74,9 +75,12 @@ class NavigationNode:
         name: str = "navigation",
     ) -> None:
         from dbc import Codec, load_database
+        from dbc.schedule import slot
 
         self.name = name
-        self.period = 0.1
+        sent = slot("GuidanceSystemCmd")
+        self.period = sent.cycle
+        self.offset = sent.phase
         self.path = path
         self.frame = frame
         self.engage_s = engage_s

@@ -61,38 +61,44 @@ def hold_times(fnode: Any) -> dict[str, float]:
 
 
 def _peer_frames(role: str, sc: Any) -> Any:
-    """A function ``k -> frames`` of what the other node sends at step ``k`` (synthetic)."""
+    """A function ``k -> frames`` of what the other node sends at step ``k`` (synthetic values,
+    on the message schedule of :mod:`dbc.schedule`)."""
     from dbc import Codec, load_database
+    from dbc.schedule import timetable
 
     if role == "plant":  # the firmware's commands: a moving drive, the valve open
         io = Codec(load_database("steering_io"), node="SteeringController")
+        fw_table = timetable(("SolenoidDrive", "CutoffCommand"), 1e-3)
 
         def fw(k: int) -> list:
             t = k * 1e-3
+            due = fw_table[k % len(fw_table)]
             out = [io.encode("SolenoidDrive", {"Drive": 0.3 * math.sin(6.0 * t)}, t)]
-            if k % 10 == 0:
+            if "CutoffCommand" in due:
                 out.append(io.encode("CutoffCommand", {"CutoffOpen": 1, "OnOffSolenoid": 1}, t))
             return out
 
         return fw
     io = Codec(load_database("steering_io"), node="ValveIO")
     tr = Codec(load_database("tractor"), node=None)
+    sent = ("LVDT", "WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1", "WBSD")
+    plant_table = timetable(sent, 1e-3)
 
     def plant(k: int) -> list:
         t = k * 1e-3
         a = 0.01 * math.sin(2.0 * t)
-        out = [io.encode("LVDT", {"SpoolPosition": 0.0, "LvdtFault": 0}, t)]
-        k10 = k % 10
-        if k10 == 1:
-            out.append(tr.encode("WheelAngleLeft", {"WheelAngle": a, "SensorStatus": 0}, t))
-        elif k10 == 6:
-            out.append(tr.encode("WheelAngleRight", {"WheelAngle": a, "SensorStatus": 0}, t))
-        elif k10 == 3:
-            out.append(tr.encode("VDC2", {"SteeringWheelAngle": 0.0, "YawRate": 0.0}, t))
-        elif k10 == 8:
-            out.append(tr.encode("EEC1", {"EngineSpeed": sc.engine_speed}, t))
-        if k % 100 == 20:
-            out.append(tr.encode("WBSD", {"WheelBasedSpeed": 0.0, "MachineDirection": 1}, t))
+        signals = {
+            "LVDT": (io, {"SpoolPosition": 0.0, "LvdtFault": 0}),
+            "WheelAngleLeft": (tr, {"WheelAngle": a, "SensorStatus": 0}),
+            "WheelAngleRight": (tr, {"WheelAngle": a, "SensorStatus": 0}),
+            "VDC2": (tr, {"SteeringWheelAngle": 0.0, "YawRate": 0.0}),
+            "EEC1": (tr, {"EngineSpeed": sc.engine_speed}),
+            "WBSD": (tr, {"WheelBasedSpeed": 0.0, "MachineDirection": 1}),
+        }
+        out = []
+        for name in plant_table[k % len(plant_table)]:
+            codec, sig = signals[name]
+            out.append(codec.encode(name, sig, t))
         return out
 
     return plant
