@@ -9,6 +9,8 @@
 * The field test on the stationary tractor (ramps to 16/38/54 deg at 0.16/0.21/0.26 rad/s) with
   a plain angle loop standing in for the firmware: hydraulic power and spool opening.
 
+The cases and timings are those of :mod:`plant.paper_matrix`.
+
 As in the paper's AMESim model the actuator carries a constant axial load for the first two
 tests (its Table 4 "estimated axial load"; here ``PAPER_AXIAL_LOAD``, an assumption calibrated
 with the step tests) so that a steady state exists.
@@ -35,6 +37,7 @@ import math
 
 import numpy as np
 
+from plant.paper_matrix import PLANT_RAMP, PRIORITY_OPENINGS, STEP_OPENINGS, STEP_SPEEDS
 from plant.params import PlantParams
 from plant.simulate import run_open_loop, settled_state
 
@@ -45,9 +48,6 @@ PAPER_OIL_TEMP = 313.15  # K (40 C), assumption: the paper's reference oil tempe
 # The stand-by burst of a spool step lasts a few ms: the reproduction integrates at 0.25 ms,
 # where its overshoots agree with the Radau reference; the real-time plant runs at 1 ms.
 STEP_TEST_INTEGRATOR_STEP = 0.25e-3  # s
-STEP_SPEEDS = (900.0, 1400.0, 2200.0)
-STEP_OPENINGS = (25.0, 50.0, 75.0)
-PRIORITY_OPENINGS = (25.0, 50.0, 75.0)
 
 
 def paper_load(params: PlantParams, axial_load: float | None = None) -> PlantParams:
@@ -216,7 +216,6 @@ def step_report(params: PlantParams) -> dict:
 
 
 # ---------------------------------------------------------------- field-like closed loop
-FIELD_CASES = ((16.0, 0.16), (38.0, 0.21), (54.0, 0.26))  # target deg, rate rad/s (paper)
 
 
 def field_ramp(
@@ -226,7 +225,7 @@ def field_ramp(
     rate: float,
     direction: float = 1.0,
     oil_temp: float = PAPER_OIL_TEMP,
-    hold: float = 1.0,
+    hold: float = PLANT_RAMP.hold_s,
     dt: float = 1e-3,
 ) -> dict:
     """The paper's field test on the stationary tractor, with a plain P + feed-forward angle

@@ -3,6 +3,7 @@
 import pytest
 
 from plant import paper_tests as pt
+from plant.paper_matrix import PLANT_RAMP, RAMPS
 from plant.params import load_params
 
 
@@ -10,9 +11,9 @@ from plant.params import load_params
 def runs():
     p = load_params()
     return {
-        (rpm, tgt): pt.field_ramp(p, rpm, tgt, rate, hold=1.0)
+        (rpm, tgt): pt.field_ramp(p, rpm, tgt, rate, hold=PLANT_RAMP.hold_s)
         for rpm in (900.0, 2200.0)
-        for tgt, rate in pt.FIELD_CASES
+        for rate, tgt in RAMPS
     }
 
 

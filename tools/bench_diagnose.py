@@ -20,6 +20,7 @@ import time
 
 import click
 
+from plant.paper_matrix import field_cases
 from tools.datafiles import Run
 from tools.simulate import PaperCase, field_run
 
@@ -30,12 +31,7 @@ FIELD = {**RIPPLE, "priority_instability": {"amplitude": 0.25, "frequency": 30.0
 
 def paper_matrix() -> list[PaperCase]:
     """The 18 cases of the reference study's test matrix."""
-    return [
-        PaperCase(rpm, rate, d)
-        for rpm in (900.0, 1400.0, 2200.0)
-        for rate in (0.16, 0.21, 0.26)
-        for d in ("left", "right")
-    ]
+    return [PaperCase(rpm, rate, d) for rpm, rate, _, d in field_cases()]
 
 
 def _half(runs: list[Run]) -> list[Run]:

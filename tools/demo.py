@@ -36,11 +36,9 @@ from typing import Any
 import click
 import numpy as np
 
+from plant.paper_matrix import DIRECTIONS, ENGINE_RPM, RATES, field_cases
 from tools.scenario import Scenario, paper_case
 
-ENGINE_RPM = (900.0, 1400.0, 2200.0)
-RATE_TARGET = ((0.16, 16.0), (0.21, 38.0), (0.26, 54.0))  # (rad/s, deg), paired as in the paper
-DIRECTIONS = ("left", "right")
 STROKE = 0.004  # m
 
 TARGETS = {
@@ -56,12 +54,7 @@ RATED_GAIN = 1.20  # at 0.26 rad/s: max power at 2200 rpm / at 900 rpm, at least
 
 def paper_cases() -> list[Scenario]:
     """The 18 scenarios in the paper's order: rpm, then rate/target, then direction."""
-    return [
-        paper_case(rpm, rate, target, d)
-        for rpm in ENGINE_RPM
-        for rate, target in RATE_TARGET
-        for d in DIRECTIONS
-    ]
+    return [paper_case(rpm, rate, target, d) for rpm, rate, target, d in field_cases()]
 
 
 def ramp_metrics(sc: Scenario, trace: dict[str, np.ndarray]) -> dict[str, float]:
@@ -127,16 +120,17 @@ def _tag(c: dict[str, Any]) -> str:
 def power_summary(cases: list[dict[str, Any]]) -> dict[str, Any]:
     """The study's Table 9 figures of the cases: ranges of the maximum and mean power, and the
     gain of the maximum from 900 to 2200 rpm at 0.26 rad/s (the smaller of the two directions)."""
+    low, rated, fastest = ENGINE_RPM[0], ENGINE_RPM[-1], RATES[-1]
     out: dict[str, Any] = {}
     for key in STUDY_RANGES:
         v = [c[key] for c in cases]
         out[key] = [round(min(v), 2), round(max(v), 2)]
     gains = []
     for d in DIRECTIONS:
-        at = {c["engine_rpm"]: c["max_power_w"] for c in cases if c["rate_rad_s"] == 0.26
+        at = {c["engine_rpm"]: c["max_power_w"] for c in cases if c["rate_rad_s"] == fastest
               and c["direction"] == d}  # fmt: skip
-        if at.get(900.0) and 2200.0 in at:
-            gains.append(at[2200.0] / at[900.0])
+        if at.get(low) and rated in at:
+            gains.append(at[rated] / at[low])
     out["max_gain_2200_900_at_026"] = round(min(gains), 4) if gains else None
     return out
 
@@ -165,7 +159,7 @@ def check_cases(cases: list[dict[str, Any]]) -> list[str]:
                 )
     # The maximum rises with engine speed (same rate and direction) and with rate (same rpm).
     key = "max_power_w"
-    for rate, _ in RATE_TARGET:
+    for rate in RATES:
         for d in DIRECTIONS:
             seq = [c[key] for c in cases if c["rate_rad_s"] == rate and c["direction"] == d]
             if any(b <= a for a, b in itertools.pairwise(seq)):
@@ -234,13 +228,13 @@ def _plot_power_summary(axes, results: list) -> None:
     """Top row: max and mean power (study window) against engine speed per rate, the study's
     ranges drawn in; the first 0.3 s of EHPV control at 900 and 2200 rpm, 0.26 rad/s."""
     cases = [case_record(r.scenario, ramp_metrics(r.scenario, r.trace)) for r in results]
-    colors = {0.16: "tab:green", 0.21: "tab:purple", 0.26: "tab:brown"}
+    colors = dict(zip(RATES, ("tab:green", "tab:purple", "tab:brown"), strict=True))
     for ax, key in zip(axes[:2], STUDY_RANGES, strict=True):
         lo, hi = STUDY_RANGES[key]
         for end in (lo, hi):
             ax.axhspan(end * (1 - STUDY_TOLERANCE), end * (1 + STUDY_TOLERANCE), color="0.85")
             ax.axhline(end, color="k", lw=0.8, ls=":")
-        for rate, _ in RATE_TARGET:
+        for rate in RATES:
             for d, style in (("left", "-o"), ("right", "--s")):
                 pts = [(c["engine_rpm"], c[key]) for c in cases
                        if c["rate_rad_s"] == rate and c["direction"] == d]  # fmt: skip
@@ -257,12 +251,12 @@ def _plot_power_summary(axes, results: list) -> None:
     for res in results:
         sc = res.scenario
         rpm = round(sc.engine_speed * 30 / math.pi)
-        if sc.ramp["rate_rad_s"] != 0.26 or rpm not in (900, 2200):
+        if sc.ramp["rate_rad_s"] != RATES[-1] or rpm not in (ENGINE_RPM[0], ENGINE_RPM[-1]):
             continue
         tr = res.trace
         w = (tr["t"] >= sc.engage_s - 0.02) & (tr["t"] <= sc.engage_s + 0.3)
         style = "-" if sc.ramp["direction"] == "left" else "--"
-        color = "tab:blue" if rpm == 900 else "tab:red"
+        color = "tab:blue" if rpm == ENGINE_RPM[0] else "tab:red"
         ax.plot(tr["t"][w] - sc.engage_s, tr["hydraulic_power"][w], style, c=color, lw=0.9,
                 label=f"{rpm} rpm {sc.ramp['direction']}")  # fmt: skip
     ax.set_title("first 0.3 s of EHPV control, 0.26 rad/s", fontsize=9)
@@ -284,11 +278,13 @@ def plot_demo(results: list, path: str, force: bool = False) -> None:
     _plot_power_summary(axes[0], results)
     for res in results:
         sc = res.scenario
-        col = [0.16, 0.21, 0.26].index(sc.ramp["rate_rad_s"])
+        col = RATES.index(sc.ramp["rate_rad_s"])
         tr = res.trace
         rpm = sc.engine_speed * 30 / math.pi
         style = "-" if sc.ramp["direction"] == "left" else "--"
-        color = {900: "tab:blue", 1400: "tab:orange", 2200: "tab:red"}[round(rpm)]
+        color = dict(zip(ENGINE_RPM, ("tab:blue", "tab:orange", "tab:red"), strict=True))[
+            round(rpm)
+        ]
         lbl = f"{rpm:.0f} rpm {sc.ramp['direction']}"
         axes[1, col].plot(tr["t"], np.degrees(tr["front_axle_angle"]), style, c=color, label=lbl)
         axes[2, col].plot(tr["t"], tr["hydraulic_power"], style, c=color, lw=0.8)

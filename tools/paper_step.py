@@ -53,7 +53,8 @@ def _plot(params, path: str, force: bool = False) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from plant.paper_tests import LPM, STEP_OPENINGS, STEP_SPEEDS, step_run
+    from plant.paper_matrix import STEP_OPENINGS, STEP_SPEEDS
+    from plant.paper_tests import LPM, step_run
     from tools.outputs import save_figure
 
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=True)

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from dbc.errors import ConfigError
+from plant.paper_matrix import CLOSED_LOOP
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
@@ -478,17 +479,18 @@ def read_toml(p: Path) -> dict[str, Any]:
 
 
 def paper_case(engine_rpm: float, rate_rad_s: float, target_deg: float, direction: str) -> Scenario:
-    """The paper's stationary test-mode case as a scenario (ramp to the target, then hold)."""
+    """The paper's stationary test-mode case as a scenario: ramp to the target, then hold, closed
+    over CAN (:data:`plant.paper_matrix.CLOSED_LOOP`: engaged at 0.5 s, held 1.5 s)."""
     return scenario_from_dict(
         {
             "scenario": {
                 "name": f"paper_{int(engine_rpm)}_{rate_rad_s:.2f}_{direction}",
-                "duration_s": 0.5 + math.radians(target_deg) / rate_rad_s + 1.5,
+                "duration_s": CLOSED_LOOP.duration(target_deg, rate_rad_s),
             },
             "tractor": {"engine_rpm": engine_rpm, "speed_m_s": 0.0},
             "steering": {
                 "mode": "ramp",
-                "engage_s": 0.5,
+                "engage_s": CLOSED_LOOP.engage_s,
                 "target_deg": target_deg,
                 "rate_rad_s": rate_rad_s,
                 "direction": direction,

@@ -1,17 +1,18 @@
 """``ehpv simulate``: field-like runs of the paper's test, and the replay of measured runs.
 
 Field-like run (:func:`field_run`): the reference study's stationary test. The target front-axle
-angle ramps at RATE [rad/s] from 0 to 16 / 38 / 54 deg (for 0.16 / 0.21 / 0.26 rad/s) after
-``ENGAGE`` s and holds. A rate-tracking controller (:class:`RateTracker`, 100 Hz, feed-forward
-from the target rate plus PI on the angle error, the angle estimated from the two measured
-wheel angles) closes the loop over the open-loop batch plant (:mod:`plant.simulate`),
-advanced 10 ms at a time with the integrator's memory carried across, so that the recorded
-spool command, replayed at once, reproduces the run sample for sample. The DAQ records at 1 kHz
-with the plant's sensor model (:mod:`plant.sensors`: noise, resolution, sample-and-hold),
-EEC1-resolution engine speed and DAQ_Status-resolution oil temperature. The pump shaft starts
-at a random angle (the ripple phase of a real record is unknown), and so does the priority
-valve's limit cycle when that effect is on. Effects switched on with
-``--effect`` act in the plant; the file receives only their consequences.
+angle ramps at RATE [rad/s] from 0 to 16 / 38 / 54 deg (for 0.16 / 0.21 / 0.26 rad/s) after the
+engagement and holds (the wait and the hold: :data:`plant.paper_matrix.FIELD_RECORD`). A
+rate-tracking controller (:class:`RateTracker`, 100 Hz, feed-forward from the target rate plus
+PI on the angle error, the angle estimated from the two measured wheel angles) closes the loop
+over the open-loop batch plant (:mod:`plant.simulate`), advanced 10 ms at a time with the
+integrator's memory carried across, so that the recorded spool command, replayed at once,
+reproduces the run sample for sample. The DAQ records at 1 kHz with the plant's sensor model
+(:mod:`plant.sensors`: noise, resolution, sample-and-hold), EEC1-resolution engine speed and
+DAQ_Status-resolution oil temperature. The pump shaft starts at a random angle (the ripple phase
+of a real record is unknown), and so does the priority valve's limit cycle when that effect is
+on. Effects switched on with ``--effect`` act in the plant; the file receives only their
+consequences.
 
 ``--controller firmware`` (:func:`firmware_field_run`) records the same test through the
 firmware model over the virtual CAN buses instead: engaged at t = 0, its spool command the
@@ -35,15 +36,13 @@ import click
 import numpy as np
 
 from dbc.errors import ConfigError
+from plant.paper_matrix import FIELD_RECORD, FIRMWARE_RECORD, RATES, TARGET_DEG
 from tools import channels as ch
 from tools.datafiles import Run, write_run
 from tools.diagnosis import JOINT, NONE, Candidate, Param
 
 DAQ = ("pressure_a", "pressure_b", "flow_a", "flow_b")
 
-ENGAGE = 0.5  # s before the ramp starts (controller engaged, spool neutral)
-HOLD = 1.0  # s held at the target after the ramp
-RATE_TO_TARGET = {0.16: 16.0, 0.21: 38.0, 0.26: 54.0}  # rad/s -> deg (paper test matrix)
 CONTROL_PERIOD = 0.01  # s, the controller's loop period (the firmware's 100 Hz angle loop)
 RPM_RES = 0.125  # rpm, EEC1 EngineSpeed resolution
 TEMP_RES = 0.03125  # degC, DAQ_Status OilTemperature resolution
@@ -58,14 +57,19 @@ class PaperCase:
     direction: str  # "left" or "right"
 
     @property
+    def target_deg(self) -> float:
+        """Target front-axle angle [deg] of the case's rate, unsigned."""
+        return TARGET_DEG[round(self.rate, 2)]
+
+    @property
     def target(self) -> float:
         """Target front-axle angle [rad], signed (+ = left)."""
-        deg = RATE_TO_TARGET[round(self.rate, 2)]
-        return math.radians(deg) * (1.0 if self.direction == "left" else -1.0)
+        return math.radians(self.target_deg) * (1.0 if self.direction == "left" else -1.0)
 
     @property
     def duration(self) -> float:
-        return ENGAGE + abs(self.target) / self.rate + HOLD
+        """Length [s] of a field-like record (:data:`plant.paper_matrix.FIELD_RECORD`)."""
+        return FIELD_RECORD.duration(self.target_deg, self.rate)
 
     @property
     def name(self) -> str:
@@ -82,9 +86,10 @@ def parse_scenario(text: str) -> PaperCase:
     rpm, rate, d = float(m.group(1)), float(m.group(2)), m.group(3)
     if not 500.0 <= rpm <= 2600.0:
         raise ConfigError(f"scenario {text!r}: engine speed {rpm:g} rpm: expected 500 to 2600")
-    if round(rate, 2) not in RATE_TO_TARGET:
+    if round(rate, 2) not in TARGET_DEG:
         raise ConfigError(
-            f"scenario {text!r}: rate {rate:g} rad/s: expected one of the paper's 0.16, 0.21, 0.26"
+            f"scenario {text!r}: rate {rate:g} rad/s: expected one of the paper's "
+            f"{', '.join(f'{r:g}' for r in RATES)}"
         )
     return PaperCase(rpm, round(rate, 2), d)
 
@@ -134,9 +139,10 @@ def parse_effects(texts: Sequence[str]) -> dict[str, dict[str, float | str]]:
 
 
 def paper_target(t: np.ndarray | float, case: PaperCase) -> np.ndarray:
-    """Target front-axle angle [rad] at ``t``: 0 until ENGAGE, then the ramp, then the hold."""
+    """Target front-axle angle [rad] at ``t``: 0 until the engagement, then the ramp, then the
+    hold (:data:`plant.paper_matrix.FIELD_RECORD`)."""
     tt = np.asarray(t, dtype=float)
-    s = np.clip((tt - ENGAGE) * case.rate, 0.0, abs(case.target))
+    s = np.clip((tt - FIELD_RECORD.engage_s) * case.rate, 0.0, abs(case.target))
     return np.sign(case.target) * s
 
 
@@ -345,14 +351,15 @@ def field_run(
     k_ctrl = round(CONTROL_PERIOD / dt)
     cmd = np.zeros(n)
     meas: dict[str, np.ndarray] = {c: np.zeros(n) for c in ch.OUTPUT_CHANNELS}
-    ramp_end = ENGAGE + abs(case.target) / case.rate
+    engage = FIELD_RECORD.engage_s
+    ramp_end = engage + abs(case.target) / case.rate
     rate_sign = case.rate * float(np.sign(case.target))
     u_now = 0.0
     rd: dict[str, float] = {}
     i = 0
     while i < n - 1:
         j = min(i + k_ctrl, n - 1)
-        if i > 0 and t[i] >= ENGAGE - 1e-9:  # decided at t[i] from the reading at t[i]
+        if i > 0 and t[i] >= engage - 1e-9:  # decided at t[i] from the reading at t[i]
             tgt = float(paper_target(t[i], case))
             r = rate_sign if t[i] < ramp_end else 0.0
             u_now = ctrl.command(
@@ -364,9 +371,6 @@ def field_run(
         rd = _sense(sensors, res, t, meas, i, first=0 if i == 0 else 1)
         i = j
     return _record(case, t, n_eng, temp, cmd, meas)
-
-
-FIRMWARE_ENGAGE = 0.0  # s: the firmware engages at once, so the cut-off valve is open from ~20 ms
 
 
 def firmware_field_run(
@@ -398,8 +402,10 @@ def firmware_field_run(
         e.key: p.values[e.key] / e.si for e in SCHEMA if p.values[e.key] != nominal.values[e.key]
     }
     rng = np.random.default_rng(seed)
-    ramp = abs(case.target) / case.rate
-    dur = FIRMWARE_ENGAGE + ramp + HOLD if duration is None else float(duration)
+    # engaged at once (FIRMWARE_RECORD), so the cut-off valve is open from about 20 ms
+    timing = FIRMWARE_RECORD
+    deg = math.degrees(abs(case.target))
+    dur = timing.duration(case.target_deg, case.rate) if duration is None else float(duration)
     phase, osc_phase, sensors = _daq_sensors(p, rng, noise)
     sc = scenario_from_dict(
         {
@@ -407,11 +413,11 @@ def firmware_field_run(
             "tractor": {"engine_rpm": case.rpm, "oil_temp_c": oil_temp_c, "speed_m_s": 0.0},
             "steering": {
                 "mode": "ramp",
-                "engage_s": FIRMWARE_ENGAGE,
-                "target_deg": math.degrees(abs(case.target)),
+                "engage_s": timing.engage_s,
+                "target_deg": deg,
                 "rate_rad_s": case.rate,
                 "direction": case.direction,
-                "hold_s": HOLD,
+                "hold_s": timing.hold_s,
             },
             "plant": {"overrides": overrides},
         },
