@@ -44,7 +44,7 @@ import numpy as np
 from dbc import Codec, load_database
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
-from plant.layout import VECTOR_NAMES
+from plant.layout import LOOP, VECTOR_NAMES
 from plant.vehicle import Vehicle
 
 # Channels of the trace, SI units, in the column order of the packed rows.
@@ -134,13 +134,22 @@ def read_channel(ch: Any, true: float, t: float, gauss: _Gauss) -> float:
 # The plant outputs the node uses, as one list in this order: Plant.output_vector()'s, the
 # compiled model's first outputs (plant.circuit.OUTPUT_NAMES) and the steering-wheel angle.
 VECTOR = VECTOR_NAMES
-SPOOL, P_A, P_B, Q_A, Q_B, X_CYL, V_CYL, DELTA, LEFT, RIGHT, POWER, Q_CF, SWA = range(len(VECTOR))
-assert (VECTOR[SPOOL], VECTOR[DELTA], VECTOR[Q_CF], VECTOR[SWA]) == (
-    "spool_position",
-    "front_axle_angle",
-    "control_flow",
-    "steering_wheel_angle",
+# its slots read on every step, bound once by name (a global int costs less than a field)
+SPOOL, P_A, P_B, Q_A, Q_B = (
+    LOOP.spool_position,
+    LOOP.pressure_a,
+    LOOP.pressure_b,
+    LOOP.flow_a,
+    LOOP.flow_b,
 )
+X_CYL, V_CYL, DELTA, LEFT, RIGHT = (
+    LOOP.cylinder_position,
+    LOOP.cylinder_velocity,
+    LOOP.front_axle_angle,
+    LOOP.wheel_angle_left,
+    LOOP.wheel_angle_right,
+)
+POWER, Q_CF, SWA = LOOP.hydraulic_power, LOOP.control_flow, LOOP.steering_wheel_angle
 
 
 def output_vector(plant: Any) -> Any:

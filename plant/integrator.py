@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from plant.circuit import N_OUTPUTS, N_STATES, STATE_SCALE, evaluate, wheel_outputs
+from plant.layout import INPUT, STATE
 from plant.params import ix
 
 _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
@@ -63,15 +64,15 @@ def jacobian_pattern(n_probe: int = 96, seed: int = 0) -> np.ndarray:
         P = params.array()
         for _ in range(n_probe):
             z = z_set + STATE_SCALE * rng.normal(0.0, 1.0, n) * rng.choice([0.1, 1.0, 10.0, 100.0])
-            z[12] = rng.uniform(0.0, 1.0)  # cut-off valve opening
+            z[STATE.cutoff_opening] = rng.uniform(0.0, 1.0)
             u = np.zeros(N_INPUTS)
-            u[0] = rng.uniform(-5e-3, 5e-3)
-            u[1] = rng.uniform(50.0, 250.0)
-            u[2], u[3], u[4] = oil_inputs(rng.uniform(283.15, 363.15), P)
-            u[5] = float(rng.integers(0, 2))
-            u[6] = rng.normal(0.0, 1e-5)
-            u[7] = rng.uniform(-3.0, 3.0)
-            u[8] = rng.uniform(0.0, 2.0 * np.pi)
+            u[INPUT.spool_setpoint] = rng.uniform(-5e-3, 5e-3)
+            u[INPUT.engine_speed] = rng.uniform(50.0, 250.0)
+            u[INPUT.nu], u[INPUT.rho], u[INPUT.mu_ref] = oil_inputs(rng.uniform(283.15, 363.15), P)
+            u[INPUT.cutoff_target] = float(rng.integers(0, 2))
+            u[INPUT.hsu_flow] = rng.normal(0.0, 1e-5)
+            u[INPUT.vehicle_speed] = rng.uniform(-3.0, 3.0)
+            u[INPUT.shaft_angle] = rng.uniform(0.0, 2.0 * np.pi)
             evaluate(z, u, P, f0, aux)
             for j in range(n):
                 zp = z.copy()
@@ -379,13 +380,13 @@ def advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup):
 def advance_steps(z, z_prev, lu, piv, meta, work, aux, h, nsteps, u, P, backup):
     """``nsteps`` steps of ``h`` at constant inputs, in one compiled call.
 
-    Before each step the pump shaft angle ``u[8]`` advances by ``u[1] h`` (engine speed times
-    step, the ripple phase), as the stepwise caller would do. Returns ``(code, done)``: the
+    Before each step the pump shaft angle advances by the engine speed times the step (the
+    ripple phase), as the stepwise caller would do. Returns ``(code, done)``: the
     :func:`advance` code of the last step tried (0 = all well) and the number of steps
     completed; the arrays hold the state after the last completed step.
     """
     for k in range(nsteps):
-        u[8] = u[8] + u[1] * h
+        u[INPUT.shaft_angle] = u[INPUT.shaft_angle] + u[INPUT.engine_speed] * h
         code = advance(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
         if code != 0:
             return code, k

@@ -1,7 +1,20 @@
 """Names of the circuit's state, input and output vectors, and the output vector of the 1 kHz
-loop; no numerics here, so a module that only needs the layout loads no compiled code."""
+loop; no numerics here, so a module that only needs the layout loads no compiled code.
+
+Every slot is reached by its name, never by its number: :data:`STATE`, :data:`INPUT`,
+:data:`OUTPUT` and :data:`LOOP` are named tuples of the slot numbers generated from the names
+below (``z[STATE.pressure_a]``, ``u[INPUT.engine_speed]``, ``aux[OUTPUT.flow_a]``), and
+:func:`key_slots` does the same for the parameter array's dotted keys
+(``P[PARAM.oil.walther_a]``, :data:`plant.params.PARAM`). numba freezes a global named tuple and
+folds its attributes into constants, so a compiled kernel indexes by name at the cost of a
+literal.
+"""
 
 from __future__ import annotations
+
+from collections import namedtuple
+from collections.abc import Sequence
+from typing import Any
 
 STATE_NAMES = (
     "pump_pressure",  # 0 pump outlet / priority inlet [Pa]
@@ -62,3 +75,26 @@ N_OUTPUTS = len(OUTPUT_NAMES)
 # What Plant.output_vector() returns: the compiled model's first outputs, then the steering wheel.
 N_VECTOR_OUTPUTS = 12
 VECTOR_NAMES: tuple[str, ...] = (*OUTPUT_NAMES[:N_VECTOR_OUTPUTS], "steering_wheel_angle")
+
+
+def slots(kind: str, names: Sequence[str]) -> Any:
+    """A named tuple ``kind`` of the slot numbers of ``names``: ``.name`` is its position."""
+    return namedtuple(kind, names)(*range(len(names)))
+
+
+def key_slots(kind: str, keys: Sequence[str]) -> Any:
+    """Dotted keys (``"oil.walther_a"``) -> a named tuple of one named tuple per section:
+    ``.oil.walther_a`` is the key's position in ``keys``."""
+    sections: dict[str, dict[str, int]] = {}
+    for i, key in enumerate(keys):
+        section, _, name = key.partition(".")
+        sections.setdefault(section, {})[name] = i
+    return namedtuple(kind, sections)(
+        *(namedtuple(section, fields)(**fields) for section, fields in sections.items())
+    )
+
+
+STATE = slots("StateSlots", STATE_NAMES)
+INPUT = slots("InputSlots", INPUT_NAMES)
+OUTPUT = slots("OutputSlots", OUTPUT_NAMES)  # the aux vector the right-hand side fills
+LOOP = slots("LoopSlots", VECTOR_NAMES)  # Plant.output_vector()

@@ -15,14 +15,16 @@ import numpy as np
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit, integrator
 from plant.circuit import N_INPUTS, OUTPUT_NAMES
+from plant.layout import INPUT, LOOP, VECTOR_NAMES
 from plant.layout import N_VECTOR_OUTPUTS as _N_VEC
-from plant.layout import VECTOR_NAMES
 from plant.params import PlantParams
 from plant.sensors import apply_calibration
 from plant.simulate import divergence_message, settled_state, step_for_ripple
 
-assert OUTPUT_NAMES[1:5] == ("pressure_a", "pressure_b", "flow_a", "flow_b")
-assert OUTPUT_NAMES[10] == "hydraulic_power"
+# slots read or written on every step, bound once by name (a global int costs less than a field)
+_SETPOINT, _ENGINE, _SHAFT = INPUT.spool_setpoint, INPUT.engine_speed, INPUT.shaft_angle
+_PA, _PB, _QA, _QB = LOOP.pressure_a, LOOP.pressure_b, LOOP.flow_a, LOOP.flow_b
+_POWER = LOOP.hydraulic_power
 
 
 class Plant:
@@ -116,19 +118,20 @@ class Plant:
             n = float(engine_speed)
             if not (0.0 <= n <= 400.0):
                 raise ConfigError(f"input 'engine_speed' = {n}: expected 0 to 400 rad/s")
-            self._u[1] = n
+            self._u[_ENGINE] = n
         if oil_temp is not None:
             T = float(oil_temp)
             if not (233.15 <= T <= 423.15):
                 raise ConfigError(f"input 'oil_temp' = {T}: expected 233 to 423 K")
             nu, rho, mu_ref = circuit.oil_inputs(T, self._P)
-            self._u[2], self._u[3], self._u[4] = nu, rho, mu_ref
+            u = self._u
+            u[INPUT.nu], u[INPUT.rho], u[INPUT.mu_ref] = nu, rho, mu_ref
         if steering_wheel_rate is not None:
             self._sw_rate = float(steering_wheel_rate)
-            self._u[6] = self._sw_rate * self._hsu
+            self._u[INPUT.hsu_flow] = self._sw_rate * self._hsu
         if vehicle_speed is not None:
-            self._u[7] = float(vehicle_speed)
-        self._u[5] = 1.0 if (self._cutoff_open and self._onoff) else 0.0
+            self._u[INPUT.vehicle_speed] = float(vehicle_speed)
+        self._u[INPUT.cutoff_target] = 1.0 if (self._cutoff_open and self._onoff) else 0.0
 
     def set_drive(self, solenoid_drive: float) -> None:
         """Set only the solenoid drive (-1..1), as ``set_inputs(solenoid_drive=...)`` does."""
@@ -163,7 +166,7 @@ class Plant:
                 return
             raise ConfigError(f"advance(dt = {dt}): expected a positive time step [s]")
         u = self._u
-        n_eng = float(u[1])
+        n_eng = float(u[_ENGINE])
         if dt != self._sub_dt or n_eng != self._sub_n:
             # sub-steps depend on dt and the engine speed only: recomputed when they change
             h_max = step_for_ripple(self._P, self._h, n_eng)
@@ -177,12 +180,12 @@ class Plant:
         if self._delay <= 0.0 and self._hyst <= 0.0:
             # constant set-point over dt: every sub-step in one compiled call (the same
             # arithmetic as the loop below, so the results are bit-identical)
-            u[0] = self._drive * self._stroke
-            u[8] = self._theta
+            u[_SETPOINT] = self._drive * self._stroke
+            u[_SHAFT] = self._theta
             code, done = integrator.advance_steps(
                 z, z_prev, lu, piv, meta, work, aux, h, len(steps), u, P, backup
             )
-            self._theta = float(u[8])
+            self._theta = float(u[_SHAFT])
             for _ in range(done):
                 self.t += h
             if code != 0:
@@ -191,9 +194,9 @@ class Plant:
             return
         adv = integrator.advance
         for _ in steps:
-            u[0] = self._spool_command()
-            self._theta += u[1] * h
-            u[8] = self._theta
+            u[_SETPOINT] = self._spool_command()
+            self._theta += u[_ENGINE] * h
+            u[_SHAFT] = self._theta
             code = adv(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
             if code != 0:
                 raise DivergenceError(divergence_message(self.t + h, st, code))
@@ -215,9 +218,10 @@ class Plant:
         if self._calibrated:
             o = self.outputs()
             return [o[k] for k in VECTOR_NAMES]
-        a = self._st["aux"].tolist()[:_N_VEC]
-        qa, qb = a[3], a[4]
-        a[10] = (a[1] * (qa if qa > 0.0 else 0.0) + a[2] * (qb if qb > 0.0 else 0.0)) / self._eta
+        a = self._st["aux"].tolist()[:_N_VEC]  # the first outputs are the vector's first slots
+        qa, qb = a[_QA], a[_QB]
+        qa, qb = (qa if qa > 0.0 else 0.0), (qb if qb > 0.0 else 0.0)
+        a[_POWER] = (a[_PA] * qa + a[_PB] * qb) / self._eta
         a.append(self.steering_wheel_angle)
         return a
 
@@ -230,7 +234,7 @@ class Plant:
             for ch in ("pressure_a", "pressure_b", "flow_a", "flow_b", "hydraulic_power"):
                 out[f"{ch}_true"] = out[ch]
         out["steering_wheel_angle"] = self.steering_wheel_angle
-        out["spool_setpoint"] = float(self._u[0])
-        out["engine_speed"] = float(self._u[1])
+        out["spool_setpoint"] = float(self._u[_SETPOINT])
+        out["engine_speed"] = float(self._u[_ENGINE])
         out["time"] = self.t
         return out

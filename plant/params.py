@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc.errors import ConfigError
+from plant.layout import key_slots
 
 DEFAULT_PATH = Path(__file__).with_name("ehpv_plant.toml")
 
@@ -221,6 +222,8 @@ COUNTS: frozenset[str] = frozenset(
 BY_KEY: dict[str, Entry] = {e.key: e for e in SCHEMA}
 INDEX: dict[str, int] = {e.key: i for i, e in enumerate(SCHEMA)}
 N_PARAMS = len(SCHEMA)
+#: the parameter array's slots by key: ``P[PARAM.oil.walther_a]`` (compile-time constants for numba)
+PARAM = key_slots("ParamSlots", [e.key for e in SCHEMA])
 
 
 def ix(key: str) -> int:

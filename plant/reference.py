@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from dbc.errors import DivergenceError
 from plant import circuit
 from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_SCALE
+from plant.layout import INPUT
 from plant.params import PlantParams
 from plant.simulate import input_grid, settled_state
 
@@ -83,8 +84,8 @@ def solve_reference(
     U = input_grid(params, t, spool_setpoint, engine_speed, oil_temp, cutoff_open)
     if initial_state is None:
         z0 = settled_state(
-            params, float(U[0, 1]), float(np.ravel(oil_temp)[0]), cylinder_position,
-            bool(U[0, 5] > 0.5),
+            params, float(U[0, INPUT.engine_speed]), float(np.ravel(oil_temp)[0]),
+            cylinder_position, bool(U[0, INPUT.cutoff_target] > 0.5),
         )  # fmt: skip
     else:
         z0 = np.array(initial_state, dtype=np.float64)
@@ -99,7 +100,12 @@ def solve_reference(
     atol = atol_scale * STATE_SCALE * (rtol / 1e-8)
     cuts = [0]
     if split_at_inputs:
-        jumps = np.nonzero(np.any(np.abs(np.diff(U[:, [0, 5]], axis=0)) > 0.0, axis=1))[0]
+        jumps = np.nonzero(
+            np.any(
+                np.abs(np.diff(U[:, [INPUT.spool_setpoint, INPUT.cutoff_target]], axis=0)) > 0.0,
+                axis=1,
+            )
+        )[0]
         # a jump between samples i and i+1 is a ramp over that interval: restart at both ends
         for j in jumps:
             cuts.extend([int(j), int(j) + 1])

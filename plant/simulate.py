@@ -14,6 +14,7 @@ from numba import njit
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit, integrator
 from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_NAMES
+from plant.layout import INPUT, STATE
 from plant.params import PlantParams, ix
 from plant.sensors import apply_calibration
 
@@ -50,9 +51,9 @@ def oil_columns(temp: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
     """Fill the nu, rho, mu_ref input columns from the measured oil temperature [K]."""
     for i in range(temp.shape[0]):
         nu, rho, mu_ref = circuit.oil_inputs(temp[i], P)
-        U[i, 2] = nu
-        U[i, 3] = rho
-        U[i, 4] = mu_ref
+        U[i, INPUT.nu] = nu
+        U[i, INPUT.rho] = rho
+        U[i, INPUT.mu_ref] = mu_ref
 
 
 @njit(cache=True)
@@ -66,8 +67,8 @@ def run_loop(z, z_prev, lu, piv, meta, work, aux, backup, t, U, P, h_max, out, u
         z_teeth = P[_IX_RIPZ] if P[_IX_RIP] > 0.0 else P[_IX_RIPZ0]
         n_max = 0.0
         for k in range(nt):
-            if U[k, 1] > n_max:
-                n_max = U[k, 1]
+            if U[k, INPUT.engine_speed] > n_max:
+                n_max = U[k, INPUT.engine_speed]
         if n_max > 0.0:
             h_rip = 2.0 * math.pi / (16.0 * z_teeth * n_max)
             if h_rip < h_max:
@@ -134,20 +135,22 @@ def input_grid(
     if P[_IX_HYST] > 0.0:
         x = backlash(x, P[_IX_HYST])
     U = np.zeros((n, N_INPUTS))
-    U[:, 0] = x
-    U[:, 1] = n_eng
+    U[:, INPUT.spool_setpoint] = x
+    U[:, INPUT.engine_speed] = n_eng
     oil_columns(temp, P, U)
     if cutoff_open is None:
-        U[:, 5] = 1.0
+        U[:, INPUT.cutoff_target] = 1.0
     else:
-        U[:, 5] = _column("cutoff_open", np.asarray(cutoff_open, dtype=float), n) > 0.5
-    U[:, 6] = _column("steering_wheel_rate", steering_wheel_rate, n) * P[_IX_HSU] / (2 * math.pi)
-    U[:, 7] = _column("vehicle_speed", vehicle_speed, n)
+        cutoff = _column("cutoff_open", np.asarray(cutoff_open, dtype=float), n) > 0.5
+        U[:, INPUT.cutoff_target] = cutoff
+    sw_rate = _column("steering_wheel_rate", steering_wheel_rate, n)
+    U[:, INPUT.hsu_flow] = sw_rate * P[_IX_HSU] / (2 * math.pi)
+    U[:, INPUT.vehicle_speed] = _column("vehicle_speed", vehicle_speed, n)
     # pump shaft angle = integral of engine speed (trapezoid), the ripple phase
     theta = np.zeros(n)
     if n > 1:
         theta[1:] = np.cumsum(0.5 * (n_eng[1:] + n_eng[:-1]) * np.diff(t))
-    U[:, 8] = theta
+    U[:, INPUT.shaft_angle] = theta
     return U
 
 
@@ -216,10 +219,10 @@ def settled_state(
     t = np.arange(0.0, duration + 1e-12, 1e-3)
     U = input_grid(params, t, 0.0, engine_speed, oil_temp, float(cutoff_open))
     z0 = circuit.initial_state(params, cylinder_position)
-    z0[12] = 1.0 if cutoff_open else 0.0
+    z0[STATE.cutoff_opening] = 1.0 if cutoff_open else 0.0
     if params["effects.priority_instability"] > 0.0:
         f = params["effects.priority_instability_frequency"]
-        z0[13] = oscillation_phase - 2.0 * math.pi * f * t[-1]
+        z0[STATE.priority_oscillation_phase] = oscillation_phase - 2.0 * math.pi * f * t[-1]
     _, st = _integrate(params, z0, t, U)
     return st["z"].copy()
 
@@ -260,15 +263,15 @@ def run_open_loop(
     if initial_state is None:
         z0 = settled_state(
             params,
-            float(U[0, 1]),
+            float(U[0, INPUT.engine_speed]),
             float(np.asarray(oil_temp, dtype=float).ravel()[0]),
             cylinder_position,
-            bool(U[0, 5] > 0.5),
+            bool(U[0, INPUT.cutoff_target] > 0.5),
         )
     else:
         z0 = np.array(initial_state, dtype=np.float64)
     out, st = _integrate(params, z0, t, U)
-    res = {"time": t, "spool_setpoint": U[:, 0].copy()}
+    res = {"time": t, "spool_setpoint": U[:, INPUT.spool_setpoint].copy()}
     for k, name in enumerate(OUTPUT_NAMES):
         res[name] = out[k]
     res.update(apply_calibration(params, res))

@@ -158,10 +158,11 @@ def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> n
 
 
 def _inputs(params, t, cmd, n_eng, temp, phase: float) -> np.ndarray:
+    from plant.layout import INPUT
     from plant.simulate import input_grid
 
     U = input_grid(params, t, cmd, n_eng, temp)
-    U[:, 8] += phase  # pump shaft angle at t[0]: the ripple phase
+    U[:, INPUT.shaft_angle] += phase  # pump shaft angle at t[0]: the ripple phase
     return U
 
 
