@@ -38,13 +38,21 @@ from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from plant.can_node import PlantNode
 from plant.gnss import GnssReceiver
 from plant.vehicle import LocalFrame, Vehicle
+from tools.faults import (
+    Babbler,
+    MainLoopHang,
+    PlantFault,
+    WireFault,
+    bus_fault,
+    frame_id,
+    injections,
+)
 from tools.scenario import Scenario
 
 TRACTOR_BITRATE = 250_000
 STEERING_IO_BITRATE = 1_000_000
 
 # The firmware's guidance mode for each scenario steering mode.
-_PLANT_FAULTS = ("operator_override", "wheel_disagreement", "lvdt_out_of_range", "spool_stuck")
 _FW_MODE = {"ramp": "test_ramp", "path": "path", "guidance": "iso_curvature", "idle": "hold"}
 
 
@@ -356,42 +364,20 @@ def build(
     tr_faults: list[BusFault] = []
     io_faults: list[BusFault] = []
     actions: list[tuple[float, int, Any]] = []
-    for i, f in enumerate(sc.faults):
+    for i, f in enumerate(sc.faults):  # staged as tools.faults tells, in schedule order
         a, b = f.at_s, f.end_s
-        if f.kind == "sensor_timeout":
-            name = f.args["message"]
-            (io_faults if name == "LVDT" else tr_faults).append(
-                BusFault("drop", start=a, end=b, ids=frozenset({ids[name]}))
-            )
-        elif f.kind == "e2e_failure":
-            name = f.args["message"]
-            if f.args["how"] == "checksum":
-                (io_faults if name == "LVDT" else tr_faults).append(
-                    BusFault("corrupt", start=a, end=b, ids=frozenset({ids[name]}), xor=0x10)
-                )
-            else:
-                _plant_fault(actions, i, pnode, "counter_freeze", a, b, {"message": name})
-        elif f.kind == "stale_guidance":
-            tr_faults.append(
-                BusFault("drop", start=a, end=b, ids=frozenset({ids["GuidanceSystemCmd"]}))
-            )
-        elif f.kind == "bus_off":
-            (io_faults if f.args["bus"] == "steering_io" else tr_faults).append(
-                BusFault("bus_off", start=a, end=b)
-            )
-        elif f.kind == "rx_overflow":
-            nodes.append(_Babbler(ids["LVDT"], a, b, f.args["frames_per_ms"]))
-        elif f.kind == "watchdog":
-            fnode.hang_main_loop(a, b)  # the main loop stops kicking the watchdog
-        elif f.kind in (
-            "operator_override",
-            "wheel_disagreement",
-            "lvdt_out_of_range",
-            "spool_stuck",
-        ):
-            _plant_fault(actions, i, pnode, f.kind, a, b, f.args)
-        else:  # pragma: no cover - the scenario schema admits no other kind
-            raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no injection")
+        for inj in injections(f.kind, f.args):
+            if isinstance(inj, WireFault):
+                bus, fault = bus_fault(inj, a, b)
+                (io_faults if bus == "steering_io" else tr_faults).append(fault)
+            elif isinstance(inj, PlantFault):
+                _plant_fault(actions, i, pnode, inj.kind, a, b, inj.args)
+            elif isinstance(inj, MainLoopHang):
+                fnode.hang_main_loop(a, b)  # the main loop stops kicking the watchdog
+            elif isinstance(inj, Babbler):
+                nodes.append(_Babbler(frame_id(inj.message)[1], a, b, inj.per_ms))
+            else:  # pragma: no cover - tools.faults has no other injection
+                raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no injection")
     if actions:
         nodes.insert(0, _FaultSchedule(actions))
     tractor = VirtualBus("tractor", TRACTOR_BITRATE, tr_faults)

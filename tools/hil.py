@@ -77,6 +77,7 @@ import numpy as np
 from dbc.errors import ConfigError
 from dbc.virtual_bus import corrupted
 from dbc.wire import keep_on_host
+from tools.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
 from tools.realtime import (
     TIMELINE_COLUMNS,
     RealtimeReport,
@@ -369,18 +370,10 @@ def warm_up_plant(sc: Any) -> None:
     node.step(node.period)
 
 
-# Scenario faults the real-time nodes cannot stage, and why (they would need another node).
-REFUSED_FAULTS = {
-    "stale_guidance": "needs the navigation controller, which the real-time HIL does not run",
-    "rx_overflow": "needs a babbling node on the bus, which the real-time HIL does not run",
-}
-PLANT_FAULTS = ("operator_override", "wheel_disagreement", "lvdt_out_of_range", "spool_stuck")
-
-
 def check_realtime_faults(sc: Any) -> None:
     """:class:`ConfigError` for a scenario with a fault the real-time HIL cannot inject."""
     for f in sc.faults:
-        why = REFUSED_FAULTS.get(f.kind)
+        why = KINDS[f.kind].realtime_refused  # it would need another node
         if why is not None:
             raise ConfigError(
                 f"{sc.source}: fault {f.kind!r} at {f.at_s} s {why}; run this scenario in "
@@ -400,16 +393,7 @@ def realtime_faults(
     drops every frame of that bus) act on the frames each node puts on the wire, which is the
     same as on the bus when every frame has one sender.
     """
-    from dbc import Codec, load_database
-    from dbc.virtual_bus import Fault as BusFault
-
     check_realtime_faults(sc)
-    codecs = {b: Codec(load_database(b), node=None) for b in BUS_NAMES}
-
-    def frame_id(name: str) -> tuple[str, int]:
-        bus = "steering_io" if name in ("LVDT", "SolenoidDrive", "CutoffCommand") else "tractor"
-        return bus, codecs[bus].encode(name, {}, 0.0).arbitration_id
-
     actions: list[tuple[float, int, Callable[[], None]]] = []
     wire: list[tuple[str, Any]] = []
 
@@ -420,27 +404,18 @@ def realtime_faults(
         if math.isfinite(b):
             actions.append((b, i, lambda: inner.set_fault(kind, False, **args)))
 
-    for i, f in enumerate(sc.faults):
+    for i, f in enumerate(sc.faults):  # as tools.faults tells, in schedule order
         a, b = f.at_s, f.end_s
-        if f.kind == "sensor_timeout":
-            bus, fid = frame_id(f.args["message"])
-            wire.append((bus, BusFault("drop", start=a, end=b, ids=frozenset({fid}))))
-        elif f.kind == "e2e_failure":
-            if f.args["how"] == "checksum":
-                bus, fid = frame_id(f.args["message"])
-                fault = BusFault("corrupt", start=a, end=b, ids=frozenset({fid}), xor=0x10)
-                wire.append((bus, fault))
+        for inj in injections(f.kind, f.args):
+            if isinstance(inj, WireFault):
+                wire.append(bus_fault(inj, a, b))
+            elif isinstance(inj, PlantFault):
+                plant_fault(i, inj.kind, a, b, inj.args)
+            elif isinstance(inj, MainLoopHang):
+                if role == "firmware":
+                    inner.hang_main_loop(a, b)
             else:
-                plant_fault(i, "counter_freeze", a, b, {"message": f.args["message"]})
-        elif f.kind == "bus_off":
-            wire.append((f.args["bus"], BusFault("bus_off", start=a, end=b)))
-        elif f.kind == "watchdog":
-            if role == "firmware":
-                inner.hang_main_loop(a, b)
-        elif f.kind in PLANT_FAULTS:
-            plant_fault(i, f.kind, a, b, dict(f.args))
-        else:
-            raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no real-time injection")
+                raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no real-time injection")
     return sorted(actions, key=lambda x: (x[0], x[1])), wire
 
 

@@ -44,6 +44,7 @@ from typing import Any
 
 from dbc.errors import ConfigError
 from plant.paper_matrix import CLOSED_LOOP
+from tools.faults import COMMON_FIELDS, FAULT_KINDS, KINDS
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
@@ -112,53 +113,11 @@ _FIRMWARE: dict[str, _F] = {
     "overrides": ("table", False, None, None),
 }
 
-# Fault kinds and their own fields; every fault also has at_s and an optional duration_s.
-FAULT_KINDS: dict[str, dict[str, _F]] = {
-    # Operator turns the steering wheel: the hydrostatic unit moves the cylinder, the column SASA
-    # sees it.
-    "operator_override": {"rate_rad_s": ("float", False, 2.0, (-20.0, 20.0))},
-    # Frames of one message stop (dropped on the bus).
-    "sensor_timeout": {
-        "message": (
-            "str",
-            True,
-            None,
-            ("LVDT", "WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1", "GNSSPositionRapid"),
-        )
-    },
-    # One wheel-angle sensor reads off by offset_deg (plant-side sensor fault).
-    "wheel_disagreement": {
-        "side": ("str", True, None, ("left", "right")),
-        "offset_deg": ("float", False, 8.0, (-60.0, 60.0)),
-    },
-    # The LVDT reads an impossible spool position.
-    "lvdt_out_of_range": {"value_mm": ("float", False, 6.0, (-6.5, 6.5))},
-    # The spool jams where it is (solenoid or spool stuck): it stops following its set-point.
-    "spool_stuck": {"drive": ("float", False, 0.3, (-1.0, 1.0))},
-    # End-to-end protection failure of one message: bad checksum or a frozen counter.
-    "e2e_failure": {
-        "message": ("str", True, None, ("LVDT", "WheelAngleLeft", "WheelAngleRight")),
-        "how": ("str", False, "checksum", ("checksum", "counter")),
-    },
-    # The navigation controller stops sending GuidanceSystemCmd.
-    "stale_guidance": {},
-    # A babbling node floods the tractor bus with frames the firmware's filters accept.
-    "rx_overflow": {"frames_per_ms": ("int", False, 20, (1, 200))},
-    # The firmware's main loop hangs: its watchdog must bite.
-    "watchdog": {},
-    # A bus goes bus-off.
-    "bus_off": {"bus": ("str", True, None, ("tractor", "steering_io"))},
-}
-_FAULT_COMMON: dict[str, _F] = {
-    "kind": ("str", True, None, tuple(FAULT_KINDS)),
-    "at_s": ("float", True, None, (0.0, 7200.0)),
-    "duration_s": ("float", False, math.inf, (1e-4, math.inf)),
-}
-
 
 @dataclass(frozen=True)
 class Fault:
-    """One scheduled fault: ``kind`` from :data:`FAULT_KINDS`, start ``at_s``, its fields."""
+    """One scheduled fault: ``kind`` from :data:`tools.faults.KINDS`, start ``at_s``, its
+    fields."""
 
     kind: str
     at_s: float
@@ -392,17 +351,18 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
         if not isinstance(rf, dict):
             raise ConfigError(f"{src}: {where} must be a table")
         head = _section(
-            src, where, {k: v for k, v in rf.items() if k in _FAULT_COMMON}, _FAULT_COMMON
+            src, where, {k: v for k, v in rf.items() if k in COMMON_FIELDS}, COMMON_FIELDS
         )
         args = _section(
             src,
             where,
-            {k: v for k, v in rf.items() if k not in _FAULT_COMMON},
+            {k: v for k, v in rf.items() if k not in COMMON_FIELDS},
             FAULT_KINDS[head["kind"]],
-            extra_ok=set(_FAULT_COMMON),
+            extra_ok=set(COMMON_FIELDS),
         )
-        if head["kind"] == "stale_guidance" and mode != "guidance":
-            raise ConfigError(f"{src}: {where} stale_guidance needs steering.mode = 'guidance'")
+        need = KINDS[head["kind"]].needs_mode
+        if need is not None and mode != need:
+            raise ConfigError(f"{src}: {where} {head['kind']} needs steering.mode = '{need}'")
         if head["at_s"] >= sc["duration_s"]:
             raise ConfigError(
                 f"{src}: {where}.at_s = {head['at_s']} is not before scenario.duration_s "
