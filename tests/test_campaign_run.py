@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_campaign_spec import BASE
+from tests.helpers import BASE
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,24 +7,10 @@ import numpy as np
 import pytest
 
 from dbc.errors import ConfigError
+from tests.helpers import BASE
 from tools.campaign.scenario_file import scenario_toml
 from tools.campaign.spec import campaign_from_dict, run_seeds, sample
 from tools.scenario import scenario_from_dict
-
-BASE = """
-[scenario]
-name = "ramp_short"
-duration_s = 2.0
-[tractor]
-engine_rpm = 1400
-speed_m_s = 0.0
-[steering]
-mode = "ramp"
-engage_s = 0.2
-target_deg = 16.0
-rate_rad_s = 0.26
-direction = "left"
-"""
 
 
 def _doc(**over):

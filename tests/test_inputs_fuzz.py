@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from dbc.errors import DataError
-from tests.test_datafiles_io import synthetic_run
+from tests.helpers import synthetic_run
 from tools.cli import main
 from tools.datafiles import write_run
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dbc.errors import ConfigError, DataError
-from tests.test_datafiles_io import synthetic_run
+from tests.helpers import synthetic_run
 from tools import channels as ch
 from tools.cli import main
 from tools.datafiles import read_record, read_run, write_run

@@ -1,6 +1,6 @@
 """Model-discrepancy diagnosis: from residual signatures to the named effect and its measured gain.
 
-Procedure (``../shared/DESIGN.md``, "Validation and diagnosis"):
+Procedure (``docs/architecture.md``, "One diagnosis"):
 
 1. Replay every run with its measured inputs through the nominal model.
 2. Split the runs into training and held-out runs (:func:`split_runs`); the fit never sees the

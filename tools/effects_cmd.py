@@ -1,7 +1,7 @@
 """``ehpv effects``: the catalogue of model extensions the diagnosis can switch on.
 
 Read from ``plant.effects.CATALOGUE``: each effect's name, parameters (name, unit, range),
-physical meaning and residual signature (``../shared/reference/hydraulics_facts.md``). JSON::
+physical meaning and the residual signature the diagnosis looks for. JSON::
 
     [{"name", "parameters": [{"name", "unit", "min", "max"}], "signature", "meaning", "channels"}]
 """

@@ -1,7 +1,7 @@
 """Residual signatures: what the error between measurement and simulation looks like.
 
 Functions over arrays (scipy.signal style, no hidden state). Each names one fingerprint of a
-missing effect (``../shared/reference/hydraulics_facts.md``, "Signatures of missing effects"):
+missing effect (the ``signature`` of the effects in :data:`plant.effects.CATALOGUE`):
 
 - :func:`lag` -- pure delay: the cross-correlation of the measured and simulated rates peaks at
   a non-zero lag (ms).
