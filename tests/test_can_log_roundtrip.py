@@ -87,6 +87,33 @@ def _virtual_traffic():
     return ex, seen
 
 
+def test_node_log_keeps_which_frames_were_sent(tmp_path):
+    # a node's own log holds frames both ways; candump -L has no direction, so the node log
+    # marks each line R/T as python-can does, and both readers take the mark back
+    rx = can.Message(timestamp=1.0, arbitration_id=0x0CF00400, data=b"\x01", channel="vcan0")
+    tx = can.Message(timestamp=1.001, arbitration_id=0x120, is_extended_id=False,
+                     data=b"\x02\x03", channel="vcan1", is_rx=False)  # fmt: skip
+    path = tmp_path / "node.log"
+    w = open_writer(path, direction=True)
+    for m in (rx, tx):
+        w.on_message_received(m)
+    w.stop()
+    assert path.read_text().splitlines() == [
+        "(0000000001.000000) vcan0 0CF00400#01 R",
+        "(0000000001.001000) vcan1 120#0203 T",
+    ]
+    for back in (list(can.LogReader(str(path))), list(read_log(path))):
+        assert [m.is_rx for m in back] == [True, False]
+        assert [bytes(m.data) for m in back] == [b"\x01", b"\x02\x03"]
+    # a bus recording stays can-utils' exact line, read back as received
+    plain = tmp_path / "bus.log"
+    w = open_writer(plain)
+    w.on_message_received(tx)
+    w.stop()
+    assert plain.read_text() == "(0000000001.001000) vcan1 120#0203\n"
+    assert [m.is_rx for m in read_log(plain)] == [True]
+
+
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv", ".mf4"])
 def test_virtual_run_log_round_trip(tmp_path, suffix):
     ex, seen = _virtual_traffic()

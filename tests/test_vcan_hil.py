@@ -256,11 +256,6 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     return d, epoch0, epoch1, fw_log, json.loads(stats.read_text())
 
 
-@pytest.mark.xfail(
-    reason="known defect since the direct SocketCAN wire path for the 1 ms frames: the firmware "
-    "run by this test records no outputs (empty trace); to be fixed",
-    strict=False,
-)
 def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
     d, epoch0, epoch1, fw_log, rep = _replay_into_firmware(paper_run, tmp_path)
     scale = paper_run[0]["time_scale"]
@@ -291,11 +286,6 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
     assert float(np.sqrt(np.mean(err**2))) < 0.4 * float(np.max(np.abs(po[:, 1])) + 1e-6)
 
 
-@pytest.mark.xfail(
-    reason="known defect since the direct SocketCAN wire path for the 1 ms frames: the firmware "
-    "run by this test records no outputs (empty trace); to be fixed",
-    strict=False,
-)
 def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, tmp_path):
     # the firmware runs the manoeuvre from the replayed plant side while cangen floods both
     # buses with random identifiers, lengths and data

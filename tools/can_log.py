@@ -5,7 +5,10 @@ Formats by suffix, through python-can: ``.blf`` (Vector binary), ``.asc`` (Vecto
 The ``.log`` writer here prints exactly can-utils' line,
 ``(%010lu.%06lu) <dev> <id>#<data>`` as ``candump -L`` writes it: seconds zero-padded to ten
 digits, ids as 3 (11-bit) or 8 (29-bit) upper-case hex digits, no direction suffix, ``R`` and
-the DLC for remote frames. python-can's reader reads it back.
+the DLC for remote frames. python-can's reader reads it back. A node's own log (``hil --log``,
+``replay --node --log``) holds frames both ways, so there each line ends in python-can's
+direction mark, `` R`` received or `` T`` sent (its reader and :mod:`tools.log_formats` take
+it; can-utils' ``canplayer`` reads the first three fields and ignores it).
 
 BLF, ASC, TRC and MF4 number their channels; the ehpv bus names map to numbers through
 :data:`CHANNEL_NUMBERS` on writing (other names get the next numbers) and back on reading, with
@@ -58,15 +61,22 @@ def candump_line(msg: can.Message, channel: str = "vcan0", width: int = 0) -> st
 
 
 class CandumpLogWriter(can.Listener):
-    """Write frames as can-utils ``candump -L`` lines (see :func:`candump_line`)."""
+    """Write frames as can-utils ``candump -L`` lines (see :func:`candump_line`); with
+    ``direction`` each ends in `` R`` (received) or `` T`` (sent), as python-can writes it."""
 
-    def __init__(self, path: str | Path, channel: str = "vcan0", width: int = 0) -> None:
+    def __init__(
+        self, path: str | Path, channel: str = "vcan0", width: int = 0, direction: bool = False
+    ) -> None:
         self.file = open(path, "w", encoding="ascii", newline="\n")  # noqa: SIM115
         self.channel = channel
         self.width = width
+        self.direction = direction
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.file.write(candump_line(msg, self.channel, self.width) + "\n")
+        line = candump_line(msg, self.channel, self.width)
+        if self.direction and not msg.is_error_frame:
+            line += " R" if msg.is_rx else " T"
+        self.file.write(line + "\n")
 
     def stop(self) -> None:
         if not self.file.closed:
@@ -134,14 +144,20 @@ def _suffix(path: str | Path) -> str:
 
 
 def open_writer(
-    path: str | Path, channel: str = "vcan0", width: int = 0, target: str | Path | None = None
+    path: str | Path,
+    channel: str = "vcan0",
+    width: int = 0,
+    target: str | Path | None = None,
+    direction: bool = False,
 ) -> can.Listener:
     """A listener writing ``path`` in the format its suffix names; ``.stop()`` closes it.
 
-    ``target``: the name ``path`` will be renamed to (a temporary file's), for the sidecar."""
+    ``target``: the name ``path`` will be renamed to (a temporary file's), for the sidecar.
+    ``direction``: a ``.log`` marks each frame received or sent (a node's own log; the other
+    formats always keep the direction)."""
     suf = _suffix(path)
     if suf == ".log":
-        return CandumpLogWriter(path, channel=channel, width=width)
+        return CandumpLogWriter(path, channel=channel, width=width, direction=direction)
     try:
         # python-can's ASC writer gets the header's milliseconds wrong (tools.log_formats)
         writer = log_formats.AscWriter(str(path)) if suf == ".asc" else can.Logger(str(path))
@@ -150,7 +166,9 @@ def open_writer(
     return _NumberedChannels(writer, target or path) if suf in _NUMBERED else writer
 
 
-def write_log(path: str | Path, messages: Iterable[can.Message], force: bool = False) -> int:
+def write_log(
+    path: str | Path, messages: Iterable[can.Message], force: bool = False, direction: bool = False
+) -> int:
     """Write ``messages`` to ``path`` (by :mod:`tools.outputs`: a new file unless ``force``,
     through a temporary file renamed into place); return how many."""
     from tools.outputs import atomic_path
@@ -158,7 +176,7 @@ def write_log(path: str | Path, messages: Iterable[can.Message], force: bool = F
     _suffix(path)
     n = 0
     with atomic_path(path, force, "log file") as tmp:
-        w = open_writer(tmp, target=path)
+        w = open_writer(tmp, target=path, direction=direction)
         try:
             for msg in messages:
                 w.on_message_received(msg)
@@ -443,7 +461,7 @@ def replay_cmd(
         # 0.1 s on: the firmware's 10 Hz tasks see the last frames too
         sent = replay_into(node, counted(msgs), realtime=not fast, speed=speed, tail_s=0.1)
         if out_log:
-            write_log(out_log, sent, force)
+            write_log(out_log, sent, force, direction=True)
         unmatched = sorted(c for c in seen if c not in buses)
         if unmatched and not any(c in buses for c in seen):
             click.echo(

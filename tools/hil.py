@@ -547,7 +547,7 @@ def _open_log(path: Path | None) -> can.Listener | None:
     from tools.can_log import open_writer  # exact ASC times, bus names kept
 
     try:
-        return open_writer(path)
+        return open_writer(path, direction=True)  # a node's log: frames both ways
     except ConfigError as exc:
         raise ConfigError(f"--log {path}: {exc}") from None
 

@@ -44,7 +44,7 @@ NUMBERED = ("asc", "blf", "trc", "mf4")
 _COMMENT = ("#", ";", "//")
 _L_LINE = re.compile(
     r"^\((?P<ts>\d+\.\d+)\)\s+(?P<dev>\S+)\s+(?P<id>[0-9A-Fa-f]{1,8})"
-    r"(?P<sep>##?)(?P<data>\S*)(?:\s+[RT])?\s*$"
+    r"(?P<sep>##?)(?P<data>\S*)(?:\s+(?P<dir>[RT]))?\s*$"
 )
 _SCREEN_LINE = re.compile(
     r"^(?:\((?P<ts>\d+\.\d+)\)\s+)?(?P<dev>\S+)\s+(?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
@@ -156,7 +156,7 @@ def _l_frame(s: str) -> can.Message | None:
     return can.Message(
         timestamp=float(m["ts"]), arbitration_id=aid & 0x1FFFFFFF if not err else 0,
         is_extended_id=ext, data=payload, channel=m["dev"], is_error_frame=err, check=False,
-        **kw,
+        is_rx=m["dir"] != "T", **kw,
     )  # fmt: skip
 
 
