@@ -181,3 +181,79 @@ def test_sigint_half_way_then_resume_gives_the_uninterrupted_table(tmp_path):
     assert doc["resumed"] == done and doc["done_now"] == runs - done
     assert doc["execution"]["executor"] == "dask-local"
     assert cut.read_bytes() == whole.read_bytes()
+
+
+def _dask_cli(*args: str, log: Path) -> subprocess.Popen:
+    """A process of distributed's own command line (``dask scheduler`` / ``dask worker``)."""
+    f = log.open("w")
+    return subprocess.Popen(
+        [sys.executable, "-c", "from dask.cli import run_cli; run_cli()", *args],
+        env=_env(),
+        stdout=f,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+@pytest.mark.slow
+def test_campaign_on_an_external_dask_cluster_gives_the_in_process_table(tmp_path):
+    # a cluster started by distributed's own CLI, as on a real one: a scheduler and a worker
+    # process that know nothing of ehpv but its import path
+    pytest.importorskip("distributed")
+    spec = _spec(tmp_path, 3)
+    sched_file = tmp_path / "scheduler.json"
+    procs = [
+        _dask_cli(
+            *("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"),
+            *("--scheduler-file", str(sched_file)),
+            log=tmp_path / "scheduler.txt",
+        )
+    ]
+    try:
+        deadline = time.monotonic() + 120
+        while not sched_file.exists() and time.monotonic() < deadline:
+            assert procs[0].poll() is None, (tmp_path / "scheduler.txt").read_text()
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(
+            _dask_cli(
+                *("worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"),
+                log=tmp_path / "worker.txt",
+            )
+        )
+        local, remote = tmp_path / "local.csv", tmp_path / "remote.csv"
+        assert main(["campaign", str(spec), "--workers", "0", "--out", str(local)]) == 0
+        res = subprocess.run(
+            [
+                *(sys.executable, "-m", "tools", "campaign", str(spec)),
+                *("--scheduler", address, "--out", str(remote), "--json"),
+            ],
+            env=_env(),
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+        assert res.returncode == 0, res.stderr
+        doc = json.loads(res.stdout)
+        assert doc["execution"]["executor"] == address, doc["execution"]
+        assert remote.read_bytes() == local.read_bytes()
+    finally:
+        for p in procs:
+            os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
+    spec = _spec(tmp_path, 1)
+    code = main(["campaign", str(spec), "--scheduler", "tcp://127.0.0.1:9", "--out",
+                 str(tmp_path / "t.csv")])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert "--scheduler tcp://127.0.0.1:9: no Dask scheduler answers" in err
+    assert len(err.splitlines()) == 1
+    assert not (tmp_path / "t.csv").exists()

@@ -141,7 +141,8 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
         )
         raise SystemExit(130) from None
     except BaseException:
-        table.close(sort=False)
+        if not table.discard_if_empty():
+            table.close(sort=False)
         bar.close()
         raise
     bar.close()

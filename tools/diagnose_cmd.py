@@ -31,6 +31,7 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools import outputs
+from tools.dask_cluster import dask_client
 from tools.datafiles import Run, accounts, read_runs
 from tools.diagnosis import Diagnosis, diagnose
 from tools.validate_cmd import identity_figure, spectrum_figure, time_figure, write_json
@@ -41,23 +42,8 @@ def make_executor(scheduler: str | None = None, workers: int | None = None) -> I
     """The executor of the candidate fits: Dask if a scheduler address is given, else local
     processes (``workers`` = 0 runs everything in this process)."""
     if scheduler:
-        try:
-            from distributed import Client
-        except ImportError as exc:
-            raise ConfigError(
-                f"--scheduler {scheduler}: needs dask.distributed (pip install 'ehpv[dask]')"
-            ) from exc
-        try:
-            client = Client(scheduler, timeout="10s")
-        except OSError as exc:
-            raise ConfigError(
-                f"--scheduler {scheduler}: no Dask scheduler answers ({exc}); "
-                "expected tcp://HOST:8786"
-            ) from exc
-        try:
+        with dask_client(scheduler) as client:
             yield client.get_executor(pure=False)
-        finally:
-            client.close()
         return
     n = (os.cpu_count() or 2) if workers is None else int(workers)
     if n < 0:

@@ -11,55 +11,19 @@ in completion order (the table sorts them at the end).
 
 from __future__ import annotations
 
-import contextlib
 import itertools
-import logging
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 from dbc.errors import ConfigError
 from tools.campaign.spec import Campaign
 from tools.campaign.worker import run_batch, warm
+from tools.dask_cluster import dask_client
 
-
-@contextlib.contextmanager
-def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
-    """A ``distributed.Client``: to ``scheduler`` if given, else to a new local cluster."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError as exc:
-        raise ConfigError(
-            "campaign on Dask needs dask.distributed (pip install 'ehpv[dask]'); "
-            "--workers 0 runs in this process"
-        ) from exc
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except OSError as exc:
-            raise ConfigError(
-                f"--scheduler {scheduler}: no Dask scheduler answers ({exc}); "
-                "expected tcp://HOST:8786"
-            ) from exc
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
-    client = Client(cluster)
-    try:
-        yield client
-    finally:
-        client.close()
-        cluster.close()
+#: How long a campaign waits for the first worker of a given scheduler [s].
+WORKER_WAIT_S = 120.0
 
 
 def _batches(todo: list[int], size: int) -> list[list[int]]:
@@ -95,7 +59,16 @@ def execute(
         return stats
     from distributed import as_completed
 
-    with dask_client(scheduler, workers) as client:
+    with dask_client(
+        scheduler, workers, need="campaign on Dask", hint="; --workers 0 runs in this process"
+    ) as client:
+        if scheduler:
+            try:  # a cluster whose workers have not joined yet (or never will)
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError:
+                raise ConfigError(
+                    f"--scheduler {scheduler}: no worker joined in {WORKER_WAIT_S:.0f} s"
+                ) from None
         info = client.scheduler_info(n_workers=-1)
         threads = sum(w.get("nthreads", 1) for w in info["workers"].values()) or 1
         client.run(warm, camp)  # imports and kernels once per worker, before the runs' clock

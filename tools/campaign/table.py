@@ -113,6 +113,16 @@ class ResultTable:
         self._f.write(ln)
         self._f.flush()
 
+    def discard_if_empty(self) -> bool:
+        """Close, and remove the table and its side file if no run is in it (a campaign that
+        failed before its first run leaves nothing to ``--resume``); True if removed."""
+        self._f.close()
+        if self.rows:
+            return False
+        self.path.unlink(missing_ok=True)
+        meta_path(self.path).unlink(missing_ok=True)
+        return True
+
     def close(self, sort: bool = True) -> None:
         """Close; with ``sort`` rewrite the table in run order (atomically)."""
         self._f.close()
