@@ -30,6 +30,7 @@ and deadline misses, CAN/codec counters, filter rejections and the state-machine
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import math
 from collections import deque
@@ -84,6 +85,10 @@ def acceptance_filters(
         else:
             out.append(((m.pgn & 0x3FFFF) << 8, 0x03FFFF00, True))
     return out
+
+
+def _arrival(entry: tuple[float, int, can.Message]) -> float:
+    return entry[0]
 
 
 class FirmwareNode:
@@ -315,7 +320,13 @@ class FirmwareNode:
             if not ctrl.accepts(msg):  # the acceptance filter works at arrival, in hardware
                 ctrl.rx_filtered += 1
                 return
-            self._pending.append((t, bus, msg))
+            pend = self._pending
+            if pend and t < pend[-1][0]:
+                # a real-time executor hands over each bus in order, not the two buses merged:
+                # arrival order is time order, as on the MCU's two controllers
+                bisect.insort_right(pend, (t, bus, msg), key=_arrival)
+            else:
+                pend.append((t, bus, msg))
         except Exception:  # never raise into the executor
             return
 

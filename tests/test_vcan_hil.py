@@ -53,7 +53,11 @@ def _choose_scale() -> tuple[float, dict | None]:
     return float(f"{scale:.2g}"), pre
 
 
-REPLAY_S = 3.0  # simulated s of the recorded run replayed into the firmware (ramp under way)
+# Simulated s of the recorded run replayed into a fresh firmware: engaged at 0.5 s, then 1.5 s
+# of the ramp (half of it) to compare; under cangen's flood 1 s of the ramp suffices to show the
+# frames counted and every command safe. Each simulated second is about 90 s in the guest.
+REPLAY_S = 2.0
+REPLAY_NOISE_S = 1.5
 STARTUP_S = 900.0  # s for a node process to import and build in the emulated guest
 GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
@@ -203,16 +207,17 @@ def test_candump_of_the_run_decodes_with_no_unknown_frame(paper_run):
 def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     """canplayer plays the plant's side of the recorded run into a fresh firmware process
     (at the recorded timing); with ``noise`` cangen floods both buses meanwhile."""
+    replay_s = REPLAY_NOISE_S if noise else REPLAY_S
     for tool in ("canplayer", "cangen"):
         if shutil.which(tool) is None:
-            pytest.skip(f"{tool} (can-utils) is not installed")
+            _cannot_run(f"{tool} (can-utils) is not installed")
     doc, d = paper_run
     scale = doc["time_scale"]
     epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
     # the plant's side of the recorded run: everything the firmware did not send
     lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
     keep = []
-    t_end = epoch0 + REPLAY_S / scale + 1.0
+    t_end = epoch0 + replay_s / scale + 1.0
     for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
         if not _is_fw(f) and f.timestamp <= t_end:
             keep.append(ln)
@@ -225,7 +230,7 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
         [
             *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
             *("--scenario", SCENARIO, "--time-scale", repr(scale), "--start-at", "-1"),
-            *("--duration", repr(REPLAY_S)),
+            *("--duration", repr(replay_s)),
             *("--log", str(fw_log), "--stats", str(stats), "--skip-preflight"),
         ],
         stdin=subprocess.PIPE,

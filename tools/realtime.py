@@ -268,6 +268,11 @@ TIMELINE_COLUMNS = (
 )
 
 
+def _rx_time(item: tuple[str, can.Message | None]) -> float:
+    msg = item[1]
+    return (msg.timestamp or 0.0) if msg is not None else 0.0
+
+
 class RealtimeRunner:
     """Deadline loop for one node on named python-can buses (see the module docstring).
 
@@ -335,13 +340,14 @@ class RealtimeRunner:
         self._threaded: list[str] = []
         self._t0 = 0.0
         self._epoch = time.time()
-        self._last_rx = 0.0
+        self._last_rx: dict[str, float] = {}
         # direct socket I/O where the interface allows it (dbc.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
         self._rx_cpu = 0
         self._order: dict[tuple[int, bool], float] = {}
-        self._sinks = {n: (lambda msg, _n=n: self._deliver(_n, msg)) for n in self.buses}
+        self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
+        self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
         self.timeline = np.zeros((0, len(TIMELINE_COLUMNS)))
 
     # ------------------------------------------------------------------ control
@@ -448,8 +454,10 @@ class RealtimeRunner:
         # shared wall clock), not when this loop got round to it: a late step then still
         # interleaves the frames with the events in between in their true order.
         t_rx = (ts - self._epoch) * self.scale
-        t_rx = min(max(t_rx, self._last_rx), now)
-        self._last_rx = t_rx
+        # Monotonic per bus (one bus delivers in order; the node orders the buses' frames by
+        # time itself), never after now.
+        t_rx = min(max(t_rx, self._last_rx.get(name, 0.0)), now)
+        self._last_rx[name] = t_rx
         msg.channel = name
         self._count("rx")
         self.periods.add(msg, ts)
@@ -472,6 +480,7 @@ class RealtimeRunner:
                 ready = []
             if ready:
                 w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                got = self._got
                 for fd in ready:
                     name = self._fds[fd]
                     wire = self._wires[name]
@@ -490,7 +499,17 @@ class RealtimeRunner:
                             break
                         if msg is None:
                             break
-                        self._deliver(name, msg)
+                        got.append((name, msg))
+                if len(ready) > 1 and len(got) > 1:
+                    # Both buses had frames waiting (after a stall, a backlog on each): hand them
+                    # over in reception order, not bus after bus, or the clamp to monotonic
+                    # reception times in _deliver would stack one bus's backlog at the other's
+                    # last time stamp (and overflow a FIFO that its frames, spread out, never
+                    # would).
+                    got.sort(key=_rx_time)
+                for name, msg in got:
+                    self._deliver(name, msg)
+                got.clear()
                 self._rx_wall += time.perf_counter_ns() - w0
                 self._rx_cpu += time.thread_time_ns() - c0
             timeout = 0.0
@@ -557,7 +576,7 @@ class RealtimeRunner:
         wall0 = time.time()
         epoch = wall0 + (t0 - clock())  # wall time of simulated t = 0
         self._epoch = epoch
-        self._last_rx = 0.0
+        self._last_rx: dict[str, float] = {}
         k = steps = overruns = skipped = tx_late = skip_events = longest_skip = 0
         t_k = 0.0
         last_t = 0.0
