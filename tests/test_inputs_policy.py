@@ -140,6 +140,55 @@ def test_log_cut_mid_line_is_refused(tmp_path):
     _refused(p, "unreadable")
 
 
+def _candump_with_header(tmp_path, name, garbage_at=None):
+    """The 3 s candump log with comment lines on top and, at line index ``garbage_at``, a
+    line that is no frame put in place of the frame there (or added, when None)."""
+    full = tmp_path / "full.log"
+    if not full.exists():
+        write_run(synthetic_run(n=3000), full)
+    lines = full.read_text().splitlines()
+    if garbage_at is None:
+        lines.insert(len(lines) // 2, "interface can0 went down, resumed")
+    else:
+        lines[garbage_at] = "interface can0 went down, resumed"
+    head = ["# candump -l can0 can1, 2026-12-17", "; DAQ rig 3", "// ehpv test", ""]
+    p = tmp_path / name
+    p.write_text("\n".join(head + lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("name", ["rig.log", "rig.txt"])
+def test_candump_with_comments_is_read_and_skipped_lines_counted(tmp_path, capsys, name):
+    p = _candump_with_header(tmp_path, name)
+    (run,) = read_record(p)
+    acc = run.account
+    assert acc.skipped_lines == 1  # the inserted line; comments and blank lines are no loss
+    assert acc.to_json()["complete"] and acc.to_json()["skipped_lines"] == 1
+    assert any("1 line(s) that are no candump frame" in n and "line " in n for n in acc.notes)
+    assert acc.format == ("can.log" if name.endswith(".log") else "can.candump")
+    ref = read_run(tmp_path / "full.log")  # the same frames without the header
+    assert np.array_equal(run.t, ref.t) and np.array_equal(run["pressure_a"], ref["pressure_a"])
+    rc = main(["validate", str(p), "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    (doc_acc,) = json.loads(out)["inputs"]
+    assert doc_acc["skipped_lines"] == 1 and doc_acc["format"] == acc.format
+
+
+def test_a_skipped_line_that_held_a_frame_is_a_counted_gap(tmp_path):
+    full = tmp_path / "full.log"
+    write_run(synthetic_run(n=3000), full)
+    k = next(i for i, ln in enumerate(full.read_text().splitlines()) if " 110#" in ln and i > 2000)
+    p = _candump_with_header(tmp_path, "lost.log", garbage_at=k)
+    _refused(p, "spool_position", "missing", "--allow-gaps")
+    runs = read_record(p, allow_gaps=True)
+    acc = runs[0].account
+    assert acc.skipped_lines == 1
+    assert [(s.channel, s.reason, s.count) for s in acc.excluded if s.reason == "gap"] == [
+        ("spool_position", "gap", 1)
+    ]
+
+
 # ------------------------------------------------------------------ MDF4, CSV
 
 

@@ -10,12 +10,14 @@ interrupted write never leaves half a file under the final name.
 
 A run file holds the channels and nothing else: no metadata about how the run was made.
 
-CAN logs (``.asc``, ``.blf``, ``.log``, ``.trc`` and python-can's ``.csv``) are read with
-``can.LogReader`` and decoded through the project's DBC codec (:mod:`dbc`): ``DAQ_Hydraulics``
-(pressures, flows), ``DAQ_Status`` (oil temperature, DAQ engine speed), ``LVDT`` (spool
-position), ``SolenoidDrive`` (spool command = drive * full stroke), ``WheelAngleLeft`` /
-``WheelAngleRight`` and ``EEC1`` (engine speed). Frames are sorted to their bus by identifier
-format: 29-bit frames on the tractor bus, 11-bit frames on the steering I/O bus.
+CAN logs (``.asc``, ``.blf``, ``.log``, ``.trc``, python-can's ``.csv`` and candump text under
+any suffix, ``.txt`` included) are read by :mod:`tools.log_formats` (candump comment lines
+skipped, other lines that are no frame counted in the account) and decoded through the
+project's DBC codec (:mod:`dbc`): ``DAQ_Hydraulics`` (pressures, flows), ``DAQ_Status`` (oil
+temperature, DAQ engine speed), ``LVDT`` (spool position), ``SolenoidDrive`` (spool command =
+drive * full stroke), ``WheelAngleLeft`` / ``WheelAngleRight`` and ``EEC1`` (engine speed).
+Frames are sorted to their bus by identifier format: 29-bit frames on the tractor bus, 11-bit
+frames on the steering I/O bus.
 """
 
 from __future__ import annotations
@@ -425,18 +427,31 @@ def _codecs() -> dict[str, object]:
     return out
 
 
-def _is_can_file(path: Path) -> bool:
+def _can_format(path: Path) -> str | None:
+    """The CAN log format of ``path`` (:func:`tools.log_formats.format_of`: by suffix, a
+    python-can CSV by its header, else candump text by content), None if it is no CAN log."""
+    from tools import log_formats
+
     suf = "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix
     suf = suf.replace(".gz", "").lower()
     if suf in CAN_SUFFIXES:
-        return True
+        return log_formats.BY_SUFFIX[suf]
     if suf == ".csv":
         try:
             with open(path, encoding="utf-8", errors="replace") as f:
-                return _is_can_csv(f.readline())
+                return "csv" if _is_can_csv(f.readline()) else None
         except OSError:
-            return False
-    return False
+            return None
+    if suf in MDF_SUFFIXES:
+        return None
+    try:
+        return log_formats.format_of(path)  # candump text under any suffix (.txt, ...)
+    except Exception:  # ConfigError: not a log of a known format
+        return None
+
+
+def _is_can_file(path: Path) -> bool:
+    return _can_format(path) is not None
 
 
 def _names_by_id(codecs) -> dict[tuple[str, int], str]:
@@ -461,32 +476,38 @@ def _message_of(names, bus: str, msg) -> str:
     return names.get((bus, key), f"0x{aid:X}")
 
 
-def _log_reader(path: Path):
-    """python-can's reader for the suffix (``can.LogReader`` looks its plug-ins up at every
-    call, which costs more than reading a short log)."""
+def _log_reader(path: Path, kind: str):
+    """The reader of a ``kind`` log (:mod:`tools.log_formats`): candump text with comment
+    lines skipped and other non-frame lines counted, else python-can's reader."""
+    from tools import log_formats
+
+    if kind == "candump":
+        return log_formats.CandumpReader(path)
+    return log_formats.python_can_reader(path, kind)
+
+
+def can_log_reader(path: str):
+    """python-can's reader chosen by the suffix (compressed ``.gz`` logs)."""
     import can
 
-    readers = {
-        ".log": can.CanutilsLogReader,
-        ".asc": can.ASCReader,
-        ".blf": can.BLFReader,
-        ".csv": can.CSVReader,
-        ".trc": can.TRCReader,
-    }
-    cls = readers.get(path.suffix.lower())
-    return cls(str(path)) if cls is not None else can.LogReader(str(path))
+    return can.LogReader(path)
 
 
-def _truncation(path: Path, reader, n_frames: int, t_last: float) -> Span | None:
+def _truncation(path: Path, kind: str, reader, n_frames: int, t_last: float) -> Span | None:
     """A Span if the file says it is incomplete: a BLF with fewer objects or bytes than its
-    header counts, an ASC without its closing ``End TriggerBlock``."""
-    suf = path.suffix.lower()
-    if suf == ".blf":
+    header counts, an ASC without its closing ``End TriggerBlock``, candump text whose last
+    line has no end (candump ends every line with a newline)."""
+    if kind == "blf":
         expected = int(getattr(reader, "object_count", 0) or 0)
         size = int(getattr(reader, "file_size", 0) or 0)
         if n_frames < expected or (size and path.stat().st_size < size):
             return Span("*", t_last, t_last, max(expected - n_frames, 0), "truncated")
-    if suf == ".asc":
+    if kind == "candump" and path.stat().st_size:
+        with open(path, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                return Span("*", t_last, t_last, 0, "truncated")
+    if kind == "asc":
         with open(path, "rb") as f:
             f.seek(max(path.stat().st_size - 256, 0))
             tail = f.read().decode("latin-1").lower()
@@ -498,7 +519,11 @@ def _truncation(path: Path, reader, n_frames: int, t_last: float) -> Span | None
 def read_can_log(
     path: str | os.PathLike, rate: float = SAMPLE_RATE, allow_gaps: bool = False
 ) -> list[Run]:
-    """Read a python-can log, decode it through the DBC, hold each signal onto a ``rate`` grid.
+    """Read a CAN log, decode it through the DBC, hold each signal onto a ``rate`` grid.
+
+    The format is the suffix's, else the content's (:mod:`tools.log_formats`: candump text
+    under any suffix, its comment lines skipped; a line that is no frame is skipped, counted
+    and named in the account).
 
     CAN signals arrive at their own cycle times (1 ms to 100 ms), so the record is always put
     on the grid by a zero-order hold of each signal's last valid frame (the account says so).
@@ -516,8 +541,10 @@ def read_can_log(
     series: dict[tuple[str, str], tuple[list[float], list[float]]] = {}
     bad_t: dict[str, list[float]] = {}
     rejected: dict[str, dict[str, int]] = {}
+    kind = _can_format(path) or "candump"
+    gz = path.suffix.lower() == ".gz"  # python-can's LogReader opens compressed logs
     try:
-        reader = _log_reader(path)
+        reader = can_log_reader(str(path)) if gz else _log_reader(path, kind)
     except Exception as exc:  # ValueError, BLFParseError, struct.error, UnicodeDecodeError...
         raise DataError(
             f"{src}: not a readable CAN log ({_one_line(exc)}); expected .asc .blf .log .trc .csv"
@@ -575,8 +602,9 @@ def read_can_log(
                 "complete CAN log (--allow-gaps uses the frames before)"
             ) from broken
         truncated = Span("*", float(t_prev), float(t_prev), 0, "truncated")
-    elif np.isfinite(t_prev):
-        truncated = _truncation(path, reader, n_frames, float(t_prev))
+    elif np.isfinite(t_prev) and not gz:
+        truncated = _truncation(path, kind, reader, n_frames, float(t_prev))
+    skipped = int(getattr(reader, "skipped", 0))
     chosen: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     rejected_t: dict[str, np.ndarray] = {}
     for chan, sources in _CAN_SOURCES.items():
@@ -592,6 +620,7 @@ def read_can_log(
                 f"{src}: channel {chan!r} is missing; expected valid frames of {alts} in the log "
                 f"({n_frames} frames read"
                 + (f", rejected: {_rejections(rejected)}" if rejected else "")
+                + (f", {skipped} line(s) no candump frame" if skipped else "")
                 + ")"
             )
     t0 = max(float(ts[0]) for ts, _ in chosen.values())
@@ -604,15 +633,21 @@ def read_can_log(
         rejected_t[chan] = rejected_t[chan] - t0
     if truncated is not None:
         truncated = Span("*", truncated.t0 - t0, truncated.t1 - t0, truncated.count, "truncated")
-    note = (
+    notes = [
         f"{src}: CAN signals held onto a uniform {rate:.6g} Hz grid "
         "(zero-order hold of each signal's last frame); times from t = "
         f"{t0:.6f} s of the log"
-    )
+    ]
+    if skipped:
+        notes.append(
+            f"{src}: {skipped} line(s) that are no candump frame skipped (the first is line "
+            f"{reader.first_skipped}); frames they held count as missing"
+        )
+    suf = path.suffix.lower()
     return _runs_of(
         path.name.split(".")[0],
         src,
-        "can" + path.suffix.lower(),
+        "can" + (suf if suf in (*CAN_SUFFIXES, ".csv", ".gz") else "." + kind),
         chosen,
         rate=rate,
         hold=True,
@@ -620,7 +655,8 @@ def read_can_log(
         rejected_t=rejected_t,
         rejected=rejected,
         truncated=truncated,
-        notes=[note],
+        skipped_lines=skipped,
+        notes=notes,
     )
 
 

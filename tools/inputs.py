@@ -123,6 +123,7 @@ class Account:
     notes: list[str] = field(default_factory=list)
     allow_gaps: bool = False
     sha256: str = ""
+    skipped_lines: int = 0  # text lines of a CAN log that are no frame (comments not counted)
 
     def to_json(self) -> dict:
         return {
@@ -135,6 +136,7 @@ class Account:
             "allow_gaps": self.allow_gaps,
             "excluded": [s.to_json() for s in self.excluded],
             "rejected_frames": {m: dict(r) for m, r in self.rejected.items()},
+            "skipped_lines": int(self.skipped_lines),
             "used_s": [list(u) for u in self.used_s],
             "notes": list(self.notes),
         }
@@ -146,6 +148,8 @@ class Account:
             f"{m} {r} x{n}" for m, rs in sorted(self.rejected.items()) for r, n in rs.items()
         )
         rej = f"; rejected frames: {rej}" if rej else ""
+        if self.skipped_lines:
+            rej += f"; {self.skipped_lines} line(s) no frame, skipped"
         if not self.excluded:
             return f"{self.file}: complete, used {used}{rej}"
         spans = "; ".join(
@@ -251,6 +255,7 @@ def assemble(
     rejected: Mapping[str, Mapping[str, int]] | None = None,
     truncated: Span | None = None,
     notes: Sequence[str] = (),
+    skipped_lines: int = 0,
 ) -> tuple[list[Piece], Account]:
     """Check channels (``series``: name -> (time stamps, SI values)), account for what is not
     measured, refuse or cut it out; the pieces to use on a uniform grid (see module docstring).
@@ -290,6 +295,7 @@ def assemble(
         {m: dict(r) for m, r in (rejected or {}).items() if r},
         notes=list(notes),
         allow_gaps=allow_gaps,
+        skipped_lines=int(skipped_lines),
     )
     if account.excluded and not allow_gaps:
         s = account.excluded[0]
