@@ -324,3 +324,113 @@ def test_strict_json_maps_nan_to_null():
 
     text = dumps({"r2": float("nan"), "x": [np.float64("inf"), 1.5, np.int64(3)]})
     assert json.loads(text) == {"r2": None, "x": [None, 1.5, 3]}
+
+
+def _strict(text: str):
+    """The document of ``text``, refusing NaN and Infinity (RFC 8259 has neither)."""
+
+    def no_constant(x):
+        raise AssertionError(f"{x} in the JSON")
+
+    return json.loads(text, parse_constant=no_constant)
+
+
+ODD = {"nan": float("nan"), "inf": np.float64("inf"), "f32": np.float32(0.5), "i64": np.int64(7)}
+ODD_STRICT = {"nan": None, "inf": None, "f32": 0.5, "i64": 7}
+
+
+class _OddNode:
+    """A --node whose report holds undefined and numpy numbers."""
+
+    name = "odd"
+    buses = ("tractor", "steering_io")
+    period = None
+
+    def receive(self, msg, t):
+        pass
+
+    def step(self, t):
+        return []
+
+    def report(self):
+        return {"state": ODD}
+
+
+def test_replay_node_json_is_strict(tmp_path, capsys):
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    rc, out, err = _cli(capsys, "replay", str(log), "--node", "tests.test_outputs_policy:_OddNode")
+    assert rc == 0, err
+    assert _strict(out)["state"] == ODD_STRICT
+
+
+def test_monitor_json_is_strict(tmp_path, capsys, monkeypatch):
+    from tools import monitor
+
+    class Odd:
+        def summary(self, end=None):
+            return {"messages": ODD}
+
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    monkeypatch.setattr(monitor, "monitor_log", lambda *a: (Odd(), 0.2))
+    rc, out, err = _cli(capsys, "monitor", "--log", str(log), "--json")
+    assert rc == 0, err
+    assert _strict(out)["messages"] == ODD_STRICT
+    monkeypatch.setattr(monitor, "monitor_buses", lambda *a, **k: Odd())
+    rc, out, err = _cli(capsys, "monitor", "--interface", "virtual", "--duration", "0.1", "--json")
+    assert rc == 0, err
+    assert _strict(out)["messages"] == ODD_STRICT
+
+
+def test_hil_json_is_strict(tmp_path, capsys, monkeypatch):
+    from tools import hil
+
+    monkeypatch.setattr(hil, "run_hil", lambda *a, **k: {"lateness_ms": ODD})
+    rc, out, err = _cli(capsys, "hil", "run", "--interface", "virtual", "--json")
+    assert rc == 0, err
+    assert _strict(out)["lateness_ms"] == ODD_STRICT
+    monkeypatch.setattr(hil, "run_node_process", lambda *a, **k: {"lateness_ms": ODD})
+    stats = tmp_path / "fw.json"
+    rc, out, err = _cli(
+        capsys, "hil", "firmware", "--interface", "virtual", "--json", "--stats", str(stats)
+    )
+    assert rc == 0, err
+    assert _strict(out)["lateness_ms"] == ODD_STRICT
+    assert _strict(stats.read_text())["lateness_ms"] == ODD_STRICT
+
+
+# ---------------------------------------------------------------- the channel sidecar
+
+
+def test_channel_sidecar_is_replaced_atomically(tmp_path, monkeypatch):
+    from tools import log_formats, outputs
+    from tools.can_log import read_log
+
+    log = write_run(synthetic_run(n=200), tmp_path / "a.log")
+    frames = [m for m in read_log(log)]
+    for m in frames:
+        m.channel = "steering_io" if not m.is_extended_id else "tractor"
+    blf = tmp_path / "rec.blf"
+    side = log_formats.sidecar_path(blf)
+    side.write_text('{"format": "ehpv channel map", "channels": {"0": "old"}}\n')
+    os.link(side, tmp_path / "linked.json")  # a rename leaves the linked copy as it was
+    from tools.can_log import write_log
+
+    write_log(blf, frames)
+    assert json.loads(side.read_text())["channels"] == {"0": "tractor", "1": "steering_io"}
+    assert "old" in (tmp_path / "linked.json").read_text()
+    assert stat.S_IMODE(side.stat().st_mode) == 0o666 & ~_umask()
+
+    def cut(fd):  # Ctrl-C while the map is written
+        raise KeyboardInterrupt
+
+    before = side.read_bytes()
+    monkeypatch.setattr(outputs.os, "fsync", cut)
+    with pytest.raises(KeyboardInterrupt):
+        log_formats.write_sidecar(blf, {"tractor": 0})
+    assert side.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.log",
+        "linked.json",
+        "rec.blf",
+        "rec.blf.channels.json",
+    ]

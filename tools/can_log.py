@@ -16,7 +16,6 @@ suffix, ``.trc``, an explicit format, and a channel map (``--map can0=tractor``)
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -26,7 +25,7 @@ import click
 
 from dbc.errors import ConfigError, DataError
 from dbc.node import Node
-from tools import log_formats
+from tools import log_formats, outputs
 
 #: bus name -> python-can channel number in BLF/ASC files (written there as number + 1).
 CHANNEL_NUMBERS: dict[str, int] = {"tractor": 0, "steering_io": 1}
@@ -457,7 +456,7 @@ def replay_cmd(
         for key in ("gnss", "j1939", "peer_dm1", "state", "defects"):
             if key in rep:
                 doc[key] = rep[key]
-        click.echo(json.dumps(doc, default=str))
+        click.echo(outputs.dumps(doc, default=str))
         return
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus
@@ -495,7 +494,7 @@ def replay_cmd(
         if d is not None:
             counts[d.name] += 1
     click.echo(
-        json.dumps(
+        outputs.dumps(
             {
                 "frames": total,
                 "decoded": dict(sorted(counts.items())),

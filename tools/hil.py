@@ -77,6 +77,7 @@ import numpy as np
 from dbc.errors import ConfigError
 from dbc.virtual_bus import corrupted
 from dbc.wire import keep_on_host
+from tools import outputs
 from tools.realtime import (
     TIMELINE_COLUMNS,
     RealtimeReport,
@@ -1179,7 +1180,7 @@ def _node_command(role: str):
             force=kw["force"],
             claim=kw["claim"],
         )
-        text = json.dumps(rep, indent=1)
+        text = outputs.dumps(rep, indent=1)
         if kw["stats_path"] is not None:
             from tools.outputs import write_text
 
@@ -1263,7 +1264,7 @@ def hil_run_cmd(**kw) -> None:
         doc["virtual_time_result"] = ref
         doc["result_dev_pct"] = result_deviation(doc["result"], ref)
     if kw["as_json"]:
-        click.echo(json.dumps(doc, indent=1))
+        click.echo(outputs.dumps(doc, indent=1))
     else:
         lat = doc["lateness_ms"]
         click.echo(

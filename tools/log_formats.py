@@ -30,6 +30,7 @@ from pathlib import Path
 import can
 
 from dbc.errors import ConfigError, DataError
+from tools.outputs import write_json
 
 FORMATS = ("candump", "asc", "blf", "trc", "csv", "mf4")
 BY_SUFFIX = {
@@ -196,9 +197,13 @@ def sidecar_path(path: str | Path) -> Path:
 
 
 def write_sidecar(path: str | Path, numbers: dict[str, int]) -> None:
-    """Write ``<path>.channels.json``: {"0": "tractor", ...} (python-can's channel numbers)."""
+    """Write ``<path>.channels.json``: {"0": "tractor", ...} (python-can's channel numbers).
+
+    By :mod:`tools.outputs` (a temporary file renamed into place): an interrupted write leaves
+    the map as it was. It replaces the map of an earlier log of the same name, which would
+    name the channels of a log no longer there."""
     doc = {"format": "ehpv channel map", "channels": {str(n): b for b, n in numbers.items()}}
-    sidecar_path(path).write_text(json.dumps(doc, indent=1) + "\n")
+    write_json(sidecar_path(path), doc, force=True)
 
 
 def read_sidecar(path: str | Path) -> dict[int, str] | None:

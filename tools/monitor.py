@@ -21,7 +21,6 @@ are printed at full precision (GNSS latitude in radians needs more than 6 decima
 
 from __future__ import annotations
 
-import json
 import queue
 import sys
 import time
@@ -37,6 +36,7 @@ from dbc.dm1 import PGN_DM1, decode_dm1
 from dbc.errors import ConfigError
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
 from dbc.reassembly import Reassembler
+from tools import outputs
 
 
 @dataclass
@@ -346,7 +346,7 @@ def monitor_cmd(
         check_map_targets(mapping, ("tractor", "steering_io"))
         mon, end = monitor_log(log_path, log_format, mapping, names)
         if as_json:
-            click.echo(json.dumps(mon.summary(end), indent=1, default=str))
+            click.echo(outputs.dumps(mon.summary(end), indent=1, default=str))
         else:
             click.echo(mon.table())
         return
@@ -371,6 +371,6 @@ def monitor_cmd(
         for b in buses.values():
             b.shutdown()
     if as_json:
-        click.echo(json.dumps(mon.summary(), indent=1))
+        click.echo(outputs.dumps(mon.summary(), indent=1, default=str))
     else:
         click.echo(mon.table())
