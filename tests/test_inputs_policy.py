@@ -333,3 +333,69 @@ def test_a_run_given_twice_is_refused(tmp_path, capsys):
         rc = main(["diagnose", *argv, "--workers", "0"])
         err = capsys.readouterr().err
         assert rc == 2 and "same record" in err, err
+
+
+def _gapped_csv(path, n=3000, seed=1):
+    """A CSV record with a 1 s gap in its middle: two pieces with --allow-gaps."""
+    run = synthetic_run(n=n, seed=seed)
+    run.t = run.t.copy()
+    run.t[n // 2 :] += 1.0
+    return write_run(run, path)
+
+
+def test_pieces_of_one_file_stay_on_one_side_of_the_split(tmp_path):
+    from tools.datafiles import read_runs
+    from tools.diagnosis import split_runs
+
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    c = _gapped_csv(tmp_path / "c.csv", seed=3)
+    runs = read_runs([a, b, c], allow_gaps=True)
+    assert len(runs) == 5
+    train, held = split_runs(runs)
+    assert {r.source for r in train} == {str(a), str(c)} and {r.source for r in held} == {str(b)}
+    assert len(train) == 4  # both pieces of a and of c
+    one = read_runs([a], allow_gaps=True)  # a single file: split in time, training first
+    train, held = split_runs(one)
+    assert len(train) == 1 and len(held) == 1 and train[0].t[-1] < held[0].t[0]
+
+
+def test_the_split_is_in_the_input_account(tmp_path):
+    from types import SimpleNamespace
+
+    from tools.datafiles import accounts, read_runs
+    from tools.diagnose_cmd import mark_split
+    from tools.diagnosis import split_runs
+
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    runs = read_runs([a, b], allow_gaps=True)
+    train, held = split_runs(runs)
+    mark_split(runs, SimpleNamespace(train=[r.name for r in train], held=[r.name for r in held]))
+    assert [(x["file"], x["split"]) for x in accounts(runs)] == [
+        (str(a), "training"),
+        (str(b), "held-out"),
+    ]
+    assert runs[0].account.summary().endswith("; training")
+    one = read_runs([a], allow_gaps=True)
+    train, held = split_runs(one)
+    mark_split(one, SimpleNamespace(train=[r.name for r in train], held=[r.name for r in held]))
+    (acc,) = accounts(one)
+    assert re.fullmatch(
+        r"split in time: training 0 to 1\.499 s, held-out 2\.5 to 3\.999 s", acc["split"]
+    ), acc["split"]
+
+
+@pytest.mark.slow
+def test_diagnose_json_says_which_file_was_held_out(tmp_path, capsys):
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    rc = main(["diagnose", str(a), str(b), "--allow-gaps", "--workers", "0", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert [(x["file"], x["split"]) for x in doc["inputs"]] == [
+        (str(a), "training"),
+        (str(b), "held-out"),
+    ]
+    assert doc["overall"]["runs"] == ["b"]  # the held-out runs: no piece of a among them

@@ -87,6 +87,28 @@ def diagnose_files(
     return diagnose_runs(read_runs(paths), executor, progress)
 
 
+def mark_split(runs: Sequence[Run], d: Diagnosis) -> None:
+    """Write into each file's account the side of the split its runs are on: ``training``,
+    ``held-out``, or, for one file split in time (:func:`tools.diagnosis.split_runs`), which
+    of its spans are which."""
+    side = {**{n: "training" for n in d.train}, **{n: "held-out" for n in d.held}}
+    by_file: dict[int, list[Run]] = {}
+    for r in runs:
+        if r.account is not None:
+            by_file.setdefault(id(r.account), []).append(r)
+    for pieces in by_file.values():
+        sides = {side[r.name] for r in pieces if r.name in side}
+        if not sides:  # one run cut in two: "name[train]", "name[held]"
+            split = "split in time: training the first 2/3 of its samples, held-out the rest"
+        elif len(sides) == 1:
+            split = sides.pop()
+        else:  # the one file's pieces: training before held-out in time
+            split = "split in time: " + ", ".join(
+                f"{side[r.name]} {r.t[0]:.6g} to {r.t[-1]:.6g} s" for r in pieces
+            )
+        pieces[0].account.split = split
+
+
 def _selected(d: Diagnosis, replay) -> str:
     if d.best is None:
         return "no effect"
@@ -372,6 +394,7 @@ def diagnose_cmd(
         first.model_file = str(
             write_model_file(out_model, last.diagnosis, last.replay, force, history)
         )
+    mark_split(data, first)
     result = {
         **first.to_json(),
         "passes": [p.to_json() for p in done],

@@ -136,14 +136,25 @@ class Replay(Protocol):
 
 
 def split_runs(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:
-    """Training and held-out runs: every third run (the 2nd, 5th, ...) is held out.
+    """Training and held-out runs: every third record file (the 2nd, 5th, ...) is held out,
+    every piece of one file on the same side (with --allow-gaps a file gives several pieces,
+    which share the file's account: held out apart they would be their own held-out data).
 
-    With a single run, its last third is held out (split in time).
+    With a single file, its last third is held out (split in time): a single run at 2/3 of its
+    samples, several pieces at the piece boundary nearest to 2/3 of them.
     """
-    if len(runs) >= 2:
-        held = [r for i, r in enumerate(runs) if i % 3 == 1]
-        train = [r for i, r in enumerate(runs) if i % 3 != 1]
+    files: dict[int, list[Run]] = {}
+    for r in runs:
+        files.setdefault(id(r.account) if r.account is not None else id(r), []).append(r)
+    groups = list(files.values())
+    if len(groups) >= 2:
+        held = [r for i, g in enumerate(groups) if i % 3 == 1 for r in g]
+        train = [r for i, g in enumerate(groups) if i % 3 != 1 for r in g]
         return train, held
+    if len(groups[0]) >= 2:
+        size = np.cumsum([len(p.t) for p in groups[0]])
+        k = int(np.argmin(np.abs(size[:-1] - size[-1] * 2 / 3))) + 1
+        return groups[0][:k], groups[0][k:]
     r = runs[0]
     k = int(len(r.t) * 2 / 3)
     a = Run(r.name + "[train]", r.t[:k], {c: v[:k] for c, v in r.data.items()}, r.source)

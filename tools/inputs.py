@@ -124,6 +124,7 @@ class Account:
     allow_gaps: bool = False
     sha256: str = ""
     skipped_lines: int = 0  # text lines of a CAN log that are no frame (comments not counted)
+    split: str | None = None  # diagnose: the side of the training / held-out split it is on
 
     def to_json(self) -> dict:
         return {
@@ -139,6 +140,7 @@ class Account:
             "skipped_lines": int(self.skipped_lines),
             "used_s": [list(u) for u in self.used_s],
             "notes": list(self.notes),
+            "split": self.split,
         }
 
     def summary(self) -> str:
@@ -150,6 +152,8 @@ class Account:
         rej = f"; rejected frames: {rej}" if rej else ""
         if self.skipped_lines:
             rej += f"; {self.skipped_lines} line(s) no frame, skipped"
+        if self.split:
+            rej += f"; {self.split}"
         if not self.excluded:
             return f"{self.file}: complete, used {used}{rej}"
         spans = "; ".join(
