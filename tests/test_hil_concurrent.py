@@ -14,12 +14,12 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.mark.slow
 def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    # --force: this test is about the buses, not about whether a loaded machine holds the time
-    # scale (the preflight still runs and its figures are in the report)
+    # --ignore-preflight: this test is about the buses, not about whether a loaded machine
+    # holds the time scale (the preflight still runs and its figures are in the report)
     # --time-scale 0.5: two runs put four real-time nodes on this machine's cores; at half speed
     # each keeps its steps on a slow shared machine, so a missing frame means a wrong bus
-    argv = [sys.executable, "-m", "tools", "hil", "run", "--duration", "1.5", "--json", "--force"]
-    argv += ["--time-scale", "0.5"]
+    argv = [sys.executable, "-m", "tools", "hil", "run", "--duration", "1.5", "--json"]
+    argv += ["--ignore-preflight", "--time-scale", "0.5"]
     procs = [
         subprocess.Popen(
             argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True

@@ -8,10 +8,11 @@ import sys
 import time
 
 import can
+import numpy as np
 import pytest
 
 from dbc import Codec, load_database
-from dbc.errors import ConfigError
+from dbc.errors import ConfigError, DataError
 from tools import hil
 
 
@@ -67,7 +68,16 @@ def test_bad_config_is_one_clear_error(tmp_path):
 
 def test_hil_run_two_processes_json(tmp_path):
     specs = hil.bus_specs(config=_udp_config(tmp_path, _port()))
-    doc = hil.run_hil("paper_1400_021_left", specs, duration=1.0, time_scale=1.0)
+    logs, lines = tmp_path / "logs", tmp_path / "timelines"  # folders hil run makes
+    run = {"duration": 1.0, "time_scale": 1.0, "log_dir": logs, "timeline_dir": lines}
+    doc = hil.run_hil("paper_1400_021_left", specs, **run)
+    # the logs and timelines by the output policy: in place, complete, no temporary left
+    assert sorted(p.name for p in logs.iterdir()) == ["firmware.log", "plant.log"]
+    assert sorted(p.name for p in lines.iterdir()) == ["firmware.npz", "plant.npz"]
+    assert len(list(can.LogReader(str(logs / "plant.log")))) > 100
+    assert "timeline" in np.load(lines / "plant.npz")
+    with pytest.raises(DataError, match=r"plant\.log: exists"):  # a second run: refused
+        hil.run_hil("paper_1400_021_left", specs, **run)
     assert set(doc) >= {"lateness_ms", "overruns", "drift_ms", "period_dev_pct_p99", "result"}
     assert set(doc["lateness_ms"]) == {"p50", "p99", "max"}
     assert doc["nodes"]["plant"]["steps"] > 100 and doc["nodes"]["firmware"]["steps"] > 100
@@ -86,15 +96,20 @@ def test_a_stop_signal_puts_the_firmware_in_the_safe_state_and_keeps_the_log(tmp
     proc = subprocess.Popen(
         [
             *(sys.executable, "-m", "tools", "hil", "firmware", "--config", str(cfg)),
-            *("--duration", "60", "--log", str(log), "--stats", str(stats), "--force"),
+            *("--duration", "60", "--log", str(log), "--stats", str(stats)),
+            "--ignore-preflight",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+
+    def recorded():  # the log is written to a temporary file beside it until the run ends
+        return sum(p.stat().st_size for p in tmp_path.glob(".fw.*.log"))
+
     try:
         end = time.monotonic() + 60
-        while time.monotonic() < end and (not log.exists() or log.stat().st_size < 2000):
+        while time.monotonic() < end and recorded() < 2000:
             time.sleep(0.2)
         time.sleep(0.5)
         proc.send_signal(sig)
@@ -104,6 +119,7 @@ def test_a_stop_signal_puts_the_firmware_in_the_safe_state_and_keeps_the_log(tmp
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, err
+    assert not list(tmp_path.glob(".fw.*")), "the log's temporary file was left behind"
     rep = json.loads(stats.read_text())
     assert rep["stopped_by"] == sig.name
     assert rep["firmware"]["safe_events"][-1][1] == "shutdown"

@@ -76,13 +76,90 @@ def test_blf_log_is_not_truncated(tmp_path, capsys):
     assert out.read_bytes() == before
 
 
-def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys):
+def _no_hil_start(monkeypatch):
+    """Make loading a HIL scenario (the first step of any run) fail the test."""
+    from tools import hil
+
+    def started(*a, **k):
+        raise AssertionError("the outputs were not checked before the run started")
+
+    monkeypatch.setattr(hil, "load_hil_scenario", started)
+
+
+def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys, monkeypatch):
     _user_file(tmp_path / "plant.log")
-    t0 = time.monotonic()
+    _no_hil_start(monkeypatch)  # refused before the preflight and any node process
     rc, _, err = _cli(capsys, "hil", "run", "--log-dir", str(tmp_path), "--interface", "virtual")
     _one_line_error(rc, err, "plant.log", "exists")
-    assert time.monotonic() - t0 < 5.0  # refused before any node process started
     assert (tmp_path / "plant.log").read_text() == "the user's own data\n"
+
+
+@pytest.mark.parametrize(
+    "role,option,name",
+    [
+        ("plant", "--log", "plant.log"),
+        ("firmware", "--log", "fw.blf"),
+        ("plant", "--trace", "trace.npz"),
+        ("firmware", "--timeline", "tl.npz"),
+        ("plant", "--stats", "stats.json"),
+    ],
+)
+def test_hil_node_refuses_an_existing_output_before_starting(
+    tmp_path, capsys, monkeypatch, role, option, name
+):
+    target = _user_file(tmp_path / name)
+    _no_hil_start(monkeypatch)  # refused before the preflight and the run
+    argv = ["hil", role, "--interface", "virtual", "--duration", "0.3", option, str(target)]
+    rc, _, err = _cli(capsys, *argv)
+    _one_line_error(rc, err, name, "exists", "--force")
+    assert target.read_text() == "the user's own data\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
+@pytest.mark.parametrize("option", ["--trace", "--timeline"])
+def test_hil_node_archive_needs_the_npz_suffix(tmp_path, capsys, option):
+    rc, _, err = _cli(capsys, "hil", "plant", "--interface", "virtual", option, str(tmp_path / "t"))
+    _one_line_error(rc, err, "suffix", ".npz")
+
+
+def test_hil_node_writes_every_output_by_the_policy(tmp_path, capsys):
+    outs = {"--log": "p.blf", "--trace": "t.npz", "--timeline": "tl.npz", "--stats": "s.json"}
+    argv = ["hil", "plant", "--interface", "virtual", "--duration", "0.3", "--skip-preflight"]
+    for opt, name in outs.items():
+        argv += [opt, str(tmp_path / name)]
+    rc, _, err = _cli(capsys, *argv)
+    assert rc == 0, err
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted([*outs.values(), "p.blf.channels.json"])  # no temporary left
+    for name in outs.values():
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~_umask()
+    assert set(np.load(tmp_path / "t.npz")) >= {"t", "spool_position"}
+    assert "timeline" in np.load(tmp_path / "tl.npz")
+    os.chmod(tmp_path / "t.npz", 0o640)
+    rc, _, err = _cli(capsys, *argv, "--force")
+    assert rc == 0, err
+    assert stat.S_IMODE((tmp_path / "t.npz").stat().st_mode) == 0o640  # --force kept the mode
+    assert sorted(p.name for p in tmp_path.iterdir()) == names
+
+
+def test_hil_run_refuses_an_existing_timeline_before_starting(tmp_path, capsys, monkeypatch):
+    _user_file(tmp_path / "firmware.npz")
+    _no_hil_start(monkeypatch)
+    rc, _, err = _cli(
+        capsys, "hil", "run", "--timeline-dir", str(tmp_path), "--interface", "virtual"
+    )
+    _one_line_error(rc, err, "firmware.npz", "exists", "--force")
+    assert (tmp_path / "firmware.npz").read_text() == "the user's own data\n"
+
+
+def test_hil_force_overwrites_outputs_but_does_not_override_the_preflight(tmp_path, capsys):
+    """--force is about outputs, as in every other command; --ignore-preflight about the
+    machine."""
+    argv = ["hil", "run", "--duration", "0.3", "--time-scale", "9", "--rt-priority", "0"]
+    rc, _, err = _cli(capsys, *argv, "--force")
+    _one_line_error(rc, err, "cannot hold time scale 9", "--ignore-preflight")
+    rc, out, _ = _cli(capsys, "hil", "plant", "--help")
+    assert rc == 0 and "--ignore-preflight" in out
 
 
 def test_replay_out_refuses_an_existing_file_before_replaying(tmp_path, capsys):

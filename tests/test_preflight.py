@@ -38,16 +38,16 @@ def _doc(work_p99_ms, lat_p99_ms=0.05, lat_max_ms=0.5, time_scale=1.0):
 
 def test_a_budget_that_holds_passes_and_one_that_does_not_is_one_line():
     ok = _doc({"plant": 0.1, "firmware": 0.08})
-    preflight.check(ok, force=False)
+    preflight.check(ok, ignore=False)
     assert preflight.warning(ok) is None
     bad = _doc({"plant": 0.9, "firmware": 0.3})
     with pytest.raises(ConfigError) as e:
-        preflight.check(bad, force=False)
+        preflight.check(bad, ignore=False)
     line = str(e.value)
     assert "\n" not in line and "plant step work p99 0.900 ms" in line
     assert f"largest time scale that holds: {bad['max_time_scale']:g}" in line
     assert bad["max_time_scale"] == 0.52  # 0.5 ms / (0.9 + 0.05) ms, two digits down
-    preflight.check(bad, force=True)  # --force runs anyway
+    preflight.check(bad, ignore=True)  # --ignore-preflight runs anyway
 
 
 def test_frames_after_the_other_nodes_release_are_a_warning_not_a_refusal():
@@ -95,4 +95,4 @@ def test_hil_run_refuses_a_time_scale_the_machine_cannot_hold_in_one_line(capsys
     assert main(["hil", "run", "--duration", "0.5", "--time-scale", "9", "--rt-priority", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot hold time scale 9" in err[0]
-    assert "largest time scale that holds" in err[0] and "--force" in err[0]
+    assert "largest time scale that holds" in err[0] and "--ignore-preflight" in err[0]

@@ -70,9 +70,11 @@ def bench_hil(
     timeline_dir: Path | None = None,
     interface: str = "udp_multicast",
     compare: bool = True,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Run the benchmark; the ``hil run`` document plus the floor, the reference and the
     verdicts."""
+    hil.check_run_outputs(None, timeline_dir, force=force)  # before the load and the floor
     specs = hil.bus_specs(interface)
     with tempfile.TemporaryDirectory(prefix="ehpv-bench-") as tmp, CpuLoad(load):
         floor_proc = FloorProcess(duration, FLOOR_PHASE_S, rt_priority, str(Path(tmp) / "f.json"))
@@ -93,7 +95,8 @@ def bench_hil(
                 timeline_dir=timeline_dir,
                 on_start=floor_proc.start,
                 preflight=True,
-                force=True,
+                ignore_preflight=True,
+                force=force,
             )
         finally:
             floor = floor_proc.result()
@@ -251,6 +254,7 @@ def _all(x: Any) -> bool:
     default=None,
     help="keep per-step timing and reception stamps of both nodes (.npz) here",
 )
+@click.option("--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir")
 @click.option("--interface", default="udp_multicast", show_default=True)
 @click.option("--no-compare", is_flag=True, help="skip the virtual-time reference run")
 @click.option("--json", "as_json", is_flag=True)
@@ -266,6 +270,7 @@ def bench_hil_cmd(
     interface,
     no_compare,
     as_json,
+    force,
 ) -> None:
     """Real-time HIL benchmark: lateness, drift, message periods, result vs virtual time."""
     doc = bench_hil(
@@ -279,6 +284,7 @@ def bench_hil_cmd(
         timeline_dir=timeline_dir,
         interface=interface,
         compare=not no_compare,
+        force=force,
     )
     if as_json:
         click.echo(json.dumps(doc, indent=1))

@@ -132,6 +132,15 @@ def _suffix(path: str | Path) -> str:
     return suf
 
 
+def check_log_file(path: str | Path, force: bool = False) -> Path:
+    """A log target by :mod:`tools.outputs`: a suffix this module writes, a new file unless
+    ``force``, a folder that can be written (checked before any work starts)."""
+    from tools.outputs import check_file
+
+    _suffix(path)
+    return check_file(path, force, "log file")
+
+
 def open_writer(
     path: str | Path, channel: str = "vcan0", width: int = 0, target: str | Path | None = None
 ) -> can.Listener:
@@ -356,10 +365,9 @@ def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, nam
 
     The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
     ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
-    from tools.outputs import atomic_path, check_file
+    from tools.outputs import atomic_path
 
-    _suffix(output)
-    check_file(output, force, "log file")
+    check_log_file(output, force)
     bus = _open_bus(interface, channel, bitrate, port)
     try:
         with atomic_path(output, force, "log file", keep_partial=True) as tmp:
@@ -411,8 +419,6 @@ def replay_cmd(
     channel_map, out_log, force, allow_transmit,
 ) -> None:  # fmt: skip
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
-    from tools.outputs import check_file
-
     if interface is None and dbc_name is None and node_spec is None:
         raise ConfigError(
             "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
@@ -422,8 +428,7 @@ def replay_cmd(
     if out_log:
         if node_spec is None:
             raise ConfigError("--out: expected --node (it logs the node's frames)")
-        _suffix(out_log)
-        check_file(out_log, force, "log file")
+        check_log_file(out_log, force)
     mapping = log_formats.parse_map(channel_map)
     msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:

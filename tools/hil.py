@@ -539,18 +539,69 @@ def virtual_result(sc: Any) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------- one node
-def _open_log(path: Path | None) -> can.Listener | None:
-    if path is None:
-        return None
-    path = Path(path)
-    if path.exists() and path.is_dir():
-        raise ConfigError(f"--log {path}: is a directory, expected a file (.log .asc .blf .csv)")
-    from tools.can_log import open_writer  # exact ASC times, bus names kept
+NPZ = (".npz",)  # --trace and --timeline: NumPy archives
 
-    try:
-        return open_writer(path)
-    except ConfigError as exc:
-        raise ConfigError(f"--log {path}: {exc}") from None
+
+def check_node_outputs(
+    log_path: Path | None,
+    trace_path: Path | None,
+    timeline_path: Path | None,
+    stats_path: Path | None,
+    force: bool,
+) -> None:
+    """Every file a node will write, checked by :mod:`tools.outputs` before it starts: a
+    new file (an existing one only with ``force``) in a writable folder, of a known suffix."""
+    from tools.can_log import check_log_file
+    from tools.outputs import check_file
+
+    if log_path is not None:
+        check_log_file(log_path, force)
+    if trace_path is not None:
+        check_file(trace_path, force, "trace file", NPZ)
+    if timeline_path is not None:
+        check_file(timeline_path, force, "timeline file", NPZ)
+    if stats_path is not None:
+        check_file(stats_path, force, "stats file")
+
+
+def check_run_outputs(
+    log_dir: Path | None,
+    timeline_dir: Path | None,
+    log_roles: tuple[str, ...] = ("plant", "firmware"),
+    force: bool = False,
+) -> tuple[dict[str, Path | None], dict[str, Path | None]]:
+    """The logs and timelines of ``hil run`` per node, checked by :mod:`tools.outputs`: the
+    folders writable (they may hold other files, or be made), ``plant.log`` etc. new unless
+    ``force``."""
+    from tools.outputs import check_folder
+
+    roles = ("plant", "firmware")
+    logs = {r: log_dir / f"{r}.log" if log_dir and r in log_roles else None for r in roles}
+    lines = {r: timeline_dir / f"{r}.npz" if timeline_dir else None for r in roles}
+    for d, what in ((log_dir, "log folder"), (timeline_dir, "timeline folder")):
+        if d:
+            check_folder(d, True, what)
+    for r in roles:
+        check_node_outputs(
+            logs[r] if log_dir and log_dir.is_dir() else None,
+            None,
+            lines[r] if timeline_dir and timeline_dir.is_dir() else None,
+            None,
+            force,
+        )
+    return logs, lines
+
+
+def save_npz(path: Path, force: bool, what: str, **arrays: Any) -> None:
+    """``np.savez_compressed`` by :mod:`tools.outputs` (into an open file: given a name,
+    numpy would append ``.npz`` to the temporary one)."""
+    from tools.outputs import write_with
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    write_with(path, write, force, what)
 
 
 def run_node_process(
@@ -573,15 +624,26 @@ def run_node_process(
     claim: bool | None = None,
     pin_if_fifo: bool = False,
     preflight: bool = False,
+    ignore_preflight: bool = False,
     force: bool = False,
 ) -> dict[str, Any]:
     """Run the plant or the firmware in this process; its report as a dict.
 
     ``preflight``: measure this machine first (:mod:`tools.preflight`) and refuse with one
-    line when it cannot hold ``time_scale``, unless ``force``."""
+    line when it cannot hold ``time_scale``, unless ``ignore_preflight``. The log, the trace
+    and the timeline follow :mod:`tools.outputs`: checked before anything starts, an existing
+    file refused unless ``force``, written to a temporary file in the target's folder and
+    renamed into place (the log also when the run failed or was interrupted: what was
+    recorded is kept)."""
+    from tools.can_log import open_writer  # exact ASC times, bus names kept
+    from tools.outputs import atomic_path
+
+    check_node_outputs(log_path, trace_path, timeline_path, None, force)
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
-    pre = run_preflight(sc, (role,), time_scale, rt_priority, force) if preflight else None
+    pre = None
+    if preflight:
+        pre = run_preflight(sc, (role,), time_scale, rt_priority, ignore_preflight)
     if role == "plant":
         warm_up_plant(sc)
         inner = build_nodes(sc)["plant_node"]
@@ -614,46 +676,49 @@ def run_node_process(
     sched = scheduling_for(rt_priority, mlock)
     fifo = sched["policy"].startswith("SCHED_FIFO")
     pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
-    buses = {n: s.open() for n, s in specs.items()}
-    log = None
-    try:
-        log = _open_log(log_path)
-        udp = any(s.interface == "udp_multicast" for s in specs.values())
-        runner = RealtimeRunner(
-            node,
-            buses,
-            time_scale=time_scale,
-            transmit=transmit,
-            start_at=start_at,
-            log=log,
-            filter_own=udp,
-            on_stop=firmware_safe_state(inner) if role == "firmware" else None,
-            spin_s=timing.spin_s,
-            budget_s=timing.budget_s,
-            tx_phase_s=timing.tx_phase_s,
-        )
-        runner.install_signal_handlers()
-        if start_at is not None and start_at < 0:
-            # Handshake with ``hil run``: say ready, then read the shared start epoch.
-            sys.stdout.write("ehpv-ready\n")
-            sys.stdout.flush()
-            line = sys.stdin.readline()
-            try:
-                runner.start_at = float(line)
-            except ValueError:
-                raise ConfigError(
-                    f"--start-at -1: expected an epoch on stdin, got {line!r}"
-                ) from None
-        ru0 = resource.getrusage(resource.RUSAGE_SELF)
-        rep: RealtimeReport = runner.run(sc.duration)
-        ru1 = resource.getrusage(resource.RUSAGE_SELF)
-    finally:
-        if log is not None:
-            with contextlib.suppress(Exception):
-                log.stop()
-        for b in buses.values():
-            with contextlib.suppress(Exception):
-                b.shutdown()
+    with contextlib.ExitStack() as keep:
+        buses = {n: s.open() for n, s in specs.items()}
+        log = None
+        try:
+            if log_path is not None:
+                tmp = atomic_path(log_path, force, "log file", keep_partial=True)
+                log = open_writer(keep.enter_context(tmp), target=log_path)
+            udp = any(s.interface == "udp_multicast" for s in specs.values())
+            runner = RealtimeRunner(
+                node,
+                buses,
+                time_scale=time_scale,
+                transmit=transmit,
+                start_at=start_at,
+                log=log,
+                filter_own=udp,
+                on_stop=firmware_safe_state(inner) if role == "firmware" else None,
+                spin_s=timing.spin_s,
+                budget_s=timing.budget_s,
+                tx_phase_s=timing.tx_phase_s,
+            )
+            runner.install_signal_handlers()
+            if start_at is not None and start_at < 0:
+                # Handshake with ``hil run``: say ready, then read the shared start epoch.
+                sys.stdout.write("ehpv-ready\n")
+                sys.stdout.flush()
+                line = sys.stdin.readline()
+                try:
+                    runner.start_at = float(line)
+                except ValueError:
+                    raise ConfigError(
+                        f"--start-at -1: expected an epoch on stdin, got {line!r}"
+                    ) from None
+            ru0 = resource.getrusage(resource.RUSAGE_SELF)
+            rep: RealtimeReport = runner.run(sc.duration)
+            ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        finally:
+            if log is not None:
+                with contextlib.suppress(Exception):
+                    log.stop()
+            for b in buses.values():
+                with contextlib.suppress(Exception):
+                    b.shutdown()
     out = rep.as_dict()
     out["role"] = role
     out["scenario"] = sc.name
@@ -672,8 +737,10 @@ def run_node_process(
     out["cpu_pct"] = round(100.0 * cpu_s / rep.wall_s, 1) if rep.wall_s > 0 else None
     out["spin_s"] = timing.spin_s
     if timeline_path is not None:
-        np.savez_compressed(
+        save_npz(
             timeline_path,
+            force,
+            "timeline file",
             timeline=runner.timeline,
             columns=np.array(TIMELINE_COLUMNS),
             epoch=rep.extra["epoch"],
@@ -692,7 +759,7 @@ def run_node_process(
             if hasattr(inner, attr)
         }
         if trace_path is not None:
-            np.savez_compressed(trace_path, **trace)
+            save_npz(trace_path, force, "trace file", **trace)
     else:
         fw = inner.report() if hasattr(inner, "report") else {}
         out["firmware"] = {
@@ -710,16 +777,17 @@ def run_node_process(
 
 
 def run_preflight(
-    sc: Any, roles: tuple[str, ...], time_scale: float, rt_priority: int, force: bool
+    sc: Any, roles: tuple[str, ...], time_scale: float, rt_priority: int, ignore: bool
 ) -> dict[str, Any]:
-    """:func:`tools.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr."""
+    """:func:`tools.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr
+    (``ignore``: ``--ignore-preflight``, a refusal becomes a warning)."""
     from tools import preflight
 
     doc = preflight.measure(sc, roles, time_scale=time_scale, rt_priority=rt_priority)
-    preflight.check(doc, force)
+    preflight.check(doc, ignore)
     note = preflight.warning(doc) if doc["holds"] else None
     if not doc["holds"]:
-        note = "ehpv: warning: --force: " + preflight.refusal(doc)
+        note = "ehpv: warning: --ignore-preflight: " + preflight.refusal(doc)
     if note:
         click.echo(note, err=True)
     return doc
@@ -830,36 +898,37 @@ def run_hil(
     on_start: Callable[[float], None] | None = None,
     announce: Callable[[dict[str, BusSpec]], None] | None = None,
     preflight: bool = False,
+    ignore_preflight: bool = False,
     force: bool = False,
     claim: bool | None = None,
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary.
 
-    The logs in ``log_dir`` follow :mod:`tools.outputs`: an existing ``plant.log`` or
-    ``firmware.log`` is refused unless ``force``, each node writes a temporary file there,
-    renamed into place when the run ends (also when it failed or was interrupted: what was
-    recorded is kept). SIGINT and SIGTERM are passed on to both nodes as they came; a run they
-    stopped is reported as stopped by that signal (:class:`dbc.errors.SignalError` if a node
-    could not finish its report).
+    The logs in ``log_dir`` and the timelines in ``timeline_dir`` follow :mod:`tools.outputs`:
+    all checked before any node starts, an existing ``plant.log``, ``firmware.log``,
+    ``plant.npz`` or ``firmware.npz`` refused unless ``force``; each node writes a temporary
+    file there, renamed into place when the run ends (a log also when the run failed or was
+    interrupted: what was recorded is kept). SIGINT and SIGTERM are passed on to both nodes as
+    they came; a run they stopped is reported as stopped by that signal
+    (:class:`dbc.errors.SignalError` if a node could not finish its report).
 
     ``announce`` gets the buses as they will be used (the per-run groups and ports) before
     the nodes start, so a monitor or a logger can join the run. ``preflight``: measure this
     machine for both nodes first (:mod:`tools.preflight`; the figures go into the document as
     ``preflight``) and refuse with one line when it cannot hold ``time_scale``, unless
-    ``force``."""
+    ``ignore_preflight``."""
     from dbc.errors import SignalError
-    from tools.outputs import atomic_path, check_file, check_folder
 
-    if log_dir:  # a writable folder (it may hold other files); plant.log etc. new or --force
-        check_folder(log_dir, True, "log folder")
-        for r in log_roles:
-            check_file(log_dir / f"{r}.log", force, "log file")
+    roles = ("plant", "firmware")
+    logs, lines = check_run_outputs(log_dir, timeline_dir, log_roles, force)
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
     pre = None
     if preflight:
-        pre = run_preflight(sc, ("plant", "firmware"), time_scale, rt_priority, force)
+        pre = run_preflight(sc, roles, time_scale, rt_priority, ignore_preflight)
     common = ["--scenario", scenario, "--duration", repr(sc.duration), "--skip-preflight"]
+    if force:  # checked above; the nodes write them by the same policy
+        common.append("--force")
     common += ["--time-scale", repr(time_scale), "--rt-priority", str(rt_priority)]
     if spin_s is not None:
         common += ["--spin", repr(spin_s)]
@@ -893,22 +962,11 @@ def run_hil(
     common += ["--start-at", "-1"]
     lead = 2.0 if in_vm() else 0.5  # s between the start message and t = 0
     got: list[int] = []  # signals received, in order
-    with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp, contextlib.ExitStack() as keep:
+    with tempfile.TemporaryDirectory(prefix="ehpv-hil-") as tmp:
         tmpd = Path(tmp)
-        if log_dir:
-            log_dir.mkdir(parents=True, exist_ok=True)
-        logs = {
-            r: (
-                keep.enter_context(
-                    atomic_path(log_dir / f"{r}.log", force, "log file", keep_partial=True)
-                )
-                if log_dir and r in log_roles
-                else None
-            )
-            for r in ("plant", "firmware")
-        }
-        if timeline_dir:
-            timeline_dir.mkdir(parents=True, exist_ok=True)
+        for d in (log_dir, timeline_dir):
+            if d:
+                d.mkdir(parents=True, exist_ok=True)
         cpus = node_cpus(pin is not False)  # None: pinned when SCHED_FIFO is granted
         errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115
         procs = {
@@ -919,7 +977,7 @@ def run_hil(
                     tmpd / f"{r}.json",
                     logs[r],
                     cpus[r],
-                    timeline_dir / f"{r}.npz" if timeline_dir else None,
+                    lines[r],
                     pin_if_fifo=pin is None,
                 ),
                 stdin=subprocess.PIPE,
@@ -1093,10 +1151,16 @@ def _bus_options(f):
             help="lock the node's memory (mlockall) before the run [on unless --rt-priority 0]",
         ),
         click.option(
-            "--force",
+            "--ignore-preflight",
             is_flag=True,
             help="start even when the preflight says this machine cannot hold the time scale "
-            "(hil run: also overwrite plant.log / firmware.log in --log-dir)",
+            "(its figures still go into the report)",
+        ),
+        click.option(
+            "--force",
+            is_flag=True,
+            help="overwrite existing outputs (--log, --stats, --trace, --timeline; hil run: "
+            "plant.log, firmware.log in --log-dir, plant.npz, firmware.npz in --timeline-dir)",
         ),
         click.option("--skip-preflight", is_flag=True, hidden=True),
         click.option("--json", "as_json", is_flag=True, help="print the report as JSON"),
@@ -1158,6 +1222,10 @@ def _node_command(role: str):
         help="start epoch (time.time() s) shared with the other node",
     )
     def cmd(**kw):
+        trace = kw["trace_path"] if role == "plant" else None
+        check_node_outputs(
+            kw["log_path"], trace, kw["timeline_path"], kw["stats_path"], kw["force"]
+        )
         specs = _specs_from(kw)
         rep = run_node_process(
             role,
@@ -1168,7 +1236,7 @@ def _node_command(role: str):
             allow_transmit=kw["allow_transmit"],
             start_at=kw["start_at"],
             log_path=kw["log_path"],
-            trace_path=kw["trace_path"] if role == "plant" else None,
+            trace_path=trace,
             rt_priority=kw["rt_priority"],
             spin_s=kw["spin"],
             budget_s=kw["budget"],
@@ -1177,14 +1245,13 @@ def _node_command(role: str):
             mlock=kw["mlock"],
             timeline_path=kw["timeline_path"],
             preflight=not kw["skip_preflight"],
+            ignore_preflight=kw["ignore_preflight"],
             force=kw["force"],
             claim=kw["claim"],
         )
         text = outputs.dumps(rep, indent=1)
         if kw["stats_path"] is not None:
-            from tools.outputs import write_text
-
-            write_text(kw["stats_path"], text, force=True)  # unique temporary file, renamed
+            outputs.write_text(kw["stats_path"], text, kw["force"])  # temporary file, renamed
         if kw["as_json"]:
             click.echo(text)
         else:
@@ -1255,6 +1322,7 @@ def hil_run_cmd(**kw) -> None:
         timeline_dir=kw["timeline_dir"],
         startup_s=kw["startup"],
         preflight=not kw["skip_preflight"],
+        ignore_preflight=kw["ignore_preflight"],
         force=kw["force"],
         claim=kw["claim"],
     )

@@ -26,8 +26,8 @@ steps), and the worst wake-up of the floor stays within half the firmware's shor
 timeout (the LVDT's, 5 ms, in simulated time). ``max_time_scale`` is the largest scale at which
 it would, rounded down to two digits.
 
-``check(doc, force)`` turns a refused budget into one line (:class:`dbc.errors.ConfigError`,
-exit status 2) naming the figures and the largest scale, unless ``--force``.
+``check(doc, ignore)`` turns a refused budget into one line (:class:`dbc.errors.ConfigError`,
+exit status 2) naming the figures and the largest scale, unless ``--ignore-preflight``.
 """
 
 from __future__ import annotations
@@ -288,7 +288,7 @@ def refusal(doc: dict[str, Any]) -> str:
         f"this machine cannot hold time scale {doc['time_scale']:g} now "
         f"({doc['scheduling']}): {_figures(doc, 'limit_ms')}; worst wake-up {lat_max:.2f} ms "
         f"(LVDT timeout {doc['lvdt_timeout_ms']:g} ms); largest time scale that holds: "
-        f"{doc['max_time_scale']:g} (--time-scale {doc['max_time_scale']:g}, or --force)"
+        f"{doc['max_time_scale']:g} (--time-scale {doc['max_time_scale']:g}, or --ignore-preflight)"
     )
 
 
@@ -303,8 +303,8 @@ def warning(doc: dict[str, Any]) -> str | None:
     )
 
 
-def check(doc: dict[str, Any], force: bool) -> None:
+def check(doc: dict[str, Any], ignore: bool) -> None:
     """:class:`ConfigError` with :func:`refusal` when the run cannot be held and not
-    ``force``."""
-    if not doc["holds"] and not force:
+    ``ignore`` (``--ignore-preflight``)."""
+    if not doc["holds"] and not ignore:
         raise ConfigError(refusal(doc))
