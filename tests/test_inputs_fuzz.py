@@ -5,8 +5,9 @@ rows or frames dropped, rows duplicated or reordered, garbage bytes, huge and ti
 time stamp thrown far, wrong encodings, flipped bytes) and read through ``ehpv inputs --json``
 in process, half of them with ``--allow-gaps``. The invariant: exit 0 with a strict-JSON
 account that is honest and complete (a refused span never appears in a used piece; for CSV an
-independent scan of the file's time column finds no gap the account does not list), or exit 2
-with one line; never a traceback, never a changed input file.
+independent scan of the file's time column finds no gap the account does not list; for candump
+text the lines counted as no frame are within an independent scan's bounds), or exit 2 with one
+line; never a traceback, never a changed input file.
 
 Outputs: random targets (new, existing file, existing folder, missing folder, under a regular
 file, with and without force) through :mod:`tools.outputs`; the invariant: written completely
@@ -21,6 +22,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import stat
 import time
 import warnings
@@ -197,6 +199,24 @@ def _csv_times(b: bytes) -> np.ndarray | None:
         return None
 
 
+_FRAME = re.compile(r"^\(\d+\.\d+\) \S+ (?:[0-9A-F]{3}|[0-9A-F]{8})#(?:[0-9A-F]{2})*$")
+
+
+def _candump_skips(path: Path) -> tuple[int, int]:
+    """Bounds on the lines of a candump file that are no frame, found independently of the
+    reader: a line with neither ``#`` nor ``[`` is none in any candump format (at least), a
+    line as ``candump -L`` writes it is one (at most the others)."""
+    lo = hi = 0
+    with open(path, encoding="ascii", errors="replace") as f:
+        for line in f:
+            s = line.strip()
+            if not s or s.startswith(("#", ";", "//")):
+                continue
+            lo += "#" not in s and "[" not in s
+            hi += not _FRAME.match(s)
+    return lo, hi
+
+
 def _no_constant(x):
     raise AssertionError(f"{x} in the JSON")
 
@@ -225,6 +245,9 @@ def check_one(path: Path, allow_gaps: bool) -> str:
         assert any(a - 1e-9 <= r["t0_s"] and r["t1_s"] <= b + 1e-9 for a, b in acc["used_s"])
         for s in holes:  # a piece never spans a hole
             assert not (r["t0_s"] < s["t0_s"] and s["t1_s"] < r["t1_s"]), (r, s)
+    if acc["format"] == "can.log":
+        lo, hi = _candump_skips(path)
+        assert lo <= acc["skipped_lines"] <= hi, (lo, acc["skipped_lines"], hi)
     if acc["format"] == "csv":
         t = _csv_times(path.read_bytes())
         if t is not None and len(t) > 2 and np.all(np.diff(t) > 0):

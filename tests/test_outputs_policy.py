@@ -511,3 +511,19 @@ def test_channel_sidecar_is_replaced_atomically(tmp_path, monkeypatch):
         "rec.blf",
         "rec.blf.channels.json",
     ]
+
+
+def test_floor_out_leaves_the_users_tmp_file_alone(tmp_path):
+    """The benchmark's floor process writes by the policy too: no fixed ``.tmp`` name."""
+    from click.testing import CliRunner
+
+    from tools.rt_floor import floor_cmd
+
+    out = tmp_path / "f.json"
+    mine = _user_file(tmp_path / "f.json.tmp")
+    argv = ["--duration", "0.05", "--rt-priority", "0", "--out", str(out)]
+    res = CliRunner().invoke(floor_cmd, argv)
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["wakeups"] > 0
+    assert mine.read_text() == "the user's own data\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.json", "f.json.tmp"]

@@ -319,11 +319,10 @@ def floor_cmd(duration, start_at, phase, period, rt_priority, out, as_json) -> N
         duration, period_s=period, start_at=start_at, phase_s=phase, scheduling=sched["policy"]
     )
     text = json.dumps(f.as_dict(), indent=1)
-    if out:
-        tmp = out + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, out)
+    if out:  # the benchmark's own file in its temporary folder (unique temporary, renamed)
+        from tools.outputs import write_text
+
+        write_text(out, text, force=True)
     if as_json or not out:
         click.echo(text)
 
