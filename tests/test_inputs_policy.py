@@ -223,6 +223,12 @@ def test_csv_gap_is_not_filled(tmp_path, capsys):
         "reason": "gap",
     }
     assert len(doc["runs"]) == 2
+    rep = tmp_path / "rep"  # and in the report
+    assert main(["validate", str(p), "--allow-gaps", "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    assert "input: " in out and "time gap 1.499 to 2.5 s (1000)" in out
+    (rep_acc,) = json.loads((rep / "validate.json").read_text())["inputs"]
+    assert rep_acc["excluded"] == acc["excluded"]
 
 
 def test_huge_value_refused_and_json_strict(tmp_path, capsys):
