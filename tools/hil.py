@@ -682,7 +682,8 @@ def run_node_process(
         try:
             if log_path is not None:
                 tmp = atomic_path(log_path, force, "log file", keep_partial=True)
-                log = open_writer(keep.enter_context(tmp), target=log_path)
+                # a node's log: frames both ways, each marked received or sent
+                log = open_writer(keep.enter_context(tmp), target=log_path, direction=True)
             udp = any(s.interface == "udp_multicast" for s in specs.values())
             runner = RealtimeRunner(
                 node,
