@@ -133,6 +133,7 @@ def test_j1939_hil_firmware_claims_on_a_virtual_bus_with_claim(capsys):
     from tools.cli import main
 
     args = ["hil", "firmware", "--interface", "virtual", "--claim", "--duration", "0.6", "--json"]
+    args.append("--ignore-preflight")  # about the claim, not whether a loaded machine holds 1 ms
     assert main(args) == 0
     out = capsys.readouterr().out
     rep = json.loads(out[out.index("{") :])["address_claim"]
