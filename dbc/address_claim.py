@@ -31,6 +31,10 @@ Procedure (J1939-81 4.4-4.5):
 - Request, PGN 59904 (0xEA00), data = the requested PGN (3 bytes LE): a request for Address
   Claimed (to this node or global) is answered with the Address Claimed message, or with Cannot
   Claim when the node has no address.
+- Commanded Address, PGN 65240 (0xFED8), 9 bytes by the transport protocol (BAM, or RTS/CTS to
+  the node): a NAME and a new address 0-253. The node with that NAME claims the new address as
+  above (250 ms before normal traffic, contention by NAME) and gives the old one up; a node
+  without an address (after Cannot Claim) may be given one so.
 
 :class:`AddressClaimer` is the state machine, driven by time and received frames, with no bus of
 its own; :class:`dbc.address_layer.J1939Layer` puts it, the requests and the transport protocol
@@ -49,6 +53,7 @@ from dbc.errors import ConfigError
 
 PGN_ADDRESS_CLAIMED = 0xEE00  # 60928
 PGN_REQUEST = 0xEA00  # 59904
+PGN_COMMANDED_ADDRESS = 0xFED8  # 65240
 GLOBAL = 0xFF
 NULL = 0xFE  # 254: the "cannot claim" source address
 CLAIM_PRIORITY = 6
@@ -229,6 +234,14 @@ class AddressClaimer:
         self._candidate = self.preferred
         self._claimed_at = t
         self.log.append((t, "assumed", self.preferred))
+
+    def command(self, sa: int, t: float) -> list[can.Message]:
+        """Commanded Address: claim ``sa`` (0..253) instead of the address held (J1939-81)."""
+        if not 0 <= sa <= 253:
+            raise ValueError(f"commanded address {sa}: expected 0..253")
+        self._cannot_at = None
+        self.log.append((t, "commanded", sa))
+        return self._claim(sa, t)
 
     def _claim(self, sa: int, t: float) -> list[can.Message]:
         self.state = "claiming"

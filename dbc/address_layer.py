@@ -12,6 +12,14 @@ Address discipline, in :meth:`J1939Layer.outgoing`, for every 29-bit frame:
   contender), and with that address as its source; otherwise it is dropped and counted;
 - after Cannot Claim nothing but address-claim traffic from 254 leaves.
 
+A Commanded Address (J1939-81, PGN 65240 by the transport protocol) naming the node's NAME moves
+it: its open connections are aborted from the old address (reason 2, the resources are needed
+elsewhere), then it claims the new one. Requests for command PGNs (a DM3 or DM11 clear) go to
+``command(pgn, t)``, which does the work and returns the Acknowledgement control byte (ACK or
+NACK), sent for a destination-specific request only. DM13 (stop/start broadcast, J1939-73) to
+the node or to everybody sets :attr:`J1939Layer.dm13`; the node asks :meth:`broadcasting`
+before each broadcast (network management and answers to requests do not stop).
+
 11-bit frames (the steering I/O bus has no network management) pass unchanged.
 
 ``claim=False`` (the default, the virtual-time co-simulation) holds the preferred address from
@@ -29,21 +37,40 @@ from collections.abc import Callable
 
 import can
 
-from dbc.address_claim import NULL, PGN_ADDRESS_CLAIMED, AddressClaimer, Name
+from dbc.address_claim import (
+    NULL,
+    PGN_ADDRESS_CLAIMED,
+    PGN_COMMANDED_ADDRESS,
+    AddressClaimer,
+    Name,
+)
+from dbc.dm13 import PGN_DM13, BroadcastControl
 from dbc.fast_packet import FastPacketReceiver
-from dbc.requests import NACK, PGN_ACK, PGN_REQUEST, acknowledgement, requested_pgn
-from dbc.transport import GLOBAL, PGN_TP_CM, PGN_TP_DT, Assembled, Transport, frame, pgn_of
+from dbc.requests import ACK, NACK, PGN_ACK, PGN_REQUEST, acknowledgement, requested_pgn
+from dbc.transport import (
+    GLOBAL,
+    PGN_TP_CM,
+    PGN_TP_DT,
+    AbortReason,
+    Assembled,
+    Transport,
+    frame,
+    pgn_of,
+)
 
 #: PDU formats the layer itself handles on reception.
 NM_PF = frozenset({PGN_REQUEST >> 8, PGN_ADDRESS_CLAIMED >> 8, PGN_TP_CM >> 8, PGN_TP_DT >> 8,
-                   PGN_ACK >> 8})  # fmt: skip
+                   PGN_ACK >> 8, PGN_DM13 >> 8})  # fmt: skip
 _INF = float("inf")
 
 
 class J1939Layer:
     """A node's J1939 data link and network management (see the module docstring).
 
-    ``provider(pgn, t)`` returns the data of a requested PGN the node supports, else None.
+    ``provider(pgn, t)`` returns the data of a requested PGN the node supports, else None;
+    ``command(pgn, t)`` carries out a requested command PGN and returns the Acknowledgement
+    control byte, else None (not a command of this node); ``rx_buffer`` is the transport
+    protocol's reassembly buffer in bytes (None: unlimited).
     """
 
     def __init__(
@@ -55,6 +82,8 @@ class J1939Layer:
         channel: str = "tractor",
         provider: Callable[[int, float], bytes | None] | None = None,
         on_address: Callable[[int | None], None] | None = None,
+        command: Callable[[int, float], int | None] | None = None,
+        rx_buffer: int | None = None,
     ) -> None:
         self.name = name
         self.claimer = AddressClaimer(name, preferred)
@@ -62,11 +91,14 @@ class J1939Layer:
         self.channel = channel
         self.provider = provider
         self.on_address = on_address
-        self.transport = Transport(None, channel=channel)
+        self.command = command
+        self.transport = Transport(None, channel=channel, rx_buffer=rx_buffer)
         self.fast = FastPacketReceiver()
+        self.dm13 = BroadcastControl()
         self.suppressed: Counter[str] = Counter()
         self.requests: Counter[str] = Counter()  # answered, nacked, ignored
         self._out: list[can.Message] = []
+        self._ready: list[can.Message] = []  # already through the address discipline
         self._started = False
         self._held: int | None = None
         self.next_due = 0.0  # start() is due at once
@@ -82,6 +114,10 @@ class J1939Layer:
     def passthrough(self) -> bool:
         """True while the node's frames need no change (fixed address, nothing pending)."""
         return self._started and not self.claim and self._held == self.claimer.preferred
+
+    def broadcasting(self, t: float) -> bool:
+        """False while a DM13 has stopped the node's broadcasts."""
+        return not self.dm13.suspended(t)
 
     def held(self, t: float) -> int | None:
         """The address the node holds at ``t`` (None: none, it may send no normal traffic)."""
@@ -103,7 +139,7 @@ class J1939Layer:
     def _due(self, t: float) -> None:
         c = self.claimer
         due = self.transport.next_due
-        if self._out or not self._started:
+        if self._out or self._ready or not self._started:
             due = t
         if c.state == "claiming":
             due = min(due, c._claimed_at + c.wait_s)
@@ -167,6 +203,9 @@ class J1939Layer:
         self._out = []
         out += self.transport.poll(t)
         out = self.outgoing(out, t)
+        if self._ready:
+            out = self._ready + out
+            self._ready = []
         self._due(t)
         return out
 
@@ -196,13 +235,36 @@ class J1939Layer:
         if pgn == PGN_REQUEST:
             self._request(msg, da, sa, t)
             return []
+        if pgn == PGN_DM13:
+            held = self.held(t)
+            if da == GLOBAL or (held is not None and da == held):
+                self.dm13.receive(bytes(msg.data), t)
+            return []
         if pgn in (PGN_TP_CM, PGN_TP_DT):
             self._out += self.transport.receive(msg, t)
-            return self.transport.take()
+            pgs = self.transport.take()
+            for pg in pgs:
+                if pg.pgn == PGN_COMMANDED_ADDRESS:
+                    self._commanded(pg.data, t)
+            return [pg for pg in pgs if pg.pgn != PGN_COMMANDED_ADDRESS]
         if pgn in self.fast.pgns:
             self.fast.receive(msg, t)
             return self.fast.take()
         return []
+
+    def _commanded(self, data: bytes, t: float) -> None:
+        """J1939-81 Commanded Address: NAME (8 bytes) and the new address (byte 9)."""
+        c = self.claimer
+        if len(data) < 9 or int.from_bytes(data[:8], "little") != self.name.value:
+            return  # another node's command
+        new = data[8]
+        if new > 253 or c.state == "idle":
+            c.log.append((t, "commanded_refused", new))
+            return
+        # the sessions of the old address end now, from it, while it is still held
+        self._ready += self.outgoing(self.transport.abort_all(AbortReason.RESOURCES, t), t)
+        self._out += c.command(new, t)
+        self._sync(t)
 
     def _request(self, msg: can.Message, da: int, sa: int, t: float) -> None:
         want = requested_pgn(msg.data)
@@ -221,6 +283,11 @@ class J1939Layer:
             to = sa if da != GLOBAL and sa != NULL else GLOBAL
             self._out += self.transport.send(want, data, held, to, t)
             self.requests["answered"] += 1
+        elif (ctl := self.command(want, t) if self.command is not None else None) is not None:
+            self.requests["executed" if ctl == ACK else "refused"] += 1
+            if da == held:  # J1939-21: no Acknowledgement to a global request
+                ack = acknowledgement(ctl, sa, want)
+                self._out.append(frame(PGN_ACK, ack, held, GLOBAL, 6, t, self.channel))
         elif da == held:
             ack = acknowledgement(NACK, sa, want)
             self._out.append(frame(PGN_ACK, ack, held, GLOBAL, 6, t, self.channel))
@@ -242,6 +309,8 @@ class J1939Layer:
             "requests": dict(self.requests),
             "transport_sent": [(round(t, 6), p, d, m) for t, p, d, m in tp.sent],
             "transport_aborts": list(tp.aborts),
+            "transport_holds": len(tp.holds),
+            "dm13": list(self.dm13.log),
             "fast_packet_dropped": self.fast.dropped,
         }
 

@@ -12,6 +12,11 @@ per DTC (J1939-73 5.7.1, conversion method 4):
 With no active DTC the DTC field is all zero and bytes 7-8 are 0xFF; with one DTC the message is
 8 bytes (bytes 7-8 0xFF); with n >= 2 it is 2 + 4 n bytes and travels by the transport protocol
 (:mod:`dbc.transport`, BAM when broadcast).
+
+DM2, Previously Active DTCs (PGN 65227, 0xFECB), has DM1's format (the lamp fields the current
+lamp state) and is sent on request only. DM3 (65228, 0xFECC) and DM11 (65235, 0xFED3) carry no
+data: a Request for them clears the previously active or the active DTCs, and a
+destination-specific one is acknowledged through PGN 59392.
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 PGN_DM1 = 65226  # 0xFECA
+PGN_DM2 = 65227  # 0xFECB, previously active DTCs
+PGN_DM3 = 65228  # 0xFECC, clear previously active DTCs
+PGN_DM11 = 65235  # 0xFED3, clear active DTCs
 LAMPS = ("protect", "amber_warning", "red_stop", "malfunction_indicator")
 FLASH_OFF = 3  # "unavailable / do not flash"
 

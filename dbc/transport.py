@@ -17,6 +17,19 @@ after its CTS), T3 = 1250 ms (sender: after the last packet of a block, waiting 
 EndOfMsgAck), T4 = 1050 ms (sender: after a CTS(0), waiting for the next CTS). A connection that
 times out is aborted with reason 3; a BAM that times out is dropped (nobody to tell).
 
+Flow control (J1939-21 5.10.3): a receiver that cannot take more data answers an RTS, or ends a
+block, with CTS(0), a hold; it repeats CTS(0) every ``hold_repeat_s`` (400 ms, within Th) for as
+long as it holds, and sends CTS(n) when it can take data again. Two things make it hold: its
+reassembly buffer (``rx_buffer`` bytes shared by every open connection; a message is admitted
+when its whole size fits, so admitted sessions always finish) and the application
+(:meth:`Transport.hold`). A hold longer than ``max_hold_s`` ends in an abort with reason 2 (the
+resources were needed elsewhere), as does an RTS larger than the whole buffer. A DT packet that
+arrives while the receiver holds is aborted with reason 6. The sender waits T4 after every
+CTS(0). A sender that paces its packets inside a block (``dt_gap_s`` > 0) and receives a CTS
+before the block is out aborts with reason 4; with ``dt_gap_s`` = 0 (the default) a block leaves
+at once and that cannot happen. :meth:`Transport.abort_all` ends every connection with a reason
+(the node's layer uses reason 2 when its address is commanded elsewhere).
+
 Sessions: a receiver holds one connection per (source, destination) pair, so one BAM per source
 and one RTS/CTS connection per source to this node; a BAM from a source that has one open
 replaces it; an RTS for the PGN of an open connection restarts it, for another PGN it is aborted
@@ -54,6 +67,8 @@ T2_S = 1.250
 T3_S = 1.250
 T4_S = 1.050
 BAM_GAP_S = 0.050  # J1939-21: 50 to 200 ms between BAM data packets
+HOLD_REPEAT_S = 0.400  # CTS(0) repeated with 100 ms of margin inside Th
+MAX_HOLD_S = 10.0  # a receiver gives a connection up after holding it this long (reason 2)
 
 
 class AbortReason(IntEnum):
@@ -94,6 +109,8 @@ class _Rx:
     per_cts: int = 255
     next_seq: int = 1
     block_end: int = 0  # last sequence number of the current CTS block
+    held_since: float | None = None  # CTS(0) sent, no CTS(n) since
+    admitted: bool = False  # its size is reserved in the reassembly buffer
     buf: bytearray = field(default_factory=bytearray)
 
 
@@ -105,8 +122,9 @@ class _Tx:
     da: int
     priority: int
     deadline: float
-    state: str = "wait_cts"  # "wait_cts", "hold", "wait_eoma", "bam"
+    state: str = "wait_cts"  # "wait_cts", "hold", "sending", "wait_eoma", "bam"
     next_seq: int = 1
+    block_last: int = 0  # last packet of the block being paced out ("sending")
     retransmits: int = 0
 
     @property
@@ -147,8 +165,8 @@ class Transport:
     ``address`` is the node's own address (None: it holds none and takes no connection);
     ``max_per_cts`` the packets this receiver allows per CTS; ``max_retransmits`` how often a
     sender resends packets a CTS asks for again before it aborts (reason 5); ``sniff`` makes
-    it an observer. A sender puts out a whole CTS block at once, so it never sees a CTS in the
-    middle of one (reason 4 is understood on reception, never sent).
+    it an observer. ``rx_buffer`` (bytes, None: unlimited), ``hold_repeat_s``, ``max_hold_s``
+    and ``dt_gap_s`` are the flow-control parameters of the module docstring.
     """
 
     def __init__(
@@ -160,11 +178,20 @@ class Transport:
         bam_gap_s: float = BAM_GAP_S,
         sniff: bool = False,
         channel: str = "tractor",
+        rx_buffer: int | None = None,
+        hold_repeat_s: float = HOLD_REPEAT_S,
+        max_hold_s: float = MAX_HOLD_S,
+        dt_gap_s: float = 0.0,
     ) -> None:
         self.address = address
         self.max_per_cts = max(1, min(255, max_per_cts))
         self.max_retransmits = max_retransmits
         self.bam_gap_s = bam_gap_s
+        self.rx_buffer = rx_buffer
+        self.hold_repeat_s = hold_repeat_s
+        self.max_hold_s = max_hold_s
+        self.dt_gap_s = dt_gap_s
+        self._app_hold = False
         self.sniff = sniff
         self.channel = channel
         self._rx: dict[tuple[int, int], _Rx] = {}
@@ -174,6 +201,7 @@ class Transport:
         self.sent: list[tuple[float, int, int, str]] = []  # (t, pgn, da, "bam"/"rts_cts")
         self.aborts: list[tuple[float, str, int, int, int]] = []  # (t, role, pgn, peer, reason)
         self.dropped: list[tuple[float, int, int, str]] = []  # BAM lost: (t, pgn, sa, why)
+        self.holds: list[tuple[float, int, int]] = []  # CTS(0) sent: (t, pgn, sender)
 
     # ------------------------------------------------------------------ helpers
     def _cm(self, sa: int, da: int, data: bytes, t: float, priority: int = TP_PRIORITY):
@@ -200,6 +228,62 @@ class Transport:
         self._rx.clear()
         self._tx.clear()
         self._waiting.clear()
+
+    def abort_all(self, reason: int, t: float) -> list[can.Message]:
+        """End every connection-mode session, both roles, with a Connection Abort of
+        ``reason``; BAM sessions (which cannot be aborted) and queued messages are dropped."""
+        out: list[can.Message] = []
+        for r in list(self._rx.values()):
+            if r.da != GLOBAL:
+                out += self._abort(r.da, r.sa, r.pgn, reason, t, "receiver")
+        for s in list(self._tx.values()):
+            if s.da != GLOBAL:
+                out += self._abort(s.sa, s.da, s.pgn, reason, t, "sender")
+        self.reset()
+        return out
+
+    # ------------------------------------------------------------------ flow control
+    def hold(self, on: bool, t: float) -> list[can.Message]:
+        """The application cannot take more data (True) or can again (False). While on, every
+        RTS and every block end is answered with CTS(0); off, held sessions get CTS(n) now."""
+        self._app_hold = bool(on)
+        return [] if on else self._release(t)
+
+    def _free(self) -> float:
+        if self.rx_buffer is None or self.sniff:
+            return float("inf")
+        used = sum(r.size for r in self._rx.values() if r.admitted)
+        return self.rx_buffer - used
+
+    def _hold_cts(self, r: _Rx, t: float) -> list[can.Message]:
+        if r.held_since is None:
+            r.held_since = t
+            r.deadline = t + self.hold_repeat_s
+        else:  # a repeat: on the schedule of the first hold (a late poll does not drift it)
+            r.deadline = max(r.deadline + self.hold_repeat_s, t)
+        self.holds.append((t, r.pgn, r.sa))
+        data = bytes([CTS, 0, 255, 255, 255]) + _pgn3(r.pgn)
+        return [self._cm(r.da, r.sa, data, t)]
+
+    def _may_send(self, r: _Rx) -> bool:
+        """Whether ``r`` may get CTS(n) now (admitting it to the buffer if it fits)."""
+        if self._app_hold:
+            return False
+        if not r.admitted:
+            if r.size > self._free():
+                return False
+            r.admitted = True
+        return True
+
+    def _release(self, t: float) -> list[can.Message]:
+        """CTS(n) to every held session that may go on, oldest hold first."""
+        out: list[can.Message] = []
+        held = [r for r in self._rx.values() if r.held_since is not None]
+        for r in sorted(held, key=lambda x: x.held_since):
+            if self._may_send(r):
+                r.held_since = None
+                out += self._cts(r, t)
+        return out
 
     # ------------------------------------------------------------------ sender
     def send(
@@ -249,17 +333,37 @@ class Transport:
         """Timeouts and BAM pacing up to ``t``."""
         out: list[can.Message] = []
         t += 1e-9  # a timer due "at" t fires at t despite rounding
+        freed = False
         for key, r in list(self._rx.items()):
+            if t >= r.deadline and r.held_since is not None:
+                if t >= r.held_since + self.max_hold_s:  # the buffer stays needed elsewhere
+                    del self._rx[key]
+                    freed = True
+                    out += self._abort(r.da, r.sa, r.pgn, AbortReason.RESOURCES, t, "receiver")
+                elif self._may_send(r):
+                    r.held_since = None
+                    out += self._cts(r, t)
+                else:  # still holding: CTS(0) again within Th
+                    out += self._hold_cts(r, t)
+                continue
             if t >= r.deadline:
                 del self._rx[key]
+                freed = freed or r.admitted
                 if r.da == GLOBAL or self.sniff:
                     self.dropped.append((t, r.pgn, r.sa, "timeout"))
                     if r.da != GLOBAL:
                         self.aborts.append((t, "receiver", r.pgn, r.sa, AbortReason.TIMEOUT))
                 else:
                     out += self._abort(r.da, r.sa, r.pgn, AbortReason.TIMEOUT, t, "receiver")
+        if freed:
+            out += self._release(t)
         for s in list(self._tx.values()):
             if t < s.deadline:
+                continue
+            if s.state == "sending":  # a paced block: the next packet
+                out.append(self._dt(s, s.next_seq, t))
+                s.next_seq += 1
+                self._block_sent(s, t)
                 continue
             if s.state == "bam":
                 out.append(self._dt(s, s.next_seq, t))
@@ -315,23 +419,32 @@ class Transport:
                 return self._abort(da, sa, pgn, AbortReason.TOO_LARGE, t, "receiver")
             if size < 9 or n != (size + 6) // 7:
                 return self._abort(da, sa, pgn, AbortReason.OTHER, t, "receiver")
+            if old is not None:
+                del self._rx[(sa, da)]  # the same PGN again: the sender restarts
+            if self.rx_buffer is not None and not self.sniff and size > self.rx_buffer:
+                return self._abort(da, sa, pgn, AbortReason.RESOURCES, t, "receiver")
             per = min(per or 255, self.max_per_cts if not self.sniff else 255)
             r = _Rx(pgn, size, n, sa, da, t + T2_S, per_cts=per)
             self._rx[(sa, da)] = r
             if self.sniff:
                 r.block_end = n
                 return []
+            if not self._may_send(r):
+                return self._hold_cts(r, t)
             return self._cts(r, t)
         if ctrl == CTS:
             if self.sniff:
                 r = self._rx.get((da, sa))  # the CTS goes from the receiver to the sender
-                if r is not None:
+                if r is not None:  # a hold CTS(0) too: repeated within Th, T2 covers it
                     r.deadline = t + T2_S
                 return []
             s = self._tx.get(sa)
             if s is None or s.da == GLOBAL or s.sa != da or s.pgn != pgn:
                 return []
             n, nxt = d[1], d[2]
+            if s.state == "sending":  # a CTS while our block is still going out
+                out = self._abort(s.sa, s.da, s.pgn, AbortReason.CTS_WHILE_DT, t, "sender")
+                return out + self._close_tx(s, t)
             if n == 0:  # hold: the receiver repeats CTS(0) within Th, we wait up to T4
                 s.state = "hold"
                 s.deadline = t + T4_S
@@ -345,6 +458,13 @@ class Transport:
                     out = self._abort(s.sa, s.da, s.pgn, AbortReason.RETRANSMIT_LIMIT, t, "sender")
                     return out + self._close_tx(s, t)
             last = min(s.packets, nxt + n - 1)
+            if self.dt_gap_s > 0:  # paced: the first packet now, the others from poll()
+                s.block_last = last
+                s.next_seq = nxt + 1
+                s.state = "sending"
+                out = [self._dt(s, nxt, t)]
+                self._block_sent(s, t)
+                return out
             out = [self._dt(s, q, t) for q in range(nxt, last + 1)]
             s.next_seq = max(s.next_seq, last + 1)
             s.state = "wait_eoma" if s.next_seq > s.packets else "wait_cts"
@@ -353,23 +473,35 @@ class Transport:
         if ctrl == EOMA:
             if self.sniff:
                 return []
-            s = self._tx.get(sa)
-            if s is not None and s.da != GLOBAL and s.pgn == pgn:
+            s = self._tx.get(sa)  # (another sender's EndOfMsgAck from the same node is not ours)
+            if s is not None and s.da != GLOBAL and s.sa == da and s.pgn == pgn:
                 return self._close_tx(s, t)
             return []
         if ctrl == ABORT:
             reason = d[1]
             s = self._tx.get(sa)
-            if not self.sniff and s is not None and s.pgn == pgn and s.da != GLOBAL:
+            if not self.sniff and s is not None and s.pgn == pgn and s.da != GLOBAL and s.sa == da:
                 self.aborts.append((t, "peer_aborted_send", pgn, sa, reason))
                 return self._close_tx(s, t)
+            out: list[can.Message] = []
             for key in ((sa, da), (da, sa)):
                 r = self._rx.get(key)
                 if r is not None and r.pgn == pgn:
                     del self._rx[key]
                     self.aborts.append((t, "peer_aborted_receive", pgn, sa, reason))
-            return []
+                    if r.admitted and not self.sniff:
+                        out += self._release(t)
+            return out
         return []
+
+    def _block_sent(self, s: _Tx, t: float) -> None:
+        """After a paced packet: the next one after ``dt_gap_s``, or wait (T3) once the block
+        is out."""
+        if s.next_seq <= s.block_last:
+            s.deadline = t + self.dt_gap_s
+            return
+        s.state = "wait_eoma" if s.next_seq > s.packets else "wait_cts"
+        s.deadline = t + T3_S
 
     def _cts(self, r: _Rx, t: float) -> list[can.Message]:
         n = min(r.per_cts, r.packets - r.next_seq + 1)
@@ -383,6 +515,10 @@ class Transport:
         if r is None:
             return []  # J1939-21: a DT outside a session is ignored
         seq = d[0]
+        if r.held_since is not None and da != GLOBAL and not self.sniff:
+            del self._rx[(sa, da)]  # data while we hold the connection
+            out = self._abort(da, sa, r.pgn, AbortReason.UNEXPECTED_DT, t, "receiver")
+            return out + (self._release(t) if r.admitted else [])
         if seq != r.next_seq:
             del self._rx[(sa, da)]
             reason = (
@@ -393,7 +529,8 @@ class Transport:
             if da == GLOBAL or self.sniff:
                 self.dropped.append((t, r.pgn, sa, reason.name.lower()))
                 return []
-            return self._abort(da, sa, r.pgn, reason, t, "receiver")
+            out = self._abort(da, sa, r.pgn, reason, t, "receiver")
+            return out + (self._release(t) if r.admitted else [])
         r.buf += d[1:8]
         r.next_seq += 1
         if r.next_seq > r.packets:
@@ -403,8 +540,10 @@ class Transport:
             if da == GLOBAL or self.sniff:
                 return []
             eoma = bytes([EOMA, r.size & 0xFF, r.size >> 8, r.packets, 255]) + _pgn3(r.pgn)
-            return [self._cm(da, sa, eoma, t)]
+            return [self._cm(da, sa, eoma, t), *self._release(t)]
         if da != GLOBAL and not self.sniff and r.next_seq > r.block_end:
+            if self._app_hold:
+                return self._hold_cts(r, t)
             return self._cts(r, t)
         r.deadline = t + T1_S
         return []

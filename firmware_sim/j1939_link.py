@@ -1,22 +1,28 @@
-"""The steering controller's J1939 glue: what it answers, what it accepts, its DM1 content.
+"""The steering controller's J1939 glue: what it answers, what it accepts, what it clears.
 
 - :func:`make_layer`: the node's :class:`dbc.address_layer.J1939Layer` with the controller's
-  NAME and its DBC address; requests are answered for DM1, Software Identification and
-  Component Identification (Address Claimed is the claimer's), everything else is NACKed when
-  asked of this node alone.
+  NAME and its DBC address. Requests are answered for DM1, DM2 (previously active DTCs),
+  Software Identification and Component Identification (Address Claimed is the claimer's);
+  requests for DM3 and DM11 clear the previously active or the active DTCs (J1939-73) and are
+  acknowledged (ACK, or NACK while the steering is engaged: the diagnostic memory is not changed
+  while the controller steers); everything else is NACKed when asked of this node alone.
+  The transport protocol reassembles into one buffer of :data:`TP_RX_BUFFER` bytes (the MCU's
+  static buffer): a second connection waits (CTS hold) until the first is done.
 - :func:`network_filters`: acceptance filters for the frames the layer needs: Address Claimed
-  and Request to everybody or to the held address, TP.CM/TP.DT and Acknowledgement likewise,
-  and the NMEA 2000 GNSS Position Data fast packets (PGN 129029).
-- :class:`DtcTable`: the active DTCs of J1939-73 DM1 while in FAULT: the latched fault first
-  (its occurrence count is the cut-off logic's), then every other fault condition present at
-  the same time, each counted once per activation.
+  and Request to everybody or to the held address, TP.CM/TP.DT, Acknowledgement and DM13
+  likewise, and the NMEA 2000 GNSS Position Data fast packets (PGN 129029).
+
+The DTCs themselves are :class:`firmware_sim.dtc_memory.DtcMemory`'s.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from dbc.address_claim import PGN_ADDRESS_CLAIMED, Name
 from dbc.address_layer import J1939Layer
-from dbc.dm1 import PGN_DM1, Dtc
+from dbc.dm1 import PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11
+from dbc.dm13 import PGN_DM13
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.requests import (
     PGN_ACK,
@@ -27,10 +33,10 @@ from dbc.requests import (
     software_identification,
 )
 from dbc.transport import GLOBAL, PGN_TP_CM, PGN_TP_DT
-from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs
 
 SOFTWARE_VERSION = "ehpv-firmware_sim 0.1.0"
-_PDU1_NM = (PGN_REQUEST, PGN_TP_CM, PGN_TP_DT, PGN_ACK)
+_PDU1_NM = (PGN_REQUEST, PGN_TP_CM, PGN_TP_DT, PGN_ACK, PGN_DM13)
+TP_RX_BUFFER = 1785  # bytes: one message of the largest size
 
 
 def network_filters(own: int | None) -> list[tuple[int, int, bool]]:
@@ -43,8 +49,16 @@ def network_filters(own: int | None) -> list[tuple[int, int, bool]]:
     return out
 
 
-def make_layer(name: Name, address: int, dm1, on_address) -> J1939Layer:
-    """The controller's layer; ``dm1(t) -> bytes`` gives the DM1 a request is answered with."""
+def make_layer(
+    name: Name,
+    address: int,
+    dm1: Callable[[float], bytes],
+    dm2: Callable[[float], bytes],
+    clear: Callable[[int, float], int],
+    on_address: Callable[[int | None], None],
+) -> J1939Layer:
+    """The controller's layer: ``dm1(t)`` and ``dm2(t)`` give DM1's and DM2's data,
+    ``clear(pgn, t)`` carries out a DM3 or DM11 and returns the Acknowledgement control byte."""
     software = software_identification(SOFTWARE_VERSION)
     component = component_identification(
         "ehpv", "SteeringController", f"{name.identity_number:07d}", f"{name.ecu_instance}"
@@ -53,37 +67,18 @@ def make_layer(name: Name, address: int, dm1, on_address) -> J1939Layer:
     def provide(pgn: int, t: float) -> bytes | None:
         if pgn == PGN_DM1:
             return dm1(t)
+        if pgn == PGN_DM2:
+            return dm2(t)
         if pgn == PGN_SOFTWARE_ID:
             return software
         if pgn == PGN_COMPONENT_ID:
             return component
         return None
 
-    return J1939Layer(name, address, provider=provide, on_address=on_address)
+    def command(pgn: int, t: float) -> int | None:
+        return clear(pgn, t) if pgn in (PGN_DM3, PGN_DM11) else None
 
-
-class DtcTable:
-    """Active DTCs for DM1 (see the module docstring)."""
-
-    def __init__(self) -> None:
-        self.occurrences: dict[ExitReason, int] = {}
-        self._active: set[ExitReason] = set()
-
-    def active(self, cut: CutoffLogic, fault: ExitReason | None, inp: SafetyInputs | None):
-        """The DTC list: the latched ``fault`` (None: nothing active), then the others present."""
-        if fault is None:
-            self._active = set()
-            return []
-        present: list[ExitReason] = []
-        if inp is not None:
-            f = cut._integrity_fault(inp)
-            present = ([f] if f is not None else []) + cut._timeouts(inp)
-        reasons = [fault] + [r for r in dict.fromkeys(present) if r != fault]
-        reasons = [r for r in reasons if r.spn > 0]
-        now = set(reasons)
-        for r in now - self._active:
-            self.occurrences[r] = min(126, self.occurrences.get(r, 0) + 1)
-        self._active = now
-        oc = {r: self.occurrences[r] for r in reasons}
-        oc[fault] = cut.occurrences.get(fault, 1)
-        return [Dtc(r.spn, r.fmi, oc[r]) for r in reasons]
+    return J1939Layer(
+        name, address, provider=provide, on_address=on_address, command=command,
+        rx_buffer=TP_RX_BUFFER,
+    )  # fmt: skip

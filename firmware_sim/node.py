@@ -38,11 +38,13 @@ import can
 
 from dbc import Codec, load_database
 from dbc.address_claim import Name
-from dbc.dm1 import PGN_DM1, decode_dm1, encode_dm1
+from dbc.dm1 import PGN_DM1, PGN_DM3, decode_dm1, encode_dm1
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
+from dbc.requests import ACK, NACK
 from firmware_sim import j1939_link, status_tx
 from firmware_sim.config import FirmwareConfig, load_firmware_config
 from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
+from firmware_sim.dtc_memory import DtcMemory
 from firmware_sim.gps_target import (
     LocalFrame,
     PathFollower,
@@ -251,9 +253,10 @@ class FirmwareNode:
         # J1939 network management, requests, transport protocol: every tractor frame passes it
         self.j1939 = j1939_link.make_layer(
             Name.for_steering_controller(), self.codec["tractor"].sa, self._dm1_data,
-            self._follow_address,
+            self._dm2_data, self._clear_dtcs, self._follow_address,
         )  # fmt: skip
-        self.dtcs = j1939_link.DtcTable()
+        self.dtcs = DtcMemory()
+        self.suspended_broadcasts = 0  # frames a DM13 kept back
         self._last_inputs: SafetyInputs | None = None
         self.gnss_fix: tuple | None = None  # (t, lat, lon, PGN) of the last position taken
         self.gnss_fixes: dict[int, int] = {}  # PGN -> positions taken
@@ -731,6 +734,9 @@ class FirmwareNode:
 
     def _status_finish(self, t: float) -> None:
         self._status_jobs += 1
+        if not self.j1939.broadcasting(t):  # J1939-73 DM13: the status broadcasts stop
+            self.suspended_broadcasts += 2 + (self._status_jobs % 10 == 0)
+            return
         tr = self.codec["tractor"]
         cut = self.cutoff
         st = self.state
@@ -768,10 +774,13 @@ class FirmwareNode:
     def _active_dtcs(self):
         cut = self.cutoff
         f = cut.fault if self.state == State.FAULT else None
-        return self.dtcs.active(cut, f, self._last_inputs)
+        return self.dtcs.update(cut, f, self._last_inputs)
 
     def _send_dm1(self, t: float) -> None:
         dtcs = self._active_dtcs()
+        if not self.j1939.broadcasting(t):  # DM13: no DM1 broadcast (a request still gets it)
+            self.suspended_broadcasts += 1
+            return
         if len(dtcs) > 1:  # J1939-73: 2 + 4 n bytes, broadcast by the transport protocol (BAM)
             lamps, flash = status_tx.dm1_lamps(True)
             for m in self.j1939.send_pg(PGN_DM1, encode_dm1(dtcs, lamps, flash), t):
@@ -784,6 +793,22 @@ class FirmwareNode:
         """DM1 as a request is answered with it (the same content as the broadcast)."""
         dtcs = self._active_dtcs()
         return encode_dm1(dtcs, *status_tx.dm1_lamps(bool(dtcs)))
+
+    def _dm2_data(self, t: float) -> bytes:
+        """J1939-73 DM2: the previously active DTCs, the lamps as they are now."""
+        active = self._active_dtcs()  # brings the previously active set up to date
+        return encode_dm1(self.dtcs.previously_active(), *status_tx.dm1_lamps(bool(active)))
+
+    def _clear_dtcs(self, pgn: int, t: float) -> int:
+        """DM3 (previously active) or DM11 (active) clear; NACK while the steering is engaged."""
+        if self.state == State.ENGAGED:
+            return NACK
+        self._active_dtcs()
+        if pgn == PGN_DM3:
+            self.dtcs.clear_previous()
+        else:
+            self.dtcs.clear_active()
+        return ACK
 
     def _background_finish(self, t: float) -> None:
         self.mcu.kick(t)
@@ -830,6 +855,11 @@ class FirmwareNode:
             "safe_events": list(self.safe_events),
             "not_ready": list(cut.not_ready),
             "j1939": self.j1939.report(),
+            "dtcs": {
+                "occurrences": {r.name: n for r, n in self.dtcs.occurrences.items()},
+                "previously_active": [(d.spn, d.fmi, d.oc) for d in self.dtcs.previously_active()],
+            },
+            "suspended_broadcasts": self.suspended_broadcasts,
             "gnss": {
                 "fixes": {str(k): v for k, v in self.gnss_fixes.items()},
                 "last": None
