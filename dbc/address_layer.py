@@ -175,6 +175,11 @@ class J1939Layer:
             out.append(m)
         return out
 
+    def hold(self, on: bool, t: float) -> None:
+        """The node cannot take transport data now (True: CTS(0) holds) or can again."""
+        self._out += self.transport.hold(on, t)
+        self._due(t)
+
     def send_pg(
         self, pgn: int, data: bytes, t: float, da: int = GLOBAL, priority: int = 6
     ) -> list[can.Message]:

@@ -5,7 +5,9 @@ a bare layer node, in wall-clock time.
 Covered: both claim orders and both NAME orders of an address conflict; requests answered
 (Address Claimed, DM1, Software Identification by RTS/CTS) and NACKed (destination-specific,
 unsupported PGN) or left unanswered (global); a 14-byte DM1 both ways by BAM and by RTS/CTS;
-a stop after a lost claim that sends nothing from the lost address.
+a stop after a lost claim that sends nothing from the lost address; our CTS(0) hold against
+can-j1939's sender (repeated within Th it waits, too late it aborts); a Commanded Address sent
+by can-j1939 (BAM); DM2, DM3 and DM11 requests and DM13 stop/start from can-j1939.
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ import pytest
 
 j1939 = pytest.importorskip("j1939")
 
-from dbc.address_claim import NULL, Name  # noqa: E402
+from dbc.address_claim import NULL, PGN_COMMANDED_ADDRESS, Name  # noqa: E402
 from dbc.address_layer import J1939Layer, J1939Node  # noqa: E402
-from dbc.dm1 import PGN_DM1, Dtc, decode_dm1, encode_dm1  # noqa: E402
+from dbc.dm1 import PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11, Dtc, decode_dm1, encode_dm1  # noqa: E402
+from dbc.dm13 import PGN_DM13, START, STOP, dm13  # noqa: E402
 from dbc.requests import PGN_ACK, PGN_SOFTWARE_ID  # noqa: E402
-from dbc.transport import TR_S  # noqa: E402
+from dbc.transport import TH_S, TR_S, AbortReason  # noqa: E402
 from firmware_sim.node import FirmwareNode  # noqa: E402
 
 OURS = Name.for_steering_controller()
@@ -278,20 +281,26 @@ def test_j1939_14_byte_dm1_to_can_j1939_by_bam_and_by_rts_cts(channel):
     assert [x["spn"] for x in decode_dm1(got[1][1])["dtcs"]] == [520192, 1807, 190]
 
 
+def _peer_rts(peer: Peer, pgn: int, data: bytes):
+    """can-j1939's connection-mode sender, to us (its send_pgn broadcasts every PDU2 PGN):
+    its own RTS, then its CTS/DT/EndOfMsgAck handling. Returns its data link layer."""
+    dll = peer.ecu.j1939_dll
+    n = (len(data) + 6) // 7
+    dll._snd_buffer[dll._buffer_hash(PEER_SA, SA)] = {
+        "pgn": pgn, "priority": 6, "message_size": len(data), "num_packages": n,
+        "data": list(data), "state": dll.SendBufferState.WAITING_CTS,
+        "deadline": time.time() + dll.Timeout.T3, "src_address": PEER_SA,
+        "dest_address": SA, "next_packet_to_send": 0, "next_wait_on_cts": 0,
+    }  # fmt: skip
+    dll._J1939_21__send_tp_rts(PEER_SA, SA, 6, pgn, len(data), n, 1)
+    return dll
+
+
 def test_j1939_14_byte_dm1_from_can_j1939_by_bam_and_by_rts_cts(channel):
     with _dm1_pair(channel) as (quiet, _, run, peer):
         peer.ecu.send_pgn(0, 0xFE, 0xCA, 6, PEER_SA, list(DM1_3))  # BAM
         run.run(0.6, until=lambda: quiet.pgs)
-        # can-j1939's send_pgn broadcasts every PDU2 PGN; its connection-mode sender is used
-        # directly (its own RTS, then its CTS/DT/EndOfMsgAck handling) for a DM1 to us.
-        dll = peer.ecu.j1939_dll
-        dll._snd_buffer[dll._buffer_hash(PEER_SA, SA)] = {
-            "pgn": PGN_DM1, "priority": 6, "message_size": 14, "num_packages": 2,
-            "data": list(DM1_3), "state": dll.SendBufferState.WAITING_CTS,
-            "deadline": time.time() + dll.Timeout.T3, "src_address": PEER_SA,
-            "dest_address": SA, "next_packet_to_send": 0, "next_wait_on_cts": 0,
-        }  # fmt: skip
-        dll._J1939_21__send_tp_rts(PEER_SA, SA, 6, PGN_DM1, 14, 2, 1)
+        dll = _peer_rts(peer, PGN_DM1, DM1_3)
         run.run(0.8, until=lambda: len(quiet.pgs) >= 2)
         run.run(0.1)
         left = dict(dll._snd_buffer)
@@ -302,3 +311,86 @@ def test_j1939_14_byte_dm1_from_can_j1939_by_bam_and_by_rts_cts(channel):
     assert left == {}  # our EndOfMsgAck closed the peer's session
     cts = [f for f in run.sent if (f.arbitration_id >> 8) & 0xFFFF == 0xEC2A and f.data[0] == 17]
     assert cts, "we sent CTS to the peer"
+
+
+# ---------------------------------------------------------------------------- flow control
+@pytest.mark.parametrize("repeat", [0.4, 0.8], ids=["cts0_within_th", "cts0_too_late"])
+def test_j1939_our_cts0_hold_keeps_a_can_j1939_sender_waiting(channel, repeat):
+    with _dm1_pair(channel) as (quiet, layer, run, peer):
+        layer.transport.hold_repeat_s = repeat
+        layer.hold(True, run.t)  # we cannot take data: the peer's RTS gets CTS(0)
+        dll = _peer_rts(peer, PGN_DM1, DM1_3)
+        run.run(1.5)
+        held = dict(dll._snd_buffer)
+        layer.hold(False, run.t)
+        run.run(0.5, until=lambda: quiet.pgs)
+        run.run(0.05)
+    holds = [f for f in run.sent if f.arbitration_id == 0x1CEC2A13 and f.data[:2] == b"\x11\x00"]
+    gaps = [b.timestamp - a.timestamp for a, b in itertools.pairwise(holds)]
+    if repeat < TH_S:  # repeated within Th: can-j1939 keeps the connection, then sends
+        assert len(holds) >= 4 and max(gaps) < TH_S and held
+        assert [(pg.data, pg.via) for pg in quiet.pgs] == [(DM1_3, "rts_cts")]
+        assert not layer.transport.aborts
+    else:  # can-j1939 gives up after Th without a repeat: its abort, reason 3 (timeout)
+        assert not held and quiet.pgs == []
+        assert [a[1:] for a in layer.transport.aborts] == [
+            ("peer_aborted_receive", PGN_DM1, PEER_SA, AbortReason.TIMEOUT)
+        ]
+
+
+# ---------------------------------------------------------------------------- J1939-81, -73
+def test_j1939_commanded_address_from_can_j1939_moves_the_firmware(channel):
+    sniff = Sniffer(channel)
+    fw, run = _firmware(channel)
+    peer = Peer(channel, OURS.value + 5, PEER_SA)
+    try:
+        peer.start_and_wait()
+        run.run(0.4)
+        cmd = OURS.to_bytes() + bytes([0x1C])  # 9 bytes: can-j1939 sends them by BAM
+        peer.ecu.send_pgn(0, PGN_COMMANDED_ADDRESS >> 8, PGN_COMMANDED_ADDRESS & 0xFF, 6,
+                          PEER_SA, list(cmd))  # fmt: skip
+        run.run(0.8, until=lambda: fw.j1939.held(run.t) == 0x1C)
+        t_moved = run.t
+        peer.ca.send_request(0, PGN_SOFTWARE_ID, SA)  # the old address: nobody answers
+        peer.ca.send_request(0, PGN_SOFTWARE_ID, 0x1C)
+        run.run(0.8, until=lambda: peer.of(PGN_SOFTWARE_ID))
+        run.run(0.1)
+    finally:
+        peer.close()
+        run.close()
+    assert fw.j1939.held(run.t) == 0x1C
+    assert [sa for sa, _ in peer.of(PGN_SOFTWARE_ID)] == [0x1C]
+    assert not [a for a in peer.of(PGN_ACK) if a[0] == SA]
+    wire = sniff.frames()
+    claim = next(f for f in wire if f.arbitration_id == 0x18EEFF1C)
+    assert bytes(claim.data) == OURS.to_bytes()
+    late = [f for f in wire if f.arbitration_id & 0xFF == SA and f.timestamp > claim.timestamp]
+    assert late == [] and t_moved - claim.timestamp < 0.5
+
+
+def test_j1939_dm2_dm3_dm11_and_dm13_with_can_j1939(channel):
+    _, run = _firmware(channel)
+    peer = Peer(channel, OURS.value + 9, PEER_SA)
+    try:
+        peer.start_and_wait()
+        run.run(0.4)
+        for pgn in (PGN_DM2, PGN_DM3, PGN_DM11):
+            peer.ca.send_request(0, pgn, SA)
+        run.run(0.5, until=lambda: len(peer.of(PGN_ACK)) >= 2 and peer.of(PGN_DM2))
+        peer.ecu.send_pgn(0, PGN_DM13 >> 8, 0xFF, 6, PEER_SA, list(dm13(current=STOP)))
+        t_stop = run.t
+        run.run(1.2)
+        peer.ecu.send_pgn(0, PGN_DM13 >> 8, 0xFF, 6, PEER_SA, list(dm13(current=START)))
+        t_start = run.t
+        run.run(0.4)
+    finally:
+        peer.close()
+        run.close()
+    ((sa, dm2),) = peer.of(PGN_DM2)
+    assert sa == SA and decode_dm1(dm2)["dtcs"] == [] and len(dm2) == 8
+    acks = [(sa, d[0], d[4], int.from_bytes(d[5:8], "little")) for sa, d in peer.of(PGN_ACK)]
+    assert acks == [(SA, 0, PEER_SA, PGN_DM3), (SA, 0, PEER_SA, PGN_DM11)]  # ACK: cleared
+    status = [f.timestamp for f in run.sent if f.arbitration_id == 0x18FF4013]
+    assert not [t for t in status if t_stop + 0.03 < t < t_start]  # stopped by DM13
+    assert len([t for t in status if t > t_start + 0.03]) >= 2  # started again
+    assert len([t for t in status if t < t_stop]) >= 2
