@@ -240,3 +240,38 @@ def test_j1939_commanded_address_moves_the_controller_and_aborts_its_sessions():
     (sw,) = [pg for pg in tool.pgs if pg.pgn == PGN_SOFTWARE_ID]
     assert sw.sa == 0x1C and sw.t > 1.0
     assert fw.report()["j1939"]["address"] == 0x1C
+
+
+def _bam(pgn: int, data: bytes, t0: float) -> list[tuple[float, can.Message]]:
+    """The frames of a BAM from the tool, with the times they leave."""
+    tx = Transport(TOOL)
+    out = [(t0, f) for f in tx.send(pgn, data, TOOL, 0xFF, t0)]
+    t = t0
+    while tx.busy:
+        t = round(t + 0.05, 6)
+        out += [(t, f) for f in tx.poll(t)]
+    return out
+
+
+def test_j1939_commanded_address_gives_an_address_back_after_cannot_claim():
+    from dbc.address_claim import claim_frame
+    from dbc.address_layer import J1939Layer
+
+    ours = Name.for_steering_controller()
+    layer = J1939Layer(ours, SA, claim=True)
+    layer.poll(0.0)
+    layer.receive(claim_frame(Name(identity_number=1), SA), 0.1)  # a lower NAME wins 0x13
+    out = layer.poll(0.3)
+    assert layer.claimer.state == "cannot_claim" and layer.held(0.3) is None
+    for t, f in _bam(PGN_COMMANDED_ADDRESS, ours.to_bytes() + bytes([254]), 0.4):
+        layer.receive(f, t)  # 254 is no address: refused
+    assert layer.claimer.state == "cannot_claim"
+    for t, f in _bam(PGN_COMMANDED_ADDRESS, ours.to_bytes() + bytes([0x1E]), 0.6):
+        layer.receive(f, t)
+    t_cmd = t  # the BAM's last packet
+    out = layer.poll(t_cmd)
+    assert [f.arbitration_id for f in out] == [0x18EEFF1E]
+    assert layer.held(t_cmd + 0.249) is None and layer.held(t_cmd + 0.251) == 0x1E  # 250 ms
+    assert [ev for _, ev, _ in layer.claimer.log][-4:] == [
+        "cannot_claim", "commanded_refused", "commanded", "claim",
+    ]  # fmt: skip
