@@ -127,6 +127,21 @@ def _firmware(channel, claim=True):
     return fw, Runner(fw, channel)
 
 
+@contextlib.contextmanager
+def _firmware_pair(channel, name_offset: int):
+    """The claiming firmware and a can-j1939 peer at PEER_SA (NAME ours + ``name_offset``),
+    both claimed; closed after the block."""
+    fw, run = _firmware(channel)
+    peer = Peer(channel, OURS.value + name_offset, PEER_SA)
+    try:
+        peer.start_and_wait()
+        run.run(0.4)
+        yield fw, run, peer
+    finally:
+        peer.close()
+        run.close()
+
+
 # ---------------------------------------------------------------------------- address conflicts
 @pytest.mark.parametrize("we_first", [True, False], ids=["we_claim_first", "peer_claims_first"])
 @pytest.mark.parametrize("we_win", [True, False], ids=["our_name_lower", "peer_name_lower"])
@@ -193,11 +208,7 @@ def test_j1939_stop_after_a_lost_claim_sends_nothing_from_the_lost_address(chann
 # ---------------------------------------------------------------------------- requests
 def test_j1939_requests_answered_nacked_and_silent_with_can_j1939(channel):
     sniff = Sniffer(channel)
-    fw, run = _firmware(channel)
-    peer = Peer(channel, OURS.value + 7, PEER_SA)
-    try:
-        peer.start_and_wait()
-        run.run(0.4)
+    with _firmware_pair(channel, 7) as (fw, run, peer):
         peer.ca.send_request(0, 0xEE00, SA)  # Address Claimed
         peer.ca.send_request(0, PGN_DM1, SA)  # DM1: 8 bytes, one frame
         peer.ca.send_request(0, PGN_SOFTWARE_ID, SA)  # > 8 bytes: RTS/CTS to the requester
@@ -205,9 +216,6 @@ def test_j1939_requests_answered_nacked_and_silent_with_can_j1939(channel):
         peer.ca.send_request(0, 0xFEE6, 0xFF)  # Time/Date, global: not served -> silent
         run.run(0.6, until=lambda: peer.of(PGN_SOFTWARE_ID))
         run.run(0.2)
-    finally:
-        peer.close()
-        run.close()
     assert fw.j1939.requests == {"answered": 2, "nacked": 1, "ignored": 1}
     ((sa, sw),) = peer.of(PGN_SOFTWARE_ID)
     assert sa == SA and sw[0] == 1 and sw.endswith(b"*") and len(sw) > 8
@@ -341,23 +349,15 @@ def test_j1939_our_cts0_hold_keeps_a_can_j1939_sender_waiting(channel, repeat):
 # ---------------------------------------------------------------------------- J1939-81, -73
 def test_j1939_commanded_address_from_can_j1939_moves_the_firmware(channel):
     sniff = Sniffer(channel)
-    fw, run = _firmware(channel)
-    peer = Peer(channel, OURS.value + 5, PEER_SA)
-    try:
-        peer.start_and_wait()
-        run.run(0.4)
+    with _firmware_pair(channel, 5) as (fw, run, peer):
         cmd = OURS.to_bytes() + bytes([0x1C])  # 9 bytes: can-j1939 sends them by BAM
         peer.ecu.send_pgn(0, PGN_COMMANDED_ADDRESS >> 8, PGN_COMMANDED_ADDRESS & 0xFF, 6,
                           PEER_SA, list(cmd))  # fmt: skip
         run.run(0.8, until=lambda: fw.j1939.held(run.t) == 0x1C)
-        t_moved = run.t
         peer.ca.send_request(0, PGN_SOFTWARE_ID, SA)  # the old address: nobody answers
         peer.ca.send_request(0, PGN_SOFTWARE_ID, 0x1C)
         run.run(0.8, until=lambda: peer.of(PGN_SOFTWARE_ID))
         run.run(0.1)
-    finally:
-        peer.close()
-        run.close()
     assert fw.j1939.held(run.t) == 0x1C
     assert [sa for sa, _ in peer.of(PGN_SOFTWARE_ID)] == [0x1C]
     assert not [a for a in peer.of(PGN_ACK) if a[0] == SA]
@@ -365,15 +365,13 @@ def test_j1939_commanded_address_from_can_j1939_moves_the_firmware(channel):
     claim = next(f for f in wire if f.arbitration_id == 0x18EEFF1C)
     assert bytes(claim.data) == OURS.to_bytes()
     late = [f for f in wire if f.arbitration_id & 0xFF == SA and f.timestamp > claim.timestamp]
-    assert late == [] and t_moved - claim.timestamp < 0.5
+    assert late == []
+    log = {ev: t for t, ev, a in fw.j1939.claimer.log if a == 0x1C}
+    assert 0.25 <= log["claimed"] - log["commanded"] < 0.3  # claimed, then 250 ms of silence
 
 
 def test_j1939_dm2_dm3_dm11_and_dm13_with_can_j1939(channel):
-    _, run = _firmware(channel)
-    peer = Peer(channel, OURS.value + 9, PEER_SA)
-    try:
-        peer.start_and_wait()
-        run.run(0.4)
+    with _firmware_pair(channel, 9) as (_, run, peer):
         for pgn in (PGN_DM2, PGN_DM3, PGN_DM11):
             peer.ca.send_request(0, pgn, SA)
         run.run(0.5, until=lambda: len(peer.of(PGN_ACK)) >= 2 and peer.of(PGN_DM2))
@@ -383,9 +381,6 @@ def test_j1939_dm2_dm3_dm11_and_dm13_with_can_j1939(channel):
         peer.ecu.send_pgn(0, PGN_DM13 >> 8, 0xFF, 6, PEER_SA, list(dm13(current=START)))
         t_start = run.t
         run.run(0.4)
-    finally:
-        peer.close()
-        run.close()
     ((sa, dm2),) = peer.of(PGN_DM2)
     assert sa == SA and decode_dm1(dm2)["dtcs"] == [] and len(dm2) == 8
     acks = [(sa, d[0], d[4], int.from_bytes(d[5:8], "little")) for sa, d in peer.of(PGN_ACK)]
