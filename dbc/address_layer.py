@@ -266,8 +266,11 @@ class J1939Layer:
         if new > 253 or c.state == "idle":
             c.log.append((t, "commanded_refused", new))
             return
-        # the sessions of the old address end now, from it, while it is still held
-        self._ready += self.outgoing(self.transport.abort_all(AbortReason.RESOURCES, t), t)
+        # what the old address still owes (the command's own EndOfMsgAck) and the aborts of
+        # its other sessions leave now, from it, while it is still held
+        pending, self._out = self._out, []
+        pending += self.transport.abort_all(AbortReason.RESOURCES, t)
+        self._ready += self.outgoing(pending, t)
         self._out += c.command(new, t)
         self._sync(t)
 

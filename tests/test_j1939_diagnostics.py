@@ -275,3 +275,25 @@ def test_j1939_commanded_address_gives_an_address_back_after_cannot_claim():
     assert [ev for _, ev, _ in layer.claimer.log][-4:] == [
         "cannot_claim", "commanded_refused", "commanded", "claim",
     ]  # fmt: skip
+
+
+def test_j1939_commanded_address_by_rts_cts_to_the_node():
+    from dbc.address_layer import J1939Layer
+
+    ours = Name.for_steering_controller()
+    layer = J1939Layer(ours, SA)  # holds 0x13 without claiming (the co-simulation's way)
+    layer.poll(0.0)
+    tool = Transport(TOOL)
+    pending = tool.send(PGN_COMMANDED_ADDRESS, ours.to_bytes() + bytes([0x20]), TOOL, SA, 0.1)
+    wire = []
+    while pending:  # RTS, CTS, DT, DT, EndOfMsgAck
+        f = pending.pop(0)
+        wire.append(f)
+        if f.arbitration_id & 0xFF == TOOL:
+            layer.receive(f, 0.1)
+            pending += layer.poll(0.1)
+        else:
+            pending += tool.receive(f, 0.1)
+    assert [f.data[0] for f in wire if pgn_of(f)[0] == PGN_TP_CM] == [16, 17, 19]
+    assert layer.claimer.address == 0x20 and not tool.busy
+    assert [f.arbitration_id for f in layer.poll(0.2)] == [] and layer.held(0.36) == 0x20

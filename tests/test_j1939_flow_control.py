@@ -62,8 +62,8 @@ class Wire:
 
 
 def test_j1939_receiver_holds_with_cts0_within_th_and_the_sender_waits():
-    tx, rx = Transport(0x13), Transport(0x20, max_per_cts=2)
-    w = Wire(tx, rx)
+    tx, rx, spy = Transport(0x13), Transport(0x20, max_per_cts=2), Transport(sniff=True)
+    w = Wire(tx, rx, spy)
     rx.hold(True, 0.0)  # the application cannot take data now
     w.put(tx, tx.send(PGN, PAYLOAD, 0x13, 0x20, 0.0), 0.0)
     w.run(0.0, 2.0)
@@ -77,6 +77,8 @@ def test_j1939_receiver_holds_with_cts0_within_th_and_the_sender_waits():
     (pg,) = rx.take()
     assert pg.data == PAYLOAD and not tx.busy and not rx.busy
     assert [f.data[1] for _, f in w.sent_by(rx, CTS)][-3:] == [2, 2, 1]
+    (seen,) = spy.take()  # an observer follows the held connection too (monitor, logs)
+    assert seen.data == PAYLOAD and not w.sent_by(spy)
 
 
 def test_j1939_sender_honours_a_hold_for_t4_then_aborts_with_timeout():
