@@ -20,7 +20,9 @@ task drains the tractor FIFO (100 Hz), each frame decoded by the ``dbc`` codec (
 included). Sent: ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms and on every state change)
 on steering_io; ``EHPV_SpoolSetpoint`` (10 ms), ``GuidanceMachineStatus`` and
 ``SteeringControllerStatus`` (100 ms), ``DM1`` (1 s and on change) on tractor (contents:
-:mod:`firmware_sim.status_tx`).
+:mod:`firmware_sim.status_tx`). A J1939-73 DM13 stops the status and DM1 broadcasts (not the
+spool set-point, a command to the valve); requests for DM1, DM2, DM3 and DM11 go through the
+J1939 layer to one DTC memory (:mod:`firmware_sim.j1939_link`, :mod:`firmware_sim.dtc_memory`).
 
 Operator and test hooks: ``set_engage_switch(on, t=None)``, ``request_reset()``,
 ``hang_main_loop(t0, t1)``, ``stall_cpu(t0, t1)``. ``report()`` returns per-task load, response
