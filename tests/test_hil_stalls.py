@@ -77,7 +77,11 @@ def _stall(parent: int, stop: threading.Event, seen: list[int]) -> None:
 def test_firmware_process_stopped_again_and_again_keeps_the_loop_safe_and_whole(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     argv = [sys.executable, "-m", "tools", "hil", "run", "--duration", "2.5", "--json"]
-    argv += ["--time-scale", "0.1", "--force"]  # the stalls are the test, not the machine
+    argv += [
+        "--time-scale",
+        "0.1",
+        "--ignore-preflight",
+    ]  # the stalls are the test, not the machine
     p = subprocess.Popen(argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)  # fmt: skip
     stop, seen = threading.Event(), []
