@@ -76,13 +76,90 @@ def test_blf_log_is_not_truncated(tmp_path, capsys):
     assert out.read_bytes() == before
 
 
-def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys):
+def _no_hil_start(monkeypatch):
+    """Make loading a HIL scenario (the first step of any run) fail the test."""
+    from tools import hil
+
+    def started(*a, **k):
+        raise AssertionError("the outputs were not checked before the run started")
+
+    monkeypatch.setattr(hil, "load_hil_scenario", started)
+
+
+def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys, monkeypatch):
     _user_file(tmp_path / "plant.log")
-    t0 = time.monotonic()
+    _no_hil_start(monkeypatch)  # refused before the preflight and any node process
     rc, _, err = _cli(capsys, "hil", "run", "--log-dir", str(tmp_path), "--interface", "virtual")
     _one_line_error(rc, err, "plant.log", "exists")
-    assert time.monotonic() - t0 < 5.0  # refused before any node process started
     assert (tmp_path / "plant.log").read_text() == "the user's own data\n"
+
+
+@pytest.mark.parametrize(
+    "role,option,name",
+    [
+        ("plant", "--log", "plant.log"),
+        ("firmware", "--log", "fw.blf"),
+        ("plant", "--trace", "trace.npz"),
+        ("firmware", "--timeline", "tl.npz"),
+        ("plant", "--stats", "stats.json"),
+    ],
+)
+def test_hil_node_refuses_an_existing_output_before_starting(
+    tmp_path, capsys, monkeypatch, role, option, name
+):
+    target = _user_file(tmp_path / name)
+    _no_hil_start(monkeypatch)  # refused before the preflight and the run
+    argv = ["hil", role, "--interface", "virtual", "--duration", "0.3", option, str(target)]
+    rc, _, err = _cli(capsys, *argv)
+    _one_line_error(rc, err, name, "exists", "--force")
+    assert target.read_text() == "the user's own data\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
+@pytest.mark.parametrize("option", ["--trace", "--timeline"])
+def test_hil_node_archive_needs_the_npz_suffix(tmp_path, capsys, option):
+    rc, _, err = _cli(capsys, "hil", "plant", "--interface", "virtual", option, str(tmp_path / "t"))
+    _one_line_error(rc, err, "suffix", ".npz")
+
+
+def test_hil_node_writes_every_output_by_the_policy(tmp_path, capsys):
+    outs = {"--log": "p.blf", "--trace": "t.npz", "--timeline": "tl.npz", "--stats": "s.json"}
+    argv = ["hil", "plant", "--interface", "virtual", "--duration", "0.3", "--skip-preflight"]
+    for opt, name in outs.items():
+        argv += [opt, str(tmp_path / name)]
+    rc, _, err = _cli(capsys, *argv)
+    assert rc == 0, err
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted([*outs.values(), "p.blf.channels.json"])  # no temporary left
+    for name in outs.values():
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~_umask()
+    assert set(np.load(tmp_path / "t.npz")) >= {"t", "spool_position"}
+    assert "timeline" in np.load(tmp_path / "tl.npz")
+    os.chmod(tmp_path / "t.npz", 0o640)
+    rc, _, err = _cli(capsys, *argv, "--force")
+    assert rc == 0, err
+    assert stat.S_IMODE((tmp_path / "t.npz").stat().st_mode) == 0o640  # --force kept the mode
+    assert sorted(p.name for p in tmp_path.iterdir()) == names
+
+
+def test_hil_run_refuses_an_existing_timeline_before_starting(tmp_path, capsys, monkeypatch):
+    _user_file(tmp_path / "firmware.npz")
+    _no_hil_start(monkeypatch)
+    rc, _, err = _cli(
+        capsys, "hil", "run", "--timeline-dir", str(tmp_path), "--interface", "virtual"
+    )
+    _one_line_error(rc, err, "firmware.npz", "exists", "--force")
+    assert (tmp_path / "firmware.npz").read_text() == "the user's own data\n"
+
+
+def test_hil_force_overwrites_outputs_but_does_not_override_the_preflight(tmp_path, capsys):
+    """--force is about outputs, as in every other command; --ignore-preflight about the
+    machine."""
+    argv = ["hil", "run", "--duration", "0.3", "--time-scale", "9", "--rt-priority", "0"]
+    rc, _, err = _cli(capsys, *argv, "--force")
+    _one_line_error(rc, err, "cannot hold time scale 9", "--ignore-preflight")
+    rc, out, _ = _cli(capsys, "hil", "plant", "--help")
+    assert rc == 0 and "--ignore-preflight" in out
 
 
 def test_replay_out_refuses_an_existing_file_before_replaying(tmp_path, capsys):
@@ -324,3 +401,129 @@ def test_strict_json_maps_nan_to_null():
 
     text = dumps({"r2": float("nan"), "x": [np.float64("inf"), 1.5, np.int64(3)]})
     assert json.loads(text) == {"r2": None, "x": [None, 1.5, 3]}
+
+
+def _strict(text: str):
+    """The document of ``text``, refusing NaN and Infinity (RFC 8259 has neither)."""
+
+    def no_constant(x):
+        raise AssertionError(f"{x} in the JSON")
+
+    return json.loads(text, parse_constant=no_constant)
+
+
+ODD = {"nan": float("nan"), "inf": np.float64("inf"), "f32": np.float32(0.5), "i64": np.int64(7)}
+ODD_STRICT = {"nan": None, "inf": None, "f32": 0.5, "i64": 7}
+
+
+class _OddNode:
+    """A --node whose report holds undefined and numpy numbers."""
+
+    name = "odd"
+    buses = ("tractor", "steering_io")
+    period = None
+
+    def receive(self, msg, t):
+        pass
+
+    def step(self, t):
+        return []
+
+    def report(self):
+        return {"state": ODD}
+
+
+def test_replay_node_json_is_strict(tmp_path, capsys):
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    rc, out, err = _cli(capsys, "replay", str(log), "--node", "tests.test_outputs_policy:_OddNode")
+    assert rc == 0, err
+    assert _strict(out)["state"] == ODD_STRICT
+
+
+def test_monitor_json_is_strict(tmp_path, capsys, monkeypatch):
+    from tools import monitor
+
+    class Odd:
+        def summary(self, end=None):
+            return {"messages": ODD}
+
+    log = write_run(synthetic_run(n=200), tmp_path / "in.log")
+    monkeypatch.setattr(monitor, "monitor_log", lambda *a: (Odd(), 0.2))
+    rc, out, err = _cli(capsys, "monitor", "--log", str(log), "--json")
+    assert rc == 0, err
+    assert _strict(out)["messages"] == ODD_STRICT
+    monkeypatch.setattr(monitor, "monitor_buses", lambda *a, **k: Odd())
+    rc, out, err = _cli(capsys, "monitor", "--interface", "virtual", "--duration", "0.1", "--json")
+    assert rc == 0, err
+    assert _strict(out)["messages"] == ODD_STRICT
+
+
+def test_hil_json_is_strict(tmp_path, capsys, monkeypatch):
+    from tools import hil
+
+    monkeypatch.setattr(hil, "run_hil", lambda *a, **k: {"lateness_ms": ODD})
+    rc, out, err = _cli(capsys, "hil", "run", "--interface", "virtual", "--json")
+    assert rc == 0, err
+    assert _strict(out)["lateness_ms"] == ODD_STRICT
+    monkeypatch.setattr(hil, "run_node_process", lambda *a, **k: {"lateness_ms": ODD})
+    stats = tmp_path / "fw.json"
+    rc, out, err = _cli(
+        capsys, "hil", "firmware", "--interface", "virtual", "--json", "--stats", str(stats)
+    )
+    assert rc == 0, err
+    assert _strict(out)["lateness_ms"] == ODD_STRICT
+    assert _strict(stats.read_text())["lateness_ms"] == ODD_STRICT
+
+
+# ---------------------------------------------------------------- the channel sidecar
+
+
+def test_channel_sidecar_is_replaced_atomically(tmp_path, monkeypatch):
+    from tools import log_formats, outputs
+    from tools.can_log import read_log
+
+    log = write_run(synthetic_run(n=200), tmp_path / "a.log")
+    frames = [m for m in read_log(log)]
+    for m in frames:
+        m.channel = "steering_io" if not m.is_extended_id else "tractor"
+    blf = tmp_path / "rec.blf"
+    side = log_formats.sidecar_path(blf)
+    side.write_text('{"format": "ehpv channel map", "channels": {"0": "old"}}\n')
+    os.link(side, tmp_path / "linked.json")  # a rename leaves the linked copy as it was
+    from tools.can_log import write_log
+
+    write_log(blf, frames)
+    assert json.loads(side.read_text())["channels"] == {"0": "tractor", "1": "steering_io"}
+    assert "old" in (tmp_path / "linked.json").read_text()
+    assert stat.S_IMODE(side.stat().st_mode) == 0o666 & ~_umask()
+
+    def cut(fd):  # Ctrl-C while the map is written
+        raise KeyboardInterrupt
+
+    before = side.read_bytes()
+    monkeypatch.setattr(outputs.os, "fsync", cut)
+    with pytest.raises(KeyboardInterrupt):
+        log_formats.write_sidecar(blf, {"tractor": 0})
+    assert side.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.log",
+        "linked.json",
+        "rec.blf",
+        "rec.blf.channels.json",
+    ]
+
+
+def test_floor_out_leaves_the_users_tmp_file_alone(tmp_path):
+    """The benchmark's floor process writes by the policy too: no fixed ``.tmp`` name."""
+    from click.testing import CliRunner
+
+    from tools.rt_floor import floor_cmd
+
+    out = tmp_path / "f.json"
+    mine = _user_file(tmp_path / "f.json.tmp")
+    argv = ["--duration", "0.05", "--rt-priority", "0", "--out", str(out)]
+    res = CliRunner().invoke(floor_cmd, argv)
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["wakeups"] > 0
+    assert mine.read_text() == "the user's own data\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.json", "f.json.tmp"]
