@@ -151,7 +151,43 @@ CATALOGUE: dict[str, Effect] = {
         (EffectParam("gain", "-", 0.8, 1.2, 1.0, "effects.sensor_gain_{channel}", ""),),
         DAQ_CHANNELS,
     ),
+    "sensor_lag": Effect(
+        "sensor_lag",
+        "first-order lag of one DAQ channel: the sensor's or its amplifier's bandwidth "
+        "(tau dy/dt = x - y, cut-off 1 / (2 pi tau))",
+        "residual ~ -tau d/dt of that channel, in that channel only (a delay of the plant "
+        "would move the linked channels too)",
+        (EffectParam("tau", "s", 0.0, 0.1, 0.0, "effects.sensor_lag_{channel}", "time constant"),),
+        DAQ_CHANNELS,
+    ),
+    "sensor_drift": Effect(
+        "sensor_drift",
+        "zero drift of one DAQ channel over a record, from the tare at its start (bar for "
+        "pressures, L/min for flows, the change from start to end)",
+        "slow trend of the residual within each record, growing with time from the start, in "
+        "one channel only",
+        (EffectParam("drift", "bar|L/min", -5.0, 5.0, 0.0, "effects.sensor_drift_{channel}", ""),),
+        DAQ_CHANNELS,
+    ),
+    "sensor_hum": Effect(
+        "sensor_hum",
+        "fixed-frequency interference picked up by one DAQ channel (mains hum, PWM drive); "
+        "above the DAQ's Nyquist frequency it shows at its alias",
+        "narrow spectral peak at one frequency in every record of one channel only, whatever "
+        "the engine speed, absent from the physically linked channels",
+        (
+            EffectParam(
+                "amplitude", "bar|L/min", 0.0, 2.0, 0.0, "effects.sensor_hum_{channel}", "peak"
+            ),
+            EffectParam(
+                "frequency", "Hz", 1.0, 5000.0, 50.0, "effects.sensor_hum_frequency_{channel}", ""
+            ),
+        ),
+        DAQ_CHANNELS,
+    ),
 }
+
+SENSOR_EFFECTS: tuple[str, ...] = tuple(n for n, e in CATALOGUE.items() if e.channels)
 
 
 #: effect parameters that count something (teeth): whole numbers only

@@ -211,6 +211,22 @@ SCHEMA: list[Entry] = [
         doc="frequency of that oscillation; assumption: the nominal priority-spool mode is at "
         "26-33 Hz (zeta 0.7-0.8, eigenvalues of the circuit Jacobian at 4-7 L/min, 900-2200 rpm)",
     ),
+    # sensor dynamics of the DAQ channels (appended; they act in plant.sensor_effects only)
+    *[
+        e
+        for ch, unit, si in (
+            ("pressure_a", "bar", 1e5),
+            ("pressure_b", "bar", 1e5),
+            ("flow_a", "L/min", 1e-3 / 60.0),
+            ("flow_b", "L/min", 1e-3 / 60.0),
+        )
+        for e in (
+            _e(f"effects.sensor_lag_{ch}", "s", 1.0, 0.0, 1.0, 0.0, doc="first-order lag tau"),
+            _e(f"effects.sensor_drift_{ch}", unit, si, -50.0, 50.0, 0.0, doc="zero drift/record"),
+            _e(f"effects.sensor_hum_{ch}", unit, si, 0.0, 20.0, 0.0, doc="interference amplitude"),
+            _e(f"effects.sensor_hum_frequency_{ch}", "Hz", 1.0, 0.1, 1e5, 50.0),
+        )
+    ],
 ]
 
 #: parameters that count something: a whole number in the file (11 or 11.0, never 11.5)

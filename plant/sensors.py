@@ -3,7 +3,10 @@ hose pressures and flows; hydraulic power by the paper's Eq. 1.
 
 Each sensor has noise (Gaussian, explicit seed), resolution (quantisation) and a sample rate
 (sample-and-hold). The sensor offset/gain effects act on one DAQ channel each
-(:func:`apply_calibration`, deterministic, also applied by ``run_open_loop`` and ``Plant``).
+(:func:`apply_calibration`, deterministic, also applied by ``run_open_loop`` and ``Plant``); the
+sensor lag, drift and interference effects (:mod:`plant.sensor_effects`) act in the DAQ's
+channels here, on the sensed value with its noise. The DAQ samples each channel instantly at its
+rate with no anti-alias filter (:func:`apparent_frequency`).
 """
 
 from __future__ import annotations
@@ -13,6 +16,15 @@ import numpy as np
 from plant.params import PlantParams
 
 DAQ_CHANNELS = ("pressure_a", "pressure_b", "flow_a", "flow_b")
+
+
+def apparent_frequency(f: float, rate: float) -> float:
+    """Frequency [Hz] at which an oscillation at ``f`` shows in a record sampled at ``rate``.
+
+    The DAQ model samples point by point and declares no anti-alias filter, so the whole
+    spectrum folds into [0, rate / 2]: ``|f - rate * round(f / rate)|`` (Shannon/Nyquist).
+    """
+    return float(abs(f - rate * round(f / rate)))
 
 
 def hydraulic_power(p_a, q_a, p_b, q_b, efficiency: float = 0.9):
@@ -56,7 +68,10 @@ def _quantise(x, resolution: float):
 class _Channel:
     """One sampled sensor: noise sigma, resolution, rate; holds its last sample between ticks."""
 
-    def __init__(self, noise: float, resolution: float, rate: float, rng: np.random.Generator):
+    def __init__(
+        self, noise: float, resolution: float, rate: float, rng: np.random.Generator, dyn=None
+    ):
+        self.dyn = dyn  # plant.sensor_effects.ChannelDynamics of the channel, or None
         self.noise = noise
         self.resolution = resolution
         self.period = 1.0 / rate
@@ -67,6 +82,8 @@ class _Channel:
     def read(self, true: float, t: float) -> float:
         if t + 1e-12 >= self.t_next:
             v = true + (self.rng.normal(0.0, self.noise) if self.noise > 0.0 else 0.0)
+            if self.dyn is not None:
+                v = self.dyn.value(v, t)
             self.value = float(_quantise(v, self.resolution))
             self.t_next = (self.t_next if np.isfinite(self.t_next) else t) + self.period
             if self.t_next <= t:
@@ -75,9 +92,14 @@ class _Channel:
 
 
 class Sensors:
-    """The plant's sensor set; ``read(outputs, t)`` gives what the ECU and the DAQ see."""
+    """The plant's sensor set; ``read(outputs, t)`` gives what the ECU and the DAQ see.
 
-    def __init__(self, params: PlantParams, seed: int = 0):
+    ``record_length`` [s]: the length of the record the DAQ writes (the sensor drift effect is
+    the zero's change over it); the hum phases of channels with interference are drawn from
+    ``seed`` after the channels are built.
+    """
+
+    def __init__(self, params: PlantParams, seed: int = 0, record_length: float | None = None):
         p = params
         self.params = params
         rng = np.random.default_rng(seed)
@@ -108,6 +130,16 @@ class Sensors:
             )
             for ch in DAQ_CHANNELS
         }
+        from plant import sensor_effects as se
+
+        for ch, c in self.daq.items():
+            if se.is_on(p, ch):
+                phase = (
+                    float(rng.uniform(0.0, 2.0 * np.pi))
+                    if se.channel_settings(p, ch)["hum"]
+                    else 0.0
+                )
+                c.dyn = se.ChannelDynamics(p, ch, c.period, record_length, phase)
 
     def read(self, outputs: dict, t: float) -> dict[str, float]:
         """Sensor readings at time ``t`` [s] from the plant's outputs (SI).

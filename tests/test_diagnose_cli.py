@@ -14,6 +14,9 @@ from tools.diagnosis import diagnose
 KEYS = {
     "baseline",
     "verdict",
+    "effect",
+    "unexplained",
+    "residual",
     "findings",
     "model_file",
     "base_model",

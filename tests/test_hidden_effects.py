@@ -2,9 +2,10 @@
 
 For every effect of ``plant.effects.CATALOGUE`` a seed the diagnosis never sees draws its
 magnitude inside the catalogue's range (uniformly over the upper 70 % of the span on either
-side of "off", where the effect is visible above the sensor noise; the pump's tooth count in
-7..13, the counts whose ripple stays below the 1 kHz DAQ's Nyquist frequency at 2200 rpm; the
-priority valve's limit-cycle frequency like any other parameter, over its 10-60 Hz range) and,
+side of "off", where the effect is visible above the sensor noise; the pump's tooth count over
+the catalogue's 7..20, above the 1 kHz DAQ's Nyquist frequency at 2200 rpm from 14 on; the
+priority valve's limit-cycle frequency like any other parameter, over its 10-60 Hz range; an
+interference's frequency in 10-2000 Hz where its alias is not at 0 or 500 Hz) and,
 for sensor effects, the channel. ``ehpv simulate`` writes three noisy runs of the paper's test
 matrix at oil temperatures of 30, 40 and 50 degC (a session warming up: a viscosity error is
 only visible where the oil is still viscous) to CSV files; ``diagnose`` reads only those files
@@ -24,6 +25,7 @@ import numpy as np
 import pytest
 
 from plant.effects import CATALOGUE
+from plant.sensors import apparent_frequency
 from tools.cli import main
 from tools.diagnose_cmd import diagnose_files
 
@@ -46,6 +48,9 @@ TOLERANCE = {
     "steering_load": 0.15,
     "sensor_offset": 0.10,
     "sensor_gain": 0.10,  # on gain - 1
+    "sensor_lag": 0.15,
+    "sensor_drift": 0.10,
+    "sensor_hum": 0.10,
 }
 
 
@@ -55,8 +60,15 @@ def draw(name: str, seed: int) -> dict:
     eff = CATALOGUE[name]
     v: dict = {}
     for p in eff.params:
-        if p.name == "teeth":
-            v["teeth"] = int(rng.integers(7, 14))
+        if p.name == "teeth":  # the whole range: above Nyquist at 2200 rpm from 14 teeth on
+            v["teeth"] = int(rng.integers(7, 21))
+            continue
+        if name == "sensor_hum" and p.name == "frequency":  # where the DAQ can tell it
+            while True:
+                f = float(rng.uniform(10.0, 2000.0))
+                if 10.0 < apparent_frequency(f, 1000.0) < 490.0:
+                    break
+            v["frequency"] = f
             continue
         up, dn = p.max - p.default, p.default - p.min
         side = 1.0 if dn <= 0 or (up > 0 and rng.random() < up / (up + dn)) else -1.0
@@ -109,6 +121,9 @@ def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
         assert top["parameters"]["teeth"] == hidden["teeth"]
     if effect == "priority_instability":  # the frequency from the spectra, within 1 %
         assert top["parameters"]["frequency"] == pytest.approx(hidden["frequency"], rel=0.01)
+    if effect == "sensor_hum":  # as the 1 kHz DAQ shows it (folded at 500 Hz)
+        shown = apparent_frequency(hidden["frequency"], 1000.0)
+        assert top["parameters"]["frequency"] == pytest.approx(shown, abs=0.05)
     before, after = top["heldout"]["before"]["nrmse"], top["heldout"]["after"]["nrmse"]
     assert after <= 0.7 * before, top["heldout"]
     assert top["delta_bic"] < -10
@@ -120,7 +135,7 @@ def test_no_effect_hidden_gives_none(tmp_path, pool):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
         d = diagnose_files(write_runs(sub, None, {}, SECRET + k), executor=pool, progress=False)
-        verdicts.append(d.findings[0]["effect"])
+        verdicts.append(d.verdict)  # no effect named, and nothing left unexplained
     assert sum(v == "none" for v in verdicts) >= 19, verdicts
 
 

@@ -3,7 +3,9 @@ and the priority valve's limit cycle, diagnosed in passes from the nominal model
 
 Checks what the README claims, on the same files: the first verdict names the limit cycle at
 its frequency, a later pass names the ripple with its tooth count, a joint refit of both levels
-follows, the passes end in "none" with both levels within 5 %,
+follows, the passes end with no further effect and both levels within 5 % (the residual
+account leaves at most a small 30 Hz rest on the hose channels: the limit cycle's frequency is
+the first pass's estimate),
 and the final model, fitted on the 12 training runs only, scores the 6 held-out runs below the
 reference study's best hydraulic-power MAPE (7.45 %) where the nominal model does not.
 """
@@ -64,7 +66,16 @@ def test_readme_paper_case(paper_runs, tmp_path, capsys):
     assert "pump_ripple" in verdicts[1:], verdicts
     # once the model has both, their levels are refitted together (not one at a time)
     assert "joint" in verdicts[2:], verdicts
-    assert done[-1].diagnosis.verdict == "none", verdicts
+    last_d = done[-1].diagnosis
+    assert last_d.best is None, verdicts  # no catalogue effect explains more
+    # what the final model leaves (the residual account): its limit-cycle frequency is the first
+    # pass's estimate (30.02 Hz, 30 in the data), which leaves a small 30 Hz rest on the hose
+    # channels, and nothing else
+    for row in last_d.residual["unexplained"]:
+        assert set(row["channels"]) <= {"pressure_a", "pressure_b", "flow_a", "flow_b"}, row
+        for c, size in row["size"].items():
+            assert size["rms_over_noise"] < 1.3, row
+            assert last_d.residual["channels"][c]["peak"]["freq_hz"] == pytest.approx(30, abs=1)
     last = done[-1]
     final = extended_params(last.diagnosis, last.replay)
     assert final["effects.pump_ripple_teeth"] == 11

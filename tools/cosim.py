@@ -298,7 +298,11 @@ def build(
         shaft_angle=plant_phases[0],
         oscillation_phase=plant_phases[1],
     )
-    sensors = Sensors(params, seed=sc.seed + 1) if Sensors is not None else None
+    sensors = (  # the record is the scenario: the sensor drift effect spans it
+        Sensors(params, seed=sc.seed + 1, record_length=sc.duration)
+        if Sensors is not None
+        else None
+    )
     vehicle = Vehicle(wheelbase=wheelbase, x=sc.start_x, y=sc.start_y, psi=sc.start_heading)
     moving = sc.speed != 0.0 or sc.mode in ("path", "guidance")
     gnss = (

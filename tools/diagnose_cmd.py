@@ -8,13 +8,22 @@ with a tqdm progress bar when stderr is a terminal.
 
 JSON (``--json``)::
 
-    {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "none",
-     "findings": [{"effect", "parameters": {...}, "evidence": {...}, "delta_bic",
+    {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "unexplained" | "none",
+     "effect": the selected effect or null,
+     "unexplained": [{"channels", "scope", "size", "looks_like"}],
+     "residual": {channel: {"rms", "noise", "ratio", "ljung_box", "peak", "shape_share",
+                            "spans", "significant", ...}},
+     "findings": [{"effect", "parameters", "evidence", "delta_bic",
                    "heldout": {"before": {"nrmse", "mape_pct"}, "after": {...}}}],
      "model_file", "inputs": [the account of each run file, see tools.inputs]}
 
 ``findings`` is the ranking of every fitted candidate, "none" included; the first is the
-verdict. ``--out-model FILE`` writes the extended model: the plant parameter file with the
+selected model. ``residual`` is the account of what that model leaves, channel by channel
+(:mod:`tools.residual_account`); the verdict is "unexplained" when a significant residual
+remains (with or without a selected effect, which then explains only part), "effect" when the
+selected effect leaves noise, "none" when the base model already does.
+
+``--out-model FILE`` writes the extended model: the plant parameter file with the
 winning effect's ``[effects]`` entries set (loadable by ``plant.params.load_params``).
 """
 
@@ -302,6 +311,8 @@ def _summary(d: Diagnosis) -> str:
             f"r(T) {s['corr_temperature']:+.2f} r(angle) {s['corr_angle']:+.2f}"
         )
     lines.append(f"verdict: {d.verdict}")
+    for u in d.residual.get("unexplained", []):
+        lines.append(f"  unexplained: {u['looks_like']}")
     for f in d.findings:
         par = ", ".join(
             f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"

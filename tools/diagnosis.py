@@ -60,7 +60,8 @@ FIT_CHANNELS: tuple[str, ...] = (
 )
 STRONG = 10.0  # BIC / log-likelihood difference taken as strong evidence (Kass & Raftery 1995)
 TOP_ALWAYS = 3  # best prescreened candidates always fitted in full
-MAX_FULL = 3  # at most this many full fits
+MAX_FULL = 3  # at most this many full fits of plant effects
+SENSOR_FULL = 4  # and at most this many of sensor effects (cheap: no plant replay)
 TOUCH = 2.0  # a channel is changed by an effect when the change exceeds 2 sigma of its noise
 MATERIAL = 0.02  # least relative held-out NRMSE reduction worth an extra model parameter
 
@@ -283,6 +284,12 @@ def training_signatures(
             "corr_temperature": sg.correlation(res, temp),
             "corr_angle": sg.correlation(res, ang),
             **{f"sensor_{k}": v for k, v in sg.offset_gain(res, simc).items()},
+            "lag_like_tau_ms": 1e3 * float(np.median([x["derivative"]["tau"] for x in rows])),
+            "lag_like_explained": float(np.median([x["derivative"]["explained"] for x in rows])),
+            "trend_drift": float(np.median([x["trend"]["drift"] for x in rows])),
+            "trend_explained": float(np.median([x["trend"]["explained"] for x in rows])),
+            "hum_peak_hz": float(np.median([x["hum"]["freq_hz"] for x in rows])),
+            "hum_prominence": float(np.median([x["hum"]["prominence"] for x in rows])),
         }
     return out
 
@@ -369,7 +376,7 @@ def plausibility(cand: Candidate, sig: Mapping[str, Mapping[str, float]]) -> tup
     elif e == "steering_load":
         ev = {f"corr_angle.{c}": sig[c]["corr_angle"] for c in _PRESS}
         score = max(abs(v) for v in ev.values()) / 0.3
-    elif e in ("sensor_offset", "sensor_gain"):
+    elif cand.fixed:  # a sensor effect: a feature of one channel its linked ones do not share
         c = dict(cand.fixed).get("channel", "")
         if c in sig:
             others = [sig[o]["excess_ratio"] for o in FIT_CHANNELS if o != c]
@@ -377,11 +384,31 @@ def plausibility(cand: Candidate, sig: Mapping[str, Mapping[str, float]]) -> tup
             ev = {
                 "channel_excess_over_noise": sig[c]["excess_ratio"],
                 "excess_vs_other_channels": one,
-                "explained_share": sig[c]["sensor_explained"],
-                "offset": sig[c]["sensor_offset"],
-                "gain_error": sig[c]["sensor_gain_error"],
             }
-            score = one * sig[c]["sensor_explained"] / 1.5
+            if e in ("sensor_offset", "sensor_gain"):
+                ev.update(
+                    explained_share=sig[c]["sensor_explained"],
+                    offset=sig[c]["sensor_offset"],
+                    gain_error=sig[c]["sensor_gain_error"],
+                )
+            elif e == "sensor_lag":
+                ev.update(explained_share=sig[c]["lag_like_explained"])
+                ev.update(tau_ms=sig[c]["lag_like_tau_ms"])
+            elif e == "sensor_drift":
+                ev.update(explained_share=sig[c]["trend_explained"], drift=sig[c]["trend_drift"])
+            elif e == "sensor_hum":
+                # a narrow peak standing out of the channel's noise more than in the others'
+                other_p = [sig[o]["hum_prominence"] for o in FIT_CHANNELS if o != c]
+                share = 1.0 - 1.0 / max(sig[c]["hum_prominence"], 1.0)
+                ev.update(
+                    explained_share=share,
+                    peak_hz=sig[c]["hum_peak_hz"],
+                    prominence=sig[c]["hum_prominence"],
+                    prominence_vs_other_channels=sig[c]["hum_prominence"]
+                    / max(float(np.median(other_p)), 1e-9),
+                )
+                one = max(one, ev["prominence_vs_other_channels"] / 4.0)
+            score = one * ev.get("explained_share", 0.0) / 1.5
     return float(score if np.isfinite(score) else 0.0), ev
 
 
@@ -657,6 +684,7 @@ class Diagnosis:
     considered: list[str] = field(default_factory=list)  # every candidate prescreened
     model_file: str | None = None
     base_model: str | None = None  # the parameter file diagnosed against (None: nominal)
+    residual: dict = field(default_factory=dict)  # tools.residual_account.account
 
     def to_json(self) -> dict:
         """The result as plain JSON data (non-finite numbers become null)."""
@@ -664,6 +692,9 @@ class Diagnosis:
             {
                 "baseline": self.baseline,
                 "verdict": self.verdict,
+                "effect": self.findings[0]["effect"] if self.best is not None else None,
+                "unexplained": self.residual.get("unexplained", []),
+                "residual": self.residual.get("channels", {}),
                 "findings": self.findings,
                 "model_file": self.model_file,
                 "base_model": self.base_model,
@@ -716,7 +747,7 @@ def diagnose(
     base_held = [replay.simulate(r, NONE, {}) for r in held]
     if hasattr(replay, "prepare"):  # data-derived choices: tooth count, per-run phases
         replay.prepare(train, held, base_train + base_held)
-    sig = training_signatures(train, base_train, replay.teeth)
+    sig = training_signatures(train, base_train, getattr(replay, "ripple_teeth", replay.teeth))
     cands = replay.candidates()
     plaus = {c.key: plausibility(c, sig) for c in cands}
     # sensor candidates: one channel each; keep the channel that its signature points at
@@ -733,7 +764,7 @@ def diagnose(
     if use_tty:
         from tqdm import tqdm
 
-        n_full = MAX_FULL + 1 + sum(c.effect == JOINT for c in screened)
+        n_full = MAX_FULL + SENSOR_FULL + 1 + sum(c.effect == JOINT for c in screened)
         bar = tqdm(total=len(screened) + n_full, desc="diagnose", unit="fit", file=sys.stderr)
     tick = bar.update if bar else None
     if probe_runs is None:  # one run in three for the score test, 1 to 4 of them
@@ -748,12 +779,18 @@ def diagnose(
     # rank: the linearised gain, with a strong signature worth a factor of two
     rank = {k: gain[k] * (2.0 if plaus[k][0] >= 1.0 else 1.0) for k in gain}
     order = sorted(probes, key=lambda g: -rank[g.candidate.key])
-    full = list(order[:TOP_ALWAYS])
-    for g in order[TOP_ALWAYS:]:
+    plant_order = [g for g in order if not g.candidate.fixed]
+    full = list(plant_order[:TOP_ALWAYS])
+    for g in plant_order[TOP_ALWAYS:]:
         if len(full) >= MAX_FULL:
             break
         if plaus[g.candidate.key][0] >= 1.0 and gain[g.candidate.key] > STRONG:
             full.append(g)
+    # sensor candidates act on the DAQ's view of the cached replay, no plant run per evaluation:
+    # each one its score test supports is fitted in full besides the plant's (a sensor's own
+    # feature must never be left to a plant effect that merely overlaps it)
+    sensor = [g for g in order if g.candidate.fixed and gain[g.candidate.key] > STRONG]
+    full += sensor[:SENSOR_FULL]
     # the joint refit has no signature of its own and a one-sided score test: always in full
     full += [g for g in order if g.candidate.effect == JOINT and g not in full]
     none_fit = Fit(NONE, {}, channel_rss(train, base_train, channels))
@@ -835,9 +872,11 @@ def diagnose(
         )
     best = sup[0][0] if sup else None
     allsim = base_train + base_held
+    residual = residual_account(replay, list(train) + list(held), allsim, best, channels)
+    verdict = "unexplained" if residual["unexplained"] else ("effect" if best else "none")
     return Diagnosis(
         baseline=headline(list(train) + list(held), allsim, channels),
-        verdict="effect" if best else "none",
+        verdict=verdict,
         findings=findings,
         signatures=sig,
         train=[r.name for r in train],
@@ -845,7 +884,34 @@ def diagnose(
         best=best,
         fits=fits,
         considered=sorted({c.effect for c in cands}),
+        residual=residual,
     )
+
+
+def residual_account(
+    replay: Replay,
+    runs: Sequence[Run],
+    base_sims: Sequence[Mapping[str, np.ndarray]],
+    best: Fit | None,
+    channels: Sequence[str],
+) -> dict:
+    """The account of what the selected model (``best``, or the base model) leaves in every
+    run, channel by channel (:func:`tools.residual_account.account`)."""
+    from tools import residual_account as ra
+
+    if best is None:
+        sims, lags = (
+            list(base_sims),
+            replay.sensor_lags(NONE, {}) if hasattr(replay, "sensor_lags") else {},
+        )
+    else:
+        sims = [replay.simulate(r, best.candidate, best.values) for r in runs]
+        lags = (
+            replay.sensor_lags(best.candidate, best.values)
+            if hasattr(replay, "sensor_lags")
+            else {}
+        )
+    return ra.account(runs, sims, channels, lags)
 
 
 def _reported(replay: Replay, f: Fit) -> dict[str, float]:

@@ -17,6 +17,9 @@ missing effect (``../shared/reference/hydraulics_facts.md``, "Signatures of miss
   temperature, angle): leakage, viscosity and steering load errors.
 - :func:`offset_gain` -- sensor offset / gain: residual = a + b * signal in one channel only.
 - :func:`noise_floor` -- the white-noise level of a residual from its spectrum's median.
+- :func:`derivative_fit` -- sensor lag: residual = -tau d/dt of the channel itself.
+- :func:`trend_fit` -- sensor drift: residual growing linearly over the record from its start.
+- :func:`ljung_box` -- whiteness of a residual: the Ljung-Box portmanteau statistic.
 """
 
 from __future__ import annotations
@@ -78,6 +81,25 @@ def noise_floor(residual: np.ndarray, dt: float) -> float:
     return float(np.sqrt(np.median(p[1:]) * 0.5 / dt))
 
 
+def noise_level(residual: np.ndarray, dt: float) -> float:
+    """Like :func:`noise_floor`, without its bias: the median of a Welch PSD estimate with nu
+    degrees of freedom is chi2_nu's median / nu times the true level, so the level is divided
+    by that factor (Hann segments, 50 % overlap: nu ~ 2 K / 1.056 for K segments, Welch 1967).
+    Segments of at most 512 samples and at least eight of them where the record allows."""
+    from scipy import stats
+
+    r = np.asarray(residual, float)
+    n = r.size
+    nper = int(min(512, max(16, n // 8)))
+    if n < 32:
+        return float(np.std(r))
+    _f, p = sps.welch(r - r.mean(), fs=1.0 / dt, nperseg=nper)
+    k = max(1, (n - nper) // (nper // 2) + 1)
+    nu = 2.0 * k / 1.056 if k > 1 else 2.0
+    bias = float(stats.chi2.median(nu) / nu)
+    return float(np.sqrt(np.median(p[1:-1]) / bias * 0.5 / dt))
+
+
 def spectral_peak(
     residual: np.ndarray,
     dt: float,
@@ -89,7 +111,8 @@ def spectral_peak(
 
     Returns ``freq_hz`` (peak), ``order_hz`` = z * n / 60 with n = ``engine_speed`` [rad/s]
     converted to rev/min, ``ratio`` = freq / order, ``prominence`` = peak PSD / median PSD and
-    ``order_prominence`` = PSD near the engine order and its harmonics / median PSD (Welch).
+    ``order_prominence`` = PSD near the engine order and its harmonics / median PSD (Welch),
+    each looked for where the DAQ shows it (its alias above the Nyquist frequency).
     """
     r = np.asarray(residual, float)
     fs = 1.0 / dt
@@ -109,9 +132,11 @@ def spectral_peak(
     i = int(np.argmax(np.where(band, p, -np.inf)))
     df = f[1] - f[0]
     op = 0.0
+    from plant.sensors import apparent_frequency
+
     for h in (1, 2, 3):
-        fh = h * order
-        if fmin <= fh < fs / 2:
+        fh = apparent_frequency(h * order, fs)  # the DAQ folds orders above Nyquist
+        if fmin <= fh < 0.49 * fs:
             near = np.abs(f - fh) <= max(2.5 * df, 0.02 * fh)
             if np.any(near):
                 op = max(op, float(np.max(p[near])) / med)
@@ -124,6 +149,15 @@ def spectral_peak(
     }
 
 
+def _welch_1s(residual: np.ndarray, dt: float, least: int):
+    """Welch PSD of the residual in 1 s segments (1 Hz bins), or None below ``least`` samples."""
+    r = np.asarray(residual, float)
+    nper = int(min(round(1.0 / dt), len(r)))
+    if nper < least:
+        return None
+    return sps.welch(r - r.mean(), fs=1.0 / dt, nperseg=nper)
+
+
 def band_peak(
     residual: np.ndarray, dt: float, fmin: float = 10.0, fmax: float = 60.0
 ) -> dict[str, float]:
@@ -134,18 +168,40 @@ def band_peak(
     limit cycle stands out of the sensor noise here; a slow model error (below ``fmin``) and
     the pump's orders (above ``fmax``) do not.
     """
-    r = np.asarray(residual, float)
-    fs = 1.0 / dt
-    nper = int(min(round(fs), len(r)))
-    if nper < 16:
+    fp = _welch_1s(residual, dt, 16)
+    if fp is None:
         return {"freq_hz": float("nan"), "prominence": 0.0}
-    f, p = sps.welch(r - r.mean(), fs=fs, nperseg=nper)
+    f, p = fp
     band = (f >= fmin) & (f <= fmax)
     med = float(np.median(p[band])) if np.any(band) else 0.0
     if med <= 0 or not np.isfinite(med):
         return {"freq_hz": float("nan"), "prominence": 0.0}
     i = int(np.argmax(np.where(band, p, -np.inf)))
     return {"freq_hz": float(f[i]), "prominence": float(p[i] / med)}
+
+
+def narrow_peak(
+    residual: np.ndarray, dt: float, fmin: float = 5.0, fmax: float | None = None
+) -> dict[str, float]:
+    """The residual's strongest *narrow* spectral peak in [``fmin``, ``fmax``] Hz (default up to
+    just below Nyquist): Welch PSD in 1 s segments (1 Hz bins) over the running median of the
+    21 bins around each (and at least the median of the whole band), so that the red tail of a
+    slow error is not taken for a peak. Returns ``freq_hz`` and ``prominence``."""
+    fp = _welch_1s(residual, dt, 64)
+    if fp is None:
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    f, p = fp
+    hi = 0.49 / dt if fmax is None else fmax
+    band = (f >= fmin) & (f <= hi)
+    if not np.any(band):
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    local = sps.medfilt(p, 21)
+    base = np.maximum(local, float(np.median(p[band])))
+    if not np.all(base[band] > 0):
+        return {"freq_hz": float("nan"), "prominence": 0.0}
+    q = np.where(band, p / np.where(base > 0, base, 1.0), -np.inf)
+    i = int(np.argmax(q))
+    return {"freq_hz": float(f[i]), "prominence": float(q[i])}
 
 
 def gain_small_large(
@@ -225,6 +281,56 @@ def offset_gain(residual: np.ndarray, simulated: np.ndarray) -> dict[str, float]
     return {"offset": float(coef[0]), "gain_error": float(coef[1]), "explained": share}
 
 
+def derivative_fit(
+    residual: np.ndarray, simulated: np.ndarray, dt: float, fc: float = 25.0
+) -> dict[str, float]:
+    """Least squares residual = -tau * ds/dt of the (low-passed) simulated channel s.
+
+    A first-order lag tau of the sensor makes measured = s - tau ds/dt + O(tau^2) for signals
+    slow against 1 / tau. Returns ``tau`` [s] and the share of the residual's mean square the
+    line explains.
+    """
+    r = np.asarray(residual, float)
+    d = np.gradient(_lowpass(np.asarray(simulated, float), dt, fc)) / dt
+    dd = float(np.dot(d, d))
+    ms = float(np.dot(r, r))
+    if dd <= 0 or ms <= 0:
+        return {"tau": 0.0, "explained": 0.0}
+    b = float(np.dot(d, r)) / dd
+    return {"tau": -b, "explained": float(b * b * dd / ms)}
+
+
+def trend_fit(residual: np.ndarray, t: np.ndarray) -> dict[str, float]:
+    """Least squares residual = drift * (t - t0) / (t_end - t0) (zero at the record's start).
+
+    Returns ``drift`` (the change over the record, the residual's unit) and the share of the
+    residual's mean square it explains.
+    """
+    r = np.asarray(residual, float)
+    t = np.asarray(t, float)
+    if r.size < 3 or t[-1] == t[0]:
+        return {"drift": 0.0, "explained": 0.0}
+    x = (t - t[0]) / (t[-1] - t[0])
+    xx, ms = float(np.dot(x, x)), float(np.dot(r, r))
+    b = float(np.dot(x, r)) / xx
+    return {"drift": b, "explained": float(b * b * xx / ms) if ms > 0 else 0.0}
+
+
+def ljung_box(residual: np.ndarray, lags: int = 20) -> tuple[float, int]:
+    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k), k = 1..lags, and its degrees
+    of freedom (Ljung & Box 1978): chi-square with ``lags`` dof for white noise."""
+    r = np.asarray(residual, float)
+    r = r - r.mean()
+    n = r.size
+    den = float(np.dot(r, r))
+    lags = int(min(lags, n // 4))
+    if den <= 0 or lags < 1:
+        return 0.0, max(lags, 1)
+    k = np.arange(1, lags + 1)
+    rho = np.array([float(np.dot(r[j:], r[:-j])) / den for j in k])
+    return float(n * (n + 2) * np.sum(rho * rho / (n - k))), lags
+
+
 def channel_signatures(
     measured: np.ndarray,
     simulated: np.ndarray,
@@ -250,6 +356,9 @@ def channel_signatures(
         "lag_corr": lc,
         "spectrum": spectral_peak(r, dt, engine_speed, teeth),
         "band": band_peak(r, dt),
+        "hum": band_peak(r, dt, 5.0, 0.49 / dt),
+        "derivative": derivative_fit(r, s, dt),
+        "trend": trend_fit(r, np.arange(r.size) * dt),
         "gain": gain_small_large(m, s, command),
         "direction": direction_offset(r, command, dt),
         "corr": {k: correlation(r, v) for k, v in regressors.items()},

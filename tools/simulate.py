@@ -257,14 +257,14 @@ def valve_gain(params, rpm: float, temp_k: float) -> float:
     return _GAIN_CACHE[key]
 
 
-def _daq_sensors(p, rng: np.random.Generator, noise: bool):
+def _daq_sensors(p, rng: np.random.Generator, noise: bool, record_length: float):
     """The run's random start (pump shaft angle, limit-cycle phase) and its DAQ sensor model,
     drawn in that order from ``rng`` (shaft, sensor seed, phase: runs without the limit cycle
-    keep their noise)."""
+    keep their noise); ``record_length`` [s] for the sensor drift effect."""
     from plant.sensors import Sensors
 
     phase = float(rng.uniform(0.0, 2.0 * math.pi))
-    sensors = Sensors(p, seed=int(rng.integers(2**31)))
+    sensors = Sensors(p, seed=int(rng.integers(2**31)), record_length=record_length)
     osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
     if not noise:
         for c in [sensors.lvdt, sensors.wheel_left, sensors.wheel_right, *sensors.daq.values()]:
@@ -334,7 +334,7 @@ def field_run(
     omega = case.rpm * math.pi / 30.0
     n_eng = np.full(n, omega)
     temp = np.full(n, temp_k)
-    phase, osc_phase, sensors = _daq_sensors(p, rng, noise)
+    phase, osc_phase, sensors = _daq_sensors(p, rng, noise, (n - 1) * dt)
     gain = valve_gain(nominal, case.rpm, temp_k)
     ctrl = RateTracker(
         gain, nominal["ehpv.overlap_pa"], 0.5 * nominal["ehpv.stroke"], kp=12.0 / gain * 1.0,
@@ -400,7 +400,7 @@ def firmware_field_run(
     rng = np.random.default_rng(seed)
     ramp = abs(case.target) / case.rate
     dur = FIRMWARE_ENGAGE + ramp + HOLD if duration is None else float(duration)
-    phase, osc_phase, sensors = _daq_sensors(p, rng, noise)
+    phase, osc_phase, sensors = _daq_sensors(p, rng, noise, dur)
     sc = scenario_from_dict(
         {
             "scenario": {"name": case.name, "duration_s": dur, "seed": int(rng.integers(2**31))},
@@ -471,7 +471,7 @@ def catalogue_candidates() -> list[Candidate]:
         params = tuple(Param(p.name, p.unit, p.min, p.max, p.default) for p in eff.params)
         if name == "pump_ripple":  # the tooth count comes from the spectral peak, not a fit
             params = tuple(p for p in params if p.name != "teeth")
-        if name == "priority_instability":  # so does the limit cycle's frequency
+        if name in ("priority_instability", "sensor_hum"):  # so do fixed frequencies
             params = tuple(p for p in params if p.name != "frequency")
         if eff.channels:
             for c in eff.channels:
@@ -487,6 +487,7 @@ def catalogue_candidates() -> list[Candidate]:
 
 
 OSCILLATING = ("pump_ripple", "priority_instability")  # effects with a phase unknown per record
+HUM_MIN = 5.0  # Hz: lowest interference frequency looked for (slower is a drift's business)
 
 
 class PlantReplay:
@@ -517,6 +518,7 @@ class PlantReplay:
         self.ripple_phase: dict[str, float] = {}
         self.oscillation_frequency = self.params["effects.priority_instability_frequency"]
         self.oscillation_phase: dict[str, float] = {}
+        self.hum_frequency: dict[str, float] = {c: 50.0 for c in DAQ}
         self.base_oscillating = tuple(e for e in OSCILLATING if self.params[f"effects.{e}"] > 0)
         self._base_phase: dict = {}
         self._cache: dict = {}
@@ -563,9 +565,15 @@ class PlantReplay:
             return 0  # a refit: frequency or tooth count and phases are the base model's
         if cand.effect in OSCILLATING:
             return 1 + n_runs  # tooth count or frequency, and a phase per run
+        if cand.effect == "sensor_hum" and not self._hum_in_base(cand):
+            return 1 + n_runs  # its frequency, and a phase per run
         return 0
 
-    def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
+    def _hum_in_base(self, cand: Candidate) -> bool:
+        ch = dict(cand.fixed).get("channel")
+        return bool(self.params[f"effects.sensor_hum_{ch}"] > 0) if ch else False
+
+    def reported(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float | int]:
         """The parameters as the catalogue names them (ripple: with its tooth count; a joint
         refit: ``effect.parameter`` for each member)."""
         if cand.effect == JOINT:
@@ -578,10 +586,14 @@ class PlantReplay:
         base = cand.effect in self.base_oscillating
         if cand.effect == "pump_ripple":
             z = self.params["effects.pump_ripple_teeth"] if base else self.ripple_teeth
-            out["teeth"] = float(z)
+            out["teeth"] = round(z)  # a count (round of a float is an int)
         if cand.effect == "priority_instability":
             f = self.params["effects.priority_instability_frequency"]
             out["frequency"] = float(f if base else self.oscillation_frequency)
+        if cand.effect == "sensor_hum":
+            ch = dict(cand.fixed)["channel"]
+            f = self.params[f"effects.sensor_hum_frequency_{ch}"]
+            out["frequency"] = float(f if self._hum_in_base(cand) else self.hum_frequency[ch])
         return out
 
     @staticmethod
@@ -605,6 +617,11 @@ class PlantReplay:
         v.update(self.reported(cand, values))
         return apply_effects(self.params, {cand.effect: v})
 
+    def sensor_lags(self, cand: Candidate, values: Mapping[str, float]) -> dict[str, float]:
+        """Time constants [s] of the sensor lags the model with ``cand`` declares, by channel."""
+        p = self.effect_params(cand, values)
+        return {c: p[f"effects.sensor_lag_{c}"] for c in DAQ if p[f"effects.sensor_lag_{c}"] > 0}
+
     @staticmethod
     def _key(run: Run) -> tuple:
         return (run.name, len(run.t), float(run.t[0]))
@@ -624,9 +641,47 @@ class PlantReplay:
             b_shaft, b_osc = self.base_phases(run)
             shaft = b_shaft if shaft is None else shaft
             osc = b_osc if osc is None else osc
-        return replay_outputs(
+        res = replay_outputs(
             p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc
         )
+        return self._daq_view(p, run, res) if self._sensor_dynamics(p) else res
+
+    @staticmethod
+    def _sensor_dynamics(p) -> bool:
+        from plant import sensor_effects as se
+
+        return any(se.is_on(p, c) for c in DAQ)
+
+    def _daq_view(self, p, run: Run, res: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The DAQ channels of a plant replay ``res`` as parameters ``p`` sense them: static
+        calibration, then lag, drift and interference (:mod:`plant.sensor_effects`), hydraulic
+        power from the sensed channels. An interference's phase in the record is the least
+        squares phase of the residual at its frequency (a nuisance parameter per run)."""
+        from plant import sensor_effects as se
+        from plant.sensors import apply_calibration, hydraulic_power
+
+        out = dict(res)
+        true = {c: res[f"{c}_true"] for c in DAQ}
+        true["hydraulic_power"] = res["hydraulic_power_true"]
+        out.update(apply_calibration(p, true))
+        if not self._sensor_dynamics(p):
+            return out
+        for c in DAQ:
+            if not se.is_on(p, c):
+                continue
+            y = se.apply_channel(p, c, out[c], run.t, hum_phase=None)
+            st = se.channel_settings(p, c)
+            if st["hum"] > 0.0:
+                w = 2.0 * math.pi * st["frequency"] * (run.t - run.t[0])
+                A = np.column_stack([np.sin(w), np.cos(w)])
+                coef, *_ = np.linalg.lstsq(A, run[c] - y, rcond=None)
+                y = se.apply_channel(p, c, out[c], run.t, math.atan2(coef[1], coef[0]))
+            out[c] = y
+        out["hydraulic_power"] = hydraulic_power(
+            out["pressure_a"], out["flow_a"], out["pressure_b"], out["flow_b"],
+            p["power.efficiency"],
+        )  # fmt: skip
+        return out
 
     def base_phases(self, run: Run) -> tuple[float, float]:
         """Pump shaft angle and limit-cycle phase at t[0] [rad] for the base model's own
@@ -660,14 +715,8 @@ class PlantReplay:
         if cand is NONE or cand.effect == "none":
             return self._nominal(run)
         p = self.effect_params(cand, values)
-        if cand.effect in ("sensor_offset", "sensor_gain"):
-            from plant.sensors import apply_calibration
-
-            res = dict(self._nominal(run))
-            true = {c: res[f"{c}_true"] for c in DAQ}
-            true["hydraulic_power"] = res["hydraulic_power_true"]
-            res.update(apply_calibration(p, true))
-            return res
+        if cand.fixed:  # a sensor effect: the DAQ's view of the cached plant replay
+            return self._daq_view(p, run, self._nominal(run))
         if cand.effect in self.base_oscillating or cand.effect == JOINT:  # the base's phases
             return self._replay(p, run)
         if cand.effect == "priority_instability":
@@ -681,67 +730,40 @@ class PlantReplay:
         from scipy import signal as sps
 
         from plant.effects import CATALOGUE
+        from plant.sensors import apparent_frequency
 
         tp = CATALOGUE["pump_ripple"].param("teeth")
         score = np.zeros(int(tp.max) + 1)  # summed over runs and channels: one tooth count
         for run, sim in zip(train, sims[: len(train)], strict=True):
             f0 = float(np.mean(run["engine_speed"])) / (2 * math.pi)
+            fs = 1.0 / run.dt
             for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
                 r = run[c] - sim[c]
-                f, pxx = sps.welch(r - r.mean(), fs=1.0 / run.dt, nperseg=min(2048, len(r)))
+                f, pxx = sps.welch(r - r.mean(), fs=fs, nperseg=min(2048, len(r)))
                 med = np.median(pxx[1:])
                 for z in range(int(tp.min), int(tp.max) + 1):
-                    if z * f0 < 0.45 / run.dt:  # below the DAQ's Nyquist frequency
-                        k = int(np.argmin(np.abs(f - z * f0)))
+                    # where the DAQ shows the tooth frequency (folded above Nyquist); at the
+                    # spectrum's ends a peak cannot be told from the slow error or the edge
+                    fa = apparent_frequency(z * f0, fs)
+                    if 0.02 * fs < fa < 0.49 * fs:
+                        k = int(np.argmin(np.abs(f - fa)))
                         score[z] += float(np.max(pxx[max(k - 1, 0) : k + 2]) / med)
         self.ripple_teeth = int(np.argmax(score)) if np.any(score > 0) else self.teeth
         self.ripple_phase = {}
         self.oscillation_frequency = self._oscillation_frequency(train, sims[: len(train)])
         self.oscillation_phase = {}
+        self.hum_frequency = {
+            c: fixed_frequency(train, sims[: len(train)], (c,), HUM_MIN, None) for c in DAQ
+        }
 
     def _oscillation_frequency(self, train: list[Run], sims: list[dict]) -> float:
-        """Frequency of a fixed-frequency oscillation in the training residuals [Hz].
-
-        The residuals of the flows and pressures, high-passed above the slow model error and
-        scaled by their sensor noise, are Fourier-transformed with a Hann window and zero
-        padding to 1 mHz bins; the periodograms add up over runs and channels (each run has its
-        own phase) and the peak inside the catalogue's range, refined by a parabola through
-        three bins, is the frequency. One frequency for all runs: a limit cycle of the valve does
-        not follow the engine speed.
-        """
-        from scipy import signal as sps
-
+        """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
+        over the flows and pressures together, inside the catalogue's range. One frequency for
+        all runs: a limit cycle of the valve does not follow the engine speed."""
         from plant.effects import CATALOGUE
-        from tools.signatures import noise_floor
 
         fp = CATALOGUE["priority_instability"].param("frequency")
-        total = None
-        freqs = None
-        for run, sim in zip(train, sims, strict=True):
-            fs = 1.0 / run.dt
-            nfft = 1 << math.ceil(math.log2(fs / 1e-3))
-            sos = sps.butter(2, 0.5 * fp.min / (0.5 * fs), btype="highpass", output="sos")
-            win = np.hanning(len(run.t))
-            f = np.fft.rfftfreq(nfft, run.dt)
-            sel = (f >= fp.min) & (f <= fp.max)
-            for c in ("flow_a", "flow_b", "pressure_a", "pressure_b"):
-                r = run[c] - sim[c]
-                x = sps.sosfiltfilt(sos, r - r.mean()) / max(noise_floor(r, run.dt), 1e-30)
-                pw = np.abs(np.fft.rfft(x * win, nfft)[sel]) ** 2
-                if total is None or freqs is None or len(pw) != len(total):
-                    total, freqs = pw, f[sel]
-                else:
-                    total = total + pw
-        if total is None or freqs is None or not np.any(total > 0):
-            return float(fp.default)
-        i = int(np.argmax(total))
-        fr = float(freqs[i])
-        if 0 < i < len(total) - 1:
-            a, b, d = np.log(total[i - 1 : i + 2] + 1e-300)
-            den = a - 2 * b + d
-            if den != 0:
-                fr += 0.5 * (a - d) / den * float(freqs[1] - freqs[0])
-        return float(min(max(fr, fp.min), fp.max))
+        return fixed_frequency(train, sims, DAQ_PHYSICAL, fp.min, fp.max, fp.default)
 
     def _fitted_phase(self, run: Run, sim, p, effect: str, **other: float) -> float:
         """Phase [rad] at t[0] of ``effect`` in ``run`` (the ripple's as z times the shaft
@@ -787,15 +809,73 @@ class PlantReplay:
         return self.ripple_phase[run.name]
 
 
-def _phase_fit(run: Run, sim, d0, d90, fr: float) -> float:
-    """Phase [rad] of an oscillation at ``fr`` Hz in ``run`` from the responses ``d0`` (sine)
-    and ``d90`` (cosine) against the nominal ``sim``: least squares over the flows and pressures,
-    band-passed to +-15 % around ``fr`` and weighted by each channel's sensor noise."""
+DAQ_PHYSICAL = ("flow_a", "flow_b", "pressure_a", "pressure_b")  # summing order of the spectra
+
+
+def fixed_frequency(
+    train: list[Run],
+    sims: list[dict],
+    channels: tuple[str, ...],
+    fmin: float,
+    fmax: float | None,
+    default: float = 50.0,
+) -> float:
+    """Frequency [Hz] of a fixed-frequency oscillation in the training residuals of
+    ``channels``, as the DAQ shows it (at most its Nyquist frequency).
+
+    The residuals, high-passed at ``fmin`` / 2 above the slow model error and scaled by their
+    sensor noise, are Fourier-transformed with a Hann window and zero padding to 1 mHz bins; the
+    periodograms add up over runs and channels (each run has its own phase) and the peak inside
+    [``fmin``, ``fmax``] (default: up to just below Nyquist), refined by a parabola through three
+    bins, is the frequency.
+    """
     from scipy import signal as sps
 
     from tools.signatures import noise_floor
 
+    total = None
+    freqs = None
+    hi = fmax
+    for run, sim in zip(train, sims, strict=True):
+        fs = 1.0 / run.dt
+        hi = 0.49 * fs if fmax is None else fmax
+        nfft = 1 << math.ceil(math.log2(fs / 1e-3))
+        sos = sps.butter(2, 0.5 * fmin / (0.5 * fs), btype="highpass", output="sos")
+        win = np.hanning(len(run.t))
+        f = np.fft.rfftfreq(nfft, run.dt)
+        sel = (f >= fmin) & (f <= hi)
+        for c in channels:
+            r = run[c] - sim[c]
+            x = sps.sosfiltfilt(sos, r - r.mean()) / max(noise_floor(r, run.dt), 1e-30)
+            pw = np.abs(np.fft.rfft(x * win, nfft)[sel]) ** 2
+            if total is None or freqs is None or len(pw) != len(total):
+                total, freqs = pw, f[sel]
+            else:
+                total = total + pw
+    if total is None or freqs is None or hi is None or not np.any(total > 0):
+        return float(default)
+    i = int(np.argmax(total))
+    fr = float(freqs[i])
+    if 0 < i < len(total) - 1:
+        a, b, d = np.log(total[i - 1 : i + 2] + 1e-300)
+        den = a - 2 * b + d
+        if den != 0:
+            fr += 0.5 * (a - d) / den * float(freqs[1] - freqs[0])
+    return float(min(max(fr, fmin), hi))
+
+
+def _phase_fit(run: Run, sim, d0, d90, fr: float) -> float:
+    """Phase [rad] of an oscillation at ``fr`` Hz in ``run`` from the responses ``d0`` (sine)
+    and ``d90`` (cosine) against the nominal ``sim``: least squares over the flows and pressures,
+    band-passed to +-15 % around the frequency at which the DAQ shows ``fr`` (its alias above
+    the Nyquist frequency) and weighted by each channel's sensor noise."""
+    from scipy import signal as sps
+
+    from plant.sensors import apparent_frequency
+    from tools.signatures import noise_floor
+
     nyq = 0.5 / run.dt
+    fr = apparent_frequency(fr, 2.0 * nyq)  # where the DAQ shows it (folded above Nyquist)
     band = [0.85 * fr / nyq, min(1.15 * fr / nyq, 0.98)]
     if band[0] >= band[1]:
         return 0.0
