@@ -102,3 +102,22 @@ def test_inverse_lag_undoes_the_lag_and_hold_step_finds_the_hold():
     assert np.allclose(inverse_lag(y, 1e-3, 0.02)[1:], x[1:])
     held = np.repeat(np.random.default_rng(6).normal(size=50), 10)
     assert hold_step(held) == 10 and hold_step(x) == 1
+
+
+def test_matched_frequency_refits_a_limit_cycle_the_model_has_slightly_off():
+    """The model's oscillation at 30.019 Hz (amplitude-modulated over each record, its own
+    phase), the data's at 30 Hz with the pump's ripple and white noise beside it: the refit
+    lands within 2 mHz of 30 Hz."""
+    from tools.signatures import matched_frequency
+
+    rng = np.random.default_rng(8)
+    records = []
+    for length in (3.25, 4.66, 5.13):
+        t = np.arange(0.0, length, 1.0 / FS)
+        a = 1.0 + 0.5 * np.sin(2 * math.pi * 0.3 * t)  # the level follows the operating point
+        data = a * np.sin(2 * math.pi * 30.0 * t + rng.uniform(0, 2 * math.pi))
+        data += 0.5 * np.sin(2 * math.pi * 165.0 * t) + rng.normal(0.0, 1.0, t.size)
+        model = 0.9 * a * np.sin(2 * math.pi * 30.019 * t + 1.0)
+        records.append((t, [(data, model, 1.0)]))
+    assert matched_frequency(records, 30.019) == pytest.approx(30.0, abs=2e-3)
+    assert matched_frequency(records, 30.019, 10.0, 29.99) == 29.99  # clipped to the range

@@ -9,7 +9,10 @@ with a tqdm progress bar when stderr is a terminal.
 JSON (``--json``)::
 
     {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "unexplained" | "none",
-     "effect": the selected effect or null,
+     "effect": the effect of an "effect" verdict or null,
+     "partial": {"effect", "parameters", "share"} of a selected effect that explains less
+                than the bulk (the verdict is then "unexplained") or null,
+     "explained": {"share", "bulk", "channels"},
      "unexplained": [{"channels", "scope", "size", "looks_like"}],
      "residual": {channel: {"rms", "noise", "ratio", "ljung_box", "peak", "shape_share",
                             "spans", "significant", ...}},
@@ -19,9 +22,13 @@ JSON (``--json``)::
 
 ``findings`` is the ranking of every fitted candidate, "none" included; the first is the
 selected model. ``residual`` is the account of what that model leaves, channel by channel
-(:mod:`tools.residual_account`); the verdict is "unexplained" when a significant residual
-remains (with or without a selected effect, which then explains only part), "effect" when the
-selected effect leaves noise, "none" when the base model already does.
+(:mod:`tools.residual_account`), and ``explained`` the share of the base model's held-out
+excess residual (over the sensor noise) that the selected model removes. The verdict is
+"effect" when a selected effect removes at least the bulk of it (``bulk``, one half); any
+significant residual it leaves is then the rest, listed in ``unexplained`` beside it. It is
+"unexplained" when a significant residual remains that no selected effect explains for the most
+part (a selected effect that explains less is ``partial``), and "none" when the base model
+leaves noise.
 
 ``--out-model FILE`` writes the extended model: the plant parameter file with the
 winning effect's ``[effects]`` entries set (loadable by ``plant.params.load_params``).
@@ -143,6 +150,8 @@ class Pass:
         return {
             "base_model": d.base_model,
             "verdict": d.verdict,
+            "explained_share": d.residual.get("explained", {}).get("share"),
+            "unexplained": [u["looks_like"] for u in d.residual.get("unexplained", [])],
             "effect": top.get("effect", "none"),
             "parameters": top.get("parameters", {}),
             "delta_bic": top.get("delta_bic", 0.0),
@@ -310,9 +319,13 @@ def _summary(d: Diagnosis) -> str:
             f"{s['gain_small']:.2f}/{s['gain_large']:.2f}  r(p) {s['corr_pressure']:+.2f} "
             f"r(T) {s['corr_temperature']:+.2f} r(angle) {s['corr_angle']:+.2f}"
         )
-    lines.append(f"verdict: {d.verdict}")
+    share = d.residual.get("explained", {}).get("share")
+    why = ""
+    if d.best is not None and share is not None:
+        why = f" ({d.best.candidate.key} explains {100 * share:.1f} % of the held-out excess)"
+    lines.append(f"verdict: {d.verdict}{why}")
     for u in d.residual.get("unexplained", []):
-        lines.append(f"  unexplained: {u['looks_like']}")
+        lines.append(f"  {'rest' if d.verdict == 'effect' else 'unexplained'}: {u['looks_like']}")
     for f in d.findings:
         par = ", ".join(
             f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"

@@ -686,13 +686,24 @@ class Diagnosis:
     base_model: str | None = None  # the parameter file diagnosed against (None: nominal)
     residual: dict = field(default_factory=dict)  # tools.residual_account.account
 
+    def partial(self) -> dict | None:
+        """The selected effect when it explains less than the bulk of the residual (the verdict
+        is then ``unexplained``): its name, parameters and share explained; else None."""
+        if self.best is None or self.verdict == "effect":
+            return None
+        top = self.findings[0]
+        share = self.residual.get("explained", {}).get("share")
+        return {"effect": top["effect"], "parameters": top["parameters"], "share": share}
+
     def to_json(self) -> dict:
         """The result as plain JSON data (non-finite numbers become null)."""
         return _finite(
             {
                 "baseline": self.baseline,
                 "verdict": self.verdict,
-                "effect": self.findings[0]["effect"] if self.best is not None else None,
+                "effect": self.findings[0]["effect"] if self.verdict == "effect" else None,
+                "partial": self.partial(),
+                "explained": self.residual.get("explained", {}),
                 "unexplained": self.residual.get("unexplained", []),
                 "residual": self.residual.get("channels", {}),
                 "findings": self.findings,
@@ -872,8 +883,10 @@ def diagnose(
         )
     best = sup[0][0] if sup else None
     allsim = base_train + base_held
-    residual = residual_account(replay, list(train) + list(held), allsim, best, channels)
-    verdict = "unexplained" if residual["unexplained"] else ("effect" if best else "none")
+    residual = residual_account(
+        replay, list(train) + list(held), allsim, best, channels, [r.name for r in held]
+    )
+    verdict = _verdict(best, residual)
     return Diagnosis(
         baseline=headline(list(train) + list(held), allsim, channels),
         verdict=verdict,
@@ -888,30 +901,39 @@ def diagnose(
     )
 
 
+def _verdict(best: Fit | None, residual: Mapping) -> str:
+    """``effect`` when the selected effect removes the bulk of the held-out excess residual
+    (:func:`tools.residual_account.explained_share`; a significant rest is reported beside it),
+    ``unexplained`` when a significant residual remains that no selected effect explains for
+    the most part, ``none`` when the base model leaves noise."""
+    if best is not None and residual["explained"]["share"] >= residual["explained"]["bulk"]:
+        return "effect"
+    return "unexplained" if residual["unexplained"] or best is not None else "none"
+
+
 def residual_account(
     replay: Replay,
     runs: Sequence[Run],
     base_sims: Sequence[Mapping[str, np.ndarray]],
     best: Fit | None,
     channels: Sequence[str],
+    held: Sequence[str] = (),
 ) -> dict:
     """The account of what the selected model (``best``, or the base model) leaves in every
-    run, channel by channel (:func:`tools.residual_account.account`)."""
+    run, channel by channel (:func:`tools.residual_account.account`), and the share of the
+    base model's excess residual it removes on the held-out runs named ``held``
+    (:func:`tools.residual_account.explained_share`)."""
     from tools import residual_account as ra
 
-    if best is None:
-        sims, lags = (
-            list(base_sims),
-            replay.sensor_lags(NONE, {}) if hasattr(replay, "sensor_lags") else {},
-        )
-    else:
-        sims = [replay.simulate(r, best.candidate, best.values) for r in runs]
-        lags = (
-            replay.sensor_lags(best.candidate, best.values)
-            if hasattr(replay, "sensor_lags")
-            else {}
-        )
-    return ra.account(runs, sims, channels, lags)
+    cand, values = (NONE, {}) if best is None else (best.candidate, best.values)
+    lags = replay.sensor_lags(cand, values) if hasattr(replay, "sensor_lags") else {}
+    sims = list(base_sims) if best is None else [replay.simulate(r, cand, values) for r in runs]
+    out = ra.account(runs, sims, channels, lags)
+    k = [i for i, r in enumerate(runs) if r.name in set(held)] or list(range(len(runs)))
+    out["explained"] = ra.explained_share(
+        [runs[i] for i in k], [base_sims[i] for i in k], [sims[i] for i in k], channels, lags
+    )
+    return out
 
 
 def _reported(replay: Replay, f: Fit) -> dict[str, float]:

@@ -17,6 +17,14 @@ and each channel's residual r = measured - simulated is accounted for (:func:`ac
   constant, by a line in the simulated channel (gain) and by its rate of change (lag-like);
 - where: rms / noise during the rest before the manoeuvre, the ramp and the hold.
 
+The verdict's rule (:func:`explained_share`): on the held-out runs, the share of the residual's
+excess over the sensor noise (mean square minus noise variance, in units of each channel's noise
+variance, summed over channels) that the selected model removes against its base model. An
+effect that removes at least BULK of it is the verdict, and what it leaves that is significant is
+reported beside it as the rest; one that removes less is reported as the part explained of an
+``unexplained`` residual. The share is a ratio of two held-out figures, so it needs no knowledge
+of which effect made the data.
+
 A channel's residual is ``significant`` when it is material (rms at least RATIO_MIN times the
 noise) and not noise-like (Ljung-Box p, or that of its mean against the noise, below P_WHITE, or a
 narrow peak PEAK_MIN times the spectrum around it). The account's ``unexplained`` rows group
@@ -37,6 +45,7 @@ from plant.sensors import apparent_frequency
 from tools import signatures as sg
 from tools.datafiles import Run
 
+BULK = 0.5  # share of the held-out excess residual an effect must explain to be the verdict
 RATIO_MIN = 1.10  # rms / noise below which a residual is immaterial
 P_WHITE = 1e-3  # Ljung-Box p-value below which a residual is not white
 PEAK_MIN = 10.0  # narrow peak prominence (PSD / median PSD) that is not noise
@@ -275,3 +284,32 @@ def account(
             }
         )  # fmt: skip
     return {"channels": per, "unexplained": rows}
+
+
+def explained_share(
+    runs: Sequence[Run],
+    before: Sequence[Mapping[str, np.ndarray]],
+    after: Sequence[Mapping[str, np.ndarray]],
+    channels: Sequence[str],
+    lags: Mapping[str, float] | None = None,
+) -> dict:
+    """Share of the excess residual of ``before`` (the base model) that ``after`` (the selected
+    model) removes on ``runs`` (the held-out runs): ``1 - sum_c E_after,c / sum_c E_before,c``
+    with ``E_c = max(rms_c^2 / sigma_c^2 - 1, 0)``, sigma_c the sensor noise that the selected
+    model's residual shows (the white level of its spectrum, as in :func:`channel_account`, which
+    the base model's slow or narrow errors do not move). Also each channel's share."""
+    lags = dict(lags or {})
+    num = den = 0.0
+    per = {}
+    for c in channels:
+        a = channel_account(runs, after, c, lags.get(c, 0.0))
+        b = channel_account(runs, before, c, lags.get(c, 0.0))
+        sigma = a["noise"]
+        if sigma <= 0:
+            continue
+        ea = max((a["rms"] / sigma) ** 2 - 1.0, 0.0)
+        eb = max((b["rms"] / sigma) ** 2 - 1.0, 0.0)
+        num, den = num + ea, den + eb
+        per[c] = 1.0 - ea / eb if eb > 0 else None
+    share = 1.0 - num / den if den > 0 else 0.0
+    return {"share": share, "bulk": BULK, "channels": per}

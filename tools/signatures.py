@@ -20,6 +20,8 @@ missing effect (``../shared/reference/hydraulics_facts.md``, "Signatures of miss
 - :func:`derivative_fit` -- sensor lag: residual = -tau d/dt of the channel itself.
 - :func:`trend_fit` -- sensor drift: residual growing linearly over the record from its start.
 - :func:`ljung_box` -- whiteness of a residual: the Ljung-Box portmanteau statistic.
+- :func:`matched_frequency` -- the frequency of an oscillation the model already has, refined
+  against the data by the model's own (amplitude-modulated) response.
 """
 
 from __future__ import annotations
@@ -329,6 +331,73 @@ def ljung_box(residual: np.ndarray, lags: int = 20) -> tuple[float, int]:
     k = np.arange(1, lags + 1)
     rho = np.array([float(np.dot(r[j:], r[:-j])) / den for j in k])
     return float(n * (n + 2) * np.sum(rho * rho / (n - k))), lags
+
+
+def envelope(x: np.ndarray, t: np.ndarray, f0: float, fc: float) -> np.ndarray:
+    """Complex envelope of ``x`` at ``f0`` [Hz]: ``x e^(-i 2 pi f0 (t - t0))`` low-passed at
+    ``fc`` (4th-order Butterworth, forward and backward), so that for ``x = Re(a(t) e^(i 2 pi
+    f0 t))`` it is ``a(t) / 2`` with a(t) slower than ``fc``."""
+    t = np.asarray(t, float)
+    z = np.asarray(x, float) * np.exp(-2j * np.pi * f0 * (t - t[0]))
+    sos = sps.butter(4, fc / (0.5 / float(t[1] - t[0])), output="sos")
+    return sps.sosfiltfilt(sos, z.real) + 1j * sps.sosfiltfilt(sos, z.imag)
+
+
+def matched_frequency(
+    records: list[tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray, float]]]],
+    f0: float,
+    fmin: float = 0.0,
+    fmax: float = np.inf,
+) -> float:
+    """Frequency [Hz] of an oscillation near ``f0`` that a model already has, refitted so that
+    the model's own response explains the most of the residuals.
+
+    ``records``: one ``(t, [(residual, response, weight), ...])`` per run, the residual of the
+    data against the model without the oscillation, the response the oscillation (at ``f0``)
+    adds to the model, and each channel's weight (1 / noise variance). With the complex
+    envelopes z_r and z_m at ``f0`` (:func:`envelope`, which keeps the response's amplitude
+    modulation over the record and rejects other oscillations), an oscillation at f0 + df
+    makes z_r ~ c z_m e^(i 2 pi df t) with an unknown c per run (its phase). The least-squares
+    explained energy ``sum_runs |sum_t sum_ch w z_r conj(z_m) e^(-i 2 pi df t)|^2 / sum w |z_m|^2``
+    is maximised over df on a fine grid within one Rayleigh resolution 1 / T of the shortest
+    record, refined by a parabola through three grid points; the result is clipped to
+    [``fmin``, ``fmax``]. A coherent fit over the whole record: a periodogram's peak, which
+    also carries the other errors near it, is its start.
+    """
+    fc = min(0.3 * f0, 10.0)
+    rows = []
+    t_min = np.inf
+    for t, chans in records:
+        t = np.asarray(t, float)
+        dt = float(t[1] - t[0])
+        if fc >= 0.5 / dt or len(t) < 64:
+            continue
+        cross = np.zeros(len(t), complex)
+        norm = 0.0
+        for r, m, w in chans:
+            zm = envelope(m, t, f0, fc)
+            cross += w * envelope(r, t, f0, fc) * np.conj(zm)
+            norm += w * float(np.sum(np.abs(zm) ** 2))
+        if norm <= 0:
+            continue
+        q = max(1, int(0.125 / (fc * dt)))  # the cross term is slower than fc: 8 samples a cycle
+        rows.append((t[::q] - t[0], cross[::q] * q, norm))
+        t_min = min(t_min, float(t[-1] - t[0]))
+    if not rows or not np.isfinite(t_min):
+        return float(min(max(f0, fmin), fmax))
+    half = 1.0 / t_min
+    df = np.linspace(-half, half, 401)
+    score = np.zeros(df.size)
+    for tt, c, norm in rows:
+        score += np.abs(np.exp(-2j * np.pi * np.outer(df, tt)) @ c) ** 2 / norm
+    i = int(np.argmax(score))
+    best = float(df[i])
+    if 0 < i < df.size - 1:
+        a, b, d = score[i - 1 : i + 2]
+        den = a - 2 * b + d
+        if den != 0:
+            best += 0.5 * (a - d) / den * float(df[1] - df[0])
+    return float(min(max(f0 + best, fmin), fmax))
 
 
 def channel_signatures(

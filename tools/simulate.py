@@ -36,6 +36,7 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools import channels as ch
+from tools import signatures as sg
 from tools.datafiles import Run, write_run
 from tools.diagnosis import JOINT, NONE, Candidate, Param
 
@@ -503,10 +504,12 @@ class PlantReplay:
     treated the same way: its frequency from the summed fine periodograms of the training
     residuals (one frequency for every engine speed), its phase per run from two replays.
 
-    An oscillating effect that the base model already has keeps its frequency or tooth count;
-    its phase in each record is fitted the same way (:meth:`base_phases`), and its candidate is
-    a refit of its level only. Any effect of the base model is a candidate that starts, and is
-    "off", at the base model's value.
+    An oscillating effect that the base model already has keeps its tooth count (a whole
+    number); its phase in each record is fitted the same way (:meth:`base_phases`). Any effect
+    of the base model is a candidate that starts, and is "off", at the base model's value; the
+    candidate that refits a limit cycle or an interference already in the model (alone, or in
+    the joint refit) also refits its frequency to the data (:meth:`prepare`,
+    :func:`tools.signatures.matched_frequency`), with the phases at that frequency.
     """
 
     def __init__(self, params=None):
@@ -521,6 +524,11 @@ class PlantReplay:
         self.hum_frequency: dict[str, float] = {c: 50.0 for c in DAQ}
         self.base_oscillating = tuple(e for e in OSCILLATING if self.params[f"effects.{e}"] > 0)
         self._base_phase: dict = {}
+        # frequencies [Hz] of the base model's limit cycle ("priority_instability") and
+        # interferences ("sensor_hum[channel]") refitted by prepare(), and the limit cycle's
+        # phase in each record at its refitted frequency
+        self.refit: dict[str, float] = {}
+        self._refit_phase: dict = {}
         self._cache: dict = {}
 
     def __getstate__(self):
@@ -561,11 +569,13 @@ class PlantReplay:
 
     def extra_dof(self, cand: Candidate, n_runs: int) -> int:
         """Parameters a candidate takes from the data besides its fitted ones (BIC's k)."""
-        if cand.effect in self.base_oscillating or cand.effect == JOINT:
-            return 0  # a refit: frequency or tooth count and phases are the base model's
+        if cand.effect == JOINT:  # a refit: tooth count and the ripple's phases the base's
+            return int("priority_instability" in self.refit)  # a refitted frequency
+        if cand.effect in self.base_oscillating or self._hum_in_base(cand):
+            return int(cand.key in self.refit)
         if cand.effect in OSCILLATING:
             return 1 + n_runs  # tooth count or frequency, and a phase per run
-        if cand.effect == "sensor_hum" and not self._hum_in_base(cand):
+        if cand.effect == "sensor_hum":
             return 1 + n_runs  # its frequency, and a phase per run
         return 0
 
@@ -588,11 +598,11 @@ class PlantReplay:
             z = self.params["effects.pump_ripple_teeth"] if base else self.ripple_teeth
             out["teeth"] = round(z)  # a count (round of a float is an int)
         if cand.effect == "priority_instability":
-            f = self.params["effects.priority_instability_frequency"]
+            f = self.refit.get(cand.key, self.params["effects.priority_instability_frequency"])
             out["frequency"] = float(f if base else self.oscillation_frequency)
         if cand.effect == "sensor_hum":
             ch = dict(cand.fixed)["channel"]
-            f = self.params[f"effects.sensor_hum_frequency_{ch}"]
+            f = self.refit.get(cand.key, self.params[f"effects.sensor_hum_frequency_{ch}"])
             out["frequency"] = float(f if self._hum_in_base(cand) else self.hum_frequency[ch])
         return out
 
@@ -718,6 +728,8 @@ class PlantReplay:
         if cand.fixed:  # a sensor effect: the DAQ's view of the cached plant replay
             return self._daq_view(p, run, self._nominal(run))
         if cand.effect in self.base_oscillating or cand.effect == JOINT:  # the base's phases
+            if "priority_instability" in self.refit and "priority_instability" in cand.effects:
+                return self._replay(p, run, osc=self._refit_phase[self._key(run)])
             return self._replay(p, run)
         if cand.effect == "priority_instability":
             return self._replay(p, run, osc=self._oscillation_phase(run))
@@ -755,6 +767,54 @@ class PlantReplay:
         self.hum_frequency = {
             c: fixed_frequency(train, sims[: len(train)], (c,), HUM_MIN, None) for c in DAQ
         }
+        self._refit_frequencies(train, held, sims[: len(train)])
+
+    def _refit_frequencies(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
+        """Frequencies of the base model's limit cycle and interferences refitted to the
+        training runs (:func:`tools.signatures.matched_frequency` on the residual of the base
+        model without that oscillation and the response it adds), and the limit cycle's phase
+        in every run at its refitted frequency (:meth:`_fitted_phase`, from the base model
+        without it, the ripple at the base model's phase). A frequency estimated in an earlier
+        pass carried the errors the model did not have yet; this is its refit."""
+        from plant import sensor_effects as se
+        from plant.effects import CATALOGUE
+
+        self.refit, self._refit_phase = {}, {}
+        if "priority_instability" in self.base_oscillating:
+            fp = CATALOGUE["priority_instability"].param("frequency")
+            f0 = self.params["effects.priority_instability_frequency"]
+            off_p = self.params.replace({"effects.priority_instability": 0.0})
+            off = {}
+            for run in [*train, *held]:
+                off[self._key(run)] = self._replay(off_p, run, self.base_phases(run)[0], 0.0)
+            recs = []
+            for run, base in zip(train, sims, strict=True):
+                o = off[self._key(run)]
+                recs.append((run.t, _oscillation_rows(run, base, o, DAQ_PHYSICAL)))
+            f = sg.matched_frequency(recs, f0, fp.min, fp.max)
+            self.refit["priority_instability"] = f
+            p = self.params.replace({"effects.priority_instability_frequency": f})
+            for run in [*train, *held]:
+                k = self._key(run)
+                shaft = self.base_phases(run)[0]
+                self._refit_phase[k] = self._fitted_phase(
+                    run, off[k], p, "priority_instability", shaft=shaft
+                )
+        for c in DAQ:
+            if se.channel_settings(self.params, c)["hum"] <= 0.0:
+                continue
+            f0 = se.channel_settings(self.params, c)["frequency"]
+            off_p = self.params.replace({f"effects.sensor_hum_{c}": 0.0})
+            recs = []
+            for run, base in zip(train, sims, strict=True):
+                o = self._daq_view(off_p, run, self._nominal(run))
+                recs.append((run.t, _oscillation_rows(run, base, o, (c,))))
+            # refitted where the DAQ shows it, then unfolded the way f0 folds
+            fs = 1.0 / train[0].dt
+            k = round(f0 / fs)
+            side = 1.0 if f0 >= k * fs else -1.0
+            shown = sg.matched_frequency(recs, abs(f0 - k * fs), HUM_MIN, 0.49 * fs)
+            self.refit[f"sensor_hum[{c}]"] = k * fs + side * shown
 
     def _oscillation_frequency(self, train: list[Run], sims: list[dict]) -> float:
         """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
@@ -810,6 +870,17 @@ class PlantReplay:
 
 
 DAQ_PHYSICAL = ("flow_a", "flow_b", "pressure_a", "pressure_b")  # summing order of the spectra
+
+
+def _oscillation_rows(run: Run, base, off, channels) -> list[tuple]:
+    """(residual without the oscillation, the oscillation's response, 1 / noise variance) of
+    each channel: the rows of :func:`tools.signatures.matched_frequency`."""
+    rows = []
+    for c in channels:
+        r = run[c] - off[c]
+        sigma = sg.noise_floor(run[c] - base[c], run.dt)
+        rows.append((r, np.asarray(base[c]) - off[c], 1.0 / max(sigma, 1e-30) ** 2))
+    return rows
 
 
 def fixed_frequency(
