@@ -2,10 +2,10 @@
 and the priority valve's limit cycle, diagnosed in passes from the nominal model.
 
 Checks what the README claims, on the same files: the first verdict names the limit cycle at
-its frequency, a later pass names the ripple with its tooth count, a joint refit of both levels
-follows, the passes end with no further effect and both levels within 5 % (the residual
-account leaves at most a small 30 Hz rest on the hose channels: the limit cycle's frequency is
-the first pass's estimate),
+its frequency (the bulk of the residual: verdict ``effect``, the ripple its rest), a later pass
+names the ripple with its tooth count, a joint refit of both levels (and of the limit cycle's
+frequency) follows, the passes end in "none" (the residual account finds noise) with both levels
+within 5 % and the frequency within 2 mHz,
 and the final model, fitted on the 12 training runs only, scores the 6 held-out runs below the
 reference study's best hydraulic-power MAPE (7.45 %) where the nominal model does not.
 """
@@ -66,21 +66,20 @@ def test_readme_paper_case(paper_runs, tmp_path, capsys):
     assert "pump_ripple" in verdicts[1:], verdicts
     # once the model has both, their levels are refitted together (not one at a time)
     assert "joint" in verdicts[2:], verdicts
+    # the first pass's limit cycle explains the bulk of the residual: its verdict, with the
+    # ripple as the rest beside it
+    assert done[0].diagnosis.verdict == "effect", done[0].diagnosis.residual["explained"]
+    assert done[0].diagnosis.residual["unexplained"], "the ripple is left after pass 1"
     last_d = done[-1].diagnosis
-    assert last_d.best is None, verdicts  # no catalogue effect explains more
-    # what the final model leaves (the residual account): its limit-cycle frequency is the first
-    # pass's estimate (30.02 Hz, 30 in the data), which leaves a small 30 Hz rest on the hose
-    # channels, and nothing else
-    for row in last_d.residual["unexplained"]:
-        assert set(row["channels"]) <= {"pressure_a", "pressure_b", "flow_a", "flow_b"}, row
-        for c, size in row["size"].items():
-            assert size["rms_over_noise"] < 1.3, row
-            assert last_d.residual["channels"][c]["peak"]["freq_hz"] == pytest.approx(30, abs=1)
+    # the joint refit also refits the limit cycle's frequency (30.02 Hz from the first pass's
+    # periodogram, 30 in the data), so the final model leaves noise: the verdict is "none"
+    assert last_d.verdict == "none", (verdicts, last_d.residual["unexplained"])
     last = done[-1]
     final = extended_params(last.diagnosis, last.replay)
     assert final["effects.pump_ripple_teeth"] == 11
     assert final["effects.pump_ripple"] == pytest.approx(0.2, rel=0.05)
     assert final["effects.priority_instability"] == pytest.approx(0.25, rel=0.05)
+    assert final["effects.priority_instability_frequency"] == pytest.approx(30.0, abs=2e-3)
     # held-out runs (never fitted), scored as the study did: up to the end of the power ramp
     held = [r for r in data if r.name in set(done[0].diagnosis.held)]
     assert len(held) == 6
