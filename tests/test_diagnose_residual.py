@@ -124,4 +124,5 @@ def test_effect_outside_the_catalogue_is_unexplained_on_its_channel(kind, clean,
     assert rows[0]["looks_like"].startswith(f"{truth['channel']} only"), rows
     shape = "offset-like" if kind == "wheel_offset" else "proportional"
     assert shape in rows[0]["looks_like"], rows
-    assert d.to_json()["unexplained"] == rows
+    js = d.to_json()
+    assert js["unexplained"] == rows and js["effect"] is None and js["partial"] is None

@@ -31,7 +31,8 @@ RUNS = [
 
 @pytest.mark.parametrize("teeth", [16, 19])
 def test_ripple_above_nyquist_is_found_with_its_tooth_count(teeth, tmp_path):
-    assert apparent_frequency(teeth * 2200 / 60, 1000.0) < 0.5 * teeth * 2200 / 60
+    tooth_hz = teeth * 2200 / 60  # at 2200 rpm: above the 1 kHz DAQ's Nyquist frequency
+    assert tooth_hz > 500.0 and apparent_frequency(tooth_hz, 1000.0) < 500.0
     paths = []
     for seed, sc in enumerate(RUNS):
         path = str(tmp_path / f"run{seed}.csv")
