@@ -15,6 +15,8 @@ KEYS = {
     "baseline",
     "verdict",
     "effect",
+    "partial",
+    "explained",
     "unexplained",
     "residual",
     "findings",
