@@ -14,6 +14,11 @@ from tools.diagnosis import diagnose
 KEYS = {
     "baseline",
     "verdict",
+    "effect",
+    "partial",
+    "explained",
+    "unexplained",
+    "residual",
     "findings",
     "model_file",
     "base_model",
