@@ -36,7 +36,11 @@ SCENARIO = "paper_1400_021_left"
 # Declared minimum (simulated s per wall s): the 5.16 s paper case in about 17 minutes of wall
 # time. The emulated guest measured 0.013 here (step work p99 about 36 ms a node).
 MIN_SCALE = 0.005
-SCALE_MARGIN = 1.0  # of the preflight's largest scale, which keeps half the period free
+# Of the preflight's largest scale (which keeps half the period free over its 2 s): the guest's
+# vCPUs are host threads, and a busier host later in the run stops them for 100 ms and more; at
+# 0.038 (the preflight's figure) such stalls overflowed the FIFO of a replaying firmware and
+# faulted the paper case (RX_OVERFLOW) in a VM on a host at load average 8 to 14.
+SCALE_MARGIN = 0.5
 CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
 
