@@ -140,6 +140,55 @@ def test_log_cut_mid_line_is_refused(tmp_path):
     _refused(p, "unreadable")
 
 
+def _candump_with_header(tmp_path, name, garbage_at=None):
+    """The 3 s candump log with comment lines on top and, at line index ``garbage_at``, a
+    line that is no frame put in place of the frame there (or added, when None)."""
+    full = tmp_path / "full.log"
+    if not full.exists():
+        write_run(synthetic_run(n=3000), full)
+    lines = full.read_text().splitlines()
+    if garbage_at is None:
+        lines.insert(len(lines) // 2, "interface can0 went down, resumed")
+    else:
+        lines[garbage_at] = "interface can0 went down, resumed"
+    head = ["# candump -l can0 can1, 2026-12-17", "; DAQ rig 3", "// ehpv test", ""]
+    p = tmp_path / name
+    p.write_text("\n".join(head + lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("name", ["rig.log", "rig.txt"])
+def test_candump_with_comments_is_read_and_skipped_lines_counted(tmp_path, capsys, name):
+    p = _candump_with_header(tmp_path, name)
+    (run,) = read_record(p)
+    acc = run.account
+    assert acc.skipped_lines == 1  # the inserted line; comments and blank lines are no loss
+    assert acc.to_json()["complete"] and acc.to_json()["skipped_lines"] == 1
+    assert any("1 line(s) that are no candump frame" in n and "line " in n for n in acc.notes)
+    assert acc.format == ("can.log" if name.endswith(".log") else "can.candump")
+    ref = read_run(tmp_path / "full.log")  # the same frames without the header
+    assert np.array_equal(run.t, ref.t) and np.array_equal(run["pressure_a"], ref["pressure_a"])
+    rc = main(["validate", str(p), "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    (doc_acc,) = json.loads(out)["inputs"]
+    assert doc_acc["skipped_lines"] == 1 and doc_acc["format"] == acc.format
+
+
+def test_a_skipped_line_that_held_a_frame_is_a_counted_gap(tmp_path):
+    full = tmp_path / "full.log"
+    write_run(synthetic_run(n=3000), full)
+    k = next(i for i, ln in enumerate(full.read_text().splitlines()) if " 110#" in ln and i > 2000)
+    p = _candump_with_header(tmp_path, "lost.log", garbage_at=k)
+    _refused(p, "spool_position", "missing", "--allow-gaps")
+    runs = read_record(p, allow_gaps=True)
+    acc = runs[0].account
+    assert acc.skipped_lines == 1
+    assert [(s.channel, s.reason, s.count) for s in acc.excluded if s.reason == "gap"] == [
+        ("spool_position", "gap", 1)
+    ]
+
+
 # ------------------------------------------------------------------ MDF4, CSV
 
 
@@ -174,6 +223,12 @@ def test_csv_gap_is_not_filled(tmp_path, capsys):
         "reason": "gap",
     }
     assert len(doc["runs"]) == 2
+    rep = tmp_path / "rep"  # and in the report
+    assert main(["validate", str(p), "--allow-gaps", "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    assert "input: " in out and "time gap 1.499 to 2.5 s (1000)" in out
+    (rep_acc,) = json.loads((rep / "validate.json").read_text())["inputs"]
+    assert rep_acc["excluded"] == acc["excluded"]
 
 
 def test_huge_value_refused_and_json_strict(tmp_path, capsys):
@@ -284,3 +339,69 @@ def test_a_run_given_twice_is_refused(tmp_path, capsys):
         rc = main(["diagnose", *argv, "--workers", "0"])
         err = capsys.readouterr().err
         assert rc == 2 and "same record" in err, err
+
+
+def _gapped_csv(path, n=3000, seed=1):
+    """A CSV record with a 1 s gap in its middle: two pieces with --allow-gaps."""
+    run = synthetic_run(n=n, seed=seed)
+    run.t = run.t.copy()
+    run.t[n // 2 :] += 1.0
+    return write_run(run, path)
+
+
+def test_pieces_of_one_file_stay_on_one_side_of_the_split(tmp_path):
+    from tools.datafiles import read_runs
+    from tools.diagnosis import split_runs
+
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    c = _gapped_csv(tmp_path / "c.csv", seed=3)
+    runs = read_runs([a, b, c], allow_gaps=True)
+    assert len(runs) == 5
+    train, held = split_runs(runs)
+    assert {r.source for r in train} == {str(a), str(c)} and {r.source for r in held} == {str(b)}
+    assert len(train) == 4  # both pieces of a and of c
+    one = read_runs([a], allow_gaps=True)  # a single file: split in time, training first
+    train, held = split_runs(one)
+    assert len(train) == 1 and len(held) == 1 and train[0].t[-1] < held[0].t[0]
+
+
+def test_the_split_is_in_the_input_account(tmp_path):
+    from types import SimpleNamespace
+
+    from tools.datafiles import accounts, read_runs
+    from tools.diagnose_cmd import mark_split
+    from tools.diagnosis import split_runs
+
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    runs = read_runs([a, b], allow_gaps=True)
+    train, held = split_runs(runs)
+    mark_split(runs, SimpleNamespace(train=[r.name for r in train], held=[r.name for r in held]))
+    assert [(x["file"], x["split"]) for x in accounts(runs)] == [
+        (str(a), "training"),
+        (str(b), "held-out"),
+    ]
+    assert runs[0].account.summary().endswith("; training")
+    one = read_runs([a], allow_gaps=True)
+    train, held = split_runs(one)
+    mark_split(one, SimpleNamespace(train=[r.name for r in train], held=[r.name for r in held]))
+    (acc,) = accounts(one)
+    assert re.fullmatch(
+        r"split in time: training 0 to 1\.499 s, held-out 2\.5 to 3\.999 s", acc["split"]
+    ), acc["split"]
+
+
+@pytest.mark.slow
+def test_diagnose_json_says_which_file_was_held_out(tmp_path, capsys):
+    a = _gapped_csv(tmp_path / "a.csv")
+    b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
+    rc = main(["diagnose", str(a), str(b), "--allow-gaps", "--workers", "0", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert [(x["file"], x["split"]) for x in doc["inputs"]] == [
+        (str(a), "training"),
+        (str(b), "held-out"),
+    ]
+    assert doc["overall"]["runs"] == ["b"]  # the held-out runs: no piece of a among them

@@ -2,8 +2,10 @@
 and the priority valve's limit cycle, diagnosed in passes from the nominal model.
 
 Checks what the README claims, on the same files: the first verdict names the limit cycle at
-its frequency, a later pass names the ripple with its tooth count, a joint refit of both levels
-follows, the passes end in "none" with both levels within 5 %,
+its frequency (the bulk of the residual: verdict ``effect``, the ripple its rest), a later pass
+names the ripple with its tooth count, a joint refit of both levels (and of the limit cycle's
+frequency) follows, the passes end in "none" (the residual account finds noise) with both levels
+within 5 % and the frequency within 2 mHz,
 and the final model, fitted on the 12 training runs only, scores the 6 held-out runs below the
 reference study's best hydraulic-power MAPE (7.45 %) where the nominal model does not.
 """
@@ -64,12 +66,20 @@ def test_readme_paper_case(paper_runs, tmp_path, capsys):
     assert "pump_ripple" in verdicts[1:], verdicts
     # once the model has both, their levels are refitted together (not one at a time)
     assert "joint" in verdicts[2:], verdicts
-    assert done[-1].diagnosis.verdict == "none", verdicts
+    # the first pass's limit cycle explains the bulk of the residual: its verdict, with the
+    # ripple as the rest beside it
+    assert done[0].diagnosis.verdict == "effect", done[0].diagnosis.residual["explained"]
+    assert done[0].diagnosis.residual["unexplained"], "the ripple is left after pass 1"
+    last_d = done[-1].diagnosis
+    # the joint refit also refits the limit cycle's frequency (30.02 Hz from the first pass's
+    # periodogram, 30 in the data), so the final model leaves noise: the verdict is "none"
+    assert last_d.verdict == "none", (verdicts, last_d.residual["unexplained"])
     last = done[-1]
     final = extended_params(last.diagnosis, last.replay)
     assert final["effects.pump_ripple_teeth"] == 11
     assert final["effects.pump_ripple"] == pytest.approx(0.2, rel=0.05)
     assert final["effects.priority_instability"] == pytest.approx(0.25, rel=0.05)
+    assert final["effects.priority_instability_frequency"] == pytest.approx(30.0, abs=2e-3)
     # held-out runs (never fitted), scored as the study did: up to the end of the power ramp
     held = [r for r in data if r.name in set(done[0].diagnosis.held)]
     assert len(held) == 6

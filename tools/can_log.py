@@ -19,7 +19,6 @@ suffix, ``.trc``, an explicit format, and a channel map (``--map can0=tractor``)
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -29,7 +28,7 @@ import click
 
 from dbc.errors import ConfigError, DataError
 from dbc.node import Node
-from tools import log_formats
+from tools import log_formats, outputs
 
 #: bus name -> python-can channel number in BLF/ASC files (written there as number + 1).
 CHANNEL_NUMBERS: dict[str, int] = {"tractor": 0, "steering_io": 1}
@@ -141,6 +140,15 @@ def _suffix(path: str | Path) -> str:
     if suf not in SUFFIXES:
         raise ConfigError(f"log file {path}: suffix {suf!r} unknown, expected one of {SUFFIXES}")
     return suf
+
+
+def check_log_file(path: str | Path, force: bool = False) -> Path:
+    """A log target by :mod:`tools.outputs`: a suffix this module writes, a new file unless
+    ``force``, a folder that can be written (checked before any work starts)."""
+    from tools.outputs import check_file
+
+    _suffix(path)
+    return check_file(path, force, "log file")
 
 
 def open_writer(
@@ -375,10 +383,9 @@ def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, nam
 
     The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
     ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
-    from tools.outputs import atomic_path, check_file
+    from tools.outputs import atomic_path
 
-    _suffix(output)
-    check_file(output, force, "log file")
+    check_log_file(output, force)
     bus = _open_bus(interface, channel, bitrate, port)
     try:
         with atomic_path(output, force, "log file", keep_partial=True) as tmp:
@@ -430,8 +437,6 @@ def replay_cmd(
     channel_map, out_log, force, allow_transmit,
 ) -> None:  # fmt: skip
     """Replay LOG onto a bus (--interface), into a node (--node) or a codec (--decode DBC)."""
-    from tools.outputs import check_file
-
     if interface is None and dbc_name is None and node_spec is None:
         raise ConfigError(
             "replay: expected --interface (onto a bus), --node MODULE:CALLABLE or --decode DBC"
@@ -441,8 +446,7 @@ def replay_cmd(
     if out_log:
         if node_spec is None:
             raise ConfigError("--out: expected --node (it logs the node's frames)")
-        _suffix(out_log)
-        check_file(out_log, force, "log file")
+        check_log_file(out_log, force)
     mapping = log_formats.parse_map(channel_map)
     msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:
@@ -475,7 +479,7 @@ def replay_cmd(
         for key in ("gnss", "j1939", "peer_dm1", "state", "defects"):
             if key in rep:
                 doc[key] = rep[key]
-        click.echo(json.dumps(doc, default=str))
+        click.echo(outputs.dumps(doc, default=str))
         return
     if interface is not None:
         from dbc.pycan_adapter import is_simulation_bus
@@ -513,7 +517,7 @@ def replay_cmd(
         if d is not None:
             counts[d.name] += 1
     click.echo(
-        json.dumps(
+        outputs.dumps(
             {
                 "frames": total,
                 "decoded": dict(sorted(counts.items())),

@@ -8,13 +8,29 @@ with a tqdm progress bar when stderr is a terminal.
 
 JSON (``--json``)::
 
-    {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "none",
-     "findings": [{"effect", "parameters": {...}, "evidence": {...}, "delta_bic",
+    {"baseline": {"nrmse", "mape_pct"}, "verdict": "effect" | "unexplained" | "none",
+     "effect": the effect of an "effect" verdict or null,
+     "partial": {"effect", "parameters", "share"} of a selected effect that explains less
+                than the bulk (the verdict is then "unexplained") or null,
+     "explained": {"share", "bulk", "channels"},
+     "unexplained": [{"channels", "scope", "size", "looks_like"}],
+     "residual": {channel: {"rms", "noise", "ratio", "ljung_box", "peak", "shape_share",
+                            "spans", "significant", ...}},
+     "findings": [{"effect", "parameters", "evidence", "delta_bic",
                    "heldout": {"before": {"nrmse", "mape_pct"}, "after": {...}}}],
      "model_file", "inputs": [the account of each run file, see tools.inputs]}
 
 ``findings`` is the ranking of every fitted candidate, "none" included; the first is the
-verdict. ``--out-model FILE`` writes the extended model: the plant parameter file with the
+selected model. ``residual`` is the account of what that model leaves, channel by channel
+(:mod:`tools.residual_account`), and ``explained`` the share of the base model's held-out
+excess residual (over the sensor noise) that the selected model removes. The verdict is
+"effect" when a selected effect removes at least the bulk of it (``bulk``, one half); any
+significant residual it leaves is then the rest, listed in ``unexplained`` beside it. It is
+"unexplained" when a significant residual remains that no selected effect explains for the most
+part (a selected effect that explains less is ``partial``), and "none" when the base model
+leaves noise.
+
+``--out-model FILE`` writes the extended model: the plant parameter file with the
 winning effect's ``[effects]`` entries set (loadable by ``plant.params.load_params``).
 """
 
@@ -73,6 +89,28 @@ def diagnose_files(
     return diagnose_runs(read_runs(paths), executor, progress)
 
 
+def mark_split(runs: Sequence[Run], d: Diagnosis) -> None:
+    """Write into each file's account the side of the split its runs are on: ``training``,
+    ``held-out``, or, for one file split in time (:func:`tools.diagnosis.split_runs`), which
+    of its spans are which."""
+    side = {**{n: "training" for n in d.train}, **{n: "held-out" for n in d.held}}
+    by_file: dict[int, list[Run]] = {}
+    for r in runs:
+        if r.account is not None:
+            by_file.setdefault(id(r.account), []).append(r)
+    for pieces in by_file.values():
+        sides = {side[r.name] for r in pieces if r.name in side}
+        if not sides:  # one run cut in two: "name[train]", "name[held]"
+            split = "split in time: training the first 2/3 of its samples, held-out the rest"
+        elif len(sides) == 1:
+            split = sides.pop()
+        else:  # the one file's pieces: training before held-out in time
+            split = "split in time: " + ", ".join(
+                f"{side[r.name]} {r.t[0]:.6g} to {r.t[-1]:.6g} s" for r in pieces
+            )
+        pieces[0].account.split = split
+
+
 def _selected(d: Diagnosis, replay) -> str:
     if d.best is None:
         return "no effect"
@@ -120,6 +158,8 @@ class Pass:
         return {
             "base_model": d.base_model,
             "verdict": d.verdict,
+            "explained_share": d.residual.get("explained", {}).get("share"),
+            "unexplained": [u["looks_like"] for u in d.residual.get("unexplained", [])],
             "effect": top.get("effect", "none"),
             "parameters": top.get("parameters", {}),
             "delta_bic": top.get("delta_bic", 0.0),
@@ -287,7 +327,13 @@ def _summary(d: Diagnosis) -> str:
             f"{s['gain_small']:.2f}/{s['gain_large']:.2f}  r(p) {s['corr_pressure']:+.2f} "
             f"r(T) {s['corr_temperature']:+.2f} r(angle) {s['corr_angle']:+.2f}"
         )
-    lines.append(f"verdict: {d.verdict}")
+    share = d.residual.get("explained", {}).get("share")
+    why = ""
+    if d.best is not None and share is not None:
+        why = f" ({d.best.candidate.key} explains {100 * share:.1f} % of the held-out excess)"
+    lines.append(f"verdict: {d.verdict}{why}")
+    for u in d.residual.get("unexplained", []):
+        lines.append(f"  {'rest' if d.verdict == 'effect' else 'unexplained'}: {u['looks_like']}")
     for f in d.findings:
         par = ", ".join(
             f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
@@ -358,6 +404,7 @@ def diagnose_cmd(
         first.model_file = str(
             write_model_file(out_model, last.diagnosis, last.replay, force, history)
         )
+    mark_split(data, first)
     result = {
         **first.to_json(),
         "passes": [p.to_json() for p in done],
