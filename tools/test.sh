@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 status=0
 python3 -m ruff check . || status=1
 python3 -m ruff format --check . || status=1
-python3 -m pytest -q -m "not vcan" "$@" || status=1
+python3 -m pytest -q -m "not vcan" --durations=25 "$@" || status=1
 if [ -f tools/vcan_vm.py ]; then
   python3 -m tools.vcan_vm test || status=1
 fi
