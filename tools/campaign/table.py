@@ -12,12 +12,12 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 from dbc.errors import DataError
 from tools.campaign.spec import Campaign
+from tools.outputs import write_text
 
 
 def cell(v: Any) -> str:
@@ -36,13 +36,9 @@ def _line(values: list[str]) -> str:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """Write ``text`` to ``path`` through a temporary file and a rename (never half a file):
+    the output policy's writer; the table's own checks decided that ``path`` may be replaced."""
+    write_text(path, text, force=True)
 
 
 def meta_path(path: Path) -> Path:
