@@ -41,6 +41,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "diagnose": "tools.bench_diagnose:bench_diagnose_cmd",
         "hil": "tools.bench_hil:bench_hil_cmd",
         "hil-steps": "tools.bench_hil_steps:bench_hil_steps_cmd",
+        "campaign": "tools.bench_campaign:bench_campaign_cmd",
     },
     "hil": {
         "plant": "tools.hil:hil_plant_cmd",

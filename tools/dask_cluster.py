@@ -4,7 +4,13 @@ cluster, with the same errors for every command (``campaign``, ``diagnose``).
 A scheduler address is any running cluster (``dask scheduler`` + ``dask worker`` processes, a
 ``dask-jobqueue`` or Kubernetes cluster) whose workers have ehpv installed; a local cluster is
 ``workers`` single-threaded worker processes (the simulation is Python and numba code that holds
-the GIL: one task per process).
+the GIL: one task per process) with Dask's statistical profiler off.
+
+Why the profiler is off: every 10 ms it takes the GIL from the task thread to walk the deep
+stack of the closed loop. Two workers on this 2-core machine, 40 runs each, one after the other
+on the idle machine: 0.58 runs/s at 3.24 s of CPU a run with it, 0.83 runs/s at 2.31 s without.
+A cluster given by ``--scheduler`` keeps its own settings: start its workers with
+``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False`` for the same effect.
 """
 
 from __future__ import annotations
@@ -53,13 +59,17 @@ def dask_client(
         return
     if workers < 1:
         raise ConfigError(f"--workers {workers}: a local Dask cluster needs at least 1")
-    cluster = distributed.LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    import dask
+
+    # The nannies hand the configuration current at their start to their worker processes.
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        cluster = distributed.LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
     client = distributed.Client(cluster)
     try:
         yield client

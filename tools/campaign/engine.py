@@ -26,6 +26,12 @@ from tools.dask_cluster import dask_client
 WORKER_WAIT_S = 120.0
 
 
+def _profiler_on(dask_worker: Any = None) -> bool:
+    """Whether this Dask worker runs the statistical profiler (which costs a busy machine a
+    quarter of the run time: see :mod:`tools.dask_cluster`)."""
+    return dask_worker is not None and "profile" in dask_worker.periodic_callbacks
+
+
 def _batches(todo: list[int], size: int) -> list[list[int]]:
     return [todo[i : i + size] for i in range(0, len(todo), size)]
 
@@ -72,8 +78,12 @@ def execute(
         info = client.scheduler_info(n_workers=-1)
         threads = sum(w.get("nthreads", 1) for w in info["workers"].values()) or 1
         client.run(warm, camp)  # imports and kernels once per worker, before the runs' clock
+        profiling = client.run(_profiler_on)
         stats.update(
-            executor=scheduler or "dask-local", workers=threads, startup_s=time.perf_counter() - t0
+            executor=scheduler or "dask-local",
+            workers=threads,
+            startup_s=time.perf_counter() - t0,
+            workers_profiling=sum(bool(v) for v in profiling.values()),
         )
         t1 = time.perf_counter()
         camp_f = client.scatter(camp, broadcast=True)

@@ -8,6 +8,7 @@ per worker process, at :func:`warm` or on its first batch; a task ships only the
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import resource
 import time
@@ -20,7 +21,11 @@ from tools.campaign.spec import Campaign, sample
 
 def warm(camp: Campaign | None = None) -> float:
     """Import the simulation stack in this process and, given ``camp``, build its first run's
-    nodes once (which loads the compiled plant kernels); the seconds it took."""
+    nodes once (which loads the compiled plant kernels); the seconds it took.
+
+    What is loaded then lives as long as the worker, so it is moved out of the garbage
+    collector's sight (``gc.freeze``): the full collection after every run (:func:`run_one`)
+    then looks at that run's objects only (5 ms instead of 120 ms here)."""
     t0 = time.perf_counter()
     import firmware_sim.node  # noqa: F401
     import plant.model  # noqa: F401
@@ -33,6 +38,8 @@ def warm(camp: Campaign | None = None) -> float:
         doc, _ = sample(camp, 0)
         with contextlib.suppress(ConfigError):  # such a run reports its own error
             tools.cosim.build(scenario_from_dict(doc, source=camp.source))
+    gc.collect()
+    gc.freeze()
     return time.perf_counter() - t0
 
 
@@ -70,6 +77,9 @@ def run_one(camp: Campaign, run: int) -> dict[str, Any]:
         row["trace_sha256"] = res.trace_hash()
         trace_bytes = sum(a.nbytes for a in res.trace.values())
         del res
+    # A run leaves about a thousand reference cycles (nodes that point at each other); collected
+    # now, a worker stays at its size after warm-up instead of growing by hundreds of MB.
+    gc.collect()
     return {
         "run": run,
         "row": row,
