@@ -6,7 +6,7 @@ import json
 import pytest
 
 from plant.params import load_params
-from tests.test_diagnose_engine import ToyReplay, toy_runs
+from tests.helpers import ToyReplay, toy_runs
 from tools.cli import main
 from tools.diagnose_cmd import make_executor
 from tools.diagnosis import diagnose

@@ -1,95 +1,9 @@
 """The selection logic on a toy replay: it names a hidden effect and lets "no effect" win."""
 
-import numpy as np
 import pytest
 
-from tools.datafiles import Run
-from tools.diagnosis import NONE, Candidate, Param, diagnose, split_runs
-
-DT = 1e-3
-
-
-class ToyReplay:
-    """A made-up valve-cylinder: spool lag, flow ~ spool, angle = integral of flow."""
-
-    teeth = 9
-
-    def candidates(self):
-        out = [
-            Candidate("delay", (Param("delay", "ms", 0.0, 80.0),), "lag"),
-            Candidate("deadband", (Param("width", "mm", 0.0, 0.5),), "small-command gain"),
-        ]
-        for c in ("pressure_a", "flow_a", "wheel_angle_left"):
-            out.append(
-                Candidate("sensor_offset", (Param("offset", "", -1.0, 1.0),), "", (("channel", c),))
-            )
-        return out
-
-    def simulate(self, run, cand, values):
-        cmd = run["spool_command"].copy()
-        if cand.effect == "delay":
-            k = round(values["delay"] * 1e-3 / DT)
-            cmd = np.concatenate([np.full(k, cmd[0]), cmd[: len(cmd) - k]]) if k else cmd
-        if cand.effect == "deadband":
-            w = values["width"] * 1e-3
-            cmd = np.sign(cmd) * np.maximum(np.abs(cmd) - w, 0.0)
-        x = np.empty_like(cmd)
-        acc = 0.0
-        a = DT / 0.01
-        for i, c in enumerate(cmd):
-            acc += a * (c - acc)
-            x[i] = acc
-        q = 1e-4 * x / 1e-3
-        ang = np.cumsum(q) * DT * 500
-        out = {
-            "spool_position": x,
-            "flow_a": q,
-            "flow_b": -q,
-            "pressure_a": 3e6 + 2e6 * np.abs(ang),
-            "pressure_b": 3e5 + 0 * q,
-            "wheel_angle_left": ang,
-            "wheel_angle_right": 0.9 * ang,
-        }
-        if cand.effect == "sensor_offset":
-            ch = dict(cand.fixed)["channel"]
-            scale = {"pressure_a": 1e6, "flow_a": 1e-5, "wheel_angle_left": 0.05}[ch]
-            out[ch] = out[ch] + values["offset"] * scale
-        return out
-
-
-NOISE = {
-    "spool_position": 5e-6,
-    "flow_a": 5e-7,
-    "flow_b": 5e-7,
-    "pressure_a": 3e4,
-    "pressure_b": 3e4,
-    "wheel_angle_left": 2e-3,
-    "wheel_angle_right": 2e-3,
-}
-
-
-def toy_runs(cand, values, seed, n_runs=3, n=3000):
-    rng = np.random.default_rng(seed)
-    rep = ToyReplay()
-    runs = []
-    for k in range(n_runs):
-        t = np.arange(n) * DT
-        amp = (0.6 + 0.3 * k) * 1e-3
-        cmd = amp * np.clip(t / 0.5, 0, 1) * (1 - np.clip((t - 2.0) / 0.5, 0, 1))
-        base = Run(
-            f"r{k}",
-            t,
-            {
-                "spool_command": cmd,
-                "engine_speed": np.full(n, 150.0),
-                "oil_temp": np.full(n, 313.0),
-            },
-        )
-        sim = rep.simulate(base, cand, values)
-        for c, s in NOISE.items():
-            base.data[c] = sim[c] + rng.normal(0, s, n)
-        runs.append(base)
-    return runs
+from tests.helpers import ToyReplay, toy_runs
+from tools.diagnosis import NONE, diagnose, split_runs
 
 
 def test_split_keeps_runs_apart():

@@ -14,15 +14,15 @@ import json
 import numpy as np
 import pytest
 
-from plant.effects import CATALOGUE, apply_effects
+from plant.effects import apply_effects
 from plant.params import load_params
 from tools.cli import main
 from tools.datafiles import read_runs
 from tools.diagnose_cmd import diagnose_passes, extended_params, write_model_file
 from tools.diagnosis import FIT_CHANNELS, NONE, Diagnosis, headline
+from tools.hidden_effects import CASES, two_effect_draw
 from tools.simulate import PlantReplay
 
-CASES = [("paper:900:0.16:left", 30), ("paper:1400:0.21:right", 40), ("paper:2200:0.26:left", 50)]
 SECRET = 7319  # seed of the hidden ripple level; never passed on
 LIMIT_CYCLE = {"amplitude": 0.25, "frequency": 30.0}
 
@@ -211,62 +211,6 @@ def test_bad_model_and_passes_are_refused(runs, tmp_path, capsys):
 PAIR_SECRET = 2027  # seed of the hidden effect pairs and magnitudes; never passed on
 PAIRS = 10
 PAIRS_REQUIRED = 8
-
-
-def _found(hidden: dict, final) -> bool:
-    """Every hidden effect is in the final model, each parameter within TOLERANCE."""
-    from plant.params import BY_KEY
-    from tests.test_hidden_effects import TOLERANCE
-
-    for name, values in hidden.items():
-        eff = CATALOGUE[name]
-        channel = values.get("channel")
-        for p in eff.params:
-            if p.name not in values:
-                continue
-            key = p.key.format(channel=channel)
-            got = final[key] / BY_KEY[key].si
-            want = values[p.name]
-            if p.name == "teeth":
-                ok = round(got) == want
-            elif name == "sensor_gain":
-                ok = abs(got - want) <= TOLERANCE[name] * abs(want - 1.0)
-            elif name == "priority_instability" and p.name == "frequency":
-                ok = abs(got - want) <= 0.01 * want
-            else:
-                ok = abs(got - want) <= TOLERANCE[name] * abs(want)
-            if not ok:
-                return False
-    return True
-
-
-def two_effect_draw(rng: np.random.Generator, folder, executor) -> tuple[dict, list[str], bool]:
-    """One draw of two hidden effects (the pair, the magnitudes and the sensor channels from
-    ``rng``), written as the hidden-effect test's runs into ``folder`` and diagnosed in passes
-    from the nominal model: (hidden effects, the passes' selections, both found)."""
-    from tests.test_hidden_effects import CASES as HCASES
-    from tests.test_hidden_effects import DURATION, draw
-
-    a, b = (str(x) for x in rng.choice(sorted(CATALOGUE), 2, replace=False))
-    seed = int(rng.integers(1_000_000))
-    hidden = {a: draw(a, seed), b: draw(b, seed + 1)}
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, (scenario, oil_c) in enumerate(HCASES):
-        path = str(folder / f"run{i}.csv")
-        argv = ["simulate", "--scenario", scenario, "--seed", str(seed * 10 + i)]
-        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
-        for e, v in hidden.items():
-            argv += ["--effect", e + ":" + ",".join(f"{q}={x}" for q, x in v.items())]
-        assert main(argv) == 0
-        paths.append(path)
-    done = diagnose_passes(
-        read_runs(paths), PlantReplay(), passes=6, executor=executor, progress=False
-    )
-    last = done[-1]
-    final = extended_params(last.diagnosis, last.replay)
-    chosen = [p.diagnosis.best.candidate.key if p.diagnosis.best else "none" for p in done]
-    return hidden, chosen, _found(hidden, final)
 
 
 @pytest.mark.slow

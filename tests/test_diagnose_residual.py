@@ -18,9 +18,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from tests.test_hidden_effects import write_runs
 from tools.datafiles import read_runs, write_run
 from tools.diagnose_cmd import diagnose_files
+from tools.hidden_effects import write_runs
 
 pytestmark = pytest.mark.slow
 

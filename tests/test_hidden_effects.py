@@ -21,78 +21,16 @@ import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from plant.effects import CATALOGUE
 from plant.sensors import apparent_frequency
-from tools.cli import main
 from tools.diagnose_cmd import diagnose_files
+from tools.hidden_effects import TOLERANCE, draw, write_runs
 
 pytestmark = pytest.mark.slow
 
-# (scenario, oil temperature degC): training runs 0 and 2, held-out run 1
-CASES = [("paper:900:0.16:left", 30), ("paper:1400:0.21:right", 40), ("paper:2200:0.26:left", 50)]
-DURATION = 4.0
 SECRET = 20261213  # base of the seeds that pick the hidden magnitudes; never passed on
-# tolerance on the fitted parameter, relative to the hidden value
-TOLERANCE = {
-    "delay": 0.10,
-    "deadband": 0.10,
-    "hysteresis": 0.15,
-    "pump_ripple": 0.25,
-    "priority_instability": 0.20,
-    "leakage": 0.15,
-    "oil_temperature": 0.15,
-    "air": 0.20,
-    "steering_load": 0.15,
-    "sensor_offset": 0.10,
-    "sensor_gain": 0.10,  # on gain - 1
-    "sensor_lag": 0.15,
-    "sensor_drift": 0.10,
-    "sensor_hum": 0.10,
-}
-
-
-def draw(name: str, seed: int) -> dict:
-    """Hidden parameters of effect ``name`` (catalogue units), from ``seed``."""
-    rng = np.random.default_rng(seed)
-    eff = CATALOGUE[name]
-    v: dict = {}
-    for p in eff.params:
-        if p.name == "teeth":  # the whole range: above Nyquist at 2200 rpm from 14 teeth on
-            v["teeth"] = int(rng.integers(7, 21))
-            continue
-        if name == "sensor_hum" and p.name == "frequency":  # where the DAQ can tell it
-            while True:
-                f = float(rng.uniform(10.0, 2000.0))
-                if 10.0 < apparent_frequency(f, 1000.0) < 490.0:
-                    break
-            v["frequency"] = f
-            continue
-        up, dn = p.max - p.default, p.default - p.min
-        side = 1.0 if dn <= 0 or (up > 0 and rng.random() < up / (up + dn)) else -1.0
-        v[p.name] = float(p.default + side * rng.uniform(0.3, 1.0) * (up if side > 0 else dn))
-    if eff.channels:
-        v["channel"] = str(rng.choice(eff.channels))
-    return v
-
-
-def write_runs(
-    tmp_path, effect: str | None, values: dict, seed: int, controller: str = "tracker"
-) -> list[str]:
-    """Field-like runs through the ``ehpv simulate`` command, as CSV files."""
-    paths = []
-    for i, (scenario, oil_c) in enumerate(CASES):
-        path = str(tmp_path / f"run{i}.csv")
-        argv = ["simulate", "--scenario", scenario, "--controller", controller]
-        argv += ["--seed", str(seed * 10 + i)]
-        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
-        if effect:
-            argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]
-        assert main(argv) == 0
-        paths.append(path)
-    return paths
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from dbc.requests import PGN_ACK, PGN_SOFTWARE_ID
 from dbc.transport import PGN_TP_CM, PGN_TP_DT, RTS, AbortReason, Transport, frame, pgn_of
 from firmware_sim.cutoff_logic import ExitReason
 from firmware_sim.dtc_memory import DtcMemory
-from tests.test_firmware_node import rig
+from tests.helpers import rig
 
 TOOL = 0x2A
 SA = 0x13

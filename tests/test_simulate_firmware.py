@@ -18,11 +18,11 @@ import pytest
 
 from plant.effects import CATALOGUE
 from plant.params import load_params
-from tests import test_hidden_effects as single
-from tests.test_hidden_effects import TOLERANCE, draw
+from tools import hidden_effects as single
 from tools.cli import main
 from tools.diagnose_cmd import diagnose_files
 from tools.diagnosis import NONE
+from tools.hidden_effects import TOLERANCE, draw
 from tools.simulate import PlantReplay, firmware_field_run, parse_scenario
 from tools.validate_cmd import validate_runs
 
