@@ -5,12 +5,12 @@ import time
 
 import can
 
-from tools import hil
+from tools import hil_buses
 from tools.cli import main
 
 
 def _run_bus():
-    spec = hil.per_run_channels(hil.bus_specs("udp_multicast"))["steering_io"]
+    spec = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))["steering_io"]
     return spec, spec.open()
 
 

@@ -10,7 +10,7 @@ import pytest
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
 from dbc.wire import CAN_FRAME, SocketcanWire, UdpWire, keep_on_host, wire_for
-from tools import hil
+from tools import hil_buses
 
 
 def _frames(rng, n=200):
@@ -33,7 +33,7 @@ def _frames(rng, n=200):
 
 @pytest.fixture
 def udp_pair():
-    specs = hil.per_run_channels(hil.bus_specs("udp_multicast"))
+    specs = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))
     spec = specs["tractor"]
     a, b = spec.open(), spec.open()
     yield a, b, spec
@@ -102,9 +102,9 @@ def test_an_ehpv_bus_and_a_plain_python_can_bus_hear_each_other(udp_pair):
 
 
 def test_other_groups_on_the_same_port_are_not_heard():
-    port = hil.per_run_channels(hil.bus_specs("udp_multicast"))["tractor"].port
+    port = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))["tractor"].port
     specs = {
-        g: hil.BusSpec("tractor", "udp_multicast", g, 250_000, {"port": port})
+        g: hil_buses.BusSpec("tractor", "udp_multicast", g, 250_000, {"port": port})
         for g in ("239.74.200.1", "239.74.200.2")
     }
     a, b = specs["239.74.200.1"].open(), specs["239.74.200.2"].open()

@@ -4,12 +4,12 @@ the next step (the real-time runner calls it in its slack)."""
 import numpy as np
 
 from dbc.virtual_bus import restamped
-from tools import hil
+from tools import hil_nodes
 
 
 def _closed_loop(idle_after: float | None, steps: int = 1500):
-    sc = hil.load_hil_scenario("paper_1400_021_left", steps * 1e-3)
-    nodes = hil.build_nodes(sc)
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", steps * 1e-3)
+    nodes = hil_nodes.build_nodes(sc)
     pn, fn = nodes["plant_node"], nodes["firmware_node"]
     sent = []
     fw_out: list = []
@@ -36,8 +36,8 @@ def test_idle_between_steps_changes_no_frame_and_no_state():
 
 
 def test_idle_runs_the_slow_tasks_before_the_step():
-    sc = hil.load_hil_scenario("paper_1400_021_left", 0.1)
-    fn = hil.build_firmware_node(sc)
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", 0.1)
+    fn = hil_nodes.build_firmware_node(sc)
     fn.step(fn.offset)
     before = list(fn.mcu.jobs)
     fn.idle(fn.offset + 0.9e-3)  # past the 10 ms tasks' releases at 0.3 ms, before the next loop

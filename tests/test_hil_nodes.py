@@ -13,7 +13,7 @@ import pytest
 
 from dbc import Codec, load_database
 from dbc.errors import ConfigError, DataError
-from tools import hil
+from tools import hil, hil_buses, hil_nodes
 
 
 def _udp_config(tmp_path, base_port):
@@ -36,38 +36,41 @@ def test_config_file_and_options_choose_each_bus(tmp_path):
         'interface = "pcan"\n[tractor]\nchannel = "PCAN_USBBUS1"\n'
         '[steering_io]\ninterface = "kvaser"\nchannel = "0"\nbitrate = 500000\n'
     )
-    specs = hil.bus_specs(config=cfg)
+    specs = hil_buses.bus_specs(config=cfg)
     assert (specs["tractor"].interface, specs["tractor"].channel) == ("pcan", "PCAN_USBBUS1")
     assert specs["tractor"].bitrate == 250_000
     assert (specs["steering_io"].interface, specs["steering_io"].bitrate) == ("kvaser", 500_000)
-    over = hil.bus_specs("gs_usb", {"tractor": "7", "steering_io": "8"}, {}, cfg)
+    over = hil_buses.bus_specs("gs_usb", {"tractor": "7", "steering_io": "8"}, {}, cfg)
     assert over["tractor"].interface == "gs_usb" and over["steering_io"].channel == "8"
 
 
 def test_vehicle_buses_are_listen_only_unless_allowed():
-    specs = hil.bus_specs("socketcan", {"tractor": "can0", "steering_io": "vcan1"})
-    tx = hil.transmit_policy(specs, allow_transmit=False)
+    specs = hil_buses.bus_specs("socketcan", {"tractor": "can0", "steering_io": "vcan1"})
+    tx = hil_buses.transmit_policy(specs, allow_transmit=False)
     assert tx == {"tractor": False, "steering_io": True}
-    note = hil.listen_only_notice(specs, tx)
+    note = hil_buses.listen_only_notice(specs, tx)
     assert "listening only" in note and "can0" in note and "--allow-transmit" in note
-    assert hil.transmit_policy(specs, allow_transmit=True) == {"tractor": True, "steering_io": True}
-    sim = hil.bus_specs("udp_multicast")
-    assert hil.listen_only_notice(sim, hil.transmit_policy(sim, False)) is None
+    assert hil_buses.transmit_policy(specs, allow_transmit=True) == {
+        "tractor": True,
+        "steering_io": True,
+    }
+    sim = hil_buses.bus_specs("udp_multicast")
+    assert hil_buses.listen_only_notice(sim, hil_buses.transmit_policy(sim, False)) is None
 
 
 def test_bad_config_is_one_clear_error(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[tractr]\nchannel = 1\n")
     with pytest.raises(ConfigError, match="tractr"):
-        hil.bus_specs(config=bad)
+        hil_buses.bus_specs(config=bad)
     with pytest.raises(ConfigError, match="needs a channel"):
-        hil.bus_specs("pcan")
+        hil_buses.bus_specs("pcan")
     with pytest.raises(ConfigError, match="not found"):
-        hil.bus_specs(config=tmp_path / "none.toml")
+        hil_buses.bus_specs(config=tmp_path / "none.toml")
 
 
 def test_hil_run_two_processes_json(tmp_path):
-    specs = hil.bus_specs(config=_udp_config(tmp_path, _port()))
+    specs = hil_buses.bus_specs(config=_udp_config(tmp_path, _port()))
     logs, lines = tmp_path / "logs", tmp_path / "timelines"  # folders hil run makes
     run = {"duration": 1.0, "time_scale": 1.0, "log_dir": logs, "timeline_dir": lines}
     doc = hil.run_hil("paper_1400_021_left", specs, **run)
@@ -160,7 +163,7 @@ class _Sensors:
 
 
 def _scenario(name):
-    return hil.load_hil_scenario(name, None)
+    return hil_nodes.load_hil_scenario(name, None)
 
 
 def test_bus_faults_act_on_the_frames_a_node_sends():
@@ -196,13 +199,13 @@ def test_plant_faults_switch_at_their_simulated_time_and_firmware_faults_stay_in
 
 
 def test_a_fault_the_realtime_nodes_cannot_stage_is_refused(tmp_path):
-    specs = hil.bus_specs(config=_udp_config(tmp_path, _port()))
+    specs = hil_buses.bus_specs(config=_udp_config(tmp_path, _port()))
     with pytest.raises(ConfigError, match=r"rx_overflow.*virtual time"):
         hil.run_hil("fault_rx_overflow", specs, duration=None, time_scale=1.0)
 
 
 def test_hil_run_injects_the_firmware_watchdog_fault(tmp_path):
-    specs = hil.bus_specs(config=_udp_config(tmp_path, _port()))
+    specs = hil_buses.bus_specs(config=_udp_config(tmp_path, _port()))
     doc = hil.run_hil("fault_watchdog", specs, duration=2.0, time_scale=1.0)
     fw = doc["result"]["firmware"]
     assert doc["faults"]["firmware"]["scheduled"][0]["kind"] == "watchdog"
@@ -216,7 +219,7 @@ def test_the_plant_schedule_stays_on_the_time_grid_after_a_skipped_step():
     from plant.can_node import PlantNode
 
     sc = _scenario("paper_1400_021_left")
-    plant = hil.build_nodes(sc)["plant_node"]
+    plant = hil_nodes.build_nodes(sc)["plant_node"]
     assert isinstance(plant, PlantNode)
     node = plant
     tr = Codec(load_database("tractor"), node=None)

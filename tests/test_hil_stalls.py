@@ -16,14 +16,14 @@ from pathlib import Path
 import pytest
 
 from dbc.virtual_bus import restamped
-from tools import hil
+from tools import hil_nodes
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def test_backlog_of_both_buses_handed_over_bus_after_bus_is_taken_in_time_order():
-    sc = hil.load_hil_scenario("paper_1400_021_left", 1.2)
-    nodes = hil.build_nodes(sc)
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", 1.2)
+    nodes = hil_nodes.build_nodes(sc)
     pn, fn = nodes["plant_node"], nodes["firmware_node"]
     fw_out: list = []
     held: list = []

@@ -3,7 +3,7 @@
 import pytest
 
 from dbc.errors import ConfigError
-from tools import hil, preflight
+from tools import hil_nodes, preflight
 
 
 def _doc(work_p99_ms, lat_p99_ms=0.05, lat_max_ms=0.5, time_scale=1.0):
@@ -62,8 +62,8 @@ def test_a_worst_wakeup_beyond_half_the_lvdt_timeout_refuses():
 
 
 def test_hold_times_follow_the_node_timing():
-    sc = hil.load_hil_scenario("paper_1400_021_left", 1.0)
-    hold = preflight.hold_times(hil.build_firmware_node(sc))
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", 1.0)
+    hold = preflight.hold_times(hil_nodes.build_firmware_node(sc))
     assert hold["plant"] == pytest.approx(0.7e-3, abs=1e-9)
     assert hold["firmware"] == pytest.approx(0.3e-3, abs=1e-9)
 
@@ -78,8 +78,8 @@ def test_measure_where_multicast_cannot_open_uses_socket_pairs(monkeypatch):
     def no_multicast(*args, **kwargs):
         raise ConfigError("could not create or configure socket")
 
-    monkeypatch.setattr(hil, "bus_specs", no_multicast)
-    sc = hil.load_hil_scenario("paper_1400_021_left", 1.0)
+    monkeypatch.setattr(preflight, "bus_specs", no_multicast)
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", 1.0)
     doc = preflight.measure(sc, ("firmware",), time_scale=1.0, rt_priority=0)
     w = doc["nodes"]["firmware"]["work_ms"]
     assert 0.0 < w["p50"] <= w["p99"] <= w["max"]

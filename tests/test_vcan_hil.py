@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
-from tools import hil
+from tools import hil, hil_buses, hil_nodes
 
 pytestmark = pytest.mark.vcan
 
@@ -51,7 +51,7 @@ def _choose_scale() -> tuple[float, dict | None]:
         return float(given), None
     from tools import preflight
 
-    sc = hil.load_hil_scenario(SCENARIO, None)
+    sc = hil_nodes.load_hil_scenario(SCENARIO, None)
     pre = preflight.measure(sc, ("plant", "firmware"), time_scale=1.0)
     scale = min(1.0, SCALE_MARGIN * pre["max_time_scale"])
     return float(f"{scale:.2g}"), pre
@@ -152,7 +152,7 @@ def paper_run(tmp_path_factory, request):
     try:
         doc = hil.run_hil(
             SCENARIO,
-            hil.bus_specs("socketcan"),
+            hil_buses.bus_specs("socketcan"),
             duration=None,
             time_scale=scale,
             log_dir=d,

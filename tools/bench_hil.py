@@ -43,7 +43,7 @@ from typing import Any
 
 import click
 
-from tools import hil
+from tools import hil, hil_buses, hil_nodes
 from tools.rt_floor import CpuLoad, FloorProcess
 
 TARGETS = {
@@ -75,7 +75,7 @@ def bench_hil(
     """Run the benchmark; the ``hil run`` document plus the floor, the reference and the
     verdicts."""
     hil.check_run_outputs(None, timeline_dir, force=force)  # before the load and the floor
-    specs = hil.bus_specs(interface)
+    specs = hil_buses.bus_specs(interface)
     with tempfile.TemporaryDirectory(prefix="ehpv-bench-") as tmp, CpuLoad(load):
         floor_proc = FloorProcess(duration, FLOOR_PHASE_S, rt_priority, str(Path(tmp) / "f.json"))
         load0 = _loadavg()
@@ -109,7 +109,7 @@ def bench_hil(
     doc["step_work"] = step_work(doc)
     checks = judge(doc, floor)
     if compare:
-        sc = hil.load_hil_scenario(SCENARIO, duration)
+        sc = hil_nodes.load_hil_scenario(SCENARIO, duration)
         t1 = time.monotonic()
         ref = hil.virtual_result(sc)
         doc["virtual_time_result"] = ref

@@ -34,14 +34,14 @@ BLOCK = 100
 
 def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     """Lock-step both nodes ``steps`` times; figures per node, path and stage (module doc)."""
-    from tools import hil
+    from tools import hil, hil_buses, hil_nodes
     from tools.realtime import RealtimeRunner
 
-    sc = hil.load_hil_scenario("paper_1400_021_left", steps * 1e-3 + 0.01)
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", steps * 1e-3 + 0.01)
     hil.warm_up_plant(sc)
-    nodes = hil.build_nodes(sc)
+    nodes = hil_nodes.build_nodes(sc)
     pn, fn = nodes["plant_node"], nodes["firmware_node"]
-    specs = hil.per_run_channels(hil.bus_specs("udp_multicast"))
+    specs = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))
     buses = {r: {n: s.open() for n, s in specs.items()} for r in ("plant", "firmware")}
     runners = {
         "plant": RealtimeRunner(pn, buses["plant"], filter_own=True, budget_s=0.5e-3),

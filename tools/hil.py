@@ -5,23 +5,10 @@ buses: ``tractor`` (ISO 11783 / J1939, 250 kbit/s) and ``steering_io`` (1 Mbit/s
 built exactly as the virtual-time co-simulation builds them (:func:`tools.cosim.build`) from the
 same scenario, so a real-time run and a virtual-time run of one scenario are comparable.
 
-Interfaces: any python-can interface by name. Defaults: SocketCAN ``vcan0``/``vcan1`` where they
-exist, else ``udp_multicast`` (crosses processes on one host; groups 239.74.163.2 and
-239.74.163.3, ports 43113 and 43114). A TOML file (``--config``) can give the interface, channel,
-bitrate and any other python-can argument of each bus::
-
-    interface = "pcan"            # both buses, unless a bus table says otherwise
-    [tractor]
-    channel = "PCAN_USBBUS1"
-    bitrate = 250000
-    [steering_io]
-    interface = "socketcan"
-    channel = "can1"
-
-Options on the command line win over the file. On anything but a simulation bus (``virtual``,
-``udp_multicast``, SocketCAN ``vcan*``) the node listens only and says so, unless
-``--allow-transmit``; on a shared J1939 bus it then first claims its source address
-(:mod:`dbc.address_claim`, ISO 11783-5).
+Interfaces, channels and the ``--config`` file: :mod:`tools.hil_buses`. Options on the command
+line win over the file. On anything but a simulation bus (``virtual``, ``udp_multicast``,
+SocketCAN ``vcan*``) the node listens only and says so, unless ``--allow-transmit``; on a
+shared J1939 bus it then first claims its source address (:mod:`dbc.address_claim`, ISO 11783-5).
 
 ``hil run`` starts both nodes as separate processes with one start epoch and one time scale,
 waits for them, and prints (``--json``) ``{"lateness_ms": {"p50", "p99", "max"}, "overruns",
@@ -31,9 +18,9 @@ waits for them, and prints (``--json``) ``{"lateness_ms": {"p50", "p99", "max"},
 and mean hydraulic power, paper Eq. 1). Each message's period figure is taken at its receiver,
 from the interface's reception time stamps (see :mod:`tools.realtime`).
 
-Timing (:func:`node_timing`): both nodes send time-triggered. The plant computes each step in
-the 0.5 ms before its instant and sends at it; the firmware computes from its LVDT loop's
-release and sends 0.25 ms later. That keeps the order of the loop as in virtual time (sensor
+Timing (:func:`tools.hil_nodes.node_timing`): both nodes send time-triggered. The plant computes
+each step in the 0.5 ms before its instant and sends at it; the firmware computes from its LVDT
+loop's release and sends 0.25 ms later. That keeps the order of the loop as in virtual time (sensor
 frame before the loop's release, drive before the plant's next step) and makes the 1 ms
 frames' spacing independent of how long a step computes. Scheduling: by default each node
 takes the best policy the machine grants (:func:`tools.rt_floor.best_scheduling`: SCHED_FIFO
@@ -65,7 +52,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,287 +62,35 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from dbc.virtual_bus import corrupted
-from dbc.wire import keep_on_host
-from tools import outputs
+from tools import outputs, preflight
 from tools.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
+from tools.hil_buses import (
+    BUS_NAMES,
+    BusSpec,
+    bus_flag,
+    bus_notice,
+    bus_specs,
+    listen_only_notice,
+    per_run_channels,
+    transmit_policy,
+)
+from tools.hil_nodes import (
+    BUDGET_S,
+    SPIN_S,
+    build_firmware_node,
+    build_nodes,
+    load_hil_scenario,
+    node_timing,
+)
 from tools.realtime import (
     TIMELINE_COLUMNS,
     RealtimeReport,
     RealtimeRunner,
-    is_simulation,
     pin_to_cpu,
 )
 from tools.rt_floor import scheduling_for
 
-BUS_NAMES = ("tractor", "steering_io")
-BITRATES = {"tractor": 250_000, "steering_io": 1_000_000}
-DEFAULT_CHANNELS: dict[str, dict[str, str]] = {
-    "udp_multicast": {"tractor": "239.74.163.2", "steering_io": "239.74.163.3"},
-    "socketcan": {"tractor": "vcan0", "steering_io": "vcan1"},
-    "virtual": {"tractor": "ehpv_tractor", "steering_io": "ehpv_steering_io"},
-}
-UDP_PORTS = {"tractor": 43113, "steering_io": 43114}
 DEFAULT_SCENARIO = "paper_1400_021_left"
-
-# Time-triggered output (tools.realtime): the plant computes each 1 ms step in the 0.5 ms before
-# its instant t_k and its frames leave at t_k (sensor readings sent at their sampling instant);
-# the firmware computes from the LVDT loop's release (k ms + 0.2 ms) and sends 0.25 ms later
-# (k ms + 0.45 ms), so the plant step at k + 1 ms, released at k ms + 0.5 ms, has the drive, as
-# in virtual time. Budgets: about the p99.8 of start lateness plus step computing measured on
-# this host (plant 0.5 ms, firmware 0.25 ms); the spin covers select's wake-up lateness.
-BUDGET_S = {"plant": 0.5e-3, "firmware": 0.25e-3}
-SPIN_S = 0.15e-3
-
-
-@dataclasses.dataclass(frozen=True)
-class NodeTiming:
-    """Output budget and phase [simulated s] and spin [wall s] of one node's runner."""
-
-    budget_s: float
-    tx_phase_s: float
-    spin_s: float
-
-
-def firmware_response_s(fnode: Any) -> float:
-    """The LVDT loop's modelled response time [s]: the node's offset minus the loop's release."""
-    try:
-        mcu = fnode.mcu
-        i = list(mcu.names).index("lvdt_loop")
-        return max(0.0, float(fnode.offset) - mcu.timings[i].offset / mcu.clock_hz)
-    except (AttributeError, ValueError, IndexError, TypeError):
-        return 0.0
-
-
-def node_timing(
-    role: str, node: Any, budget_s: float | None = None, spin_s: float | None = None
-) -> NodeTiming:
-    """The runner's output timing for ``role``: defaults above, options over them.
-
-    The plant's frames leave at its step instant (phase 0). The firmware's step instant
-    (``node.offset``) is the LVDT loop's release plus its modelled response time; its release is
-    put at the loop's release, so the phase is the budget minus that response time.
-    """
-    budget = BUDGET_S[role] if budget_s is None else float(budget_s)
-    if budget < 0:
-        raise ConfigError(f"--budget {budget}: expected >= 0 s (0: send when computed)")
-    phase = 0.0
-    if role == "firmware" and budget > 0:
-        phase = max(0.0, budget - firmware_response_s(node))
-    spin = (SPIN_S if budget > 0 else 0.0) if spin_s is None else float(spin_s)
-    return NodeTiming(budget, phase, spin)
-
-
-@dataclasses.dataclass
-class BusSpec:
-    """How to open one bus: python-can interface, channel and any further arguments."""
-
-    name: str
-    interface: str
-    channel: str
-    bitrate: int
-    kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
-    auto: bool = False  # udp_multicast with neither group nor port given: chosen per run
-
-    @property
-    def simulation(self) -> bool:
-        """True for a bus that cannot be a vehicle's (virtual, udp_multicast, vcan)."""
-        return is_simulation(self.interface, self.channel)
-
-    def open(self) -> can.BusABC:
-        """The open python-can bus; :class:`ConfigError` with the reason if it cannot open."""
-        kw = dict(self.kwargs)
-        host_only = True
-        if self.interface == "udp_multicast":
-            kw.setdefault("port", UDP_PORTS.get(self.name, 43113))
-            host_only = bool(kw.pop("host_only", True))
-        elif not self.simulation and self.interface != "socketcan":
-            kw.setdefault("bitrate", self.bitrate)
-        try:
-            bus = can.Bus(interface=self.interface, channel=self.channel, **kw)
-        except Exception as exc:  # interface-specific errors
-            raise ConfigError(
-                f"cannot open the {self.name} bus (interface={self.interface!r}, "
-                f"channel={self.channel!r}): {exc}"
-            ) from None
-        if self.interface == "udp_multicast" and host_only:
-            keep_on_host(bus)
-        return bus
-
-    @property
-    def port(self) -> int | None:
-        """The UDP port of a udp_multicast bus, else None."""
-        if self.interface != "udp_multicast":
-            return None
-        return int(self.kwargs.get("port", UDP_PORTS.get(self.name, 43113)))
-
-
-def default_interface() -> str:
-    """``socketcan`` where vcan0 and vcan1 exist, else ``udp_multicast``."""
-    from tools.vcan_vm import host_has_vcan
-
-    return "socketcan" if host_has_vcan() else "udp_multicast"
-
-
-def read_bus_config(path: Path | None) -> dict[str, Any]:
-    """The TOML interface settings file (see the module docstring); {} without a file."""
-    if path is None:
-        return {}
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"bus config file {str(path)!r} not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not a valid TOML file: {exc}") from None
-    for key in data:
-        if key not in (*BUS_NAMES, "interface", "bitrate"):
-            raise ConfigError(
-                f"{path}: unknown key {key!r}, expected interface, bitrate, "
-                f"[tractor] or [steering_io]"
-            )
-    return data
-
-
-def bus_specs(
-    interface: str | None = None,
-    channels: dict[str, str | None] | None = None,
-    bitrates: dict[str, int | None] | None = None,
-    config: Path | None = None,
-    ports: dict[str, int | None] | None = None,
-) -> dict[str, BusSpec]:
-    """Both buses' settings: command line over config file over defaults.
-
-    A udp_multicast bus given neither a group (channel) nor a port is marked ``auto``: ``hil
-    run`` then gives it a group and a port of its own (:func:`per_run_channels`); one node
-    alone (``hil plant``/``hil firmware``) uses the fixed defaults.
-    """
-    cfg = read_bus_config(config)
-    channels = channels or {}
-    bitrates = bitrates or {}
-    ports = ports or {}
-    out = {}
-    for name in BUS_NAMES:
-        table = dict(cfg.get(name, {}))
-        iface = interface or table.pop("interface", None) or cfg.get("interface")
-        table.pop("interface", None)
-        iface = iface or default_interface()
-        if not isinstance(iface, str):
-            raise ConfigError(f"interface {iface!r}: expected a python-can interface name")
-        channel = channels.get(name) or table.pop("channel", None)
-        table.pop("channel", None)
-        port = ports.get(name)
-        if port is not None:
-            if iface != "udp_multicast":
-                raise ConfigError(f"--{_flag(name)}-port {port}: only for udp_multicast buses")
-            if not 1 <= int(port) <= 65535:
-                raise ConfigError(f"--{_flag(name)}-port {port}: expected 1 to 65535")
-            table["port"] = int(port)
-        auto = iface == "udp_multicast" and channel is None and "port" not in table
-        if channel is None:
-            if iface not in DEFAULT_CHANNELS:
-                raise ConfigError(
-                    f"interface {iface!r} needs a channel for the {name} bus "
-                    f"(--{'tractor' if name == 'tractor' else 'io'}-channel or the config file)"
-                )
-            channel = DEFAULT_CHANNELS[iface][name]
-        bitrate = bitrates.get(name) or table.pop("bitrate", None) or cfg.get("bitrate")
-        table.pop("bitrate", None)
-        bitrate = int(bitrate or BITRATES[name])
-        out[name] = BusSpec(name, iface, str(channel), bitrate, table, auto)
-    return out
-
-
-def bus_notice(specs: dict[str, BusSpec]) -> str:
-    """One line naming the buses of a run as the bus options of ``ehpv monitor``/``log``."""
-    parts = []
-    for name, s in specs.items():
-        opt = f"--{_flag(name)}-channel {s.channel}"
-        if s.port is not None:
-            opt += f" --{_flag(name)}-port {s.port}"
-        parts.append(opt)
-    iface = {s.interface for s in specs.values()}
-    return f"ehpv: buses: --interface {'/'.join(sorted(iface))} " + " ".join(parts)
-
-
-def _flag(name: str) -> str:
-    return "tractor" if name == "tractor" else "io"
-
-
-def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, BusSpec]:
-    """``specs`` with every ``auto`` bus given a multicast group and a UDP port of this run.
-
-    Two runs on one host then never hear each other: the port is one the kernel hands out as
-    free (a socket bound to port 0), and the group a random one of 239.74.128.0/17 (each bus
-    socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
-    a port keep them, so tools can still join a run on known channels.
-    """
-    import random
-    import socket
-
-    rng = rng or random.SystemRandom()
-    out = {}
-    for name, s in specs.items():
-        if not s.auto:
-            out[name] = s
-            continue
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            probe.bind(("", 0))
-            port = probe.getsockname()[1]
-        finally:
-            probe.close()
-        group = f"239.74.{rng.randrange(128, 256)}.{rng.randrange(1, 255)}"
-        out[name] = dataclasses.replace(s, channel=group, kwargs={**s.kwargs, "port": port})
-    return out
-
-
-def transmit_policy(specs: dict[str, BusSpec], allow_transmit: bool) -> dict[str, bool]:
-    """Which buses this node may send on: simulation buses, others only when allowed."""
-    return {n: s.simulation or allow_transmit for n, s in specs.items()}
-
-
-def listen_only_notice(specs: dict[str, BusSpec], transmit: dict[str, bool]) -> str | None:
-    """The one-line notice for buses where this node only listens, or None."""
-    quiet = [
-        f"{s.name} ({s.interface} {s.channel})" for s in specs.values() if not transmit[s.name]
-    ]
-    if not quiet:
-        return None
-    return (
-        f"ehpv: listening only on {', '.join(quiet)}: not a simulation bus "
-        f"(give --allow-transmit to send)"
-    )
-
-
-# ---------------------------------------------------------------------------- nodes
-def load_hil_scenario(name: str, duration: float | None) -> Any:
-    """The scenario by name or path, its duration replaced by ``duration`` [s] if given."""
-    from tools.scenario import load_scenario
-
-    sc = load_scenario(name)
-    if duration is not None:
-        if not duration > 0:
-            raise ConfigError(f"--duration {duration}: expected > 0 s")
-        sc = dataclasses.replace(sc, duration=float(duration))
-    return sc
-
-
-def build_nodes(sc: Any) -> dict[str, Any]:
-    """Plant and firmware nodes as the virtual-time co-simulation builds them."""
-    from tools.cosim import build
-
-    return build(sc)
-
-
-def build_firmware_node(sc: Any) -> Any:
-    """The firmware node alone, configured from the scenario as :func:`tools.cosim.build` does
-    (mode, engagement, test ramp, path, vehicle), without building the plant: the firmware
-    process then never loads the plant's compiled kernels (minutes in the emulated VM)."""
-    from firmware_sim.node import FirmwareNode
-    from plant.params import load_params
-    from tools.cosim import firmware_config_for
-
-    params = load_params(sc.plant_params, sc.plant_overrides or None)
-    return FirmwareNode(firmware_config_for(sc, params))
 
 
 def warm_up_plant(sc: Any) -> None:
@@ -757,8 +491,6 @@ def run_preflight(
 ) -> dict[str, Any]:
     """:func:`tools.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr
     (``ignore``: ``--ignore-preflight``, a refusal becomes a warning)."""
-    from tools import preflight
-
     doc = preflight.measure(sc, roles, time_scale=time_scale, rt_priority=rt_priority)
     preflight.check(doc, ignore)
     note = preflight.warning(doc) if doc["holds"] else None
@@ -916,9 +648,9 @@ def run_hil(
     if announce is not None:
         announce(specs)
     for name, s in specs.items():
-        common += [f"--{_flag(name)}-channel", s.channel]
+        common += [f"--{bus_flag(name)}-channel", s.channel]
         if s.port is not None:
-            common += [f"--{_flag(name)}-port", str(s.port)]
+            common += [f"--{bus_flag(name)}-port", str(s.port)]
     ifaces = {s.interface for s in specs.values()}
     if len(ifaces) == 1:
         common += ["--interface", ifaces.pop()]

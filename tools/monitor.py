@@ -337,7 +337,7 @@ def monitor_cmd(
     """
     from pathlib import Path
 
-    from tools.hil import bus_specs
+    from tools.hil_buses import bus_specs
     from tools.log_formats import check_map_targets, parse_map
 
     names = ["tractor", "steering_io"] if which == "both" else [which]

@@ -12,7 +12,7 @@ spends about two seconds on this machine as it is (its load, the scheduling the 
    multicast is not available, as in the CI VM, a datagram socket pair per bus), with a
    pause between steps as in a run, so that caches are as cold as they will be.
 
-The budget. In a run both nodes send time-triggered (:func:`tools.hil.node_timing`): the plant
+The budget. In a run both nodes send time-triggered (:func:`tools.hil_nodes.node_timing`): the plant
 is released ``budget`` (0.5 ms) before its instant ``t_k`` and the firmware's LVDT loop at
 ``t_k`` + 0.2 ms; each node's frames should be out before the other node's next release for the
 loop to keep its virtual-time order exactly. So the plant has 0.7 ms and the firmware 0.3 ms of
@@ -41,6 +41,8 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from dbc.wire import SocketcanWire
+from tools.hil_buses import bus_specs, per_run_channels
+from tools.hil_nodes import BUDGET_S, build_firmware_node, build_nodes, node_timing
 from tools.rt_floor import floor_loop, normal_scheduling, quantiles_ms, scheduling_for
 
 STEPS = 600
@@ -51,8 +53,6 @@ HOLD_FRACTION = 0.5  # of the period: wake-up p99 + work p99 of each node at mos
 
 def hold_times(fnode: Any) -> dict[str, float]:
     """Wall s each node has from its release to the other's next release, at scale 1."""
-    from tools.hil import BUDGET_S, node_timing
-
     period = float(fnode.period)
     t = node_timing("firmware", fnode)
     fw_release = float(fnode.offset) + t.tx_phase_s - t.budget_s  # after t_k
@@ -105,23 +105,20 @@ def _peer_frames(role: str, sc: Any) -> Any:
 
 
 def _node(role: str, sc: Any) -> Any:
-    from tools import hil
-
     if role == "plant":  # its first steps load the compiled kernels: left out of the figures
-        return hil.build_nodes(sc)["plant_node"]
-    return hil.build_firmware_node(sc)
+        return build_nodes(sc)["plant_node"]
+    return build_firmware_node(sc)
 
 
 def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
     """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps, and the
     node."""
-    from tools import hil
     from tools.realtime import RealtimeRunner
 
     node = _node(role, sc)
     peer = _peer_frames(role, sc)
     try:
-        specs = hil.per_run_channels(hil.bus_specs("udp_multicast"))
+        specs = per_run_channels(bus_specs("udp_multicast"))
         buses = {n: s.open() for n, s in specs.items()}
         pbuses = {n: s.open() for n, s in specs.items()}
     except ConfigError:  # no multicast here (a VM without a network): a socket pair per bus
@@ -218,7 +215,6 @@ def measure(
     finally:
         if not keep_scheduling:
             normal_scheduling()
-    from tools.hil import build_firmware_node
     from tools.vcan_vm import in_vm
 
     work = {r: w for r, (w, _) in measured.items()}
