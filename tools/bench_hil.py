@@ -44,7 +44,8 @@ from typing import Any
 import click
 
 from tools import hil, hil_buses, hil_nodes
-from tools.rt_floor import CpuLoad, FloorProcess
+from tools.hil_nodes import output_timing_options, pin_option
+from tools.rt_floor import CpuLoad, FloorProcess, mlock_option, rt_priority_option
 
 TARGETS = {
     "skipped_pct": 0.1,
@@ -227,33 +228,11 @@ def _all(x: Any) -> bool:
     show_default=True,
     help="CPU-bound processes at normal priority to run beside the benchmark",
 )
-@click.option(
-    "--rt-priority",
-    type=int,
-    default=-1,
-    show_default=True,
-    help="SCHED_FIFO priority of both nodes and the floor loop (-1: the best granted, 0: off)",
-)
-@click.option(
-    "--spin", type=float, default=None, help="wall s of busy-wait before each output instant"
-)
-@click.option(
-    "--budget", type=float, default=None, help="simulated s from release to output (0: off)"
-)
-@click.option(
-    "--pin/--no-pin",
-    default=None,
-    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
-)
-@click.option(
-    "--mlock/--no-mlock", default=None, help="lock both nodes' memory [on unless --rt-priority 0]"
-)
-@click.option(
-    "--timeline-dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="keep per-step timing and reception stamps of both nodes (.npz) here",
-)
+@rt_priority_option
+@output_timing_options
+@pin_option
+@mlock_option
+@hil.timeline_dir_option
 @click.option("--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir")
 @click.option("--interface", default="udp_multicast", show_default=True)
 @click.option("--no-compare", is_flag=True, help="skip the virtual-time reference run")

@@ -75,12 +75,12 @@ from tools.hil_buses import (
     transmit_policy,
 )
 from tools.hil_nodes import (
-    BUDGET_S,
-    SPIN_S,
     build_firmware_node,
     build_nodes,
     load_hil_scenario,
     node_timing,
+    output_timing_options,
+    pin_option,
 )
 from tools.realtime import (
     TIMELINE_COLUMNS,
@@ -88,7 +88,7 @@ from tools.realtime import (
     RealtimeRunner,
     pin_to_cpu,
 )
-from tools.rt_floor import scheduling_for
+from tools.rt_floor import mlock_option, rt_priority_option, scheduling_for
 
 DEFAULT_SCENARIO = "paper_1400_021_left"
 
@@ -831,33 +831,9 @@ def _bus_options(f):
             help="firmware: claim its J1939 address first (ISO 11783-5) [on a non-simulation "
             "bus; --claim on any interface, virtual and udp_multicast included]",
         ),
-        click.option(
-            "--rt-priority",
-            type=int,
-            default=-1,
-            help="SCHED_FIFO priority; -1 (default): the best this machine grants (SCHED_FIFO "
-            "20 and mlockall where permitted, else a short EEVDF slice); 0: SCHED_OTHER",
-        ),
-        click.option(
-            "--spin",
-            type=float,
-            default=None,
-            help="wall s to busy-wait before each output instant (sharper timing, more CPU) "
-            f"[{SPIN_S}; 0 without a budget]",
-        ),
-        click.option(
-            "--budget",
-            type=float,
-            default=None,
-            help="simulated s between a step's release and the instant its frames leave "
-            f"(time-triggered output; 0: send when computed) [plant {BUDGET_S['plant']}, "
-            f"firmware {BUDGET_S['firmware']}]",
-        ),
-        click.option(
-            "--mlock/--no-mlock",
-            default=None,
-            help="lock the node's memory (mlockall) before the run [on unless --rt-priority 0]",
-        ),
+        rt_priority_option,
+        output_timing_options,
+        mlock_option,
         click.option(
             "--ignore-preflight",
             is_flag=True,
@@ -876,6 +852,14 @@ def _bus_options(f):
     for o in reversed(opts):
         f = o(f)
     return f
+
+
+timeline_dir_option = click.option(
+    "--timeline-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="write plant.npz and firmware.npz (per-step timing, reception stamps) here",
+)
 
 
 def _specs_from(kw: dict[str, Any]) -> dict[str, BusSpec]:
@@ -997,17 +981,8 @@ hil_firmware_cmd = _node_command("firmware")
     help="also run the scenario in virtual time and give the deviation in %",
 )
 @click.option("--startup", type=float, default=None, help="s for both processes to get ready")
-@click.option(
-    "--pin/--no-pin",
-    default=None,
-    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
-)
-@click.option(
-    "--timeline-dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="write plant.npz and firmware.npz (per-step timing, reception stamps) here",
-)
+@pin_option
+@timeline_dir_option
 def hil_run_cmd(**kw) -> None:
     """Start plant and firmware as separate real-time processes on one clock; collect results."""
     specs = _specs_from(kw)

@@ -8,7 +8,10 @@ measures a throwaway copy of each node against the same budgets.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
+
+import click
 
 from dbc.errors import ConfigError
 
@@ -58,6 +61,32 @@ def node_timing(
         phase = max(0.0, budget - firmware_response_s(node))
     spin = (SPIN_S if budget > 0 else 0.0) if spin_s is None else float(spin_s)
     return NodeTiming(budget, phase, spin)
+
+
+def output_timing_options(f: Callable) -> Callable:
+    """``--spin`` and ``--budget`` of a real-time command (:func:`node_timing` reads them)."""
+    f = click.option(
+        "--budget",
+        type=float,
+        default=None,
+        help="simulated s between a step's release and the instant its frames leave "
+        f"(time-triggered output; 0: send when computed) [plant {BUDGET_S['plant']}, "
+        f"firmware {BUDGET_S['firmware']}]",
+    )(f)
+    return click.option(
+        "--spin",
+        type=float,
+        default=None,
+        help="wall s to busy-wait before each output instant (sharper timing, more CPU) "
+        f"[{SPIN_S}; 0 without a budget]",
+    )(f)
+
+
+pin_option = click.option(
+    "--pin/--no-pin",
+    default=None,
+    help="pin the plant and the firmware to a CPU each [when SCHED_FIFO is granted]",
+)
 
 
 def load_hil_scenario(name: str, duration: float | None) -> Any:

@@ -124,6 +124,24 @@ def scheduling_for(rt_priority: int, mlock: bool | None = None) -> dict[str, Any
     return best_scheduling(prio, mlock=True if mlock is None else mlock)
 
 
+# The options by which a real-time command asks for its scheduling (hil plant|firmware|run,
+# bench hil, this module's floor loop): written once, read by scheduling_for.
+rt_priority_option = click.option(
+    "--rt-priority",
+    type=int,
+    default=-1,
+    show_default=True,
+    help=f"scheduling of the real-time processes: -1 the best this machine grants (SCHED_FIFO "
+    f"{FIFO_PRIORITY}, else a short EEVDF slice), N > 0 SCHED_FIFO at priority N (same "
+    "fall-back), 0 plain SCHED_OTHER",
+)
+mlock_option = click.option(
+    "--mlock/--no-mlock",
+    default=None,
+    help="lock each node process's memory (mlockall) before the run [on unless --rt-priority 0]",
+)
+
+
 def normal_scheduling() -> None:
     """Back to plain SCHED_OTHER (after a measurement made at the nodes' policy)."""
     with contextlib.suppress(OSError, AttributeError):
@@ -297,13 +315,7 @@ class CpuLoad:
 @click.option("--start-at", type=float, default=None, help="start epoch (time.time() s)")
 @click.option("--phase", type=float, default=0.0, help="s after each period's start")
 @click.option("--period", type=float, default=1e-3, show_default=True, help="s")
-@click.option(
-    "--rt-priority",
-    type=int,
-    default=-1,
-    show_default=True,
-    help="as ehpv hil: -1 the best scheduling granted, N SCHED_FIFO N, 0 SCHED_OTHER",
-)
+@rt_priority_option
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="write JSON here")
 @click.option("--json", "as_json", is_flag=True)
 def floor_cmd(duration, start_at, phase, period, rt_priority, out, as_json) -> None:
