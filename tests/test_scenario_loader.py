@@ -5,6 +5,7 @@ import math
 import pytest
 
 from dbc.errors import ConfigError
+from plant.paper_matrix import CLOSED_LOOP
 from tools.scenario import SCENARIO_DIR, load_scenario, paper_case, scenario_from_dict
 
 BASE = {
@@ -48,9 +49,67 @@ def test_paper_case_right_is_negative():
     assert sc.duration > math.radians(54) / 0.26
 
 
+RAMP = {"mode": "ramp", "target_deg": 16.0, "rate_rad_s": 0.16, "direction": "left"}
+
+
+def test_a_ramp_given_its_hold_lasts_the_wait_the_ramp_and_the_hold():
+    sc = scenario_from_dict(
+        {"scenario": {"name": "h"}, "steering": {**RAMP, "engage_s": 0.3, "hold_s": 2.0}}
+    )
+    assert sc.duration == pytest.approx(0.3 + math.radians(16.0) / 0.16 + 2.0, abs=1e-12)
+    assert "hold_s" not in sc.ramp  # the duration carries it: one fact, one place
+    # the paper case's hold is the paper matrix's, to the last bit
+    for rpm, rate, target, side in [(900, 0.16, 16.0, "left"), (2200, 0.26, 54.0, "right")]:
+        assert paper_case(rpm, rate, target, side).duration == CLOSED_LOOP.duration(target, rate)
+    # the shipped paper scenarios carry the same duration, rounded to 10 ms
+    for name, (rate, target) in {
+        "paper_900_016_left": (0.16, 16.0),
+        "paper_1400_021_left": (0.21, 38.0),
+        "paper_2200_026_right": (0.26, 54.0),
+    }.items():
+        assert load_scenario(name).duration == pytest.approx(
+            CLOSED_LOOP.duration(target, rate), abs=0.005
+        )
+
+
+def test_the_hold_is_the_end_of_the_run(tmp_path):
+    """The runner holds the target for hold_s after the ramp: the trace ends there, at the
+    target."""
+    from tools.cosim import run_scenario
+
+    f = tmp_path / "hold.toml"
+    f.write_text(
+        '[scenario]\nname = "hold"\n[steering]\nmode = "ramp"\nengage_s = 0.2\n'
+        'target_deg = 4.0\nrate_rad_s = 0.2\ndirection = "right"\nhold_s = 0.5\n'
+    )
+    sc = load_scenario(f)
+    ramp_end = 0.2 + math.radians(4.0) / 0.2
+    assert sc.duration == pytest.approx(ramp_end + 0.5, abs=1e-12)
+    tr = run_scenario(sc).trace
+    t = tr["t"]
+    assert t[-1] == pytest.approx(sc.duration, abs=2e-3)
+    axle = 0.5 * (tr["wheel_angle_left"] + tr["wheel_angle_right"])
+    held = t >= ramp_end + 0.3  # the last 0.2 s of the hold, after the in-position settling
+    assert held.sum() > 100
+    assert math.degrees(float(axle[held].mean())) == pytest.approx(-4.0, abs=0.5)
+
+
 @pytest.mark.parametrize(
     ("data", "words"),
     [
+        (
+            {"scenario": {"name": "x", "duration_s": 5.0}, "steering": {**RAMP, "hold_s": 1.0}},
+            ["scenario.duration_s", "steering.hold_s", "both given"],
+        ),
+        ({"scenario": {"name": "x"}, "steering": RAMP}, ["scenario.duration_s", "hold_s"]),
+        (
+            {"scenario": {"name": "x"}, "steering": {"mode": "idle", "hold_s": 1.0}},
+            ["steering.hold_s", "not used by mode 'idle'"],
+        ),
+        (
+            {"scenario": {"name": "x"}, "steering": {**RAMP, "engage_s": 7000.0, "hold_s": 600}},
+            ["steering.hold_s", "7200"],
+        ),
         (_with(tractor={"engine_rmp": 900}), ["tractor.engine_rmp", "unknown"]),
         (_with(bogus={}), ["[bogus]", "unknown"]),
         ({"scenario": {"name": "x"}, "steering": {"mode": "idle"}}, ["scenario.duration_s"]),

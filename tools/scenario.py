@@ -7,6 +7,11 @@ key, a missing required field, a wrong type or an impossible value raises one
 :class:`dbc.errors.ConfigError` naming ``file: section.key`` and what was expected. Only a fully
 valid file yields a :class:`Scenario`; nothing runs half-configured.
 
+How long a run lasts is ``[scenario] duration_s``; a ramp may instead give ``[steering]
+hold_s``, the hold at the target after the ramp, and then lasts ``engage_s + target_deg /
+rate_rad_s + hold_s`` (:meth:`plant.paper_matrix.Timing.duration`, the formula of the paper
+matrix's run timings). Giving both is refused: they say one thing twice and could disagree.
+
 Engineering units at this edge (rpm, degC, deg, mm), SI in the :class:`Scenario` object.
 ``[plant] overrides`` are plant parameter keys in the parameter file's units
 (``"steering_load.scrub_torque" = 250.0``); ``[firmware.overrides]`` is a nested table of the
@@ -43,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from dbc.errors import ConfigError
-from plant.paper_matrix import CLOSED_LOOP
+from plant.paper_matrix import CLOSED_LOOP, Timing
 from tools.faults import COMMON_FIELDS, FAULT_KINDS, KINDS
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -55,7 +60,8 @@ _F = tuple[str, bool, Any, Any]
 _SCENARIO: dict[str, _F] = {
     "name": ("str", True, None, None),
     "description": ("str", False, "", None),
-    "duration_s": ("float", True, None, (1e-3, 7200.0)),
+    # required, except for a ramp that gives steering.hold_s instead (see _duration)
+    "duration_s": ("float", False, None, (1e-3, 7200.0)),
     "seed": ("int", False, 0, (0, 2**32 - 1)),
 }
 _TRACTOR: dict[str, _F] = {
@@ -93,7 +99,8 @@ _STEERING_MODE: dict[str, dict[str, _F]] = {
         "target_deg": ("float", True, None, (0.0, 54.0)),
         "rate_rad_s": ("float", True, None, (0.01, 1.0)),
         "direction": ("str", True, None, ("left", "right")),
-        "hold_s": ("float", False, 1.0, (0.0, 600.0)),
+        # the hold after the ramp: the run lasts engage_s + target / rate + hold_s
+        "hold_s": ("float", False, None, (0.0, 600.0)),
     },
     "path": _PATH,
     # the navigation controller follows the same path and sends ISO 11783-7 curvature
@@ -305,6 +312,30 @@ def _check_models(
         raise ConfigError(f"{src}: [firmware]: {exc}") from None
 
 
+def _duration(src: str, duration: float | None, engage: float, st: dict[str, Any]) -> float:
+    """The run length [s]: ``scenario.duration_s``, or for a ramp given ``steering.hold_s``
+    the wait, the ramp and the hold (:meth:`plant.paper_matrix.Timing.duration`); one of the
+    two, never both (they would say the same thing twice, and could disagree)."""
+    hold = st.pop("hold_s", None)
+    if hold is None:
+        if duration is None:
+            also = " (or steering.hold_s, the hold after the ramp)" if "target_deg" in st else ""
+            raise ConfigError(f"{src}: missing required field scenario.duration_s{also}")
+        return duration
+    if duration is not None:
+        raise ConfigError(
+            f"{src}: scenario.duration_s = {duration} and steering.hold_s = {hold} both given; "
+            "expected one of them (the run lasts engage_s + target_deg / rate_rad_s + hold_s)"
+        )
+    d = Timing(engage, hold).duration(st["target_deg"], st["rate_rad_s"])
+    lo, hi = _SCENARIO["duration_s"][3]
+    if d > hi:
+        raise ConfigError(
+            f"{src}: steering.hold_s = {hold}: the run would last {d:g} s; expected {lo} to {hi}"
+        )
+    return d
+
+
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Validate a parsed scenario table and return the :class:`Scenario` (SI units)."""
     src = source
@@ -336,6 +367,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
         if key not in _STEERING_MODE[mode] and any(key in m for m in _STEERING_MODE.values()):
             raise ConfigError(f"{src}: steering.{key} is not used by mode {mode!r}")
     st = _section(src, "steering", rest, _STEERING_MODE[mode], extra_ok=set(_STEERING_COMMON))
+    sc["duration_s"] = _duration(src, sc["duration_s"], common["engage_s"], st)
     ramp = st if mode == "ramp" else None
     path = _path_from(src, "steering", st) if mode in ("path", "guidance") else None
     if mode in ("path", "guidance") and tr["speed_m_s"] == 0.0:
@@ -443,10 +475,7 @@ def paper_case(engine_rpm: float, rate_rad_s: float, target_deg: float, directio
     over CAN (:data:`plant.paper_matrix.CLOSED_LOOP`: engaged at 0.5 s, held 1.5 s)."""
     return scenario_from_dict(
         {
-            "scenario": {
-                "name": f"paper_{int(engine_rpm)}_{rate_rad_s:.2f}_{direction}",
-                "duration_s": CLOSED_LOOP.duration(target_deg, rate_rad_s),
-            },
+            "scenario": {"name": f"paper_{int(engine_rpm)}_{rate_rad_s:.2f}_{direction}"},
             "tractor": {"engine_rpm": engine_rpm, "speed_m_s": 0.0},
             "steering": {
                 "mode": "ramp",
@@ -454,6 +483,7 @@ def paper_case(engine_rpm: float, rate_rad_s: float, target_deg: float, directio
                 "target_deg": target_deg,
                 "rate_rad_s": rate_rad_s,
                 "direction": direction,
+                "hold_s": CLOSED_LOOP.hold_s,
             },
         },
         source=f"paper:{int(engine_rpm)}:{rate_rad_s}:{direction}",
