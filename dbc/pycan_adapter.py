@@ -58,7 +58,10 @@ def is_simulation_bus(bus: can.BusABC) -> bool:
     return "vcan" in info
 
 
-class _Inbox(can.Listener):
+class Inbox(can.Listener):
+    """A python-can listener that puts each received frame, with its bus's name, into one queue
+    (both real-time executors merge their buses' frames this way)."""
+
     def __init__(self, name: str, q: queue.SimpleQueue) -> None:
         self.name = name
         self.q = q
@@ -151,7 +154,7 @@ class PyCanRunner:
         """Run for ``duration`` seconds of wall clock; return the statistics."""
         period = self.node.period
         self._notifiers = [
-            can.Notifier(bus, [_Inbox(name, self._q)], timeout=0.05)
+            can.Notifier(bus, [Inbox(name, self._q)], timeout=0.05)
             for name, bus in self.buses.items()
         ]
         st = self.stats

@@ -80,6 +80,7 @@ import numpy as np
 from dbc import load_database
 from dbc.errors import ConfigError
 from dbc.node import Node
+from dbc.pycan_adapter import Inbox
 from dbc.virtual_bus import restamped
 from dbc.wire import wire_for
 
@@ -228,15 +229,6 @@ def _quantiles_ms(x: np.ndarray) -> dict[str, float]:
         "p99": round(float(p99) * 1e3, 4),
         "max": round(float(x.max()) * 1e3, 4),
     }
-
-
-class _Inbox(can.Listener):
-    def __init__(self, name: str, q: queue.SimpleQueue) -> None:
-        self.name = name
-        self.q = q
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.q.put((self.name, msg))
 
     def on_error(self, exc: Exception) -> None:
         self.q.put((self.name, None))
@@ -564,7 +556,7 @@ class RealtimeRunner:
                 self._fds[fd] = name
             else:
                 self._threaded.append(name)
-                notifiers.append(can.Notifier(bus, [_Inbox(name, self._q)], timeout=0.02))
+                notifiers.append(can.Notifier(bus, [Inbox(name, self._q)], timeout=0.02))
         gc_was = gc.isenabled()
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (nodes allocate no cycles per step)

@@ -47,6 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike
+
 from dbc.errors import ConfigError
 from plant.paper_matrix import CLOSED_LOOP, Timing
 from tools.faults import COMMON_FIELDS, FAULT_KINDS, KINDS
@@ -148,13 +151,14 @@ class Path2D:
     radius: float = 0.0
     turn: str = "left"  # circle: driven counter-clockwise (left) or clockwise (right)
 
-    def cross_track(self, x: float, y: float) -> float:
-        """Signed cross-track error [m] of point (x, y): + = left of the path's direction."""
+    def cross_track(self, x: ArrayLike, y: ArrayLike) -> Any:
+        """Signed cross-track error [m] of point(s) (x, y): + = left of the path's direction
+        (scalars or arrays alike)."""
         if self.kind == "ab_line":
             ux, uy = self.b[0] - self.a[0], self.b[1] - self.a[1]
             n = math.hypot(ux, uy)
             return (ux * (y - self.a[1]) - uy * (x - self.a[0])) / n
-        r = math.hypot(x - self.centre[0], y - self.centre[1])
+        r = np.hypot(x - self.centre[0], y - self.centre[1])
         # Counter-clockwise circle: left of the direction of travel is inside.
         return (self.radius - r) if self.turn == "left" else (r - self.radius)
 

@@ -31,14 +31,7 @@ SETTLE_DISTANCE_M = 30.0  # m after engagement before the holding figures start
 def cross_track(sc: Scenario, trace: dict[str, np.ndarray]) -> np.ndarray:
     """Signed cross-track error [m] (+ = left of the path) of the rear-axle centre."""
     assert sc.path is not None
-    x, y = trace["x"], trace["y"]
-    p = sc.path
-    if p.kind == "ab_line":
-        ux, uy = p.b[0] - p.a[0], p.b[1] - p.a[1]
-        n = math.hypot(ux, uy)
-        return (ux * (y - p.a[1]) - uy * (x - p.a[0])) / n
-    r = np.hypot(x - p.centre[0], y - p.centre[1])
-    return (p.radius - r) if p.turn == "left" else (r - p.radius)
+    return sc.path.cross_track(trace["x"], trace["y"])
 
 
 def path_metrics(sc: Scenario, trace: dict[str, np.ndarray]) -> dict[str, float]:
