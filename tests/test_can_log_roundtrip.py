@@ -140,13 +140,18 @@ def test_virtual_run_log_round_trip(tmp_path, suffix):
     assert not rx_t.rejections and not rx_io.rejections
 
 
-def test_replay_into_node_and_cli_decode(tmp_path, capsys):
+def _tractor_log(path):
+    """0.2 s of the virtual traffic's tractor bus, written to the log ``path``."""
     ex, _ = _virtual_traffic()
-    path = tmp_path / "run.log"
     writer = open_writer(path)
     ex.add_listener("tractor", writer)
     ex.run(0.2)
     writer.stop()
+    return path
+
+
+def test_replay_into_node_and_cli_decode(tmp_path, capsys):
+    path = _tractor_log(tmp_path / "run.log")
 
     class Firmware:
         name, period = "fw", 0.05
@@ -246,12 +251,7 @@ class EchoNode:
 
 
 def test_cli_replay_into_node(tmp_path, capsys):
-    ex, _ = _virtual_traffic()
-    path = tmp_path / "in.log"
-    writer = open_writer(path)
-    ex.add_listener("tractor", writer)
-    ex.run(0.2)
-    writer.stop()
+    path = _tractor_log(tmp_path / "in.log")
     out = tmp_path / "out.blf"
     spec = "tests.test_can_log_roundtrip:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0

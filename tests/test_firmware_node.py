@@ -129,12 +129,18 @@ def test_end_to_end_failure():
     assert first_safe(pl, 1.0) < 1.001 + SAFE_WITHIN
 
 
-def test_lvdt_out_of_range():
+def lvdt_tripped():
+    """A rig engaged for 1 s, then an LVDT reading out of range until 1.1 s: the fault."""
     fw, pl, ex = rig()
     ex.run(1.0)
     pl.lvdt_override = 0.006
     ex.run(1.1)
     assert fw.report()["fault"] == "LVDT_OUT_OF_RANGE"
+    return fw, pl, ex
+
+
+def test_lvdt_out_of_range():
+    _, pl, _ = lvdt_tripped()
     assert first_safe(pl, 1.0) < 1.001 + SAFE_WITHIN
 
 
@@ -307,11 +313,7 @@ def test_firmware_cost_per_simulated_ms():
 
 
 def test_reset_after_a_cleared_fault_and_a_new_engage_edge():
-    fw, pl, ex = rig()
-    ex.run(1.0)
-    pl.lvdt_override = 0.006
-    ex.run(1.1)
-    assert fw.report()["fault"] == "LVDT_OUT_OF_RANGE"
+    fw, pl, ex = lvdt_tripped()
     pl.lvdt_override = None
     ex.run(1.3)
     assert fw.report()["state"] == "FAULT"  # latched

@@ -278,6 +278,23 @@ def _section(
 _TOP = {"scenario", "tractor", "gnss", "steering", "plant", "firmware", "fault"}
 
 
+def check_sections(
+    src: str, data: Any, what: str, allowed: set[str], required: tuple[str, ...]
+) -> None:
+    """The top level of a TOML document ``what`` (a scenario, a campaign): a table whose
+    sections are all ``allowed`` and include every ``required`` one; else one ConfigError."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: a {what} must be a TOML table")
+    for key in data:
+        if key not in allowed:
+            raise ConfigError(
+                f"{src}: unknown section [{key}]; expected one of: {', '.join(sorted(allowed))}"
+            )
+    for key in required:
+        if key not in data:
+            raise ConfigError(f"{src}: missing required section [{key}]")
+
+
 def _path_from(src: str, where: str, s: dict[str, Any]) -> Path2D:
     if s["path"] == "ab_line":
         for k in ("a_m", "b_m"):
@@ -343,16 +360,7 @@ def _duration(src: str, duration: float | None, engage: float, st: dict[str, Any
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Validate a parsed scenario table and return the :class:`Scenario` (SI units)."""
     src = source
-    if not isinstance(data, dict):
-        raise ConfigError(f"{src}: a scenario must be a TOML table")
-    for key in data:
-        if key not in _TOP:
-            raise ConfigError(
-                f"{src}: unknown section [{key}]; expected one of: {', '.join(sorted(_TOP))}"
-            )
-    for key in ("scenario", "steering"):
-        if key not in data:
-            raise ConfigError(f"{src}: missing required section [{key}]")
+    check_sections(src, data, "scenario", _TOP, ("scenario", "steering"))
     sc = _section(src, "scenario", data["scenario"], _SCENARIO)
     tr = _section(src, "tractor", data.get("tractor", {}), _TRACTOR)
     gn = _section(src, "gnss", data.get("gnss", {}), _GNSS)

@@ -69,7 +69,14 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools.campaign.metrics import METRICS
-from tools.scenario import FAULT_KINDS, SCENARIO_DIR, _section, read_toml, scenario_from_dict
+from tools.scenario import (
+    FAULT_KINDS,
+    SCENARIO_DIR,
+    _section,
+    check_sections,
+    read_toml,
+    scenario_from_dict,
+)
 
 _CAMPAIGN = {
     "name": ("str", True, None, None),
@@ -458,15 +465,7 @@ def _check_corners(camp: Campaign) -> None:
 def campaign_from_dict(data: Any, source: str, here: Path, runs: int | None = None) -> Campaign:
     """Validate a parsed campaign table (``here``: the directory relative names start from)."""
     src = source
-    if not isinstance(data, dict):
-        raise ConfigError(f"{src}: a campaign must be a TOML table")
-    for key in data:
-        if key not in _TOP:
-            raise ConfigError(
-                f"{src}: unknown section [{key}]; expected one of: {', '.join(sorted(_TOP))}"
-            )
-    if "campaign" not in data:
-        raise ConfigError(f"{src}: missing required section [campaign]")
+    check_sections(src, data, "campaign", _TOP, ("campaign",))
     raw_c = data["campaign"]
     if not isinstance(raw_c, dict):
         raise ConfigError(f"{src}: [campaign] must be a table")
