@@ -419,7 +419,6 @@ def firmware_field_run(
                 "target_deg": deg,
                 "rate_rad_s": case.rate,
                 "direction": case.direction,
-                "hold_s": timing.hold_s,
             },
             "plant": {"overrides": overrides},
         },
