@@ -9,11 +9,12 @@ from tools import channels as ch
 
 def test_schema_has_the_issue_channels():
     assert ch.CHANNEL_NAMES == (
-        "time", "engine_speed", "oil_temp", "spool_command", "spool_position", "pressure_a",
-        "pressure_b", "flow_a", "flow_b", "wheel_angle_left", "wheel_angle_right",
+        "time", "engine_speed", "oil_temp", "spool_command", "cutoff_open", "spool_position",
+        "pressure_a", "pressure_b", "flow_a", "flow_b", "wheel_angle_left", "wheel_angle_right",
         "hydraulic_power",
     )  # fmt: skip
-    assert set(ch.INPUT_CHANNELS) == {"engine_speed", "oil_temp", "spool_command"}
+    assert set(ch.INPUT_CHANNELS) == {"engine_speed", "oil_temp", "spool_command", "cutoff_open"}
+    assert ch.OPTIONAL_CHANNELS == ("cutoff_open",)  # a record without it: open throughout
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,7 @@ from tools.datafiles import DataWarning, read_run, write_run
 @pytest.mark.parametrize("suffix", [".csv", ".mf4"])
 def test_round_trip(tmp_path, suffix):
     run = synthetic_run()
+    run.data["cutoff_open"] = (run.t > 0.02).astype(float)  # the optional input, when present
     path = write_run(run, tmp_path / f"r{suffix}")
     back = read_run(path)
     assert back.t == pytest.approx(run.t, abs=1e-9)
@@ -41,7 +42,9 @@ def test_never_overwrites_without_force(tmp_path, suffix):
 def test_file_holds_channels_only(tmp_path):
     path = write_run(synthetic_run(), tmp_path / "r.csv")
     head = path.read_text().splitlines()[0]
-    assert head == ",".join(f"{n} [{ch.file_unit(n)}]" for n in ch.CHANNEL_NAMES)
+    kept = [n for n in ch.CHANNEL_NAMES if n not in ch.OPTIONAL_CHANNELS]  # none the run lacks
+    assert head == ",".join(f"{n} [{ch.file_unit(n)}]" for n in kept)
+    assert "cutoff_open" not in read_run(path).data  # read back without it: open throughout
 
 
 def _csv(tmp_path, text, name="bad.csv"):
@@ -135,6 +138,7 @@ def test_mdf_wrong_unit(tmp_path):
             unit=("psi" if n == "pressure_b" else ch.file_unit(n)),
         )
         for n in ch.CHANNEL_NAMES[1:]
+        if n in run.data
     ]
     mdf.append(sigs)
     mdf.save(tmp_path / "u.mf4", overwrite=True)

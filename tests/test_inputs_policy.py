@@ -63,7 +63,7 @@ def mdf_with_short_channel(path, n=3200, short="pressure_a", keep=1000):
     run = synthetic_run(n=n)
     mdf = MDF(version="4.10")
     sigs = []
-    for c in ch.CHANNEL_NAMES[1:]:
+    for c in (c for c in ch.CHANNEL_NAMES[1:] if c in run.data):
         s = Signal(ch.from_si(c, run[c]), run.t, name=c, unit=ch.file_unit(c))
         if c == short:
             mdf.append([Signal(s.samples[:keep], run.t[:keep], name=c, unit=s.unit)])

@@ -59,13 +59,30 @@ def test_record_is_reproducible_and_replays_to_the_noise():
     assert np.sqrt(np.mean(r**2)) < 1.5 * sigma
 
 
-@pytest.mark.xfail(
-    reason="known defect: in firmware records the residual account calls a broadband, non-white "
-    "pressure_b rest of 1.12 x the sensor noise significant (RATIO_MIN 1.10), so 1 of these 3 "
-    "clean seeds ends 'unexplained' instead of 'none'; the replay of a firmware record leaves "
-    "that much in the pressures",
-    strict=False,
-)
+PRESSURES = ("pressure_a", "pressure_b")
+
+
+def test_noise_free_record_replays_with_its_cutoff_command():
+    """The firmware opens the cut-off valve and drives the spool in the same cycle, 21 ms in,
+    while the valve is still opening; a replay that took the valve as open from the start let
+    oil through it and left the hold's pressures off by up to 3 sigma at 2200 rpm (0.86 sigma
+    rms on pressure_b over this record). With the record's cut-off command the replay is within
+    a third of the sensor noise (what is left is the drive held over each millisecond by the
+    stepwise plant, which the batch replay interpolates)."""
+    case = parse_scenario("paper:2200:0.26:left")
+    run = firmware_field_run(case, seed=9822, duration=4.0, oil_temp_c=50.0, noise=False)
+    assert run["cutoff_open"][0] == 0.0 and run["cutoff_open"][-1] == 1.0
+    sigma = load_params()["sensors.pressure_noise"]
+
+    def rms_over_noise(r) -> float:
+        sim = PlantReplay().simulate(r, NONE, {})
+        return max(float(np.sqrt(np.mean((r[c] - sim[c]) ** 2))) / sigma for c in PRESSURES)
+
+    assert rms_over_noise(run) < 0.35
+    del run.data["cutoff_open"]  # the valve taken as open throughout
+    assert rms_over_noise(run) > 0.7
+
+
 def test_no_effect_gives_none(tmp_path, pool):
     verdicts = []
     for k in range(3):

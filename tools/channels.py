@@ -50,6 +50,7 @@ _UNITS = {
     "L/min": Unit("L/min", "m^3/s", 1e-3 / 60.0, aliases=("l/min", "lpm", "LPM", "l/mn")),
     "deg": Unit("deg", "rad", np.pi / 180.0, aliases=("°", "degree", "degrees")),
     "W": Unit("W", "W", 1.0, aliases=("watt",)),
+    "1": Unit("1", "1", 1.0, aliases=("-", "bool", "on/off")),
 }
 
 CHANNELS: dict[str, Channel] = {
@@ -59,6 +60,12 @@ CHANNELS: dict[str, Channel] = {
         Channel("engine_speed", _UNITS["rpm"], "engine (= steering pump, 1:1) speed", "input"),
         Channel("oil_temp", _UNITS["degC"], "steering oil temperature in the tank", "input"),
         Channel("spool_command", _UNITS["mm"], "EHPV spool set-point from the controller", "input"),
+        Channel(
+            "cutoff_open",
+            _UNITS["1"],
+            "cut-off valve commanded open (1) or closed (0) by the controller",
+            "input",
+        ),
         Channel("spool_position", _UNITS["mm"], "EHPV spool position from the LVDT", "output"),
         Channel("pressure_a", _UNITS["bar"], "pressure in hose A (EHPV to cylinder)", "output"),
         Channel("pressure_b", _UNITS["bar"], "pressure in hose B (EHPV to cylinder)", "output"),
@@ -80,6 +87,9 @@ INPUT_CHANNELS: tuple[str, ...] = tuple(n for n, c in CHANNELS.items() if c.kind
 OUTPUT_CHANNELS: tuple[str, ...] = tuple(n for n, c in CHANNELS.items() if c.kind == "output")
 # channels a file may omit because they are computed from others (Eq. 1)
 DERIVED_CHANNELS: tuple[str, ...] = ("hydraulic_power",)
+# inputs a file may omit: without them the replay takes their default (the cut-off valve open
+# throughout, as a record made while the steering stays engaged)
+OPTIONAL_CHANNELS: tuple[str, ...] = ("cutoff_open",)
 
 
 def _norm(unit: str) -> str:

@@ -111,7 +111,11 @@ def _check_columns(names: Iterable[str], source: str) -> None:
         if n in seen:
             raise DataError(f"{source}: channel {n!r} appears twice; expected each channel once")
         seen.add(n)
-    missing = [n for n in ch.CHANNEL_NAMES if n not in seen and n not in ch.DERIVED_CHANNELS]
+    missing = [
+        n
+        for n in ch.CHANNEL_NAMES
+        if n not in seen and n not in ch.DERIVED_CHANNELS and n not in ch.OPTIONAL_CHANNELS
+    ]
     if missing:
         exp = ch.file_unit(missing[0])
         raise DataError(
@@ -265,11 +269,18 @@ def _first_bad_field(body, delim, names) -> str | None:
     return None
 
 
+def written_channels(run: Run) -> tuple[str, ...]:
+    """The schema's channels a file of ``run`` carries: all of them but an optional input the
+    run does not have."""
+    return tuple(n for n in ch.CHANNEL_NAMES if n not in ch.OPTIONAL_CHANNELS or n in run.data)
+
+
 def write_csv(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
     """Write ``run`` as a DAQ export: header ``name [unit]``, engineering units, a row a sample."""
     path = Path(path)
-    cols = [ch.from_si("time", run.t)] + [ch.from_si(n, run.data[n]) for n in ch.CHANNEL_NAMES[1:]]
-    header = ",".join(f"{n} [{ch.file_unit(n)}]" for n in ch.CHANNEL_NAMES)
+    names = written_channels(run)
+    cols = [ch.from_si("time", run.t)] + [ch.from_si(n, run.data[n]) for n in names[1:]]
+    header = ",".join(f"{n} [{ch.file_unit(n)}]" for n in names)
     buf = io.StringIO()
     fmt = ["%.6f"] + ["%.9g"] * (len(cols) - 1)
     np.savetxt(buf, np.column_stack(cols), delimiter=",", fmt=fmt, header=header, comments="")
@@ -373,7 +384,7 @@ def write_mdf(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
             unit=ch.file_unit(n),
             comment=ch.CHANNELS[n].description,
         )
-        for n in ch.CHANNEL_NAMES[1:]
+        for n in written_channels(run)[1:]
     ]
     mdf.append(sigs, comment="ehpv run")
     try:

@@ -158,11 +158,11 @@ def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> n
     return integrate_chunk(st, t, U, P).T
 
 
-def _inputs(params, t, cmd, n_eng, temp, phase: float) -> np.ndarray:
+def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.ndarray:
     from plant.layout import INPUT
     from plant.simulate import input_grid
 
-    U = input_grid(params, t, cmd, n_eng, temp)
+    U = input_grid(params, t, cmd, n_eng, temp, cutoff_open)
     U[:, INPUT.shaft_angle] += phase  # pump shaft angle at t[0]: the ripple phase
     return U
 
@@ -193,16 +193,19 @@ def replay_outputs(
     temp: np.ndarray,
     phase: float = 0.0,
     oscillation_phase: float = 0.0,
+    cutoff_open: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """One open-loop run of the plant on grid ``t`` as the DAQ sees it without noise (SI).
 
     ``phase``: pump shaft angle at t[0] [rad]; ``oscillation_phase``: phase of the
-    priority-valve limit cycle at t[0] [rad] (both matter only with their effect on).
+    priority-valve limit cycle at t[0] [rad] (both matter only with their effect on);
+    ``cutoff_open``: the cut-off valve's command per sample (1 open), None for open throughout.
+    The run starts settled at rest with the valve open.
     """
     from plant.integrator import new_state
     from plant.simulate import settled_state
 
-    U = _inputs(params, t, cmd, n_eng, temp, phase)
+    U = _inputs(params, t, cmd, n_eng, temp, phase, cutoff_open)
     z0 = settled_state(params, float(n_eng[0]), float(temp[0]), oscillation_phase=oscillation_phase)
     st = new_state(z0)
     res = _outputs(params, _integrate_chunk(st, t, U, params.array()))
@@ -307,12 +310,14 @@ def _sense(
     return rd
 
 
-def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas) -> Run:
-    """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution."""
+def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas, cutoff=None) -> Run:
+    """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution; the
+    cut-off valve's command when the controller switched it during the record."""
     data = {
         "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", n_eng), RPM_RES)),
         "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
         "spool_command": cmd,
+        **({} if cutoff is None else {"cutoff_open": cutoff}),
         **meas,
     }
     return Run(case.name, t, data)
@@ -389,11 +394,14 @@ def firmware_field_run(
     The steering controller is the firmware model (``firmware_sim``: SASA fusion, angle loop,
     LVDT spool loop, cut-off logic) in its test mode, coupled to the stepwise plant over the
     two virtual CAN buses in virtual time (:func:`tools.cosim.build`), with ``effects`` on in
-    the plant. It engages at t = 0 and ramps at once: the replay assumes an open cut-off valve,
-    which the firmware opens within its first 25 ms, while the spool is still neutral. The DAQ
-    channels are the plant's true outputs through the same sensor model as :func:`field_run`;
-    the spool command is the solenoid drive the plant received, times the stroke. The pump's
-    shaft angle and the limit cycle's phase start at random values.
+    the plant. It engages at t = 0 and ramps at once: the firmware commands the cut-off valve
+    open within its first 25 ms and drives the spool in the same cycle, while the valve (50 ms
+    switching time) is still opening. The DAQ channels are the plant's true outputs through the
+    same sensor model as :func:`field_run`; the spool command is the solenoid drive the plant
+    received, times the stroke, and ``cutoff_open`` the valve's command (a replay that took
+    the valve as open throughout would let oil through it during its first 25 ms and leave the
+    hold's pressures up to 3 x the sensor noise off). The pump's shaft angle and the limit
+    cycle's phase start at random values.
     """
     from plant.params import SCHEMA
     from tools.cosim import build
@@ -435,7 +443,11 @@ def firmware_field_run(
     _sense(sensors, tr, t, meas, 0)
     omega = np.full(n, case.rpm * math.pi / 30.0)
     temp = np.full(n, oil_temp_c + 273.15)
-    return _record(case, t, omega, temp, tr["solenoid_drive"] * p["ehpv.stroke"], meas)
+    # the valve opens when the firmware engages (about 20 ms in) and the spool moves at once:
+    # the record carries the command, or its replay would let oil through a closed valve
+    cutoff = ((tr["cutoff_cmd"] > 0.5) & (tr["onoff_cmd"] > 0.5)).astype(float)
+    cmd = tr["solenoid_drive"] * p["ehpv.stroke"]
+    return _record(case, t, omega, temp, cmd, meas, cutoff)
 
 
 OPEN_WITHIN = 0.1  # s: the cut-off valve must be open by then in a firmware record
@@ -659,8 +671,9 @@ class PlantReplay:
             shaft = b_shaft if shaft is None else shaft
             osc = b_osc if osc is None else osc
         res = replay_outputs(
-            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc
-        )
+            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc,
+            run.data.get("cutoff_open"),
+        )  # fmt: skip
         return self._daq_view(p, run, res) if self._sensor_dynamics(p) else res
 
     @staticmethod
