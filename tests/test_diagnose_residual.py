@@ -30,14 +30,14 @@ SI = {"pressure": 1e5, "flow": 1e-3 / 60.0}  # bar, L/min -> SI
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory):
-    return write_runs(tmp_path_factory.mktemp("clean"), None, {}, 7)
-
-
-@pytest.fixture(scope="module")
 def pool():
     with ProcessPoolExecutor(max_workers=2) as ex:
         yield ex
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory, pool):
+    return write_runs(tmp_path_factory.mktemp("clean"), None, {}, 7, executor=pool)
 
 
 def _unit(channel: str) -> float:

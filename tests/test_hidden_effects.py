@@ -78,21 +78,41 @@ def draw(name: str, seed: int) -> dict:
     return v
 
 
-def write_runs(
-    tmp_path, effect: str | None, values: dict, seed: int, controller: str = "tracker"
-) -> list[str]:
-    """Field-like runs through the ``ehpv simulate`` command, as CSV files."""
-    paths = []
-    for i, (scenario, oil_c) in enumerate(CASES):
+def simulate_argv(
+    tmp_path, effect: str | None, values: dict, seed: int, controller: str = "tracker", cases=CASES
+) -> list[list[str]]:
+    """The ``ehpv simulate`` command lines of field-like runs written as CSV files."""
+    out = []
+    for i, (scenario, oil_c) in enumerate(cases):
         path = str(tmp_path / f"run{i}.csv")
         argv = ["simulate", "--scenario", scenario, "--controller", controller]
         argv += ["--seed", str(seed * 10 + i)]
         argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
         if effect:
             argv += ["--effect", effect + ":" + ",".join(f"{k}={x}" for k, x in values.items())]
-        assert main(argv) == 0
-        paths.append(path)
-    return paths
+        out.append(argv)
+    return out
+
+
+def run_simulate(argv: list[str]) -> str:
+    """One ``ehpv simulate`` command (in a worker process as well); the file it wrote."""
+    assert main(argv) == 0, argv
+    return argv[argv.index("--out") + 1]
+
+
+def write_runs(
+    tmp_path,
+    effect: str | None,
+    values: dict,
+    seed: int,
+    controller: str = "tracker",
+    executor=None,
+    cases=CASES,
+) -> list[str]:
+    """Field-like runs through the ``ehpv simulate`` command, as CSV files; with ``executor``
+    the runs are simulated side by side (each is its own process's deterministic run)."""
+    argvs = simulate_argv(tmp_path, effect, values, seed, controller, cases)
+    return list((executor.map if executor is not None else map)(run_simulate, argvs))
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +125,8 @@ def pool():
 def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
     seed = SECRET + zlib.crc32(effect.encode()) % 100_000
     hidden = draw(effect, seed)
-    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    paths = write_runs(tmp_path, effect, hidden, seed, executor=pool)
+    d = diagnose_files(paths, executor=pool, progress=False)
     assert set(d.considered) >= set(CATALOGUE)  # the full catalogue, every time
     top = d.findings[0]
     assert d.verdict == "effect", d.findings[:3]
@@ -130,11 +151,16 @@ def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
 
 
 def test_no_effect_hidden_gives_none(tmp_path, pool):
-    verdicts = []
+    argvs = []
     for k in range(20):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
-        d = diagnose_files(write_runs(sub, None, {}, SECRET + k), executor=pool, progress=False)
+        argvs.append(simulate_argv(sub, None, {}, SECRET + k))
+    paths = list(pool.map(run_simulate, [a for seed in argvs for a in seed]))
+    verdicts = []
+    for k, seed in enumerate(argvs):
+        runs = paths[k * len(seed) : (k + 1) * len(seed)]
+        d = diagnose_files(runs, executor=pool, progress=False)
         verdicts.append(d.verdict)  # no effect named, and nothing left unexplained
     assert sum(v == "none" for v in verdicts) >= 19, verdicts
 
@@ -144,8 +170,8 @@ def test_files_carry_no_effect_metadata(tmp_path):
     b = tmp_path / "b"
     a.mkdir()
     b.mkdir()
-    with_eff = write_runs(a, "leakage", {"coefficient": 3.0}, 1)[0]
-    without = write_runs(b, None, {}, 1)[0]
+    with_eff = write_runs(a, "leakage", {"coefficient": 3.0}, 1, cases=CASES[:1])[0]
+    without = write_runs(b, None, {}, 1, cases=CASES[:1])[0]
     ta, tb = Path(with_eff).read_text(), Path(without).read_text()
     assert ta.splitlines()[0] == tb.splitlines()[0]  # the same channel header
     assert len(ta.splitlines()) == len(tb.splitlines())

@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 import pytest
 
 from plant.sensors import apparent_frequency
-from tools.cli import main
+from tests.test_hidden_effects import run_simulate
 from tools.diagnose_cmd import diagnose_files
 
 pytestmark = pytest.mark.slow
@@ -33,14 +33,14 @@ RUNS = [
 def test_ripple_above_nyquist_is_found_with_its_tooth_count(teeth, tmp_path):
     tooth_hz = teeth * 2200 / 60  # at 2200 rpm: above the 1 kHz DAQ's Nyquist frequency
     assert tooth_hz > 500.0 and apparent_frequency(tooth_hz, 1000.0) < 500.0
-    paths = []
+    argvs = []
     for seed, sc in enumerate(RUNS):
         path = str(tmp_path / f"run{seed}.csv")
         argv = ["simulate", "--scenario", sc, "--seed", str(seed), "--duration", "3"]
         argv += ["--effect", f"pump_ripple:amplitude=0.2,teeth={teeth}", "--out", path]
-        assert main(argv) == 0
-        paths.append(path)
+        argvs.append(argv)
     with ProcessPoolExecutor(2) as ex:
+        paths = list(ex.map(run_simulate, argvs))  # the runs side by side
         d = diagnose_files(paths, executor=ex, progress=False)
     top = d.findings[0]
     assert d.verdict == "effect" and top["effect"] == "pump_ripple", d.findings[:3]

@@ -30,8 +30,8 @@ SECRET = 881  # base of the seeds of the hidden magnitudes; never passed on
 DELAY_MAX = 0.04  # s: a longer command delay trips the firmware's spool-tracking monitor
 
 
-def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
-    return single.write_runs(tmp_path, effect, values, seed, controller="firmware")
+def write_runs(tmp_path, effect: str | None, values: dict, seed: int, pool) -> list[str]:
+    return single.write_runs(tmp_path, effect, values, seed, controller="firmware", executor=pool)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_no_effect_gives_none(tmp_path, pool):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
         d = diagnose_files(
-            write_runs(sub, None, {}, SECRET + 100 + k), executor=pool, progress=False
+            write_runs(sub, None, {}, SECRET + 100 + k, pool), executor=pool, progress=False
         )
         verdicts.append(d.verdict)
     assert verdicts == ["none"] * 3, verdicts
@@ -107,7 +107,8 @@ def test_hidden_effect_in_firmware_records(effect, tmp_path, pool):
     hidden = draw(effect, seed)
     if effect == "delay":
         hidden["time"] = float(np.random.default_rng(seed).uniform(0.3, 1.0) * DELAY_MAX)
-    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    paths = write_runs(tmp_path, effect, hidden, seed, pool)
+    d = diagnose_files(paths, executor=pool, progress=False)
     top = d.findings[0]
     assert d.verdict == "effect" and top["effect"] == effect, d.findings[:3]
     for name, want in hidden.items():

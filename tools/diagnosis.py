@@ -765,6 +765,8 @@ def diagnose(
     """Run the whole procedure of this module's docstring on ``runs``."""
     train, held = split_runs(list(runs))
     channels = list(channels)
+    if executor is not None and hasattr(replay, "warm"):  # the base replays side by side
+        replay.warm([*train, *held], executor.map)
     base_train = [replay.simulate(r, NONE, {}) for r in train]
     base_held = [replay.simulate(r, NONE, {}) for r in held]
     if hasattr(replay, "prepare"):  # data-derived choices: tooth count, per-run phases
@@ -895,7 +897,7 @@ def diagnose(
     best = sup[0][0] if sup else None
     allsim = base_train + base_held
     residual = residual_account(
-        replay, list(train) + list(held), allsim, best, channels, [r.name for r in held]
+        replay, list(train) + list(held), allsim, best, channels, [r.name for r in held], run_map
     )
     verdict = _verdict(best, residual)
     return Diagnosis(
@@ -929,16 +931,23 @@ def residual_account(
     best: Fit | None,
     channels: Sequence[str],
     held: Sequence[str] = (),
+    run_map: Callable | None = None,
 ) -> dict:
     """The account of what the selected model (``best``, or the base model) leaves in every
     run, channel by channel (:func:`tools.residual_account.account`), and the share of the
     base model's excess residual it removes on the held-out runs named ``held``
-    (:func:`tools.residual_account.explained_share`)."""
+    (:func:`tools.residual_account.explained_share`). ``run_map`` (an executor's ``map``)
+    spreads the selected model's replays."""
     from tools import residual_account as ra
 
     cand, values = (NONE, {}) if best is None else (best.candidate, best.values)
     lags = replay.sensor_lags(cand, values) if hasattr(replay, "sensor_lags") else {}
-    sims = list(base_sims) if best is None else [replay.simulate(r, cand, values) for r in runs]
+    mapper = run_map if run_map is not None else map
+    sims = (
+        list(base_sims)
+        if best is None
+        else list(mapper(partial(_simulate_one, replay, cand, values), runs))
+    )
     out = ra.account(runs, sims, channels, lags)
     k = [i for i, r in enumerate(runs) if r.name in set(held)] or list(range(len(runs)))
     out["explained"] = ra.explained_share(

@@ -16,8 +16,9 @@ consequences.
 
 ``--controller firmware`` (:func:`firmware_field_run`) records the same test through the
 firmware model over the virtual CAN buses instead: engaged at t = 0, its spool command the
-solenoid drive the plant received. A record in which the firmware trips is refused, since the
-channel schema carries no cut-off valve state for the replay.
+solenoid drive the plant received, and the cut-off valve's command (``cutoff_open``, which the
+firmware switches open some 20 ms in) beside it. A record in which the firmware trips is
+refused: it is not a record of the test any more.
 
 Replay (:class:`PlantReplay`): drive the plant with a run's measured spool command, engine
 speed and oil temperature, optionally with one catalogue effect, and return the channels as
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -454,8 +455,8 @@ OPEN_WITHIN = 0.1  # s: the cut-off valve must be open by then in a firmware rec
 
 
 def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
-    """ConfigError unless the cut-off valve opened at once and stayed open: the channel schema
-    has no cut-off state, so a record in which the firmware left ENGAGED would not replay."""
+    """ConfigError unless the cut-off valve opened at once and stayed open: a record in which
+    the firmware left ENGAGED stopped steering before the test's ramp and hold were done."""
     is_open = (tr["cutoff_cmd"] > 0.5) & (tr["onoff_cmd"] > 0.5)
     report = firmware.report() if hasattr(firmware, "report") else {}
     why = f"firmware state {report.get('state', '?')}, exit reason {report.get('exit_reason', '?')}"
@@ -469,9 +470,9 @@ def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
     if closed.size:
         raise ConfigError(
             f"simulate --controller firmware {case.name}: the firmware closed the cut-off valve "
-            f"at t = {t[first + closed[0]]:.3f} s ({why}); the record would not replay (the "
-            "channel schema has no cut-off state); expected effects the firmware loop "
-            "tolerates, or --controller tracker"
+            f"at t = {t[first + closed[0]]:.3f} s ({why}); the record would not be one of the "
+            "test (the steering stopped before its ramp and hold); expected effects the "
+            "firmware loop tolerates, or --controller tracker"
         )
 
 
@@ -658,23 +659,45 @@ class PlantReplay:
     def _nominal(self, run: Run) -> dict[str, np.ndarray]:
         key = self._key(run)
         if key not in self._cache:
-            self._cache[key] = self._replay(self.params, run)
+            self._cache[key] = self._replay(self.params, run, memo=True)
         return self._cache[key]
 
     def _replay(
-        self, p, run: Run, shaft: float | None = None, osc: float | None = None
+        self,
+        p,
+        run: Run,
+        shaft: float | None = None,
+        osc: float | None = None,
+        memo: bool = False,
     ) -> dict[str, np.ndarray]:
         """Replay ``run`` with parameters ``p``; the pump's shaft angle and the limit cycle's
-        phase at t[0] default to those fitted for the base model's oscillating effects."""
+        phase at t[0] default to those fitted for the base model's oscillating effects.
+        ``memo``: a replay that recurs (a base model, an oscillation's reference responses)
+        is kept in the process's :data:`tools.replay_cache.REPLAYS`; a fit's trial values are
+        not."""
         if shaft is None or osc is None:
             b_shaft, b_osc = self.base_phases(run)
             shaft = b_shaft if shaft is None else shaft
             osc = b_osc if osc is None else osc
-        res = replay_outputs(
-            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc,
-            run.data.get("cutoff_open"),
-        )  # fmt: skip
-        return self._daq_view(p, run, res) if self._sensor_dynamics(p) else res
+        dynamics = self._sensor_dynamics(p)
+
+        def run_it() -> dict[str, np.ndarray]:
+            res = replay_outputs(
+                p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft,
+                osc, run.data.get("cutoff_open"),
+            )  # fmt: skip
+            return self._daq_view(p, run, res) if dynamics else res
+
+        if not memo:
+            return run_it()
+        from tools.replay_cache import REPLAYS, digest
+
+        inputs = [run.t, *(run.data[c] for c in ch.INPUT_CHANNELS if c in run.data)]
+        if dynamics:  # an interference's phase is fitted to the measured channels
+            inputs += [run.data[c] for c in DAQ]
+        names = tuple(c for c in ch.INPUT_CHANNELS if c in run.data)
+        key = (digest([p.array()]), digest(inputs), names, dynamics, float(shaft), float(osc))
+        return REPLAYS.get(key, run_it)
 
     @staticmethod
     def _sensor_dynamics(p) -> bool:
@@ -713,6 +736,19 @@ class PlantReplay:
         )  # fmt: skip
         return out
 
+    def warm(self, runs: Sequence[Run], run_map: Callable = map) -> None:
+        """The base model's phases (:meth:`base_phases`) and replay of each of ``runs``, one
+        run per call of ``run_map`` (an executor's ``map`` spreads them over its workers; the
+        results are the same as made here), into this object's caches; what the diagnosis
+        replays from the base model is then taken from them."""
+        todo = [r for r in runs if self._key(r) not in self._cache]
+        for run, (phases, sim) in zip(todo, run_map(self._warmed, todo), strict=True):
+            self._base_phase[self._key(run)] = phases
+            self._cache[self._key(run)] = sim
+
+    def _warmed(self, run: Run) -> tuple[tuple[float, float], dict[str, np.ndarray]]:
+        return self.base_phases(run), self._nominal(run)
+
     def base_phases(self, run: Run) -> tuple[float, float]:
         """Pump shaft angle and limit-cycle phase at t[0] [rad] for the base model's own
         oscillating effects in ``run`` (0 for an effect the base model does not have).
@@ -728,7 +764,7 @@ class PlantReplay:
         if self.base_oscillating:
             p = self.params
             off = p.replace({"effects.pump_ripple": 0.0, "effects.priority_instability": 0.0})
-            sim = self._replay(off, run, 0.0, 0.0)
+            sim = self._replay(off, run, 0.0, 0.0, memo=True)
             if "pump_ripple" in self.base_oscillating:
                 pr = p.replace({"effects.priority_instability": 0.0})
                 z = p["effects.pump_ripple_teeth"]
@@ -806,7 +842,8 @@ class PlantReplay:
             off_p = self.params.replace({"effects.priority_instability": 0.0})
             off = {}
             for run in [*train, *held]:
-                off[self._key(run)] = self._replay(off_p, run, self.base_phases(run)[0], 0.0)
+                shaft = self.base_phases(run)[0]
+                off[self._key(run)] = self._replay(off_p, run, shaft, 0.0, memo=True)
             recs = []
             for run, base in zip(train, sims, strict=True):
                 o = off[self._key(run)]
@@ -852,12 +889,12 @@ class PlantReplay:
         holds the other oscillation's phase (default: the base model's)."""
         if effect == "pump_ripple":
             z = p["effects.pump_ripple_teeth"]
-            d0 = self._replay(p, run, shaft=0.0, **other)
-            d90 = self._replay(p, run, shaft=0.5 * math.pi / z, **other)  # cosine ripple
+            d0 = self._replay(p, run, shaft=0.0, memo=True, **other)
+            d90 = self._replay(p, run, shaft=0.5 * math.pi / z, memo=True, **other)  # cosine
             fr = z * float(np.mean(run["engine_speed"])) / (2 * math.pi)
         else:
-            d0 = self._replay(p, run, osc=0.0, **other)
-            d90 = self._replay(p, run, osc=0.5 * math.pi, **other)
+            d0 = self._replay(p, run, osc=0.0, memo=True, **other)
+            d90 = self._replay(p, run, osc=0.5 * math.pi, memo=True, **other)
             fr = p["effects.priority_instability_frequency"]
         return _phase_fit(run, sim, d0, d90, fr)
 
