@@ -765,8 +765,8 @@ def diagnose(
     """Run the whole procedure of this module's docstring on ``runs``."""
     train, held = split_runs(list(runs))
     channels = list(channels)
-    if executor is not None and hasattr(replay, "warm"):  # the base replays side by side
-        replay.warm([*train, *held], executor.map)
+    if hasattr(replay, "warm"):  # the base replays, side by side with an executor
+        replay.warm([*train, *held], executor.map if executor is not None else map)
     base_train = [replay.simulate(r, NONE, {}) for r in train]
     base_held = [replay.simulate(r, NONE, {}) for r in held]
     if hasattr(replay, "prepare"):  # data-derived choices: tooth count, per-run phases

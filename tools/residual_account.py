@@ -27,7 +27,13 @@ of which effect made the data.
 
 A channel's residual is ``significant`` when it is material (rms at least RATIO_MIN times the
 noise) and not noise-like (Ljung-Box p, or that of its mean against the noise, below P_WHITE, or a
-narrow peak PEAK_MIN times the spectrum around it). The account's ``unexplained`` rows group
+narrow peak PEAK_MIN times the spectrum around it). RATIO_MIN is a bound on size, not on
+chance: with N samples of white noise the rms ratio is sqrt(chi2_N / N), whose standard
+deviation is 1 / sqrt(2 N), 0.007 for three 4 s records at 1 kHz, so 1.10 lies far beyond what
+noise reaches; what it admits is an excess of up to 0.46 sigma rms (1.10^2 - 1 = 0.21 of the
+noise variance). A residual of a replay that is not exact for the record (e.g. an input the
+record does not carry) passes it and is reported, as it should be. The account's
+``unexplained`` rows group
 the significant channels: one sensor only, or
 channels that are physically linked (the two hoses, the steering's motion), each with what its
 residual looks like.

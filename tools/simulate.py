@@ -31,6 +31,7 @@ import math
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import click
@@ -550,10 +551,12 @@ class PlantReplay:
         self.refit: dict[str, float] = {}
         self._refit_phase: dict = {}
         self._cache: dict = {}
+        self._map: Callable | None = None  # an executor's map for the replays of prepare()
 
     def __getstate__(self):
         d = dict(self.__dict__)
         d["_cache"] = {}
+        d["_map"] = None  # an executor stays in the process that made it
         return d
 
     def candidates(self) -> list[Candidate]:
@@ -690,14 +693,21 @@ class PlantReplay:
 
         if not memo:
             return run_it()
-        from tools.replay_cache import REPLAYS, digest
+        from tools.replay_cache import REPLAYS
 
-        inputs = [run.t, *(run.data[c] for c in ch.INPUT_CHANNELS if c in run.data)]
-        if dynamics:  # an interference's phase is fitted to the measured channels
-            inputs += [run.data[c] for c in DAQ]
+        return REPLAYS.get(self._memo_key(p, run, shaft, osc), run_it)
+
+    def _memo_key(self, p, run: Run, shaft: float, osc: float) -> tuple:
+        """What a replay depends on (:mod:`tools.replay_cache`): parameters, inputs, phases,
+        and the measured channels when a sensor effect's interference is fitted to them."""
+        from tools.replay_cache import digest
+
         names = tuple(c for c in ch.INPUT_CHANNELS if c in run.data)
-        key = (digest([p.array()]), digest(inputs), names, dynamics, float(shaft), float(osc))
-        return REPLAYS.get(key, run_it)
+        inputs = [run.t, *(run.data[c] for c in names)]
+        dynamics = self._sensor_dynamics(p)
+        if dynamics:
+            inputs += [run.data[c] for c in DAQ]
+        return (digest([p.array()]), digest(inputs), names, dynamics, float(shaft), float(osc))
 
     @staticmethod
     def _sensor_dynamics(p) -> bool:
@@ -741,10 +751,14 @@ class PlantReplay:
         run per call of ``run_map`` (an executor's ``map`` spreads them over its workers; the
         results are the same as made here), into this object's caches; what the diagnosis
         replays from the base model is then taken from them."""
+        from tools.replay_cache import REPLAYS
+
+        self._map = run_map if run_map is not map else None  # prepare()'s replays too
         todo = [r for r in runs if self._key(r) not in self._cache]
         for run, (phases, sim) in zip(todo, run_map(self._warmed, todo), strict=True):
             self._base_phase[self._key(run)] = phases
-            self._cache[self._key(run)] = sim
+            key = self._memo_key(self.params, run, *phases)
+            self._cache[self._key(run)] = REPLAYS.get(key, lambda sim=sim: sim)
 
     def _warmed(self, run: Run) -> tuple[tuple[float, float], dict[str, np.ndarray]]:
         return self.base_phases(run), self._nominal(run)
@@ -840,10 +854,12 @@ class PlantReplay:
             fp = CATALOGUE["priority_instability"].param("frequency")
             f0 = self.params["effects.priority_instability_frequency"]
             off_p = self.params.replace({"effects.priority_instability": 0.0})
-            off = {}
-            for run in [*train, *held]:
-                shaft = self.base_phases(run)[0]
-                off[self._key(run)] = self._replay(off_p, run, shaft, 0.0, memo=True)
+            runs = [*train, *held]
+            mapper = self._map if self._map is not None else map
+            off = {
+                self._key(run): sim
+                for run, sim in zip(runs, mapper(partial(self._off, off_p), runs), strict=True)
+            }
             recs = []
             for run, base in zip(train, sims, strict=True):
                 o = off[self._key(run)]
@@ -851,12 +867,9 @@ class PlantReplay:
             f = sg.matched_frequency(recs, f0, fp.min, fp.max)
             self.refit["priority_instability"] = f
             p = self.params.replace({"effects.priority_instability_frequency": f})
-            for run in [*train, *held]:
-                k = self._key(run)
-                shaft = self.base_phases(run)[0]
-                self._refit_phase[k] = self._fitted_phase(
-                    run, off[k], p, "priority_instability", shaft=shaft
-                )
+            sims = [off[self._key(run)] for run in runs]
+            for run, ph in zip(runs, mapper(partial(self._refit_one, p), runs, sims), strict=True):
+                self._refit_phase[self._key(run)] = ph
         for c in DAQ:
             if se.channel_settings(self.params, c)["hum"] <= 0.0:
                 continue
@@ -872,6 +885,16 @@ class PlantReplay:
             side = 1.0 if f0 >= k * fs else -1.0
             shown = sg.matched_frequency(recs, abs(f0 - k * fs), HUM_MIN, 0.49 * fs)
             self.refit[f"sensor_hum[{c}]"] = k * fs + side * shown
+
+    def _off(self, p, run: Run) -> dict[str, np.ndarray]:
+        """The replay of ``run`` with ``p`` (the base without its limit cycle), the ripple at
+        the base model's phase."""
+        return self._replay(p, run, self.base_phases(run)[0], 0.0, memo=True)
+
+    def _refit_one(self, p, run: Run, off: Mapping[str, np.ndarray]) -> float:
+        """The limit cycle's phase in ``run`` at the refitted frequency of ``p``."""
+        shaft = self.base_phases(run)[0]
+        return self._fitted_phase(run, off, p, "priority_instability", shaft=shaft)
 
     def _oscillation_frequency(self, train: list[Run], sims: list[dict]) -> float:
         """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
