@@ -236,6 +236,8 @@ def test_campaign_on_an_external_dask_cluster_gives_the_in_process_table(tmp_pat
         assert res.returncode == 0, res.stderr
         doc = json.loads(res.stdout)
         assert doc["execution"]["executor"] == address, doc["execution"]
+        # a cluster of the user's keeps its settings (the profiler on), and the report says so
+        assert doc["execution"]["workers_profiling"] == 1, doc["execution"]
         assert remote.read_bytes() == local.read_bytes()
     finally:
         for p in procs:
@@ -257,3 +259,45 @@ def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
     assert "--scheduler tcp://127.0.0.1:9: no Dask scheduler answers" in err
     assert len(err.splitlines()) == 1
     assert not (tmp_path / "t.csv").exists()
+
+
+@pytest.mark.slow
+def test_bench_campaign_pairs_one_and_two_workers_on_identical_tables(tmp_path):
+    # the scaling bench: each configuration its own campaign process, the local workers without
+    # Dask's profiler, one table for all
+    pytest.importorskip("distributed")
+    spec = _spec(tmp_path, 4)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools",
+            "bench",
+            "campaign",
+            str(spec),
+            "--runs",
+            "4",
+            "--pairs",
+            "1",
+            "--json",
+        ],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    pair = doc["pairs"][0]
+    assert doc["tables_identical"], doc["table_sha256"]
+    assert pair["w1"]["workers"] == 1 and pair["w2"]["workers"] == 2
+    assert pair["w1"]["workers_profiling"] == 0 == pair["w2"]["workers_profiling"]
+    assert pair["ratio"] == pytest.approx(
+        pair["w2"]["throughput_runs_per_s"] / pair["w1"]["throughput_runs_per_s"], rel=1e-2
+    )
+
+
+def test_bench_campaign_refuses_a_one_worker_comparison(tmp_path, capsys):
+    spec = _spec(tmp_path, 4)
+    assert main(["bench", "campaign", str(spec), "--workers", "1"]) == 2
+    assert "expected workers >= 2" in capsys.readouterr().err

@@ -14,12 +14,13 @@ JSON (``--json``)::
                    "throughput_runs_per_s", "sim_s_per_run", "total_s_per_run",
                    "cpu_s_per_run", "cpu_share_pct",
                    "overhead_pct", "campaign_overhead_pct", "trace_mb_per_run",
-                   "worker_max_rss_mb"},
+                   "worker_max_rss_mb", "workers_profiling"},
      "requirements": {name: {"pass", "fail", "n/a", "pass_rate", "ci95"}}, "report"}
 
 ``overhead_pct`` is the time a worker spends per run outside the simulation (sampling,
 scenario check, building the nodes, figures, hashing), in % of the simulation's wall time;
-``cpu_share_pct`` is the CPU time the workers got over their wall time (below 100 % on a
+``workers_profiling`` counts the Dask workers that run Dask's statistical profiler (none
+in a local cluster: :mod:`tools.dask_cluster` says why); ``cpu_share_pct`` is the CPU time the workers got over their wall time (below 100 % on a
 machine other jobs share); ``campaign_overhead_pct`` is everything else too (scheduling, idle
 workers, writing the table) over the runs' wall time: ``(workers x run_wall_s - sum of
 simulation times) / that sum``.
@@ -53,6 +54,8 @@ def _execution(stats: dict[str, Any], results: list[dict[str, Any]]) -> dict[str
         "startup_s": round(stats["startup_s"], 3),
         "run_wall_s": round(wall, 3),
     }
+    if "workers_profiling" in stats:
+        doc["workers_profiling"] = stats["workers_profiling"]
     if n and sim > 0 and wall > 0:
         doc.update(
             throughput_runs_per_s=round(n / wall, 4),
