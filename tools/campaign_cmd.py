@@ -20,10 +20,11 @@ JSON (``--json``)::
 ``overhead_pct`` is the time a worker spends per run outside the simulation (sampling,
 scenario check, building the nodes, figures, hashing), in % of the simulation's wall time;
 ``workers_profiling`` counts the Dask workers that run Dask's statistical profiler (none
-in a local cluster: :mod:`tools.dask_cluster` says why); ``cpu_share_pct`` is the CPU time the workers got over their wall time (below 100 % on a
-machine other jobs share); ``campaign_overhead_pct`` is everything else too (scheduling, idle
-workers, writing the table) over the runs' wall time: ``(workers x run_wall_s - sum of
-simulation times) / that sum``.
+in a local cluster: :mod:`tools.dask_cluster` says why); ``cpu_share_pct`` is the CPU time
+the workers got over their wall time (below 100 % on a machine other jobs share);
+``campaign_overhead_pct`` is everything else too (scheduling, idle workers, writing the
+table) over the runs' wall time: ``(workers x run_wall_s - sum of simulation times) / that
+sum``.
 """
 
 from __future__ import annotations
