@@ -26,7 +26,7 @@ import pytest
 from plant.effects import CATALOGUE
 from plant.sensors import apparent_frequency
 from tools.diagnose_cmd import diagnose_files
-from tools.hidden_effects import TOLERANCE, draw, write_runs
+from tools.hidden_effects import CASES, TOLERANCE, draw, run_simulate, simulate_argv, write_runs
 
 pytestmark = pytest.mark.slow
 
@@ -43,7 +43,8 @@ def pool():
 def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
     seed = SECRET + zlib.crc32(effect.encode()) % 100_000
     hidden = draw(effect, seed)
-    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    paths = write_runs(tmp_path, effect, hidden, seed, executor=pool)
+    d = diagnose_files(paths, executor=pool, progress=False)
     assert set(d.considered) >= set(CATALOGUE)  # the full catalogue, every time
     top = d.findings[0]
     assert d.verdict == "effect", d.findings[:3]
@@ -68,11 +69,16 @@ def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
 
 
 def test_no_effect_hidden_gives_none(tmp_path, pool):
-    verdicts = []
+    argvs = []
     for k in range(20):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
-        d = diagnose_files(write_runs(sub, None, {}, SECRET + k), executor=pool, progress=False)
+        argvs.append(simulate_argv(sub, None, {}, SECRET + k))
+    paths = list(pool.map(run_simulate, [a for seed in argvs for a in seed]))
+    verdicts = []
+    for k, seed in enumerate(argvs):
+        runs = paths[k * len(seed) : (k + 1) * len(seed)]
+        d = diagnose_files(runs, executor=pool, progress=False)
         verdicts.append(d.verdict)  # no effect named, and nothing left unexplained
     assert sum(v == "none" for v in verdicts) >= 19, verdicts
 
@@ -82,8 +88,8 @@ def test_files_carry_no_effect_metadata(tmp_path):
     b = tmp_path / "b"
     a.mkdir()
     b.mkdir()
-    with_eff = write_runs(a, "leakage", {"coefficient": 3.0}, 1)[0]
-    without = write_runs(b, None, {}, 1)[0]
+    with_eff = write_runs(a, "leakage", {"coefficient": 3.0}, 1, cases=CASES[:1])[0]
+    without = write_runs(b, None, {}, 1, cases=CASES[:1])[0]
     ta, tb = Path(with_eff).read_text(), Path(without).read_text()
     assert ta.splitlines()[0] == tb.splitlines()[0]  # the same channel header
     assert len(ta.splitlines()) == len(tb.splitlines())

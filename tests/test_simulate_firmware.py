@@ -30,8 +30,8 @@ SECRET = 881  # base of the seeds of the hidden magnitudes; never passed on
 DELAY_MAX = 0.04  # s: a longer command delay trips the firmware's spool-tracking monitor
 
 
-def write_runs(tmp_path, effect: str | None, values: dict, seed: int) -> list[str]:
-    return single.write_runs(tmp_path, effect, values, seed, controller="firmware")
+def write_runs(tmp_path, effect: str | None, values: dict, seed: int, pool) -> list[str]:
+    return single.write_runs(tmp_path, effect, values, seed, controller="firmware", executor=pool)
 
 
 @pytest.fixture(scope="module")
@@ -59,20 +59,37 @@ def test_record_is_reproducible_and_replays_to_the_noise():
     assert np.sqrt(np.mean(r**2)) < 1.5 * sigma
 
 
-@pytest.mark.xfail(
-    reason="known defect: in firmware records the residual account calls a broadband, non-white "
-    "pressure_b rest of 1.12 x the sensor noise significant (RATIO_MIN 1.10), so 1 of these 3 "
-    "clean seeds ends 'unexplained' instead of 'none'; the replay of a firmware record leaves "
-    "that much in the pressures",
-    strict=False,
-)
+PRESSURES = ("pressure_a", "pressure_b")
+
+
+def test_noise_free_record_replays_with_its_cutoff_command():
+    """The firmware opens the cut-off valve and drives the spool in the same cycle, 21 ms in,
+    while the valve is still opening; a replay that took the valve as open from the start let
+    oil through it and left the hold's pressures off by up to 3 sigma at 2200 rpm (0.86 sigma
+    rms on pressure_b over this record). With the record's cut-off command the replay is within
+    a third of the sensor noise (what is left is the drive held over each millisecond by the
+    stepwise plant, which the batch replay interpolates)."""
+    case = parse_scenario("paper:2200:0.26:left")
+    run = firmware_field_run(case, seed=9822, duration=4.0, oil_temp_c=50.0, noise=False)
+    assert run["cutoff_open"][0] == 0.0 and run["cutoff_open"][-1] == 1.0
+    sigma = load_params()["sensors.pressure_noise"]
+
+    def rms_over_noise(r) -> float:
+        sim = PlantReplay().simulate(r, NONE, {})
+        return max(float(np.sqrt(np.mean((r[c] - sim[c]) ** 2))) / sigma for c in PRESSURES)
+
+    assert rms_over_noise(run) < 0.35
+    del run.data["cutoff_open"]  # the valve taken as open throughout
+    assert rms_over_noise(run) > 0.7
+
+
 def test_no_effect_gives_none(tmp_path, pool):
     verdicts = []
     for k in range(3):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
         d = diagnose_files(
-            write_runs(sub, None, {}, SECRET + 100 + k), executor=pool, progress=False
+            write_runs(sub, None, {}, SECRET + 100 + k, pool), executor=pool, progress=False
         )
         verdicts.append(d.verdict)
     assert verdicts == ["none"] * 3, verdicts
@@ -90,7 +107,8 @@ def test_hidden_effect_in_firmware_records(effect, tmp_path, pool):
     hidden = draw(effect, seed)
     if effect == "delay":
         hidden["time"] = float(np.random.default_rng(seed).uniform(0.3, 1.0) * DELAY_MAX)
-    d = diagnose_files(write_runs(tmp_path, effect, hidden, seed), executor=pool, progress=False)
+    paths = write_runs(tmp_path, effect, hidden, seed, pool)
+    d = diagnose_files(paths, executor=pool, progress=False)
     top = d.findings[0]
     assert d.verdict == "effect" and top["effect"] == effect, d.findings[:3]
     for name, want in hidden.items():

@@ -1,8 +1,8 @@
 """Hidden-effect studies: catalogue effects switched on in field-like runs the diagnosis then reads.
 
 A study draws an effect's magnitude from a seed the diagnosis never sees (:func:`draw`), writes
-the three noisy runs of the paper's test matrix that ``ehpv simulate`` would write with the
-effect on (:func:`write_runs`, :data:`CASES` at oil temperatures of 30, 40 and 50 degC: a
+the three noisy runs of the paper's test matrix through ``ehpv simulate`` with the effect on
+(:func:`write_runs`, :data:`CASES` at oil temperatures of 30, 40 and 50 degC: a
 session warming up, so that a viscosity error shows where the oil is still viscous; runs 0 and
 2 train, run 1 is held out), and checks a fitted model against the truth within the stated
 tolerance per effect (:data:`TOLERANCE`, :func:`within_tolerance`). :func:`two_effect_draw` is
@@ -17,7 +17,7 @@ proportion to the span); the pump's tooth count over the catalogue's whole 7..20
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from pathlib import Path
 
@@ -77,35 +77,74 @@ def effect_text(name: str, values: Mapping) -> str:
     return name + ":" + ",".join(f"{k}={x}" for k, x in values.items())
 
 
-def write_effect_runs(
-    folder: Path, effects: Mapping[str, Mapping], seed: int, controller: str = "tracker"
-) -> list[str]:
-    """The :data:`CASES` runs with every effect of ``effects`` on, written to ``folder`` as
-    ``run0.csv`` ... exactly as ``ehpv simulate --effect ... --seed seed*10+i --duration
-    DURATION --oil-temp ...`` writes them (the effects parsed from their ``--effect`` text);
-    the paths."""
-    from tools.datafiles import write_run
-    from tools.simulate import field_run, firmware_field_run, parse_effects, parse_scenario
-
-    eff = parse_effects([effect_text(e, v) for e, v in effects.items()])
-    make = firmware_field_run if controller == "firmware" else field_run
-    paths = []
-    for i, (scenario, oil_c) in enumerate(CASES):
+def effect_argv(
+    folder: Path,
+    effects: Mapping[str, Mapping],
+    seed: int,
+    controller: str = "tracker",
+    cases: Sequence[tuple[str, float]] = CASES,
+) -> list[list[str]]:
+    """The ``ehpv simulate`` command lines of the ``cases`` runs with every effect of
+    ``effects`` on, written to ``folder`` as ``run0.csv`` ... (seed ``seed * 10 + i``)."""
+    out = []
+    for i, (scenario, oil_c) in enumerate(cases):
         path = str(Path(folder) / f"run{i}.csv")
-        run = make(
-            parse_scenario(scenario), eff, seed=seed * 10 + i, duration=DURATION,
-            oil_temp_c=float(oil_c),
-        )  # fmt: skip
-        write_run(run, path)
-        paths.append(path)
-    return paths
+        argv = ["simulate", "--scenario", scenario, "--controller", controller]
+        argv += ["--seed", str(seed * 10 + i)]
+        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
+        for e, v in effects.items():
+            argv += ["--effect", effect_text(e, v)]
+        out.append(argv)
+    return out
+
+
+def simulate_argv(
+    folder: Path,
+    effect: str | None,
+    values: Mapping,
+    seed: int,
+    controller: str = "tracker",
+    cases: Sequence[tuple[str, float]] = CASES,
+) -> list[list[str]]:
+    """:func:`effect_argv` with one effect hidden (``effect`` None: none)."""
+    return effect_argv(folder, {effect: values} if effect else {}, seed, controller, cases)
+
+
+def run_simulate(argv: list[str]) -> str:
+    """One ``ehpv simulate`` command (in a worker process as well); the file it wrote."""
+    from tools.cli import main
+
+    if main(argv) != 0:
+        raise RuntimeError(f"ehpv {' '.join(argv)} failed")
+    return argv[argv.index("--out") + 1]
+
+
+def write_effect_runs(
+    folder: Path,
+    effects: Mapping[str, Mapping],
+    seed: int,
+    controller: str = "tracker",
+    executor: Executor | None = None,
+    cases: Sequence[tuple[str, float]] = CASES,
+) -> list[str]:
+    """The runs of :func:`effect_argv`, through the ``ehpv simulate`` command, as CSV files;
+    with ``executor`` side by side (each is its own process's deterministic run)."""
+    argvs = effect_argv(folder, effects, seed, controller, cases)
+    return list((executor.map if executor is not None else map)(run_simulate, argvs))
 
 
 def write_runs(
-    folder: Path, effect: str | None, values: Mapping, seed: int, controller: str = "tracker"
+    folder: Path,
+    effect: str | None,
+    values: Mapping,
+    seed: int,
+    controller: str = "tracker",
+    executor: Executor | None = None,
+    cases: Sequence[tuple[str, float]] = CASES,
 ) -> list[str]:
     """:func:`write_effect_runs` with one effect hidden (``effect`` None: none)."""
-    return write_effect_runs(folder, {effect: values} if effect else {}, seed, controller)
+    effects = {effect: values} if effect else {}
+    return write_effect_runs(folder, effects, seed, controller, executor, cases)
 
 
 def within_tolerance(hidden: Mapping[str, Mapping], final) -> bool:
@@ -149,7 +188,7 @@ def two_effect_draw(
     seed = int(rng.integers(1_000_000))
     hidden = {a: draw(a, seed), b: draw(b, seed + 1)}
     folder.mkdir(parents=True, exist_ok=True)
-    paths = write_effect_runs(folder, hidden, seed)
+    paths = write_effect_runs(folder, hidden, seed, executor=executor)
     done = diagnose_passes(
         read_runs(paths), PlantReplay(), passes=6, executor=executor, progress=False
     )

@@ -16,8 +16,9 @@ consequences.
 
 ``--controller firmware`` (:func:`firmware_field_run`) records the same test through the
 firmware model over the virtual CAN buses instead: engaged at t = 0, its spool command the
-solenoid drive the plant received. A record in which the firmware trips is refused, since the
-channel schema carries no cut-off valve state for the replay.
+solenoid drive the plant received, and the cut-off valve's command (``cutoff_open``, which the
+firmware switches open some 20 ms in) beside it. A record in which the firmware trips is
+refused: it is not a record of the test any more.
 
 Replay (:class:`PlantReplay`): drive the plant with a run's measured spool command, engine
 speed and oil temperature, optionally with one catalogue effect, and return the channels as
@@ -28,8 +29,9 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import click
@@ -158,11 +160,11 @@ def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> n
     return integrate_chunk(st, t, U, P).T
 
 
-def _inputs(params, t, cmd, n_eng, temp, phase: float) -> np.ndarray:
+def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.ndarray:
     from plant.layout import INPUT
     from plant.simulate import input_grid
 
-    U = input_grid(params, t, cmd, n_eng, temp)
+    U = input_grid(params, t, cmd, n_eng, temp, cutoff_open)
     U[:, INPUT.shaft_angle] += phase  # pump shaft angle at t[0]: the ripple phase
     return U
 
@@ -193,16 +195,19 @@ def replay_outputs(
     temp: np.ndarray,
     phase: float = 0.0,
     oscillation_phase: float = 0.0,
+    cutoff_open: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """One open-loop run of the plant on grid ``t`` as the DAQ sees it without noise (SI).
 
     ``phase``: pump shaft angle at t[0] [rad]; ``oscillation_phase``: phase of the
-    priority-valve limit cycle at t[0] [rad] (both matter only with their effect on).
+    priority-valve limit cycle at t[0] [rad] (both matter only with their effect on);
+    ``cutoff_open``: the cut-off valve's command per sample (1 open), None for open throughout.
+    The run starts settled at rest with the valve open.
     """
     from plant.integrator import new_state
     from plant.simulate import settled_state
 
-    U = _inputs(params, t, cmd, n_eng, temp, phase)
+    U = _inputs(params, t, cmd, n_eng, temp, phase, cutoff_open)
     z0 = settled_state(params, float(n_eng[0]), float(temp[0]), oscillation_phase=oscillation_phase)
     st = new_state(z0)
     res = _outputs(params, _integrate_chunk(st, t, U, params.array()))
@@ -307,12 +312,14 @@ def _sense(
     return rd
 
 
-def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas) -> Run:
-    """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution."""
+def _record(case: PaperCase, t: np.ndarray, n_eng, temp, cmd, meas, cutoff=None) -> Run:
+    """The DAQ record: engine speed at EEC1 and oil temperature at DAQ_Status resolution; the
+    cut-off valve's command when the controller switched it during the record."""
     data = {
         "engine_speed": ch.to_si("engine_speed", _q(ch.from_si("engine_speed", n_eng), RPM_RES)),
         "oil_temp": ch.to_si("oil_temp", _q(ch.from_si("oil_temp", temp), TEMP_RES)),
         "spool_command": cmd,
+        **({} if cutoff is None else {"cutoff_open": cutoff}),
         **meas,
     }
     return Run(case.name, t, data)
@@ -389,11 +396,14 @@ def firmware_field_run(
     The steering controller is the firmware model (``firmware_sim``: SASA fusion, angle loop,
     LVDT spool loop, cut-off logic) in its test mode, coupled to the stepwise plant over the
     two virtual CAN buses in virtual time (:func:`tools.cosim.build`), with ``effects`` on in
-    the plant. It engages at t = 0 and ramps at once: the replay assumes an open cut-off valve,
-    which the firmware opens within its first 25 ms, while the spool is still neutral. The DAQ
-    channels are the plant's true outputs through the same sensor model as :func:`field_run`;
-    the spool command is the solenoid drive the plant received, times the stroke. The pump's
-    shaft angle and the limit cycle's phase start at random values.
+    the plant. It engages at t = 0 and ramps at once: the firmware commands the cut-off valve
+    open within its first 25 ms and drives the spool in the same cycle, while the valve (50 ms
+    switching time) is still opening. The DAQ channels are the plant's true outputs through the
+    same sensor model as :func:`field_run`; the spool command is the solenoid drive the plant
+    received, times the stroke, and ``cutoff_open`` the valve's command (a replay that took
+    the valve as open throughout would let oil through it during its first 25 ms and leave the
+    hold's pressures up to 3 x the sensor noise off). The pump's shaft angle and the limit
+    cycle's phase start at random values.
     """
     from plant.params import SCHEMA
     from tools.cosim import build
@@ -434,15 +444,19 @@ def firmware_field_run(
     _sense(sensors, tr, t, meas, 0)
     omega = np.full(n, case.rpm * math.pi / 30.0)
     temp = np.full(n, oil_temp_c + 273.15)
-    return _record(case, t, omega, temp, tr["solenoid_drive"] * p["ehpv.stroke"], meas)
+    # the valve opens when the firmware engages (about 20 ms in) and the spool moves at once:
+    # the record carries the command, or its replay would let oil through a closed valve
+    cutoff = ((tr["cutoff_cmd"] > 0.5) & (tr["onoff_cmd"] > 0.5)).astype(float)
+    cmd = tr["solenoid_drive"] * p["ehpv.stroke"]
+    return _record(case, t, omega, temp, cmd, meas, cutoff)
 
 
 OPEN_WITHIN = 0.1  # s: the cut-off valve must be open by then in a firmware record
 
 
 def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
-    """ConfigError unless the cut-off valve opened at once and stayed open: the channel schema
-    has no cut-off state, so a record in which the firmware left ENGAGED would not replay."""
+    """ConfigError unless the cut-off valve opened at once and stayed open: a record in which
+    the firmware left ENGAGED stopped steering before the test's ramp and hold were done."""
     is_open = (tr["cutoff_cmd"] > 0.5) & (tr["onoff_cmd"] > 0.5)
     report = firmware.report() if hasattr(firmware, "report") else {}
     why = f"firmware state {report.get('state', '?')}, exit reason {report.get('exit_reason', '?')}"
@@ -456,9 +470,9 @@ def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
     if closed.size:
         raise ConfigError(
             f"simulate --controller firmware {case.name}: the firmware closed the cut-off valve "
-            f"at t = {t[first + closed[0]]:.3f} s ({why}); the record would not replay (the "
-            "channel schema has no cut-off state); expected effects the firmware loop "
-            "tolerates, or --controller tracker"
+            f"at t = {t[first + closed[0]]:.3f} s ({why}); the record would not be one of the "
+            "test (the steering stopped before its ramp and hold); expected effects the "
+            "firmware loop tolerates, or --controller tracker"
         )
 
 
@@ -536,10 +550,12 @@ class PlantReplay:
         self.refit: dict[str, float] = {}
         self._refit_phase: dict = {}
         self._cache: dict = {}
+        self._map: Callable | None = None  # an executor's map for the replays of prepare()
 
     def __getstate__(self):
         d = dict(self.__dict__)
         d["_cache"] = {}
+        d["_map"] = None  # an executor stays in the process that made it
         return d
 
     def candidates(self) -> list[Candidate]:
@@ -645,22 +661,52 @@ class PlantReplay:
     def _nominal(self, run: Run) -> dict[str, np.ndarray]:
         key = self._key(run)
         if key not in self._cache:
-            self._cache[key] = self._replay(self.params, run)
+            self._cache[key] = self._replay(self.params, run, memo=True)
         return self._cache[key]
 
     def _replay(
-        self, p, run: Run, shaft: float | None = None, osc: float | None = None
+        self,
+        p,
+        run: Run,
+        shaft: float | None = None,
+        osc: float | None = None,
+        memo: bool = False,
     ) -> dict[str, np.ndarray]:
         """Replay ``run`` with parameters ``p``; the pump's shaft angle and the limit cycle's
-        phase at t[0] default to those fitted for the base model's oscillating effects."""
+        phase at t[0] default to those fitted for the base model's oscillating effects.
+        ``memo``: a replay that recurs (a base model, an oscillation's reference responses)
+        is kept in the process's :data:`tools.replay_cache.REPLAYS`; a fit's trial values are
+        not."""
         if shaft is None or osc is None:
             b_shaft, b_osc = self.base_phases(run)
             shaft = b_shaft if shaft is None else shaft
             osc = b_osc if osc is None else osc
-        res = replay_outputs(
-            p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft, osc
-        )
-        return self._daq_view(p, run, res) if self._sensor_dynamics(p) else res
+        dynamics = self._sensor_dynamics(p)
+
+        def run_it() -> dict[str, np.ndarray]:
+            res = replay_outputs(
+                p, run.t, run["spool_command"], run["engine_speed"], run["oil_temp"], shaft,
+                osc, run.data.get("cutoff_open"),
+            )  # fmt: skip
+            return self._daq_view(p, run, res) if dynamics else res
+
+        if not memo:
+            return run_it()
+        from tools.replay_cache import REPLAYS
+
+        return REPLAYS.get(self._memo_key(p, run, shaft, osc), run_it)
+
+    def _memo_key(self, p, run: Run, shaft: float, osc: float) -> tuple:
+        """What a replay depends on (:mod:`tools.replay_cache`): parameters, inputs, phases,
+        and the measured channels when a sensor effect's interference is fitted to them."""
+        from tools.replay_cache import digest
+
+        names = tuple(c for c in ch.INPUT_CHANNELS if c in run.data)
+        inputs = [run.t, *(run.data[c] for c in names)]
+        dynamics = self._sensor_dynamics(p)
+        if dynamics:
+            inputs += [run.data[c] for c in DAQ]
+        return (digest([p.array()]), digest(inputs), names, dynamics, float(shaft), float(osc))
 
     @staticmethod
     def _sensor_dynamics(p) -> bool:
@@ -699,6 +745,23 @@ class PlantReplay:
         )  # fmt: skip
         return out
 
+    def warm(self, runs: Sequence[Run], run_map: Callable = map) -> None:
+        """The base model's phases (:meth:`base_phases`) and replay of each of ``runs``, one
+        run per call of ``run_map`` (an executor's ``map`` spreads them over its workers; the
+        results are the same as made here), into this object's caches; what the diagnosis
+        replays from the base model is then taken from them."""
+        from tools.replay_cache import REPLAYS
+
+        self._map = run_map if run_map is not map else None  # prepare()'s replays too
+        todo = [r for r in runs if self._key(r) not in self._cache]
+        for run, (phases, sim) in zip(todo, run_map(self._warmed, todo), strict=True):
+            self._base_phase[self._key(run)] = phases
+            key = self._memo_key(self.params, run, *phases)
+            self._cache[self._key(run)] = REPLAYS.get(key, lambda sim=sim: sim)
+
+    def _warmed(self, run: Run) -> tuple[tuple[float, float], dict[str, np.ndarray]]:
+        return self.base_phases(run), self._nominal(run)
+
     def base_phases(self, run: Run) -> tuple[float, float]:
         """Pump shaft angle and limit-cycle phase at t[0] [rad] for the base model's own
         oscillating effects in ``run`` (0 for an effect the base model does not have).
@@ -714,7 +777,7 @@ class PlantReplay:
         if self.base_oscillating:
             p = self.params
             off = p.replace({"effects.pump_ripple": 0.0, "effects.priority_instability": 0.0})
-            sim = self._replay(off, run, 0.0, 0.0)
+            sim = self._replay(off, run, 0.0, 0.0, memo=True)
             if "pump_ripple" in self.base_oscillating:
                 pr = p.replace({"effects.priority_instability": 0.0})
                 z = p["effects.pump_ripple_teeth"]
@@ -790,9 +853,12 @@ class PlantReplay:
             fp = CATALOGUE["priority_instability"].param("frequency")
             f0 = self.params["effects.priority_instability_frequency"]
             off_p = self.params.replace({"effects.priority_instability": 0.0})
-            off = {}
-            for run in [*train, *held]:
-                off[self._key(run)] = self._replay(off_p, run, self.base_phases(run)[0], 0.0)
+            runs = [*train, *held]
+            mapper = self._map if self._map is not None else map
+            off = {
+                self._key(run): sim
+                for run, sim in zip(runs, mapper(partial(self._off, off_p), runs), strict=True)
+            }
             recs = []
             for run, base in zip(train, sims, strict=True):
                 o = off[self._key(run)]
@@ -800,12 +866,9 @@ class PlantReplay:
             f = sg.matched_frequency(recs, f0, fp.min, fp.max)
             self.refit["priority_instability"] = f
             p = self.params.replace({"effects.priority_instability_frequency": f})
-            for run in [*train, *held]:
-                k = self._key(run)
-                shaft = self.base_phases(run)[0]
-                self._refit_phase[k] = self._fitted_phase(
-                    run, off[k], p, "priority_instability", shaft=shaft
-                )
+            sims = [off[self._key(run)] for run in runs]
+            for run, ph in zip(runs, mapper(partial(self._refit_one, p), runs, sims), strict=True):
+                self._refit_phase[self._key(run)] = ph
         for c in DAQ:
             if se.channel_settings(self.params, c)["hum"] <= 0.0:
                 continue
@@ -821,6 +884,16 @@ class PlantReplay:
             side = 1.0 if f0 >= k * fs else -1.0
             shown = sg.matched_frequency(recs, abs(f0 - k * fs), HUM_MIN, 0.49 * fs)
             self.refit[f"sensor_hum[{c}]"] = k * fs + side * shown
+
+    def _off(self, p, run: Run) -> dict[str, np.ndarray]:
+        """The replay of ``run`` with ``p`` (the base without its limit cycle), the ripple at
+        the base model's phase."""
+        return self._replay(p, run, self.base_phases(run)[0], 0.0, memo=True)
+
+    def _refit_one(self, p, run: Run, off: Mapping[str, np.ndarray]) -> float:
+        """The limit cycle's phase in ``run`` at the refitted frequency of ``p``."""
+        shaft = self.base_phases(run)[0]
+        return self._fitted_phase(run, off, p, "priority_instability", shaft=shaft)
 
     def _oscillation_frequency(self, train: list[Run], sims: list[dict]) -> float:
         """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
@@ -838,12 +911,12 @@ class PlantReplay:
         holds the other oscillation's phase (default: the base model's)."""
         if effect == "pump_ripple":
             z = p["effects.pump_ripple_teeth"]
-            d0 = self._replay(p, run, shaft=0.0, **other)
-            d90 = self._replay(p, run, shaft=0.5 * math.pi / z, **other)  # cosine ripple
+            d0 = self._replay(p, run, shaft=0.0, memo=True, **other)
+            d90 = self._replay(p, run, shaft=0.5 * math.pi / z, memo=True, **other)  # cosine
             fr = z * float(np.mean(run["engine_speed"])) / (2 * math.pi)
         else:
-            d0 = self._replay(p, run, osc=0.0, **other)
-            d90 = self._replay(p, run, osc=0.5 * math.pi, **other)
+            d0 = self._replay(p, run, osc=0.0, memo=True, **other)
+            d90 = self._replay(p, run, osc=0.5 * math.pi, memo=True, **other)
             fr = p["effects.priority_instability_frequency"]
         return _phase_fit(run, sim, d0, d90, fr)
 
