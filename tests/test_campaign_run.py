@@ -77,6 +77,19 @@ def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
+def _ehpv_json(*args: str) -> dict:
+    """``ehpv ARGS --json`` in a process of its own; its JSON (the command must succeed)."""
+    res = subprocess.run(
+        [sys.executable, "-m", "tools", *args, "--json"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
+
+
 def _rows(path: Path) -> list[dict]:
     with path.open() as f:
         return list(csv.DictReader(f))
@@ -223,18 +236,7 @@ def test_campaign_on_an_external_dask_cluster_gives_the_in_process_table(tmp_pat
         )
         local, remote = tmp_path / "local.csv", tmp_path / "remote.csv"
         assert main(["campaign", str(spec), "--workers", "0", "--out", str(local)]) == 0
-        res = subprocess.run(
-            [
-                *(sys.executable, "-m", "tools", "campaign", str(spec)),
-                *("--scheduler", address, "--out", str(remote), "--json"),
-            ],
-            env=_env(),
-            capture_output=True,
-            text=True,
-            timeout=900,
-        )
-        assert res.returncode == 0, res.stderr
-        doc = json.loads(res.stdout)
+        doc = _ehpv_json("campaign", str(spec), "--scheduler", address, "--out", str(remote))
         assert doc["execution"]["executor"] == address, doc["execution"]
         # a cluster of the user's keeps its settings (the profiler on), and the report says so
         assert doc["execution"]["workers_profiling"] == 1, doc["execution"]
@@ -267,27 +269,7 @@ def test_bench_campaign_pairs_one_and_two_workers_on_identical_tables(tmp_path):
     # Dask's profiler, one table for all
     pytest.importorskip("distributed")
     spec = _spec(tmp_path, 4)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools",
-            "bench",
-            "campaign",
-            str(spec),
-            "--runs",
-            "4",
-            "--pairs",
-            "1",
-            "--json",
-        ],
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert res.returncode == 0, res.stderr
-    doc = json.loads(res.stdout)
+    doc = _ehpv_json("bench", "campaign", str(spec), "--runs", "4", "--pairs", "1")
     pair = doc["pairs"][0]
     assert doc["tables_identical"], doc["table_sha256"]
     assert pair["w1"]["workers"] == 1 and pair["w2"]["workers"] == 2

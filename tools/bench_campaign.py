@@ -92,7 +92,9 @@ def bench_campaign_cmd(spec: str, runs: int, workers: int, pairs: int, as_json: 
         },
     }
     if as_json:
-        click.echo(json.dumps(doc, indent=2))
+        from tools.outputs import dumps
+
+        click.echo(dumps(doc, indent=2))
     else:
         click.echo(
             f"{workers} workers vs 1: x{doc['ratio_median']:.2f} median over {pairs} pair(s) "
