@@ -20,7 +20,7 @@ This is the one DTC model: DM1, DM2 and the clears all read and change it.
 from __future__ import annotations
 
 from dbc.dm1 import Dtc
-from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs
+from firmware_sim.tasks.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs
 
 MAX_OC = 126  # 127 = not available
 

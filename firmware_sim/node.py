@@ -20,7 +20,8 @@ task drains the tractor FIFO (100 Hz), each frame decoded by the ``dbc`` codec (
 included). Sent: ``SolenoidDrive`` (1 ms) and ``CutoffCommand`` (10 ms and on every state change)
 on steering_io; ``EHPV_SpoolSetpoint`` (10 ms), ``GuidanceMachineStatus`` and
 ``SteeringControllerStatus`` (100 ms), ``DM1`` (1 s and on change) on tractor (contents:
-:mod:`firmware_sim.status_tx`); their cycles are the DBC's, their phases in jobs of the sending
+:mod:`firmware_sim.tasks.status_tx`); their cycles are the DBC's, their phases in jobs of
+the sending
 task :data:`SENT_BY_TASK` those of :mod:`dbc.schedule`. A J1939-73 DM13 stops the status and DM1
 broadcasts (not the spool set-point, a command to the valve); requests for DM1, DM2, DM3 and
 DM11 go through the J1939 layer to one DTC memory (:mod:`firmware_sim.j1939_link`,
@@ -48,11 +49,13 @@ from dbc.errors import ConfigError
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
 from dbc.requests import ACK, NACK
 from dbc.schedule import slot
-from firmware_sim import j1939_link, status_tx
+from firmware_sim import j1939_link
 from firmware_sim.config import FirmwareConfig, load_firmware_config
-from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
 from firmware_sim.dtc_memory import DtcMemory
-from firmware_sim.gps_target import (
+from firmware_sim.mcu import Mcu
+from firmware_sim.tasks import status_tx
+from firmware_sim.tasks.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
+from firmware_sim.tasks.gps_target import (
     LocalFrame,
     PathFollower,
     PoseEstimator,
@@ -60,10 +63,9 @@ from firmware_sim.gps_target import (
     curvature_to_angle,
     make_path,
 )
-from firmware_sim.lvdt_loop import LvdtLoop
-from firmware_sim.mcu import Mcu
-from firmware_sim.sasa_filter import ColumnRate, SasaFilter
-from firmware_sim.steering_angle_loop import SteeringAngleLoop
+from firmware_sim.tasks.lvdt_loop import LvdtLoop
+from firmware_sim.tasks.sasa_filter import ColumnRate, SasaFilter
+from firmware_sim.tasks.steering_angle_loop import SteeringAngleLoop
 
 NODE = "SteeringController"
 # Each periodic message and the task whose finish sends it; when: dbc.schedule.

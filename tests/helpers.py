@@ -8,7 +8,7 @@ from dbc import Codec, load_database
 from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from firmware_sim.config import load_firmware_config
 from firmware_sim.node import FirmwareNode
-from firmware_sim.sasa_filter import wheels_from_axle
+from firmware_sim.tasks.sasa_filter import wheels_from_axle
 from tools import channels as ch
 from tools.datafiles import Run
 from tools.diagnosis import Candidate, Param

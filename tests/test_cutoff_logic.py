@@ -5,7 +5,7 @@ import math
 import pytest
 
 from firmware_sim.config import load_firmware_config
-from firmware_sim.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
+from firmware_sim.tasks.cutoff_logic import CutoffLogic, ExitReason, SafetyInputs, State
 
 # a debounced override, to see the debounce work
 CFG = load_firmware_config(overrides={"cutoff_logic": {"override_debounce_s": 0.02}}).cutoff_logic

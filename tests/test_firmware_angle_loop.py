@@ -6,7 +6,7 @@ from dataclasses import replace
 import pytest
 
 from firmware_sim.config import load_firmware_config
-from firmware_sim.steering_angle_loop import SteeringAngleLoop
+from firmware_sim.tasks.steering_angle_loop import SteeringAngleLoop
 
 DT = 0.01
 

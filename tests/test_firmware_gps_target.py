@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from firmware_sim.gps_target import (
+from firmware_sim.tasks.gps_target import (
     AbLine,
     CirclePath,
     LocalFrame,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from firmware_sim.config import load_firmware_config
-from firmware_sim.lvdt_loop import LvdtLoop, deadband_compensation
-from firmware_sim.pwm import Pwm
+from firmware_sim.mcu.pwm import Pwm
+from firmware_sim.tasks.lvdt_loop import LvdtLoop, deadband_compensation
 
 STROKE = 0.004
 
@@ -97,7 +97,7 @@ def test_deadband_compensation_recovers_small_steps():
 
 
 def test_angle_loop_rate_feedforward_overlap_and_limits():
-    from firmware_sim.steering_angle_loop import SteeringAngleLoop
+    from firmware_sim.tasks.steering_angle_loop import SteeringAngleLoop
 
     cfg = load_firmware_config(
         # the in-position window off: this is about the overlap fade-in of tiny demands
@@ -120,7 +120,7 @@ def test_angle_loop_rate_feedforward_overlap_and_limits():
 
 
 def test_angle_loop_slew_limit():
-    from firmware_sim.steering_angle_loop import SteeringAngleLoop
+    from firmware_sim.tasks.steering_angle_loop import SteeringAngleLoop
 
     cfg = load_firmware_config().steering_angle_loop
     loop = SteeringAngleLoop(cfg, 0.01)

@@ -12,8 +12,8 @@ from dbc.dm1 import PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11, decode_dm1
 from dbc.dm13 import HOLD_TIMEOUT_S, PGN_DM13, START, STOP, BroadcastControl, dm13
 from dbc.requests import PGN_ACK, PGN_SOFTWARE_ID
 from dbc.transport import PGN_TP_CM, PGN_TP_DT, RTS, AbortReason, Transport, frame, pgn_of
-from firmware_sim.cutoff_logic import ExitReason
 from firmware_sim.dtc_memory import DtcMemory
+from firmware_sim.tasks.cutoff_logic import ExitReason
 from tests.helpers import rig
 
 TOOL = 0x2A

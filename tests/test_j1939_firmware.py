@@ -10,9 +10,9 @@ from dbc.address_claim import NULL, AddressClaimer, Name, claim_frame, request_f
 from dbc.address_layer import J1939Layer, J1939Node
 from dbc.dm1 import PGN_DM1, Dtc, decode_dm1, encode_dm1
 from dbc.transport import Transport
-from firmware_sim import status_tx
-from firmware_sim.cutoff_logic import ExitReason
 from firmware_sim.node import FirmwareNode
+from firmware_sim.tasks import status_tx
+from firmware_sim.tasks.cutoff_logic import ExitReason
 
 
 def _run(fw, t0, t1, inbox=()):

@@ -4,10 +4,10 @@ import can
 import pytest
 
 from dbc import Codec, load_database
-from firmware_sim.adc import Adc
-from firmware_sim.can_controller import CanController
+from firmware_sim.mcu.adc import Adc
+from firmware_sim.mcu.can_controller import CanController
+from firmware_sim.mcu.pwm import Pwm
 from firmware_sim.node import acceptance_filters
-from firmware_sim.pwm import Pwm
 
 
 def _std(i):

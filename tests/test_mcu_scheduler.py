@@ -5,7 +5,7 @@ import pytest
 from dbc.errors import ConfigError
 from firmware_sim.config import load_firmware_config
 from firmware_sim.mcu import Mcu
-from firmware_sim.scheduler import (
+from firmware_sim.mcu.scheduler import (
     StaticSchedule,
     TaskTiming,
     check_schedulable,

@@ -102,7 +102,7 @@ def detectable_time(res) -> float:
         # The column moves from at_s. Replay the firmware's criterion on the SASA frames as
         # received: rate over the configured window, or angle moved since engagement, beyond
         # its limit; then it has to persist for the debounce time.
-        from firmware_sim.sasa_filter import ColumnRate
+        from firmware_sim.tasks.sasa_filter import ColumnRate
 
         tr = res.trace
         rate = ColumnRate(res.firmware_config.sasa_filter.column_rate_window_s)
@@ -168,7 +168,7 @@ def test_fault_trips_safely_and_in_time(name, results):
     assert iso in codes, f"{name}: GuidanceMachineStatus exit codes after the trip {codes}"
     # a latched fault is on DM1 with its SPN/FMI
     if state == "FAULT":
-        from firmware_sim.cutoff_logic import ExitReason
+        from firmware_sim.tasks.cutoff_logic import ExitReason
 
         er = ExitReason[reason]
         dtcs = [(spn, fmi) for t, spn, fmi in res.dm1 if t >= t_trip]

@@ -8,7 +8,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
 from firmware_sim.config import load_firmware_config
-from firmware_sim.sasa_filter import (
+from firmware_sim.tasks.sasa_filter import (
     ColumnRate,
     SasaFilter,
     axle_from_left,

@@ -20,7 +20,7 @@ would make the loop chatter around neutral. Finally the drive is quantised to PW
 from __future__ import annotations
 
 from firmware_sim.config import LvdtLoopConfig
-from firmware_sim.pwm import Pwm
+from firmware_sim.mcu.pwm import Pwm
 
 
 def deadband_compensation(u: float, deadband: float, knee: float) -> float:

@@ -18,8 +18,8 @@ Each function returns the SI signal dict for ``Codec.encode``; the node sends th
 from __future__ import annotations
 
 from dbc.dm1 import Dtc
-from firmware_sim.cutoff_logic import ExitReason, State
-from firmware_sim.gps_target import angle_to_curvature
+from firmware_sim.tasks.cutoff_logic import ExitReason, State
+from firmware_sim.tasks.gps_target import angle_to_curvature
 
 LAMP_FLASH_NA = 3  # J1939 "not available" for the flash fields
 

@@ -2,7 +2,7 @@
 
 "Cycle-accurate" here means: every task job's start and finish instants are the exact ones of a
 fixed-priority preemptive scheduler running the configured cycle costs at the CPU clock
-(:mod:`firmware_sim.scheduler`), so a task reads its inputs when it first gets the CPU and its
+(:mod:`firmware_sim.mcu.scheduler`), so a task reads its inputs when it first gets the CPU and its
 outputs leave at release + response time. The schedule is tabulated once per hyperperiod; at run
 time the MCU only walks that table (``events``), which costs a few hundred nanoseconds per job
 instead of a per-cycle simulation.
@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import math
 
-from firmware_sim.adc import Adc
-from firmware_sim.can_controller import CanController
 from firmware_sim.config import TASK_NAMES, FirmwareConfig
-from firmware_sim.pwm import Pwm
-from firmware_sim.scheduler import StaticSchedule, TaskTiming
+from firmware_sim.mcu.adc import Adc
+from firmware_sim.mcu.can_controller import CanController
+from firmware_sim.mcu.pwm import Pwm
+from firmware_sim.mcu.scheduler import StaticSchedule, TaskTiming
 
 
 class Mcu:
