@@ -1,9 +1,10 @@
 """The steering controller's firmware on a cycle-accurate MCU model (knows no physics).
 
-``FirmwareNode`` (:mod:`firmware_sim.node`) is the CAN node; ``load_firmware_config``
-(:mod:`firmware_sim.config`) reads ``firmware.toml``. One module per task: ``lvdt_loop``,
-``sasa_filter``, ``steering_angle_loop``, ``gps_target``, ``cutoff_logic``; the MCU in ``mcu``,
-``scheduler``, ``can_controller``, ``adc``, ``pwm``.
+``FirmwareNode`` (:mod:`firmware_sim.node`) is the CAN node: the MCU (:mod:`firmware_sim.mcu`:
+clock, scheduler, CAN controllers, ADC, PWM, watchdog) running the tasks of the one registry
+(:mod:`firmware_sim.tasks`, one module per task with its receive/start/finish glue and its
+configuration section). ``load_firmware_config`` (:mod:`firmware_sim.config`) reads
+``firmware.toml``, its sections collected from the registry.
 """
 
 from firmware_sim.config import FirmwareConfig, load_firmware_config

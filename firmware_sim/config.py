@@ -9,6 +9,12 @@ key, a missing field, a wrong type or an impossible value raises
 expected. The task set is then checked for schedulability (``scheduler.check_schedulable``)
 when the MCU is built, so nothing runs half-configured.
 
+The common sections (``mcu``, ``can``, ``tasks``, ``vehicle``, ``guidance``) are defined here;
+each task's own section is the ``config`` dataclass of its module, collected from the task
+registry (:data:`firmware_sim.tasks.registry.TASKS`) into :class:`FirmwareConfig`, and each
+task's :meth:`~firmware_sim.tasks.base.Task.check_config` adds its cross-checks. ``[tasks.*]``
+must name exactly the registry's tasks.
+
 Units: SI inside (s, m, rad, Hz). Keys ending in ``_deg`` / ``_rpm`` are engineering units at
 the edge, converted where they are read. Every default value is an engineering assumption unless
 its comment names a source.
@@ -25,46 +31,32 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from dbc.errors import ConfigError
+from firmware_sim.settings import setting
+from firmware_sim.tasks.registry import TASKS
 
 DEFAULT_PATH = Path(__file__).with_name("firmware.toml")
-
-TASK_NAMES = (
-    "tick_isr",
-    "lvdt_loop",
-    "cutoff_logic",
-    "sasa_filter",
-    "gps_target",
-    "steering_angle_loop",
-    "status_tx",
-    "background",
-)
-
-
-def _f(lo: float | None = None, hi: float | None = None, *, choices: tuple = (), **kw) -> Any:
-    """A dataclass field with its allowed range (inclusive) or choices, checked on load."""
-    return field(metadata={"lo": lo, "hi": hi, "choices": choices, **kw})
 
 
 @dataclass(frozen=True)
 class AdcConfig:
     """The LVDT demodulator's ADC: ``bits`` over the symmetric range +-``full_scale_m``."""
 
-    bits: int = _f(8, 24)
-    full_scale_m: float = _f(1e-4, 0.1)
+    bits: int = setting(8, 24)
+    full_scale_m: float = setting(1e-4, 0.1)
 
 
 @dataclass(frozen=True)
 class PwmConfig:
     """Solenoid PWM timer: duty resolution = clock_hz / frequency_hz counts."""
 
-    frequency_hz: float = _f(100.0, 1e6)
+    frequency_hz: float = setting(100.0, 1e6)
 
 
 @dataclass(frozen=True)
 class McuConfig:
-    clock_hz: float = _f(1e6, 1e10)
-    tick_s: float = _f(1e-6, 0.01)
-    watchdog_timeout_s: float = _f(1e-4, 10.0)
+    clock_hz: float = setting(1e6, 1e10)
+    tick_s: float = setting(1e-6, 0.01)
+    watchdog_timeout_s: float = setting(1e-4, 10.0)
     adc: AdcConfig = field()
     pwm: PwmConfig = field()
 
@@ -73,8 +65,8 @@ class McuConfig:
 class CanBusConfig:
     """One CAN controller: hardware RX FIFO depth, TX queue depth, messages accepted."""
 
-    rx_fifo_depth: int = _f(1, 1024)
-    tx_queue_depth: int = _f(1, 1024)
+    rx_fifo_depth: int = setting(1, 1024)
+    tx_queue_depth: int = setting(1, 1024)
     rx_messages: tuple[str, ...] = field()
 
 
@@ -88,122 +80,74 @@ class CanConfig:
 class TaskConfig:
     """One periodic task: release at offset + k*period, fixed priority (1 = highest), WCET."""
 
-    period_s: float = _f(1e-6, 100.0)
-    offset_s: float = _f(0.0, 100.0)
-    priority: int = _f(1, 255)
-    cycles: int = _f(1, 10**9)
+    period_s: float = setting(1e-6, 100.0)
+    offset_s: float = setting(0.0, 100.0)
+    priority: int = setting(1, 255)
+    cycles: int = setting(1, 10**9)
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    wheelbase_m: float = _f(0.5, 10.0)
-    track_m: float = _f(0.3, 5.0)
-    max_angle_deg: float = _f(1.0, 89.0)
-    gnss_antenna_forward_m: float = _f(-10.0, 10.0)
-
-
-@dataclass(frozen=True)
-class LvdtLoopConfig:
-    stroke_m: float = _f(1e-4, 0.05)
-    kp: float = _f(0.0, 100.0)
-    ki: float = _f(0.0, 1e5)
-    feedforward: float = _f(0.0, 10.0)
-    integrator_limit: float = _f(0.0, 1.0)
-    deadband: float = _f(0.0, 0.9)
-    deadband_knee: float = _f(1e-6, 0.5)
-    out_of_range_m: float = _f(1e-4, 0.1)
-
-
-@dataclass(frozen=True)
-class SasaFilterConfig:
-    accel_psd: float = _f(1e-9, 1e6)
-    wheel_sensor_std_rad: float = _f(1e-6, 1.0)
-    gate_nis: float = _f(1.0, 1e4)
-    reject_limit: int = _f(1, 1000)
-    disagreement_rad: float = _f(1e-4, 1.0)
-    disagreement_time_s: float = _f(0.0, 10.0)
-    column_rate_window_s: float = _f(1e-3, 1.0)
-    wheel_sensor_limit_deg: float = _f(1.0, 180.0)
-
-
-@dataclass(frozen=True)
-class SteeringAngleLoopConfig:
-    kp: float = _f(0.0, 1.0)
-    ki: float = _f(0.0, 10.0)
-    kd: float = _f(0.0, 1.0)
-    rate_ff: float = _f(0.0, 1.0)
-    integrator_limit_m: float = _f(0.0, 0.05)
-    spool_limit_m: float = _f(1e-5, 0.05)
-    slew_m_s: float = _f(1e-4, 10.0)
-    spool_overlap_m: float = _f(0.0, 0.01)
-    overlap_knee_m: float = _f(1e-7, 0.01)
-    hold_window_deg: float = _f(0.0, 5.0)
+    wheelbase_m: float = setting(0.5, 10.0)
+    track_m: float = setting(0.3, 5.0)
+    max_angle_deg: float = setting(1.0, 89.0)
+    gnss_antenna_forward_m: float = setting(-10.0, 10.0)
 
 
 @dataclass(frozen=True)
 class TestRampConfig:
-    target_deg: float = _f(0.0, 89.0)
-    rate_rad_s: float = _f(1e-4, 10.0)
-    direction: str = _f(choices=("left", "right"))
-    accel_rad_s2: float = _f(1e-3, 1e6)
+    target_deg: float = setting(0.0, 89.0)
+    rate_rad_s: float = setting(1e-4, 10.0)
+    direction: str = setting(choices=("left", "right"))
+    accel_rad_s2: float = setting(1e-3, 1e6)
 
 
 @dataclass(frozen=True)
 class PathConfig:
-    kind: str = _f(choices=("ab_line", "circle", "polyline"))
+    kind: str = setting(choices=("ab_line", "circle", "polyline"))
     points_deg: tuple[tuple[float, ...], ...] = field()
-    radius_m: float = _f(0.1, 1e5)
-    turn: str = _f(choices=("left", "right"))
-
-
-@dataclass(frozen=True)
-class GpsTargetConfig:
-    lookahead_min_m: float = _f(0.1, 100.0)
-    lookahead_time_s: float = _f(0.0, 20.0)
-    heading_blend: float = _f(0.0, 1.0)
-    min_speed_m_s: float = _f(0.0, 10.0)
+    radius_m: float = setting(0.1, 1e5)
+    turn: str = setting(choices=("left", "right"))
 
 
 @dataclass(frozen=True)
 class GuidanceConfig:
-    mode: str = _f(choices=("test_ramp", "path", "iso_curvature", "hold"))
-    engage_at_s: float = _f(-1.0, 1e6)
+    mode: str = setting(choices=("test_ramp", "path", "iso_curvature", "hold"))
+    engage_at_s: float = setting(-1.0, 1e6)
     test_ramp: TestRampConfig = field()
     path: PathConfig = field()
 
 
-@dataclass(frozen=True)
-class CutoffLogicConfig:
-    lvdt_timeout_s: float = _f(1e-4, 10.0)
-    wheel_timeout_s: float = _f(1e-4, 10.0)
-    column_timeout_s: float = _f(1e-4, 10.0)
-    engine_timeout_s: float = _f(1e-4, 10.0)
-    gnss_timeout_s: float = _f(1e-4, 10.0)
-    guidance_timeout_s: float = _f(1e-4, 10.0)
-    min_engine_speed_rpm: float = _f(0.0, 5000.0)
-    override_rate_rad_s: float = _f(1e-3, 100.0)
-    override_angle_rad: float = _f(1e-3, 100.0)
-    override_debounce_s: float = _f(0.0, 10.0)
-    tracking_limit: float = _f(0.0, 1.0)
-    tracking_debounce_s: float = _f(0.0, 10.0)
-    e2e_error_limit: int = _f(1, 1000)
-    e2e_window_s: float = _f(1e-3, 100.0)
+# The sections every task may read; each task's own sections come from the task registry.
+_COMMON = (
+    ("mcu", McuConfig),
+    ("can", CanConfig),
+    ("tasks", dict[str, TaskConfig]),
+    ("vehicle", VehicleConfig),
+    ("guidance", GuidanceConfig),
+)
 
 
-@dataclass(frozen=True)
-class FirmwareConfig:
-    """The whole firmware configuration (see ``firmware.toml`` for every key and its unit)."""
+def _sections() -> list[tuple[str, type]]:
+    out = list(_COMMON)
+    for name, task in TASKS.items():
+        if task.config is not None:
+            if any(name == k for k, _ in out):
+                raise ImportError(f"firmware config: section {name!r} declared twice")
+            out.append((name, task.config))
+    return out
 
-    mcu: McuConfig = field()
-    can: CanConfig = field()
-    tasks: dict[str, TaskConfig] = field()
-    vehicle: VehicleConfig = field()
-    lvdt_loop: LvdtLoopConfig = field()
-    sasa_filter: SasaFilterConfig = field()
-    steering_angle_loop: SteeringAngleLoopConfig = field()
-    gps_target: GpsTargetConfig = field()
-    guidance: GuidanceConfig = field()
-    cutoff_logic: CutoffLogicConfig = field()
+
+FirmwareConfig = dataclasses.make_dataclass(
+    "FirmwareConfig",
+    [(key, cls, field()) for key, cls in _sections()],
+    frozen=True,
+)
+FirmwareConfig.__module__ = __name__
+FirmwareConfig.__doc__ = (
+    "The whole firmware configuration: the common sections (mcu, can, tasks, vehicle, "
+    "guidance) and each task's own, by its name (see ``firmware.toml`` for every key and unit)."
+)
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:
@@ -287,14 +231,14 @@ def _value(typ: Any, val: Any, name: str, meta: Any) -> Any:
 
 
 def _check_cross(cfg: FirmwareConfig) -> None:
-    missing = [n for n in TASK_NAMES if n not in cfg.tasks]
+    missing = [n for n in TASKS if n not in cfg.tasks]
     if missing:
         raise ConfigError(f"firmware config: missing field 'tasks.{missing[0]}'")
-    unknown = [n for n in cfg.tasks if n not in TASK_NAMES]
+    unknown = [n for n in cfg.tasks if n not in TASKS]
     if unknown:
         raise ConfigError(
             f"firmware config: unknown key 'tasks.{unknown[0]}' (expected one of: "
-            f"{', '.join(TASK_NAMES)})"
+            f"{', '.join(TASKS)})"
         )
     tick = cfg.mcu.tick_s
     for name, task in cfg.tasks.items():
@@ -311,11 +255,6 @@ def _check_cross(cfg: FirmwareConfig) -> None:
                 f"firmware config: tasks.{name}.offset_s = {task.offset_s} must be less than "
                 f"its period_s = {task.period_s}"
             )
-    if abs(cfg.tasks["tick_isr"].period_s - tick) > 1e-12:
-        raise ConfigError(
-            f"firmware config: tasks.tick_isr.period_s = {cfg.tasks['tick_isr'].period_s} "
-            f"must equal mcu.tick_s = {tick}"
-        )
     prios: dict[int, str] = {}
     for name, task in cfg.tasks.items():
         if task.priority in prios:
@@ -324,13 +263,8 @@ def _check_cross(cfg: FirmwareConfig) -> None:
                 f"tasks.{prios[task.priority]} (priorities must be unique)"
             )
         prios[task.priority] = name
-    if cfg.mcu.watchdog_timeout_s <= cfg.tasks["background"].period_s:
-        raise ConfigError(
-            f"firmware config: mcu.watchdog_timeout_s = {cfg.mcu.watchdog_timeout_s} must exceed "
-            f"tasks.background.period_s = {cfg.tasks['background'].period_s} (it kicks the dog)"
-        )
-    if cfg.lvdt_loop.out_of_range_m <= cfg.lvdt_loop.stroke_m * 0.5:
-        raise ConfigError("firmware config: lvdt_loop.out_of_range_m must exceed half the stroke")
+    for task in TASKS.values():
+        task.check_config(cfg)
     p = cfg.guidance.path
     need = {"ab_line": 2, "circle": 1, "polyline": 2}[p.kind]
     if len(p.points_deg) < need:

@@ -21,7 +21,6 @@ from collections.abc import Callable
 
 from dbc.address_claim import PGN_ADDRESS_CLAIMED, Name
 from dbc.address_layer import J1939Layer
-from dbc.dm1 import PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11
 from dbc.dm13 import PGN_DM13
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.requests import (
@@ -52,23 +51,23 @@ def network_filters(own: int | None) -> list[tuple[int, int, bool]]:
 def make_layer(
     name: Name,
     address: int,
-    dm1: Callable[[float], bytes],
-    dm2: Callable[[float], bytes],
-    clear: Callable[[int, float], int],
+    answers: dict[int, Callable[[float], bytes]],
+    commands: dict[int, Callable[[int, float], int]],
     on_address: Callable[[int | None], None],
 ) -> J1939Layer:
-    """The controller's layer: ``dm1(t)`` and ``dm2(t)`` give DM1's and DM2's data,
-    ``clear(pgn, t)`` carries out a DM3 or DM11 and returns the Acknowledgement control byte."""
+    """The controller's layer: ``answers[pgn](t)`` gives the data of a requested parameter group
+    (the tasks': DM1, DM2), ``commands[pgn](pgn, t)`` carries out a request (DM3, DM11) and
+    returns the Acknowledgement control byte; Software and Component Identification are the
+    layer's own."""
     software = software_identification(SOFTWARE_VERSION)
     component = component_identification(
         "ehpv", "SteeringController", f"{name.identity_number:07d}", f"{name.ecu_instance}"
     )
 
     def provide(pgn: int, t: float) -> bytes | None:
-        if pgn == PGN_DM1:
-            return dm1(t)
-        if pgn == PGN_DM2:
-            return dm2(t)
+        answer = answers.get(pgn)
+        if answer is not None:
+            return answer(t)
         if pgn == PGN_SOFTWARE_ID:
             return software
         if pgn == PGN_COMPONENT_ID:
@@ -76,7 +75,8 @@ def make_layer(
         return None
 
     def command(pgn: int, t: float) -> int | None:
-        return clear(pgn, t) if pgn in (PGN_DM3, PGN_DM11) else None
+        fn = commands.get(pgn)
+        return fn(pgn, t) if fn is not None else None
 
     return J1939Layer(
         name, address, provider=provide, on_address=on_address, command=command,

@@ -362,7 +362,7 @@ def test_random_frames_never_raise():
 def test_shutdown_enters_the_safe_state_and_announces_it():
     fw, _pl, ex = rig({"guidance": {"test_ramp": {"target_deg": 16.0, "rate_rad_s": 0.16}}})
     ex.run(1.0)
-    assert fw.cutoff.state.name == "ENGAGED"
+    assert fw.report()["state"] == "ENGAGED"
     frames = fw.shutdown(1.0)
     io, tr = Codec(load_database("steering_io")), Codec(load_database("tractor"))
     dec = {}
@@ -375,12 +375,12 @@ def test_shutdown_enters_the_safe_state_and_announces_it():
     assert dec["EHPV_SpoolSetpoint"]["SpoolSetpoint"] == 0.0
     assert dec["GuidanceMachineStatus"]["SteeringReadiness"] == 0  # not ready: off
     assert dec["SteeringControllerStatus"]["ExitReason"] == 5  # operator disengage
-    assert fw.cutoff.state.name == "OFF" and fw.safe_events[-1] == (1.0, "shutdown")
+    assert fw.report()["state"] == "OFF" and fw.safe_events[-1] == (1.0, "shutdown")
     # a FAULT is kept through the shutdown (its DM1 must survive the final broadcast)
     fw2, pl2, ex2 = rig()
     ex2.run(1.0)
     pl2.silent.add("LVDT")
     ex2.run(1.1)
-    assert fw2.cutoff.state.name == "FAULT"
+    assert fw2.report()["state"] == "FAULT"
     fw2.shutdown(1.1)
-    assert fw2.cutoff.state.name == "FAULT"
+    assert fw2.report()["state"] == "FAULT"

@@ -175,7 +175,7 @@ def test_j1939_dm13_stops_the_broadcasts_for_6_s_and_start_resumes_them():
     assert kinds.count(PGN_DM1) == 1
     back = tool.from_controller(0.5 + HOLD_TIMEOUT_S, 7.0)
     assert {0xFF40, 0xAC00} <= {pgn_of(f)[0] for f in back}
-    assert fw.suspended_broadcasts > 100
+    assert fw.report()["suspended_broadcasts"] > 100
     log = [ev for _, ev in fw.j1939.dm13.log]
     assert log == ["stop", "timeout"]
     assert fw.j1939.dm13.log[1][0] == pytest.approx(0.5 + HOLD_TIMEOUT_S, abs=0.02)

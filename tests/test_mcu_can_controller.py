@@ -5,9 +5,8 @@ import pytest
 
 from dbc import Codec, load_database
 from firmware_sim.mcu.adc import Adc
-from firmware_sim.mcu.can_controller import CanController
+from firmware_sim.mcu.can_controller import CanController, acceptance_filters
 from firmware_sim.mcu.pwm import Pwm
-from firmware_sim.node import acceptance_filters
 
 
 def _std(i):

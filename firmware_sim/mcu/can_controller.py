@@ -5,6 +5,7 @@
   never reach the FIFO.
 - RX FIFO of ``depth`` frames, drained by the firmware; a frame arriving on a full FIFO is lost
   and counted in ``rx_overflow`` (the firmware treats any overflow as a safety fault).
+- :func:`acceptance_filters` makes the filters that pass exactly the named messages of a DBC.
 - TX queue: frames queued by the tasks leave lowest identifier first (CAN arbitration order,
   as a controller with several TX mailboxes in "priority by identifier" mode); a frame queued on
   a full queue is dropped and counted in ``tx_dropped``.
@@ -13,8 +14,36 @@
 from __future__ import annotations
 
 from collections import deque
+from typing import TYPE_CHECKING
 
 import can
+
+if TYPE_CHECKING:
+    from dbc import Codec
+
+
+def acceptance_filters(
+    codec: Codec, names: tuple[str, ...], own: int | None = -1
+) -> list[tuple[int, int, bool]]:
+    """Identifier/mask filters that pass exactly the named messages of a codec's database.
+
+    11-bit: the id itself. J1939: the PGN (and, for PDU1, ``own`` as destination: by default the
+    codec's node address, None for a node without an address, which then takes only frames to
+    the global address), any priority and any source address.
+    """
+    out = []
+    if own == -1:
+        own = codec.sa
+    own = own if own is not None else 0xFF
+    for n in names:
+        m = codec.message(n)
+        if not m.is_extended:
+            out.append((m.frame_id, 0x7FF, False))
+        elif m.pdu1:
+            out.append(((m.pgn & 0x3FF00) << 8 | own << 8, 0x03FFFF00, True))
+        else:
+            out.append(((m.pgn & 0x3FFFF) << 8, 0x03FFFF00, True))
+    return out
 
 
 class CanController:
@@ -40,6 +69,11 @@ class CanController:
         self.rx_max_fill = 0
         self.tx_sent = 0
         self.tx_dropped = 0
+
+    def set_filters(self, filters: list[tuple[int, int, bool]]) -> None:
+        """Replace the acceptance filters (e.g. when the node's J1939 address changes)."""
+        self.filters = list(filters)
+        self._accept_cache.clear()
 
     def accepts(self, msg: can.Message) -> bool:
         """Whether a frame passes the acceptance filters (error/remote frames never do)."""
@@ -79,7 +113,16 @@ class CanController:
         return out
 
     def __len__(self) -> int:
+        """Frames waiting in the RX FIFO."""
         return len(self._fifo)
+
+    def queued(self) -> int:
+        """Frames waiting in the TX queue."""
+        return len(self._tx)
+
+    def clear_overflow(self) -> None:
+        """Forget the RX overflows counted so far (the firmware's fault reset)."""
+        self.rx_overflow = 0
 
     def queue(self, msg: can.Message) -> bool:
         """Queue a frame for transmission; False (and counted) when the queue is full."""

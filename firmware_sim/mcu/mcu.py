@@ -21,22 +21,32 @@ deadline miss).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from firmware_sim.config import TASK_NAMES, FirmwareConfig
 from firmware_sim.mcu.adc import Adc
 from firmware_sim.mcu.can_controller import CanController
 from firmware_sim.mcu.pwm import Pwm
 from firmware_sim.mcu.scheduler import StaticSchedule, TaskTiming
 
+if TYPE_CHECKING:  # the configuration collects the tasks' sections, which may use the MCU's parts
+    from firmware_sim.config import FirmwareConfig
+
 
 class Mcu:
     """CPU, scheduler table, watchdog, ADC/PWM and CAN controllers of the steering controller."""
 
-    def __init__(self, cfg: FirmwareConfig, filters: dict[str, list[tuple[int, int, bool]]]):
+    def __init__(
+        self,
+        cfg: FirmwareConfig,
+        filters: dict[str, list[tuple[int, int, bool]]],
+        idle: tuple[str, ...] = ("tick_isr",),
+    ):
+        """The task set is ``cfg.tasks`` in priority order (task index = rank); the tasks named
+        in ``idle`` cost CPU time but produce no events (no logic is simulated for them)."""
         m = cfg.mcu
         self.clock_hz = m.clock_hz
         self.tick_s = m.tick_s
-        self.names = list(TASK_NAMES)
+        self.names = sorted(cfg.tasks, key=lambda n: cfg.tasks[n].priority)
         self.timings = [
             TaskTiming(
                 n,
@@ -47,7 +57,8 @@ class Mcu:
             )
             for n in self.names
         ]
-        active = {i for i, n in enumerate(self.names) if n != "tick_isr"}
+        self.idle = frozenset(idle)
+        active = {i for i, n in enumerate(self.names) if n not in self.idle}
         self.schedule = StaticSchedule(self.timings, m.clock_hz, active)
         self.utilisation = sum(t.cost / t.period for t in self.timings)
         self.adc = Adc(m.adc.bits, m.adc.full_scale_m)
@@ -155,11 +166,11 @@ class Mcu:
                 "load": t.cost / t.period,
                 "rta_response_s": self.schedule.rta[n] / hz,
                 "worst_response_s": self.schedule.response_of(i) / hz,
-                "jobs": self.jobs[i] if n != "tick_isr" else round(elapsed / (t.period / hz)),
+                "jobs": self.jobs[i] if n not in self.idle else round(elapsed / (t.period / hz)),
                 "deadline_misses": self.misses[i],
                 "measured_load": (
                     self.jobs[i] * t.cost / (elapsed * hz)
-                    if elapsed > 0 and n != "tick_isr"
+                    if elapsed > 0 and n not in self.idle
                     else t.cost / t.period
                 ),
             }

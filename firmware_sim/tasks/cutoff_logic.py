@@ -42,9 +42,32 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 
-from firmware_sim.config import CutoffLogicConfig
+import can
+
+from firmware_sim.settings import setting
+from firmware_sim.tasks.base import NodeServices, Task
 
 RPM = 2.0 * 3.141592653589793 / 60.0
+
+
+@dataclass(frozen=True)
+class CutoffLogicConfig:
+    """``[cutoff_logic]``: input timeouts, engine speed, override, tracking and E2E limits."""
+
+    lvdt_timeout_s: float = setting(1e-4, 10.0)
+    wheel_timeout_s: float = setting(1e-4, 10.0)
+    column_timeout_s: float = setting(1e-4, 10.0)
+    engine_timeout_s: float = setting(1e-4, 10.0)
+    gnss_timeout_s: float = setting(1e-4, 10.0)
+    guidance_timeout_s: float = setting(1e-4, 10.0)
+    min_engine_speed_rpm: float = setting(0.0, 5000.0)
+    override_rate_rad_s: float = setting(1e-3, 100.0)
+    override_angle_rad: float = setting(1e-3, 100.0)
+    override_debounce_s: float = setting(0.0, 10.0)
+    tracking_limit: float = setting(0.0, 1.0)
+    tracking_debounce_s: float = setting(0.0, 10.0)
+    e2e_error_limit: int = setting(1, 1000)
+    e2e_window_s: float = setting(1e-3, 100.0)
 
 
 class State(IntEnum):
@@ -156,6 +179,12 @@ class CutoffLogic:
         if self.state == State.ENGAGED and to != State.ENGAGED:
             self.exit_reason = reason
         self.state = to
+
+    def force_fault(self, t: float, reason: ExitReason) -> None:
+        """A fault from outside the inputs (the watchdog's early-warning interrupt): FAULT with
+        ``reason`` unless a fault is latched already."""
+        if self.state != State.FAULT:
+            self._go(t, State.FAULT, reason)
 
     def shutdown(self, t: float) -> State:
         """The controller is being switched off: ENGAGED or READY go to OFF with the
@@ -295,3 +324,139 @@ class CutoffLogic:
     @property
     def engaged(self) -> bool:
         return self.state == State.ENGAGED
+
+
+class CutoffLogicTask(Task):
+    """200 Hz: the safety inputs from every task's published values and the mailbox ages, one
+    step of :class:`CutoffLogic`, and the cut-off command.
+
+    Sends ``CutoffCommand`` (valve open and on/off solenoid on only while ENGAGED) on its DBC
+    cycle and at once on every state change; on leaving ENGAGED the spool and angle loops are
+    stopped and a neutral ``SolenoidDrive`` is sent; on entering FAULT a DM1 is broadcast. The
+    operator's inputs are the node's (``engage_switch``, ``engage_at``, ``reset_request``); a
+    reset is honoured when no fault condition remains. Published: ``state`` and the
+    ``last_inputs`` the DTC memory reads. Mailbox: the engine speed (``EEC1``).
+    """
+
+    name = "cutoff_logic"
+    config = CutoffLogicConfig
+    sends_some = ("CutoffCommand",)
+
+    def __init__(self, node: NodeServices) -> None:
+        super().__init__(node)
+        cfg = node.cfg.cutoff_logic
+        self.logic = CutoffLogic(cfg, node.cfg.guidance.mode)
+        self.e2e_window = cfg.e2e_window_s
+        self.rx_t = node.rx_t
+        self.codec = node.codec["steering_io"]
+        self.tx = node.mcu.can["steering_io"]
+        self.engine_speed = 0.0  # mailbox
+        self.state = State.OFF  # published
+        self.last_inputs: SafetyInputs | None = None
+        self._pending = (State.OFF, False)
+        self._jobs = 0
+
+    def bind(self) -> None:
+        tasks = self.node.tasks
+        self.lvdt = tasks["lvdt_loop"]
+        self.sasa = tasks["sasa_filter"]
+        self.gps = tasks["gps_target"]
+        self.angle = tasks["steering_angle_loop"]
+        self.status = tasks["status_tx"]
+
+    def handlers(self) -> dict:
+        return {"EEC1": self._rx_eec1}
+
+    def _rx_eec1(self, dec, t: float) -> None:
+        w = dec.signals["EngineSpeed"]
+        if w is not None:
+            self.engine_speed = w
+            self.rx_t["EEC1"] = t
+
+    def safety_inputs(self, t: float) -> SafetyInputs:
+        """What the state machine sees at ``t`` (kept as ``last_inputs``)."""
+        node, rx = self.node, self.rx_t
+        mcu = node.mcu
+        ov = sum(c.rx_overflow for c in mcu.can.values())
+        if node.engage_at >= 0.0:
+            node.engage_switch = t >= node.engage_at
+        lvdt, sasa, gps = self.lvdt, self.sasa, self.gps
+        inp = self.last_inputs = SafetyInputs(
+            lvdt_age=t - rx["LVDT"],
+            left_age=t - rx["WheelAngleLeft"],
+            right_age=t - rx["WheelAngleRight"],
+            column_age=t - rx["VDC2"],
+            engine_age=t - rx["EEC1"],
+            gnss_age=t - rx["GNSSPositionRapid"],
+            cog_age=t - rx["GNSSCogSogRapid"],
+            guidance_age=t - rx["GuidanceSystemCmd"],
+            engine_speed=self.engine_speed,
+            lvdt_out_of_range=lvdt.out_of_range,
+            disagreement=sasa.flagged,
+            e2e_errors=node.e2e_errors(t, self.e2e_window),
+            rx_overflow=ov > 0,
+            watchdog=bool(mcu.watchdog_trips) and not node.reset_request,
+            spool_error=lvdt.spool_error,
+            column_angle=sasa.column_angle,
+            column_rate=sasa.column_rate,
+            guidance_status=gps.curv_status,
+            guidance_out_of_range=gps.curv_out_of_range,
+            engage_switch=node.engage_switch,
+            reset_request=node.reset_request,
+            filter_ready=sasa.kf.initialised,
+        )
+        return inp
+
+    def start(self, t: float) -> None:
+        inp = self.safety_inputs(t)
+        logic = self.logic
+        before = logic.state
+        st = logic.update(t, inp)
+        if self.node.reset_request and st != State.FAULT:
+            self.node.clear_faults()
+        self._pending = (st, st != before)
+
+    def finish(self, t: float) -> None:
+        st, changed = self._pending
+        self.state = st
+        n, (every, at) = self._jobs, self.slots["CutoffCommand"]
+        self._jobs = n + 1
+        if changed or n % every == at:
+            on = int(st == State.ENGAGED)
+            self.tx.queue(
+                self.codec.encode("CutoffCommand", {"CutoffOpen": on, "OnOffSolenoid": on}, t)
+            )
+        if changed and st != State.ENGAGED:
+            self.node.safe_events.append((t, st.name))
+            self.lvdt.safe_state(t, "disengaged")
+            self.angle.safe_state(t, "disengaged")
+            self.tx.queue(self.codec.encode("SolenoidDrive", {"Drive": 0.0}, t))
+        if changed and st == State.FAULT:
+            self.status.send_dm1(t)
+
+    def safe_state(self, t: float, why: str) -> list[can.Message]:
+        if why == "watchdog":
+            self.logic.force_fault(t, ExitReason.WATCHDOG)
+            self.state = State.FAULT
+        else:  # a shutdown: ENGAGED and READY go to OFF, a FAULT stays
+            self.state = self.logic.shutdown(t)
+        io = self.codec
+        return [
+            io.encode("CutoffCommand", {"CutoffOpen": 0, "OnOffSolenoid": 0}, t),
+            io.encode("SolenoidDrive", {"Drive": 0.0}, t),
+        ]
+
+    def report(self) -> dict:
+        c = self.logic
+        return {
+            "state": c.state.name,
+            "exit_reason": c.exit_reason.name,
+            "exit_reason_code": c.exit_reason.iso_code,
+            "fault": c.fault.name if c.fault else None,
+            "dtc": (c.fault.spn, c.fault.fmi) if c.fault else None,
+            "history": list(c.history),
+            "not_ready": list(c.not_ready),
+        }
+
+
+TASK = CutoffLogicTask

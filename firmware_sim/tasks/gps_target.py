@@ -30,9 +30,25 @@ vertical radii there; heading psi from east, counter-clockwise (psi = pi/2 - COG
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA, gnss_position_data
+from firmware_sim.settings import setting
+from firmware_sim.tasks.base import NodeServices, Task
+from firmware_sim.tasks.cutoff_logic import State
 
 WGS84_A = 6378137.0
 WGS84_E2 = 6.69437999014e-3
+
+
+@dataclass(frozen=True)
+class GpsTargetConfig:
+    """``[gps_target]``: the path follower's lookahead, heading blend and minimum speed."""
+
+    lookahead_min_m: float = setting(0.1, 100.0)
+    lookahead_time_s: float = setting(0.0, 20.0)
+    heading_blend: float = setting(0.0, 1.0)
+    min_speed_m_s: float = setting(0.0, 10.0)
 
 
 class LocalFrame:
@@ -306,3 +322,163 @@ class PathFollower:
         k = pure_pursuit_curvature(pose.x, pose.y, pose.psi, gx, gy)
         d = math.atan(self.L * k)
         return max(-self.max_angle, min(self.max_angle, d))
+
+
+DEG = math.pi / 180.0
+PGN_GNSS_POSITION_RAPID = 129025  # NMEA 2000 Position, Rapid Update
+
+
+class GpsTargetTask(Task):
+    """100 Hz: the target angle and rate in the configured ``guidance.mode``.
+
+    ``test_ramp``: the paper's ramp from the angle at engagement; ``iso_curvature``: the
+    ISO 11783-7 curvature command (``GuidanceSystemCmd``) as an angle, clamped to the maximum;
+    ``path``: pure pursuit along ``guidance.path`` from the dead-reckoned pose, corrected by the
+    GNSS position (``GNSSPositionRapid`` or the fast-packet GNSS Position Data, PGN 129029) and
+    course (``GNSSCogSogRapid``); ``hold``: the angle at engagement. Off engagement the target
+    is the fused angle. Published: ``target``, ``target_rate``, and from the curvature command
+    ``curvature``, ``curv_status`` and ``curv_out_of_range`` (for the cut-off logic).
+    """
+
+    name = "gps_target"
+    config = GpsTargetConfig
+
+    def __init__(self, node: NodeServices) -> None:
+        super().__init__(node)
+        cfg = node.cfg
+        v, g = cfg.vehicle, cfg.gps_target
+        self.L = v.wheelbase_m
+        self.max_angle = v.max_angle_deg * DEG
+        self.mode = cfg.guidance.mode
+        tr = cfg.guidance.test_ramp
+        self.ramp = TestRamp(tr.target_deg * DEG, tr.rate_rad_s, tr.direction, tr.accel_rad_s2)
+        p = cfg.guidance.path
+        self.frame = LocalFrame(p.points_deg[0][0] * DEG, p.points_deg[0][1] * DEG)
+        pts = [self.frame.to_local(a * DEG, b * DEG) for a, b in p.points_deg]
+        self.path = make_path(p.kind, pts, p.radius_m, p.turn)
+        self.follower = PathFollower(
+            self.path, self.L, self.max_angle, g.lookahead_min_m, g.lookahead_time_s,
+            g.min_speed_m_s,
+        )  # fmt: skip
+        self.pose = PoseEstimator(self.L, v.gnss_antenna_forward_m, g.heading_blend)
+        self.rx_t = node.rx_t
+        self.gnss_new: tuple[float, float] | None = None  # mailbox
+        self.cog_new: tuple[float, float] | None = None
+        self.wheel_speed = 0.0
+        self.curvature = 0.0
+        self.curv_status = 3
+        self.curv_out_of_range = False
+        self.gnss_fix: tuple | None = None  # (t, lat, lon, PGN) of the last position taken
+        self.gnss_fixes: dict[int, int] = {}  # PGN -> positions taken
+        self.target = 0.0  # published
+        self.target_rate = 0.0
+        self._pending = (0.0, 0.0)
+        self._engaged_at: float | None = None
+        self._hold = 0.0
+
+    def bind(self) -> None:
+        self.cutoff = self.node.tasks["cutoff_logic"]
+        self.sasa = self.node.tasks["sasa_filter"]
+
+    def handlers(self) -> dict:
+        return {
+            "GNSSPositionRapid": self._rx_gnss,
+            "GNSSCogSogRapid": self._rx_cog,
+            "GuidanceSystemCmd": self._rx_guidance,
+            "WBSD": self._rx_wbsd,
+        }
+
+    def pg_handlers(self) -> dict:
+        return {PGN_GNSS_POSITION_DATA: self._rx_position_data}
+
+    def _rx_gnss(self, dec, t: float) -> None:
+        s = dec.signals
+        lat, lon = s["Latitude"], s["Longitude"]
+        if lat is not None and lon is not None:
+            self.gnss_new = (lat, lon)
+            self.rx_t["GNSSPositionRapid"] = t
+            self._took_fix(t, lat, lon, PGN_GNSS_POSITION_RAPID)
+
+    def _rx_position_data(self, pg, t: float) -> None:
+        g = gnss_position_data(pg.data)
+        if g is not None and g.has_fix:  # NMEA 2000 129029 as a position source
+            self.gnss_new = (g.lat, g.lon)
+            self.rx_t["GNSSPositionRapid"] = t
+            self._took_fix(t, g.lat, g.lon, PGN_GNSS_POSITION_DATA)
+
+    def _took_fix(self, t: float, lat: float, lon: float, pgn: int) -> None:
+        self.gnss_fix = (t, lat, lon, pgn)
+        self.gnss_fixes[pgn] = self.gnss_fixes.get(pgn, 0) + 1
+
+    def _rx_cog(self, dec, t: float) -> None:
+        s = dec.signals
+        cog, sog = s["COG"], s["SOG"]
+        if cog is not None and sog is not None:
+            self.cog_new = (cog, sog)
+            self.rx_t["GNSSCogSogRapid"] = t
+
+    def _rx_guidance(self, dec, t: float) -> None:
+        s = dec.signals
+        k = s["Curvature"]
+        st = s["CurvatureCmdStatus"]
+        self.rx_t["GuidanceSystemCmd"] = t
+        if k is None:
+            self.curv_out_of_range = True
+            return
+        self.curv_out_of_range = abs(math.atan(k * self.L)) > self.max_angle
+        self.curvature = k
+        self.curv_status = 3 if st is None else int(st)
+
+    def _rx_wbsd(self, dec, t: float) -> None:
+        v = dec.signals["WheelBasedSpeed"]
+        if v is not None:
+            self.wheel_speed = v
+            self.rx_t["WBSD"] = t
+
+    def start(self, t: float) -> None:
+        engaged = self.cutoff.state == State.ENGAGED
+        fused = self.sasa.fused
+        if engaged and self._engaged_at is None:
+            self._engaged_at = t
+            self.ramp.start(t, fused)
+            self._hold = fused
+        elif not engaged:
+            self._engaged_at = None
+        mode = self.mode
+        if mode == "test_ramp":
+            self._pending = self.ramp.target(t) if engaged else (fused, 0.0)
+        elif mode == "iso_curvature":
+            a = curvature_to_angle(self.curvature, self.L)
+            self._pending = (max(-self.max_angle, min(self.max_angle, a)), 0.0)
+        elif mode == "path":
+            pose = self.pose
+            pose.propagate(t, fused)
+            if self.cog_new is not None:
+                pose.course(*self.cog_new)
+                self.cog_new = None
+            if self.gnss_new is not None:
+                pose.fix(*self.frame.to_local(*self.gnss_new))
+                self.gnss_new = None
+            if pose.have_pos and pose.have_heading:
+                self._pending = (self.follower.target(pose, fused), 0.0)
+            else:
+                self._pending = (fused, 0.0)
+        else:  # hold
+            self._pending = (self._hold if engaged else fused, 0.0)
+
+    def finish(self, t: float) -> None:
+        self.target, self.target_rate = self._pending
+
+    def report(self) -> dict:
+        fix = self.gnss_fix
+        return {
+            "gnss": {
+                "fixes": {str(k): v for k, v in self.gnss_fixes.items()},
+                "last": None
+                if fix is None
+                else dict(zip(("t", "lat_rad", "lon_rad", "pgn"), fix, strict=True)),
+            }
+        }
+
+
+TASK = GpsTargetTask

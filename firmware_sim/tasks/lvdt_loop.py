@@ -19,8 +19,29 @@ would make the loop chatter around neutral. Finally the drive is quantised to PW
 
 from __future__ import annotations
 
-from firmware_sim.config import LvdtLoopConfig
+from dataclasses import dataclass
+
+import can
+
+from dbc.errors import ConfigError
 from firmware_sim.mcu.pwm import Pwm
+from firmware_sim.settings import setting
+from firmware_sim.tasks.base import NodeServices, Task
+from firmware_sim.tasks.cutoff_logic import State
+
+
+@dataclass(frozen=True)
+class LvdtLoopConfig:
+    """``[lvdt_loop]``: the loop's gains and dead band, the LVDT's plausibility limit."""
+
+    stroke_m: float = setting(1e-4, 0.05)
+    kp: float = setting(0.0, 100.0)
+    ki: float = setting(0.0, 1e5)
+    feedforward: float = setting(0.0, 10.0)
+    integrator_limit: float = setting(0.0, 1.0)
+    deadband: float = setting(0.0, 0.9)
+    deadband_knee: float = setting(1e-6, 0.5)
+    out_of_range_m: float = setting(1e-4, 0.1)
 
 
 def deadband_compensation(u: float, deadband: float, knee: float) -> float:
@@ -86,3 +107,92 @@ class LvdtLoop:
             u = self.pwm.quantise(u)
         self.u = u
         return u
+
+
+class LvdtLoopTask(Task):
+    """1 kHz: drains the steering_io RX FIFO, reads the LVDT through the ADC, drives the solenoid.
+
+    Mailbox: the LVDT position and its fault bit (a frame whose position is out of the DBC
+    range, or without one, is a sensor fault). The drive is enabled only while the published
+    state is ENGAGED, the reading is plausible (inside ``out_of_range_m``, off the ADC rail)
+    and fresh (``cutoff_logic.lvdt_timeout_s``). Published: ``drive``, ``spool_error`` (|set-point
+    - position| / stroke, for the tracking supervision) and ``out_of_range``.
+    """
+
+    name = "lvdt_loop"
+    config = LvdtLoopConfig
+    sends = ("SolenoidDrive",)
+
+    def __init__(self, node: NodeServices) -> None:
+        super().__init__(node)
+        cfg = node.cfg.lvdt_loop
+        self.loop = LvdtLoop(cfg, self.period_s, node.mcu.pwm)
+        self.stroke = cfg.stroke_m
+        self.limit = cfg.out_of_range_m
+        self.timeout = node.cfg.cutoff_logic.lvdt_timeout_s
+        self.adc = node.mcu.adc
+        self.rx_t = node.rx_t
+        self.codec = node.codec["steering_io"]
+        self.tx = node.mcu.can["steering_io"]
+        self.position = 0.0  # mailbox
+        self.fault = False
+        self.drive = 0.0  # published
+        self.spool_error = 0.0
+        self.out_of_range = False
+        self._pending = (0.0, 0.0, False)
+
+    @classmethod
+    def check_config(cls, cfg) -> None:
+        if cfg.lvdt_loop.out_of_range_m <= cfg.lvdt_loop.stroke_m * 0.5:
+            raise ConfigError(
+                "firmware config: lvdt_loop.out_of_range_m must exceed half the stroke"
+            )
+
+    def bind(self) -> None:
+        tasks = self.node.tasks
+        self.cutoff = tasks["cutoff_logic"]
+        self.angle = tasks["steering_angle_loop"]
+
+    def handlers(self) -> dict:
+        return {"LVDT": self._rx_lvdt}
+
+    def range_fault_handlers(self) -> dict:
+        return {"LVDT": self._range_fault}
+
+    def _rx_lvdt(self, dec, t: float) -> None:
+        s = dec.signals
+        x = s["SpoolPosition"]
+        self.rx_t["LVDT"] = t
+        if x is None:
+            self.fault = True
+            return
+        self.position = x
+        self.fault = s.get("LvdtFault") == 1
+
+    def _range_fault(self, t: float) -> None:
+        self.fault = True
+
+    def start(self, t: float) -> None:
+        self.node.drain("steering_io", t)
+        x, rail = self.adc.read(self.position)
+        oor = rail or abs(x) > self.limit or self.fault
+        fresh = t - self.rx_t["LVDT"] <= self.timeout
+        ok = self.cutoff.state == State.ENGAGED and not oor and fresh
+        sp = self.angle.spool_sp
+        self._pending = (self.loop.update(sp, x, ok), abs(sp - x) / self.stroke, oor)
+
+    def finish(self, t: float) -> None:
+        self.drive, self.spool_error, self.out_of_range = self._pending
+        self.tx.queue(self.codec.encode("SolenoidDrive", {"Drive": self.drive}, t))
+
+    def safe_state(self, t: float, why: str) -> list[can.Message]:
+        self.drive = 0.0
+        if why != "shutdown":  # at a shutdown the next (disabled) job resets the loop
+            self.loop.reset()
+        return []
+
+    def clear_faults(self) -> None:
+        self.fault = False
+
+
+TASK = LvdtLoopTask

@@ -45,8 +45,24 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
-from firmware_sim.config import SasaFilterConfig
+from firmware_sim.settings import setting
+from firmware_sim.tasks.base import NodeServices, Task
+
+
+@dataclass(frozen=True)
+class SasaFilterConfig:
+    """``[sasa_filter]``: process and sensor noise, gating, disagreement, column-rate window."""
+
+    accel_psd: float = setting(1e-9, 1e6)
+    wheel_sensor_std_rad: float = setting(1e-6, 1.0)
+    gate_nis: float = setting(1.0, 1e4)
+    reject_limit: int = setting(1, 1000)
+    disagreement_rad: float = setting(1e-4, 1.0)
+    disagreement_time_s: float = setting(0.0, 10.0)
+    column_rate_window_s: float = setting(1e-3, 1.0)
+    wheel_sensor_limit_deg: float = setting(1.0, 180.0)
 
 
 def axle_from_left(delta_left: float, track: float, wheelbase: float) -> float:
@@ -228,3 +244,92 @@ class SasaFilter:
             else:
                 self._dis_since = None
         return self.x0, self.x1
+
+
+class SasaFilterTask(Task):
+    """100 Hz: drains the tractor RX FIFO, fuses the wheel angles (``WheelAngleLeft``/``Right``,
+    taken only with a good sensor status) and derives the column rate (``VDC2``).
+
+    Published: ``fused`` angle and ``fused_rate`` [rad, rad/s], ``column_rate`` [rad/s] (0 when
+    no column sample is fresher than its window: no rate evidence; the timeout handles it) and
+    ``flagged`` (the sensor the filter flags as disagreeing, or None); ``column_angle`` is the
+    last column angle received.
+    """
+
+    name = "sasa_filter"
+    config = SasaFilterConfig
+
+    def __init__(self, node: NodeServices) -> None:
+        super().__init__(node)
+        cfg = node.cfg.sasa_filter
+        v = node.cfg.vehicle
+        self.kf = SasaFilter(cfg, v.track_m, v.wheelbase_m)
+        self.column = ColumnRate(cfg.column_rate_window_s)
+        self.rx_t = node.rx_t
+        self.wheel_new: list[float | None] = [None, None]  # mailbox
+        self.column_angle = 0.0
+        self.fused = 0.0  # published
+        self.fused_rate = 0.0
+        self.column_rate = 0.0
+        self.flagged: str | None = None
+        self._pending: tuple = (0.0, 0.0, 0.0, None)
+
+    def handlers(self) -> dict:
+        return {
+            "WheelAngleLeft": self._rx_wheel_left,
+            "WheelAngleRight": self._rx_wheel_right,
+            "VDC2": self._rx_vdc2,
+        }
+
+    def _rx_wheel_left(self, dec, t: float) -> None:
+        s = dec.signals
+        a = s["WheelAngle"]
+        if a is not None and s.get("SensorStatus") in (0, None):
+            self.wheel_new[0] = a
+            self.rx_t["WheelAngleLeft"] = t
+
+    def _rx_wheel_right(self, dec, t: float) -> None:
+        s = dec.signals
+        a = s["WheelAngle"]
+        if a is not None and s.get("SensorStatus") in (0, None):
+            self.wheel_new[1] = a
+            self.rx_t["WheelAngleRight"] = t
+
+    def _rx_vdc2(self, dec, t: float) -> None:
+        a = dec.signals["SteeringWheelAngle"]
+        if a is not None:
+            self.column_angle = a
+            self.column.update(t, a)
+            self.rx_t["VDC2"] = t
+
+    def start(self, t: float) -> None:
+        self.node.drain("tractor", t)
+        left, right = self.wheel_new
+        self.wheel_new = [None, None]
+        rx = self.rx_t
+        a, w = self.kf.step(t, left, right, t - rx["WheelAngleLeft"], t - rx["WheelAngleRight"])
+        if rx["VDC2"] >= 0.0 and t - rx["VDC2"] > self.column.window:
+            rate = 0.0
+        else:
+            rate = self.column.rate
+        self._pending = (a, w, rate, self.kf.flagged)
+
+    def finish(self, t: float) -> None:
+        self.fused, self.fused_rate, self.column_rate, self.flagged = self._pending
+
+    def clear_faults(self) -> None:
+        self.kf.flagged = None
+        self.flagged = None
+
+    def report(self) -> dict:
+        kf = self.kf
+        return {
+            "filter": {
+                "rejected_left": kf.rejected[0],
+                "rejected_right": kf.rejected[1],
+                "flagged": kf.flagged,
+            }
+        }
+
+
+TASK = SasaFilterTask

@@ -26,8 +26,29 @@ a relay loop that dithers the spool across its overlap while holding (about 1 Hz
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-from firmware_sim.config import SteeringAngleLoopConfig
+import can
+
+from firmware_sim.settings import setting
+from firmware_sim.tasks.base import NodeServices, Task
+from firmware_sim.tasks.cutoff_logic import State
+
+
+@dataclass(frozen=True)
+class SteeringAngleLoopConfig:
+    """``[steering_angle_loop]``: the angle loop's gains, spool limits and overlap."""
+
+    kp: float = setting(0.0, 1.0)
+    ki: float = setting(0.0, 10.0)
+    kd: float = setting(0.0, 1.0)
+    rate_ff: float = setting(0.0, 1.0)
+    integrator_limit_m: float = setting(0.0, 0.05)
+    spool_limit_m: float = setting(1e-5, 0.05)
+    slew_m_s: float = setting(1e-4, 10.0)
+    spool_overlap_m: float = setting(0.0, 0.01)
+    overlap_knee_m: float = setting(1e-7, 0.01)
+    hold_window_deg: float = setting(0.0, 5.0)
 
 
 class SteeringAngleLoop:
@@ -125,3 +146,76 @@ class SteeringAngleLoop:
             x = self.out - self.slew
         self.out = x
         return x
+
+
+class SteeringAngleLoopTask(Task):
+    """100 Hz: the spool set-point from the target (gps_target) and the fused angle and rate
+    (sasa_filter), enabled while the published state is ENGAGED; sends it as
+    ``EHPV_SpoolSetpoint``. With ``record=True`` each job adds a row to the node's trace:
+    (t, state, target, fused, fused rate, spool set-point, drive, column rate)."""
+
+    name = "steering_angle_loop"
+    config = SteeringAngleLoopConfig
+    sends = ("EHPV_SpoolSetpoint",)
+
+    def __init__(self, node: NodeServices) -> None:
+        super().__init__(node)
+        self.loop = SteeringAngleLoop(node.cfg.steering_angle_loop, self.period_s)
+        self.codec = node.codec["tractor"]
+        self.tx = node.mcu.can["tractor"]
+        self.spool_sp = 0.0  # published
+        self._pending = 0.0
+
+    def bind(self) -> None:
+        tasks = self.node.tasks
+        self.cutoff = tasks["cutoff_logic"]
+        self.sasa = tasks["sasa_filter"]
+        self.gps = tasks["gps_target"]
+        self.lvdt = tasks["lvdt_loop"]
+
+    def start(self, t: float) -> None:
+        gps, sasa = self.gps, self.sasa
+        self._pending = self.loop.update(
+            gps.target,
+            gps.target_rate,
+            sasa.fused,
+            sasa.fused_rate,
+            self.cutoff.state == State.ENGAGED,
+        )
+
+    def finish(self, t: float) -> None:
+        self.spool_sp = sp = self._pending
+        state = self.cutoff.state
+        self.tx.queue(
+            self.codec.encode(
+                "EHPV_SpoolSetpoint",
+                {"SpoolSetpoint": sp, "SpoolEnable": int(state == State.ENGAGED)},
+                t,
+            )
+        )
+        node = self.node
+        if node.record:
+            sasa = self.sasa
+            node.trace.append(
+                (
+                    t,
+                    int(state),
+                    self.gps.target,
+                    sasa.fused,
+                    sasa.fused_rate,
+                    sp,
+                    self.lvdt.drive,
+                    sasa.column_rate,
+                )
+            )
+
+    def safe_state(self, t: float, why: str) -> list[can.Message]:
+        self.spool_sp = 0.0
+        if why != "shutdown":
+            self.loop.reset()
+            return []
+        # the loop is left as it is: the final status reports its limit state
+        return [self.codec.encode("EHPV_SpoolSetpoint", {"SpoolSetpoint": 0.0}, t)]
+
+
+TASK = SteeringAngleLoopTask
