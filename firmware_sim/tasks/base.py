@@ -78,6 +78,8 @@ class Task:
         self.node = node
         cfg = node.cfg
         self.period_s = cfg.tasks[self.name].period_s
+        # its own section of the configuration ([<name>] in firmware.toml), if it has one
+        self.section = getattr(cfg, self.name) if self.config is not None else None
         # (every, at) in jobs of this task of each periodic message it sends (dbc.schedule)
         self.slots = {m: slot(m).steps(self.period_s) for m in self.sends + self.sends_some}
         for m in self.sends:

@@ -344,7 +344,7 @@ class CutoffLogicTask(Task):
 
     def __init__(self, node: NodeServices) -> None:
         super().__init__(node)
-        cfg = node.cfg.cutoff_logic
+        cfg = self.section
         self.logic = CutoffLogic(cfg, node.cfg.guidance.mode)
         self.e2e_window = cfg.e2e_window_s
         self.rx_t = node.rx_t

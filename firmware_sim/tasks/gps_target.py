@@ -346,7 +346,7 @@ class GpsTargetTask(Task):
     def __init__(self, node: NodeServices) -> None:
         super().__init__(node)
         cfg = node.cfg
-        v, g = cfg.vehicle, cfg.gps_target
+        v, g = cfg.vehicle, self.section
         self.L = v.wheelbase_m
         self.max_angle = v.max_angle_deg * DEG
         self.mode = cfg.guidance.mode

@@ -125,7 +125,7 @@ class LvdtLoopTask(Task):
 
     def __init__(self, node: NodeServices) -> None:
         super().__init__(node)
-        cfg = node.cfg.lvdt_loop
+        cfg = self.section
         self.loop = LvdtLoop(cfg, self.period_s, node.mcu.pwm)
         self.stroke = cfg.stroke_m
         self.limit = cfg.out_of_range_m

@@ -261,7 +261,7 @@ class SasaFilterTask(Task):
 
     def __init__(self, node: NodeServices) -> None:
         super().__init__(node)
-        cfg = node.cfg.sasa_filter
+        cfg = self.section
         v = node.cfg.vehicle
         self.kf = SasaFilter(cfg, v.track_m, v.wheelbase_m)
         self.column = ColumnRate(cfg.column_rate_window_s)

@@ -160,7 +160,7 @@ class SteeringAngleLoopTask(Task):
 
     def __init__(self, node: NodeServices) -> None:
         super().__init__(node)
-        self.loop = SteeringAngleLoop(node.cfg.steering_angle_loop, self.period_s)
+        self.loop = SteeringAngleLoop(self.section, self.period_s)
         self.codec = node.codec["tractor"]
         self.tx = node.mcu.can["tractor"]
         self.spool_sp = 0.0  # published
