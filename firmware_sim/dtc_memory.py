@@ -40,10 +40,7 @@ class DtcMemory:
         fault conditions present; DTCs that left the active set become previously active."""
         reasons: list[ExitReason] = []
         if fault is not None:
-            present: list[ExitReason] = []
-            if inp is not None:
-                f = cut._integrity_fault(inp)
-                present = ([f] if f is not None else []) + cut._timeouts(inp)
+            present = cut.fault_conditions(inp) if inp is not None else []
             reasons = [fault] + [r for r in dict.fromkeys(present) if r != fault]
             reasons = [r for r in reasons if r.spn > 0]
         for r in self._active:

@@ -146,7 +146,7 @@ class FirmwareNode:
         # executor period: the fastest task with logic, its outputs exact at release + response
         fast = min((i for i, t in enumerate(tasks) if t.runs), key=lambda i: mcu.timings[i].period)
         if step_period is None:
-            self.period = mcu.timings[fast].period / mcu.clock_hz
+            self.period = cfg.tasks[mcu.names[fast]].period_s
             self.offset = (mcu.timings[fast].offset + mcu.schedule.response_of(fast)) / mcu.clock_hz
         else:
             self.period = step_period

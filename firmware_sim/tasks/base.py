@@ -23,9 +23,11 @@ What a task declares (class attributes) and what it may provide (methods):
 - :meth:`answers` / :meth:`commands`: J1939 requests it answers (PGN -> data) and carries out
   (DM3/DM11 -> Acknowledgement control byte);
 - :meth:`bind`: look up the tasks whose outputs it reads, once every task exists;
-- :meth:`safe_state`: put its outputs in the safe state now (``why`` = "watchdog" or
-  "shutdown") and return the frames that announce it; :meth:`clear_faults`: forget its latched
-  fault inputs (an operator's reset was honoured); :meth:`report`: its part of the node report;
+- :meth:`safe_state`: put its outputs in the safe state now and return the frames that
+  announce it (``why``: "watchdog" or "shutdown", asked of every task by the node, or
+  "disengaged", asked of the loops by the cut-off logic when it leaves ENGAGED);
+  :meth:`clear_faults`: forget its latched fault inputs (an operator's reset was honoured);
+  :meth:`report`: its part of the node report;
 - :meth:`check_config`: cross-checks of its section against the rest of the configuration.
 """
 

@@ -194,6 +194,12 @@ class CutoffLogic:
             self._go(t, State.OFF, ExitReason.OPERATOR_DISENGAGE)
         return self.state
 
+    def fault_conditions(self, inp: SafetyInputs) -> list[ExitReason]:
+        """The fault conditions ``inp`` shows now: the first integrity fault (in the order of
+        the table above), then every input timeout; repeats possible."""
+        f = self._integrity_fault(inp)
+        return ([f] if f is not None else []) + self._timeouts(inp)
+
     def _integrity_fault(self, inp: SafetyInputs) -> ExitReason | None:
         if inp.watchdog:
             return ExitReason.WATCHDOG
