@@ -11,8 +11,8 @@ and how long it holds after it differs between the kinds of run, on purpose of w
 scored on; each kind is one :class:`Timing` here:
 
 - :data:`CLOSED_LOOP` (hold 1.5 s): the closed loop over CAN with the firmware's test mode
-  (``tools.scenario.paper_case``: ``ehpv demo``, the closed-loop benchmark; the golden
-  scenarios ``tools/scenarios/paper_*.toml`` carry its durations, rounded to 10 ms). The demo
+  (``tools.cosim.scenario.paper_case``: ``ehpv demo``, the closed-loop benchmark; the golden
+  scenarios ``tools/cosim/scenarios/paper_*.toml`` carry its durations, rounded to 10 ms). The demo
   takes the angle error over the last 0.2 s of the hold, after the firmware's trapezoidal ramp
   and in-position hold have settled.
 - :data:`FIELD_RECORD` (hold 1.0 s): the field-like DAQ records of ``ehpv simulate`` (its rate

@@ -41,7 +41,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if item.get_closest_marker("vcan") is not None:
-        from tools.vcan_vm import vcan_skip_reason
+        from tools.hil.vcan_vm import vcan_skip_reason
 
         reason = vcan_skip_reason()
         if reason:

@@ -9,9 +9,9 @@ from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from firmware_sim.config import load_firmware_config
 from firmware_sim.node import FirmwareNode
 from firmware_sim.sasa_filter import wheels_from_axle
-from tools import channels as ch
-from tools.datafiles import Run
-from tools.diagnosis import Candidate, Param
+from tools.data import channels as ch
+from tools.data.datafiles import Run
+from tools.diagnosis.engine import Candidate, Param
 
 # A short ramp scenario, the base of the campaign tests.
 BASE = """

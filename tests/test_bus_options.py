@@ -5,8 +5,8 @@ import time
 
 import can
 
-from tools import hil_buses
 from tools.cli import main
+from tools.hil import buses as hil_buses
 
 
 def _run_bus():

@@ -16,7 +16,7 @@ import pytest
 
 from dbc import Codec
 from dbc.pycan_adapter import is_simulation_bus, run_node
-from tools.can_log import candump_line, read_log
+from tools.data.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan
 

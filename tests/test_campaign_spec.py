@@ -10,7 +10,7 @@ from dbc.errors import ConfigError
 from tests.helpers import BASE
 from tools.campaign.scenario_file import scenario_toml
 from tools.campaign.spec import campaign_from_dict, run_seeds, sample
-from tools.scenario import scenario_from_dict
+from tools.cosim.scenario import scenario_from_dict
 
 
 def _doc(**over):

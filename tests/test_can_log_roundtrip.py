@@ -13,17 +13,17 @@ import pytest
 from dbc import Codec
 from dbc.errors import ConfigError, DataError
 from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
-from tools.can_log import (
+from tools.cli import main
+from tools.commands.replay import replay_cmd
+from tools.data.can_log import (
     candump_line,
     open_writer,
     read_log,
     record,
-    replay_cmd,
     replay_into,
     replay_to_bus,
     write_log,
 )
-from tools.cli import main
 
 EEC1 = can.Message(
     timestamp=1700000000.123456,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dbc.errors import DataError
-from tools import channels as ch
+from tools.data import channels as ch
 
 
 def test_schema_has_the_issue_channels():

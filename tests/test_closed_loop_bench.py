@@ -2,7 +2,8 @@
 
 import json
 
-from tools.bench_closed_loop import bench_closed_loop_cmd, measure_rtf
+from tools.bench.closed_loop import measure_rtf
+from tools.commands.bench_closed_loop import bench_closed_loop_cmd
 
 
 def test_measure_rtf_reports_positive_factors():
@@ -14,7 +15,7 @@ def test_measure_rtf_reports_positive_factors():
 def test_cli_json_is_just_rtf(monkeypatch):
     from click.testing import CliRunner
 
-    import tools.bench_closed_loop as b
+    import tools.commands.bench_closed_loop as b
 
     monkeypatch.setattr(b, "measure_rtf", lambda daq=False: {"rtf": 21.0, "rtf_wall": 9.0})
     out = CliRunner().invoke(bench_closed_loop_cmd, ["--json"]).output

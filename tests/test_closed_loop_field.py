@@ -2,9 +2,9 @@
 
 import pytest
 
-from tools.cosim import run_scenario
-from tools.scenario import load_scenario
-from tools.scenario_run import path_metrics, run_metrics
+from tools.cosim.engine import run_scenario
+from tools.cosim.run_metrics import path_metrics, run_metrics
+from tools.cosim.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

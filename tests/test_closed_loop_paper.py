@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from tools.cosim import run_scenario
-from tools.demo import ramp_metrics
-from tools.scenario import paper_case
+from tools.cosim.engine import run_scenario
+from tools.cosim.ramp import ramp_metrics
+from tools.cosim.scenario import paper_case
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import pytest
 
 from dbc.errors import DataError
 from tests.helpers import synthetic_run
-from tools import channels as ch
-from tools.datafiles import DataWarning, read_run, write_run
+from tools.data import channels as ch
+from tools.data.datafiles import DataWarning, read_run, write_run
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".mf4"])

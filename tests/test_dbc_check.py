@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from dbc.lint import check_database
-from tools.bench_can import frame_mix, measure
+from tools.bench.can import frame_mix, measure
 from tools.cli import main
 
 BAD_DBC = """VERSION ""

@@ -10,7 +10,7 @@ import pytest
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
 from dbc.wire import CAN_FRAME, SocketcanWire, UdpWire, keep_on_host, wire_for
-from tools import hil_buses
+from tools.hil import buses as hil_buses
 
 
 def _frames(rng, n=200):

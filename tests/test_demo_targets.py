@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 from tools.cli import main
-from tools.demo import (
+from tools.cosim.demo import (
     ENGINE_RPM,
     RATED_GAIN,
     STUDY_RANGES,
     STUDY_TOLERANCE,
     check_cases,
     power_summary,
-    ramp_metrics,
 )
-from tools.scenario import paper_case
+from tools.cosim.ramp import ramp_metrics
+from tools.cosim.scenario import paper_case
 
 
 @pytest.fixture(scope="module")

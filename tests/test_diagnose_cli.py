@@ -8,8 +8,8 @@ import pytest
 from plant.params import load_params
 from tests.helpers import ToyReplay, toy_runs
 from tools.cli import main
-from tools.diagnose_cmd import make_executor
-from tools.diagnosis import diagnose
+from tools.diagnosis.engine import diagnose
+from tools.diagnosis.passes import make_executor
 
 KEYS = {
     "baseline",
@@ -62,7 +62,7 @@ def test_diagnose_files_json_model_and_report(tmp_path, capsys):
 def test_dask_local_cluster_gives_the_same_answer():
     from distributed import LocalCluster
 
-    from tools.diagnosis import NONE
+    from tools.diagnosis.engine import NONE
 
     runs = toy_runs(ToyReplay().candidates()[0], {"delay": 25.0}, seed=4)
     ref = diagnose(runs, ToyReplay(), progress=False)

@@ -3,7 +3,7 @@
 import pytest
 
 from tests.helpers import ToyReplay, toy_runs
-from tools.diagnosis import NONE, diagnose, split_runs
+from tools.diagnosis.engine import NONE, diagnose, split_runs
 
 
 def test_split_keeps_runs_apart():

@@ -17,11 +17,11 @@ import pytest
 from plant.effects import apply_effects
 from plant.params import load_params
 from tools.cli import main
-from tools.datafiles import read_runs
-from tools.diagnose_cmd import diagnose_passes, extended_params, write_model_file
-from tools.diagnosis import FIT_CHANNELS, NONE, Diagnosis, headline
-from tools.hidden_effects import CASES, two_effect_draw
-from tools.simulate import PlantReplay
+from tools.data.datafiles import read_runs
+from tools.diagnosis.engine import FIT_CHANNELS, NONE, Diagnosis, headline
+from tools.diagnosis.hidden_effects import CASES, two_effect_draw
+from tools.diagnosis.passes import diagnose_passes, extended_params, write_model_file
+from tools.diagnosis.replay import PlantReplay
 
 SECRET = 7319  # seed of the hidden ripple level; never passed on
 LIMIT_CYCLE = {"amplitude": 0.25, "frequency": 30.0}
@@ -144,8 +144,8 @@ def test_joint_refit_on_a_dask_cluster_gives_the_same_answer(runs):
     fit as in this process."""
     from distributed import LocalCluster
 
-    from tools.diagnose_cmd import make_executor
-    from tools.diagnosis import diagnose
+    from tools.diagnosis.engine import diagnose
+    from tools.diagnosis.passes import make_executor
 
     hid = hidden_ripple()
     p = apply_effects(

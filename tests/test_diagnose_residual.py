@@ -18,9 +18,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from tools.datafiles import read_runs, write_run
-from tools.diagnose_cmd import diagnose_files
-from tools.hidden_effects import write_runs
+from tools.data.datafiles import read_runs, write_run
+from tools.diagnosis.hidden_effects import write_runs
+from tools.diagnosis.passes import diagnose_files
 
 pytestmark = pytest.mark.slow
 

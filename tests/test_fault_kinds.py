@@ -6,7 +6,7 @@ import pytest
 
 from dbc.errors import ConfigError
 from plant.can_node import PlantNode
-from tools.faults import (
+from tools.cosim.faults import (
     KINDS,
     Babbler,
     MainLoopHang,
@@ -15,7 +15,7 @@ from tools.faults import (
     bus_fault,
     injections,
 )
-from tools.scenario import scenario_from_dict
+from tools.cosim.scenario import scenario_from_dict
 
 
 def _args(kind: str) -> dict:

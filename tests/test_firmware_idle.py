@@ -4,7 +4,7 @@ the next step (the real-time runner calls it in its slack)."""
 import numpy as np
 
 from dbc.virtual_bus import restamped
-from tools import hil_nodes
+from tools.hil import nodes as hil_nodes
 
 
 def _closed_loop(idle_after: float | None, steps: int = 1500):

@@ -25,8 +25,15 @@ import pytest
 
 from plant.effects import CATALOGUE
 from plant.sensors import apparent_frequency
-from tools.diagnose_cmd import diagnose_files
-from tools.hidden_effects import CASES, TOLERANCE, draw, run_simulate, simulate_argv, write_runs
+from tools.diagnosis.hidden_effects import (
+    CASES,
+    TOLERANCE,
+    draw,
+    run_simulate,
+    simulate_argv,
+    write_runs,
+)
+from tools.diagnosis.passes import diagnose_files
 
 pytestmark = pytest.mark.slow
 

@@ -13,7 +13,9 @@ import pytest
 
 from dbc import Codec, load_database
 from dbc.errors import ConfigError, DataError
-from tools import hil, hil_buses, hil_nodes
+from tools.hil import buses as hil_buses
+from tools.hil import nodes as hil_nodes
+from tools.hil import run as hil
 
 
 def _udp_config(tmp_path, base_port):

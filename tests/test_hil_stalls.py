@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from dbc.virtual_bus import restamped
-from tools import hil_nodes
+from tools.hil import nodes as hil_nodes
 
 REPO = Path(__file__).resolve().parent.parent
 

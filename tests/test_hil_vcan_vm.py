@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from tools import vcan_vm
+from tools.hil import vcan_vm
 
 
 def test_guest_script_brings_up_both_buses_and_saves_the_status(tmp_path):

@@ -98,7 +98,7 @@ def test_the_checker_finds_a_cycle():
 
 def test_no_import_cycles():
     graph = import_graph()
-    assert len(graph) > 100 and "tools.hil" in graph["tools.bench_hil"]
+    assert len(graph) > 100 and "tools.hil.run" in graph["tools.bench.hil"]
     assert cycles(graph) == []
 
 
@@ -110,3 +110,28 @@ def test_dependencies_point_one_way():
         if t.split(".")[0] != m.split(".")[0] and t.split(".")[0] not in ALLOWED[m.split(".")[0]]
     ]
     assert wrong == []
+
+
+def test_commands_import_libraries_only():
+    """A command module (``tools/commands/``) imports engines, never another command; no
+    engine imports a command. What two commands share lives in the engine package it belongs to."""
+    graph = import_graph()
+    commands = {m for m in graph if m.startswith("tools.commands.")}
+    assert len(commands) >= 20
+    between = sorted((m, t) for m in commands for t in graph[m] if t in commands)
+    assert between == []
+    upward = sorted((m, t) for m in graph if m not in commands for t in graph[m] if t in commands)
+    assert upward == []
+
+
+def test_every_cli_command_is_a_command_module():
+    from tools.cli import COMMANDS
+
+    def targets(table):
+        for t in table.values():
+            yield from targets(t) if isinstance(t, dict) else [t]
+
+    modules = [t.split(":", 1)[0] for t in targets(COMMANDS)]
+    assert len(modules) >= 25
+    assert [m for m in modules if not m.startswith("tools.commands.")] == []
+    assert all(m in import_graph() for m in modules)

@@ -10,7 +10,7 @@ text the lines counted as no frame are within an independent scan's bounds), or 
 line; never a traceback, never a changed input file.
 
 Outputs: random targets (new, existing file, existing folder, missing folder, under a regular
-file, with and without force) through :mod:`tools.outputs`; the invariant: written completely
+file, with and without force) through :mod:`tools.data.outputs`; the invariant: written completely
 with the umask's mode (or the replaced file's), or refused in one DataError with every existing
 byte unchanged and no temporary file left.
 
@@ -35,7 +35,7 @@ import pytest
 from dbc.errors import DataError
 from tests.helpers import synthetic_run
 from tools.cli import main
-from tools.datafiles import write_run
+from tools.data.datafiles import write_run
 
 N_FILES = int(os.environ.get("EHPV_FUZZ_FILES", "2000"))
 SEED = int(os.environ.get("EHPV_FUZZ_SEED", "1"))
@@ -298,7 +298,7 @@ def test_readers_fuzz(bases, tmp_path, capsys):
 
 
 def test_output_policy_fuzz(tmp_path, capsys):
-    from tools import outputs
+    from tools.data import outputs
 
     rng = np.random.default_rng(SEED)
     umask = outputs.umask()

@@ -14,9 +14,9 @@ import pytest
 
 from dbc.errors import ConfigError, DataError
 from tests.helpers import synthetic_run
-from tools import channels as ch
 from tools.cli import main
-from tools.datafiles import read_record, read_run, write_run
+from tools.data import channels as ch
+from tools.data.datafiles import read_record, read_run, write_run
 
 
 @pytest.fixture(autouse=True)
@@ -350,8 +350,8 @@ def _gapped_csv(path, n=3000, seed=1):
 
 
 def test_pieces_of_one_file_stay_on_one_side_of_the_split(tmp_path):
-    from tools.datafiles import read_runs
-    from tools.diagnosis import split_runs
+    from tools.data.datafiles import read_runs
+    from tools.diagnosis.engine import split_runs
 
     a = _gapped_csv(tmp_path / "a.csv")
     b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")
@@ -369,9 +369,9 @@ def test_pieces_of_one_file_stay_on_one_side_of_the_split(tmp_path):
 def test_the_split_is_in_the_input_account(tmp_path):
     from types import SimpleNamespace
 
-    from tools.datafiles import accounts, read_runs
-    from tools.diagnose_cmd import mark_split
-    from tools.diagnosis import split_runs
+    from tools.data.datafiles import accounts, read_runs
+    from tools.diagnosis.engine import split_runs
+    from tools.diagnosis.passes import mark_split
 
     a = _gapped_csv(tmp_path / "a.csv")
     b = write_run(synthetic_run(n=1500, seed=2), tmp_path / "b.csv")

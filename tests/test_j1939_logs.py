@@ -16,9 +16,9 @@ import pytest
 from dbc.dm1 import PGN_DM1, Dtc, encode_dm1
 from dbc.fast_packet import encode_gnss_position_data, fast_packet_frames
 from dbc.transport import Transport
-from tools.can_log import read_log, write_log
 from tools.cli import main
-from tools.log_formats import CandumpReader, format_of, parse_map
+from tools.data.can_log import read_log, write_log
+from tools.data.log_formats import CandumpReader, format_of, parse_map
 
 ROOT = Path(__file__).resolve().parents[1]
 LAT, LON = 48.137154321987654, 11.575382198765432  # deg, more digits than 1e-7 deg frames carry

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tools import metrics
+from tools.diagnosis import metrics
 
 
 def test_hand_values():

@@ -8,7 +8,7 @@ import can
 
 from dbc import Codec, load_database
 from tools.cli import main
-from tools.monitor import BusMonitor, monitor_buses
+from tools.hil.monitor import BusMonitor, monitor_buses
 
 
 def test_decodes_by_pgn_whatever_the_source_address():

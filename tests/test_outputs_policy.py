@@ -19,7 +19,7 @@ import pytest
 from dbc.errors import DataError
 from tests.helpers import synthetic_run
 from tools.cli import main
-from tools.datafiles import write_run
+from tools.data.datafiles import write_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,12 +78,14 @@ def test_blf_log_is_not_truncated(tmp_path, capsys):
 
 def _no_hil_start(monkeypatch):
     """Make loading a HIL scenario (the first step of any run) fail the test."""
-    from tools import hil
+    import tools.commands.hil as hil_cmd
+    from tools.hil import run as hil
 
     def started(*a, **k):
         raise AssertionError("the outputs were not checked before the run started")
 
     monkeypatch.setattr(hil, "load_hil_scenario", started)
+    monkeypatch.setattr(hil_cmd, "load_hil_scenario", started)
 
 
 def test_hil_run_refuses_existing_logs_before_starting(tmp_path, capsys, monkeypatch):
@@ -195,8 +197,8 @@ def test_every_plot_refuses_an_existing_file_before_the_work(tmp_path, capsys, a
 
 
 def test_out_model_leaves_the_users_tmp_file_alone(tmp_path):
-    from tools.diagnose_cmd import write_model_file
-    from tools.simulate import PlantReplay
+    from tools.diagnosis.passes import write_model_file
+    from tools.diagnosis.replay import PlantReplay
 
     mine = _user_file(tmp_path / "m.toml.tmp", "my notes\n")
     d = types.SimpleNamespace(best=None, train=["a"], held=["b"])
@@ -221,7 +223,7 @@ def test_outputs_have_the_umasks_permissions_and_force_keeps_the_mode(tmp_path):
 
 
 def test_out_model_in_a_missing_folder_is_refused_before_the_diagnosis(tmp_path, capsys):
-    import tools.diagnose_cmd as dc
+    import tools.commands.diagnose as dc
 
     run = write_run(synthetic_run(n=600), tmp_path / "a.csv")
     called = []
@@ -349,12 +351,13 @@ def test_a_fifo_as_input_is_refused_not_waited_on(tmp_path):
 
 
 def test_report_interrupted_is_marked_incomplete(tmp_path, capsys, monkeypatch):
-    import tools.validate_cmd as vc
+    import tools.commands.validate as vc
+    from tools.diagnosis.validation import write_json
 
     run = write_run(synthetic_run(n=600), tmp_path / "a.csv")
 
     def interrupted(out, *a, **k):
-        vc.write_json(out / "validate.json", {"partial": True})
+        write_json(out / "validate.json", {"partial": True})
         raise KeyboardInterrupt
 
     monkeypatch.setattr(vc, "write_validation_report", interrupted)
@@ -397,7 +400,7 @@ def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
 
 
 def test_strict_json_maps_nan_to_null():
-    from tools.outputs import dumps
+    from tools.data.outputs import dumps
 
     text = dumps({"r2": float("nan"), "x": [np.float64("inf"), 1.5, np.int64(3)]})
     assert json.loads(text) == {"r2": None, "x": [None, 1.5, 3]}
@@ -441,7 +444,7 @@ def test_replay_node_json_is_strict(tmp_path, capsys):
 
 
 def test_monitor_json_is_strict(tmp_path, capsys, monkeypatch):
-    from tools import monitor
+    import tools.commands.monitor as monitor
 
     class Odd:
         def summary(self, end=None):
@@ -459,7 +462,7 @@ def test_monitor_json_is_strict(tmp_path, capsys, monkeypatch):
 
 
 def test_hil_json_is_strict(tmp_path, capsys, monkeypatch):
-    from tools import hil
+    import tools.commands.hil as hil
 
     monkeypatch.setattr(hil, "run_hil", lambda *a, **k: {"lateness_ms": ODD})
     rc, out, err = _cli(capsys, "hil", "run", "--interface", "virtual", "--json")
@@ -479,8 +482,8 @@ def test_hil_json_is_strict(tmp_path, capsys, monkeypatch):
 
 
 def test_channel_sidecar_is_replaced_atomically(tmp_path, monkeypatch):
-    from tools import log_formats, outputs
-    from tools.can_log import read_log
+    from tools.data import log_formats, outputs
+    from tools.data.can_log import read_log
 
     log = write_run(synthetic_run(n=200), tmp_path / "a.log")
     frames = [m for m in read_log(log)]
@@ -490,7 +493,7 @@ def test_channel_sidecar_is_replaced_atomically(tmp_path, monkeypatch):
     side = log_formats.sidecar_path(blf)
     side.write_text('{"format": "ehpv channel map", "channels": {"0": "old"}}\n')
     os.link(side, tmp_path / "linked.json")  # a rename leaves the linked copy as it was
-    from tools.can_log import write_log
+    from tools.data.can_log import write_log
 
     write_log(blf, frames)
     assert json.loads(side.read_text())["channels"] == {"0": "tractor", "1": "steering_io"}
@@ -517,7 +520,7 @@ def test_floor_out_leaves_the_users_tmp_file_alone(tmp_path):
     """The benchmark's floor process writes by the policy too: no fixed ``.tmp`` name."""
     from click.testing import CliRunner
 
-    from tools.rt_floor import floor_cmd
+    from tools.hil.rt_floor import floor_cmd
 
     out = tmp_path / "f.json"
     mine = _user_file(tmp_path / "f.json.tmp")

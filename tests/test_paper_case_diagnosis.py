@@ -20,10 +20,10 @@ import pytest
 
 from plant.params import load_params
 from tools.cli import main
-from tools.datafiles import read_runs
-from tools.diagnose_cmd import diagnose_passes, extended_params, write_model_file
-from tools.simulate import PlantReplay
-from tools.validate_cmd import validate_runs
+from tools.data.datafiles import read_runs
+from tools.diagnosis.passes import diagnose_passes, extended_params, write_model_file
+from tools.diagnosis.replay import PlantReplay
+from tools.diagnosis.validation import validate_runs
 
 pytestmark = pytest.mark.slow
 

@@ -5,10 +5,10 @@ import math
 import pytest
 
 from plant.paper_matrix import CLOSED_LOOP, FIELD_RECORD, RAMPS, field_cases
-from tools.bench_diagnose import paper_matrix
-from tools.demo import paper_cases
-from tools.scenario import load_scenario
-from tools.simulate import parse_scenario
+from tools.bench.diagnose import paper_matrix
+from tools.cosim.demo import paper_cases
+from tools.cosim.field_runs import parse_scenario
+from tools.cosim.scenario import load_scenario
 
 
 def test_eighteen_cases_in_the_study_order_for_every_consumer():

@@ -1,9 +1,10 @@
-"""tools.preflight: the budget verdict, its one line, and the time scale that would hold."""
+"""tools.hil.preflight: the budget verdict, its one line, and the time scale that would hold."""
 
 import pytest
 
 from dbc.errors import ConfigError
-from tools import hil_nodes, preflight
+from tools.hil import nodes as hil_nodes
+from tools.hil import preflight
 
 
 def _doc(work_p99_ms, lat_p99_ms=0.05, lat_max_ms=0.5, time_scale=1.0):

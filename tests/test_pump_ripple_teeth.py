@@ -16,8 +16,8 @@ from concurrent.futures import ProcessPoolExecutor
 import pytest
 
 from plant.sensors import apparent_frequency
-from tools.diagnose_cmd import diagnose_files
-from tools.hidden_effects import run_simulate
+from tools.diagnosis.hidden_effects import run_simulate
+from tools.diagnosis.passes import diagnose_files
 
 pytestmark = pytest.mark.slow
 

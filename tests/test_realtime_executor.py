@@ -9,7 +9,7 @@ import pytest
 
 from dbc import Codec, load_database
 from dbc.errors import ConfigError
-from tools.realtime import MessageNames, PeriodStats, RealtimeRunner, is_simulation
+from tools.hil.realtime import MessageNames, PeriodStats, RealtimeRunner, is_simulation
 
 
 class _Counter:

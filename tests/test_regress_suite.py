@@ -5,7 +5,7 @@ import json
 import pytest
 
 from tools.cli import main
-from tools.regress import GOLDEN_DIR, SUITE, compare, read_golden, run_suite, write_golden
+from tools.cosim.regress import GOLDEN_DIR, SUITE, compare, read_golden, run_suite, write_golden
 
 NAME = "paper_900_016_left"
 
@@ -43,8 +43,8 @@ def test_changing_one_firmware_gain_is_caught(golden):
 
 
 def test_missing_golden_fails(tmp_path):
-    from tools.cosim import run_scenario
-    from tools.scenario import paper_case
+    from tools.cosim.engine import run_scenario
+    from tools.cosim.scenario import paper_case
 
     res = run_scenario(paper_case(900.0, 0.16, 16.0, "left"))
     r = compare("nothing_here", res, tmp_path)

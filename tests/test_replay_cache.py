@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from tests.helpers import synthetic_run
-from tools.diagnosis import NONE
-from tools.replay_cache import REPLAYS, ReplayCache, digest
-from tools.simulate import PlantReplay
+from tools.diagnosis.engine import NONE
+from tools.diagnosis.replay import PlantReplay
+from tools.diagnosis.replay_cache import REPLAYS, ReplayCache, digest
 
 
 def test_lru_budget_and_a_fresh_dict_each_time():

@@ -9,8 +9,8 @@ import pytest
 
 from plant.sensor_effects import first_order_lag, inverse_lag
 from plant.sensors import apparent_frequency
-from tools.datafiles import Run
-from tools.residual_account import account, hold_step
+from tools.data.datafiles import Run
+from tools.diagnosis.residual_account import account, hold_step
 
 FS = 1000.0
 CH = ("pressure_a", "flow_a", "wheel_angle_left")
@@ -108,7 +108,7 @@ def test_matched_frequency_refits_a_limit_cycle_the_model_has_slightly_off():
     """The model's oscillation at 30.019 Hz (amplitude-modulated over each record, its own
     phase), the data's at 30 Hz with the pump's ripple and white noise beside it: the refit
     lands within 2 mHz of 30 Hz."""
-    from tools.signatures import matched_frequency
+    from tools.diagnosis.signatures import matched_frequency
 
     rng = np.random.default_rng(8)
     records = []

@@ -1,11 +1,11 @@
-"""tools.rt_floor: the machine's timing floor, the scheduling it grants, and load on purpose."""
+"""tools.hil.rt_floor: the machine's timing floor, the scheduling it grants, and load on purpose."""
 
 import os
 import time
 
 import pytest
 
-from tools import rt_floor
+from tools.hil import rt_floor
 
 
 def test_floor_loop_reports_lateness_and_interval_deviation_of_every_wakeup():

@@ -17,8 +17,8 @@ import math
 import numpy as np
 import pytest
 
-from tools.cosim import run_scenario
-from tools.scenario import SCENARIO_DIR, load_scenario
+from tools.cosim.engine import run_scenario
+from tools.cosim.scenario import SCENARIO_DIR, load_scenario
 
 REACTION = 0.020  # s, fault detectable -> cut-off closed and spool neutral at the plant
 
@@ -142,7 +142,7 @@ def _run(name, cache):
 
 
 def test_every_fault_kind_has_a_shipped_scenario():
-    from tools.scenario import FAULT_KINDS
+    from tools.cosim.scenario import FAULT_KINDS
 
     kinds = {load_scenario(SCENARIO_DIR / f"{n}.toml").faults[0].kind for n in EXPECTED}
     assert kinds == set(FAULT_KINDS) - {"bus_off"}

@@ -6,7 +6,7 @@ import pytest
 
 from dbc.errors import ConfigError
 from plant.paper_matrix import CLOSED_LOOP
-from tools.scenario import SCENARIO_DIR, load_scenario, paper_case, scenario_from_dict
+from tools.cosim.scenario import SCENARIO_DIR, load_scenario, paper_case, scenario_from_dict
 
 BASE = {
     "scenario": {"name": "t", "duration_s": 5.0},
@@ -75,7 +75,7 @@ def test_a_ramp_given_its_hold_lasts_the_wait_the_ramp_and_the_hold():
 def test_the_hold_is_the_end_of_the_run(tmp_path):
     """The runner holds the target for hold_s after the ramp: the trace ends there, at the
     target."""
-    from tools.cosim import run_scenario
+    from tools.cosim.engine import run_scenario
 
     f = tmp_path / "hold.toml"
     f.write_text(
@@ -198,7 +198,7 @@ def test_cli_reports_bad_scenario_in_one_line(tmp_path, capsys):
 
     bad = tmp_path / "bad.toml"
     bad.write_text('[scenario]\nname = "x"\nduration_s = 1.0\n[steering]\nmode = "idle"\nfoo = 1\n')
-    pytest.importorskip("tools.scenario_run")
+    pytest.importorskip("tools.cosim.run_metrics")
     assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "steering.foo" in err[0]

@@ -3,7 +3,7 @@
 import json
 
 from tools.cli import main
-from tools.scenario import SCENARIO_DIR
+from tools.cosim.scenario import SCENARIO_DIR
 
 
 def test_run_fault_scenario_json_and_plot(tmp_path, capsys):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tools import signatures as sg
+from tools.diagnosis import signatures as sg
 
 DT = 1e-3
 

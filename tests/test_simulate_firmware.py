@@ -18,13 +18,14 @@ import pytest
 
 from plant.effects import CATALOGUE
 from plant.params import load_params
-from tools import hidden_effects as single
 from tools.cli import main
-from tools.diagnose_cmd import diagnose_files
-from tools.diagnosis import NONE
-from tools.hidden_effects import TOLERANCE, draw
-from tools.simulate import PlantReplay, firmware_field_run, parse_scenario
-from tools.validate_cmd import validate_runs
+from tools.cosim.field_runs import firmware_field_run, parse_scenario
+from tools.diagnosis import hidden_effects as single
+from tools.diagnosis.engine import NONE
+from tools.diagnosis.hidden_effects import TOLERANCE, draw
+from tools.diagnosis.passes import diagnose_files
+from tools.diagnosis.replay import PlantReplay
+from tools.diagnosis.validation import validate_runs
 
 SECRET = 881  # base of the seeds of the hidden magnitudes; never passed on
 DELAY_MAX = 0.04  # s: a longer command delay trips the firmware's spool-tracking monitor

@@ -1,8 +1,8 @@
 """SocketCAN (vcan0 = tractor, vcan1 = steering I/O): plant and firmware as separate processes.
 
-Run inside the CI VM (``python3 -m tools.vcan_vm test``) or on any Linux box with vcan0/vcan1.
+Run inside the CI VM (``python3 -m tools.commands.vm test``) or on any Linux box with vcan0/vcan1.
 The guest is emulated and slow, so the nodes run at a time scale (simulated s per wall s) chosen
-from the preflight's figures measured here, inside the guest (:mod:`tools.preflight`): the
+from the preflight's figures measured here, inside the guest (:mod:`tools.hil.preflight`): the
 largest scale that holds (each node's wake-up p99 + step work p99 within half the period), at
 most 1 (``EHPV_TIME_SCALE`` overrides it). Below the declared
 minimum ``MIN_SCALE`` the closed loop cannot be run meaningfully: the test then skips with the
@@ -28,7 +28,9 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
-from tools import hil, hil_buses, hil_nodes
+from tools.hil import buses as hil_buses
+from tools.hil import nodes as hil_nodes
+from tools.hil import run as hil
 
 pytestmark = pytest.mark.vcan
 
@@ -49,7 +51,7 @@ def _choose_scale() -> tuple[float, dict | None]:
     given = os.environ.get("EHPV_TIME_SCALE")
     if given:
         return float(given), None
-    from tools import preflight
+    from tools.hil import preflight
 
     sc = hil_nodes.load_hil_scenario(SCENARIO, None)
     pre = preflight.measure(sc, ("plant", "firmware"), time_scale=1.0)

@@ -29,8 +29,8 @@ run ruff-format python3 -m ruff format --check .
 run host-cpu python3 -m pytest -q -rfE -n auto --dist loadfile -m "not vcan and not realtime" \
   --durations=25 "$@"
 run host-realtime python3 -m pytest -q -rfE -m "realtime and not vcan" --durations=10 "$@"
-if [ -f tools/vcan_vm.py ]; then
-  run vcan python3 -m tools.vcan_vm test
+if [ -f tools/hil/vcan_vm.py ]; then
+  run vcan python3 -m tools.commands.vm test
 fi
 echo "==================== ehpv test summary ===================="
 for name in ruff-check ruff-format host-cpu host-realtime vcan; do

@@ -5,7 +5,7 @@ the 18 cases, rising with engine speed and rate. ``ehpv demo`` gives 227 to 786 
 maximum at the end of each ramp, +2 % from 900 to 2200 rpm at 0.26 rad/s. This script runs the
 four corner cases (900 / 2200 rpm x 16 deg at 0.16 / 54 deg at 0.26 rad/s, left turn) through
 the firmware closed loop, as the demo does, once per candidate, each at or beyond its physical
-bound, and prints the demo's figures in the study's window (:func:`tools.demo.ramp_metrics`):
+bound, and prints the demo's figures in the study's window (:func:`tools.cosim.ramp.ramp_metrics`):
 
 - ``nominal``: the plant and firmware as they are.
 - ``step``: the controller's initial angular-velocity input applied at once (the test mode's
@@ -41,9 +41,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent.parent))
 
-from tools.cosim import run_scenario
-from tools.demo import ramp_metrics
-from tools.scenario import paper_case
+from tools.cosim.engine import run_scenario
+from tools.cosim.ramp import ramp_metrics
+from tools.cosim.scenario import paper_case
 
 STEP = {"guidance": {"test_ramp": {"accel_rad_s2": 1e6}}}
 CANDIDATES = {

@@ -2,8 +2,8 @@
 
 ``tests/test_diagnose_passes.py::test_two_hidden_effects_are_both_found`` draws 10 pairs from
 one seed and requires 8 found. This script makes the same draws
-(:func:`tools.hidden_effects.two_effect_draw`) from other seeds, diagnoses each pair in passes
-from the nominal model and prints every outcome and the count. Run from the repository root
+(:func:`tools.diagnosis.hidden_effects.two_effect_draw`) from other seeds, diagnoses each pair in
+passes from the nominal model and prints every outcome and the count. Run from the repository root
 (about 4 min for 30 draws on 2 cores)::
 
     python docs/experiments/two_effect_draws.py [--seeds 1,2,3] [--draws 10]
@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tools.hidden_effects import two_effect_draw
+from tools.diagnosis.hidden_effects import two_effect_draw
 
 
 def main() -> None:

@@ -6,9 +6,9 @@ fault) and ``inf`` where the run never reached it (never converged, never safe).
 on a ``nan`` figure is "n/a"; ``inf`` fails a ``max`` bound.
 
 - ``xte_rms_m`` / ``xte_max_m`` / ``convergence_distance_m``: the field-run figures of
-  :func:`tools.scenario_run.path_metrics` (RMS and peak after the first 30 m after engagement).
+  :func:`tools.cosim.run_metrics.path_metrics` (RMS and peak after the first 30 m after engagement).
 - ``angle_error_deg``, ``rate_achieved_rad_s``, ``max_spool_pct``, ``max_power_w``: the
-  paper test mode's figures of :func:`tools.demo.ramp_metrics` (final angle error: mean of the
+  paper test mode's figures of :func:`tools.cosim.ramp.ramp_metrics` (final angle error: mean of the
   last 0.2 s against the target).
 - ``overshoot_deg``: ramp mode, the largest front-axle angle beyond the target in the ramp's
   direction after engagement (0 if none).
@@ -83,19 +83,19 @@ def _false_trips(res: Any) -> float:
 
 
 def run_figures(res: Any, wanted: tuple[str, ...]) -> dict[str, float]:
-    """The ``wanted`` metrics of one :class:`tools.cosim.CosimResult`."""
+    """The ``wanted`` metrics of one :class:`tools.cosim.engine.CosimResult`."""
     sc = res.scenario
     out: dict[str, float] = {}
     if any(m in _PATH for m in wanted):
         if sc.mode in ("path", "guidance"):
-            from tools.scenario_run import path_metrics
+            from tools.cosim.run_metrics import path_metrics
 
             out.update({k: v for k, v in path_metrics(sc, res.trace).items() if k in _PATH})
         else:
             out.update(dict.fromkeys(_PATH, math.nan))
     if any(m in _RAMP for m in wanted):
         if sc.mode == "ramp":
-            from tools.demo import ramp_metrics
+            from tools.cosim.ramp import ramp_metrics
 
             out.update({k: v for k, v in ramp_metrics(sc, res.trace).items() if k in _RAMP})
         else:

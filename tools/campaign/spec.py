@@ -69,7 +69,7 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools.campaign.metrics import METRICS
-from tools.scenario import (
+from tools.cosim.scenario import (
     FAULT_KINDS,
     SCENARIO_DIR,
     _section,

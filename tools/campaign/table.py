@@ -17,7 +17,7 @@ from typing import Any
 
 from dbc.errors import DataError
 from tools.campaign.spec import Campaign
-from tools.outputs import write_text
+from tools.data.outputs import write_text
 
 
 def cell(v: Any) -> str:

@@ -29,15 +29,15 @@ def warm(camp: Campaign | None = None) -> float:
     t0 = time.perf_counter()
     import firmware_sim.node  # noqa: F401
     import plant.model  # noqa: F401
-    import tools.cosim
-    import tools.demo
-    import tools.scenario_run
-    from tools.scenario import scenario_from_dict
+    import tools.cosim.demo
+    import tools.cosim.engine
+    import tools.cosim.run_metrics
+    from tools.cosim.scenario import scenario_from_dict
 
     if camp is not None:
         doc, _ = sample(camp, 0)
         with contextlib.suppress(ConfigError):  # such a run reports its own error
-            tools.cosim.build(scenario_from_dict(doc, source=camp.source))
+            tools.cosim.engine.build(scenario_from_dict(doc, source=camp.source))
     gc.collect()
     gc.freeze()
     return time.perf_counter() - t0
@@ -49,8 +49,8 @@ def run_one(camp: Campaign, run: int) -> dict[str, Any]:
 
     A plant that diverges is a failed run (every requirement "fail", the reason in
     ``trace_sha256``); a sampled value the scenario schema refuses is the campaign's error."""
-    from tools.cosim import run_scenario
-    from tools.scenario import scenario_from_dict
+    from tools.cosim.engine import run_scenario
+    from tools.cosim.scenario import scenario_from_dict
 
     t0, c0 = time.perf_counter(), time.process_time()
     doc, row = sample(camp, run)

@@ -1,0 +1,1 @@
+"""The benchmark engines behind ``ehpv bench ...``: each measures and returns its figures."""

@@ -1,0 +1,119 @@
+"""``ehpv bench hil-steps``: where one real-time step of each node spends its time.
+
+Both nodes of the paper case (plant and firmware, throwaway copies) are stepped in lock-step in
+this process, each on its own pair of udp_multicast buses of a private group, with a pause
+between steps as in a run (caches as cold as in a run), through the real-time runner's own
+methods (:class:`tools.hil.realtime.RealtimeRunner`). Each step is split into its stages, timed on
+the thread's CPU clock (time the process is preempted does not count) and on the wall clock:
+
+- ``rx``: ``select`` and reading every frame waiting, decoding it and handing it to the node;
+- ``step``: ``node.step``;
+- ``idle``: the firmware's slow tasks run after the output (``FirmwareNode.idle``; wire path);
+- ``pack``: building what goes on the socket; ``send``: the system calls.
+
+Two paths, alternated in blocks of 100 steps so that both see the same machine:
+``python-can`` (``bus.recv`` / ``bus.send``, msgpack per frame, the firmware's slow tasks inside
+its next step: the runner before :mod:`dbc.wire`) and ``wire`` (:mod:`dbc.wire` and the idle
+hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
++ pack + send: the step's own work; idle apart).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+STAGES = ("rx", "step", "idle", "pack", "send", "total")
+PATHS = ("python-can", "wire")
+BLOCK = 100
+
+
+def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
+    """Lock-step both nodes ``steps`` times; figures per node, path and stage (module doc)."""
+    from tools.hil import buses as hil_buses
+    from tools.hil import nodes as hil_nodes
+    from tools.hil import run as hil
+    from tools.hil.realtime import RealtimeRunner
+
+    sc = hil_nodes.load_hil_scenario("paper_1400_021_left", steps * 1e-3 + 0.01)
+    hil.warm_up_plant(sc)
+    nodes = hil_nodes.build_nodes(sc)
+    pn, fn = nodes["plant_node"], nodes["firmware_node"]
+    specs = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))
+    buses = {r: {n: s.open() for n, s in specs.items()} for r in ("plant", "firmware")}
+    runners = {
+        "plant": RealtimeRunner(pn, buses["plant"], filter_own=True, budget_s=0.5e-3),
+        "firmware": RealtimeRunner(fn, buses["firmware"], filter_own=True, budget_s=0.25e-3),
+    }
+    wires = {}
+    for role, r in runners.items():
+        for n, b in r.buses.items():
+            r._fds[b.fileno()] = n
+        wires[role] = dict(r._wires)
+        r._t0 = time.monotonic()
+        r._epoch = time.time()
+    cpu = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}
+    wall = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}
+    tn, pc = time.thread_time_ns, time.perf_counter_ns
+
+    def one(role: str, path: str, t: float) -> None:
+        r = runners[role]
+        node = r.node
+        c0, w0 = tn(), pc()
+        r._poll(0.0)
+        c1, w1 = tn(), pc()
+        frames = node.step(t)
+        c2, w2 = tn(), pc()
+        items = [it for it in map(r._prepare, frames or ()) if it is not None]
+        c3, w3 = tn(), pc()
+        sent = [r._emit(it) for it in items]
+        r._logged(items, sent)
+        c4, w4 = tn(), pc()
+        if path == "wire" and hasattr(node, "idle"):
+            node.idle(t + 0.25e-3)
+        c5, w5 = tn(), pc()
+        for key, a, b in (
+            ("rx", 0, 1),
+            ("step", 1, 2),
+            ("pack", 2, 3),
+            ("send", 3, 4),
+            ("idle", 4, 5),
+            ("total", 0, 4),
+        ):
+            cs, ws = (c0, c1, c2, c3, c4, c5), (w0, w1, w2, w3, w4, w5)
+            cpu[(role, path, key)].append(cs[b] - cs[a])
+            wall[(role, path, key)].append(ws[b] - ws[a])
+
+    try:
+        for k in range(steps):
+            path = PATHS[(k // BLOCK) % 2]
+            for role, r in runners.items():
+                r._wires = wires[role] if path == "wire" else dict.fromkeys(wires[role])
+            t = k * 1e-3
+            one("plant", path, t)
+            time.sleep(pause_s)
+            one("firmware", path, t + fn.offset)
+            time.sleep(pause_s)
+    finally:
+        for bs in buses.values():
+            for b in bs.values():
+                b.shutdown()
+    out: dict[str, Any] = {"steps": steps, "pause_s": pause_s, "nodes": {}}
+    for role in runners:
+        out["nodes"][role] = {}
+        for path in PATHS:
+            fig = {}
+            for s in STAGES:
+                c = np.asarray(cpu[(role, path, s)][BLOCK:]) / 1e3  # the first block warms up
+                w = np.asarray(wall[(role, path, s)][BLOCK:]) / 1e3
+                fig[s] = {
+                    "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
+                    "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
+                    "wall_p50_us": round(float(np.percentile(w, 50)), 1),
+                    "wall_p99_us": round(float(np.percentile(w, 99)), 1),
+                }
+            out["nodes"][role][path] = fig
+    out["firmware_history"] = [list(h) for h in fn.report()["history"]]
+    return out

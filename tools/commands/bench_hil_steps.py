@@ -1,0 +1,26 @@
+"""``ehpv bench hil-steps``: the cost of each stage of one real-time node step."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from tools.bench.hil_steps import measure
+
+
+@click.command("hil-steps")
+@click.option("--steps", type=click.IntRange(400, 100_000), default=4000, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
+    """Per-stage cost of one real-time step of each node: python-can path vs dbc.wire path."""
+    doc = measure(steps)
+    if as_json:
+        click.echo(json.dumps(doc, indent=1))
+        return
+    for role, paths in doc["nodes"].items():
+        for path, fig in paths.items():
+            cells = ", ".join(
+                f"{s} {v['cpu_p50_us']:.0f}/{v['cpu_p99_us']:.0f}" for s, v in fig.items()
+            )
+            click.echo(f"{role:8s} {path:10s} cpu p50/p99 [us]: {cells}")
