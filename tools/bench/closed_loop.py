@@ -23,6 +23,7 @@ def measure_rtf(
     field_seconds: float = 20.0, daq: bool = False, repeat: int = 3
 ) -> dict[str, float]:
     """Run the benchmark scenarios; return rtf overall and per scenario (CPU and wall)."""
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import build
 
     warm = paper_case(900.0, 0.16, 16.0, "left")

@@ -38,6 +38,7 @@ def _half(runs: list[Run]) -> list[Run]:
 
 def bench(duration: float = 8.0, workers: int | None = None, seed: int = 0) -> dict:
     """Generate, diagnose all and half the data; return the timings and the verdict."""
+    # lazy: scipy and the numba plant: loaded when the benchmark runs
     from tools.diagnosis.passes import diagnose_runs, make_executor
 
     t0 = time.perf_counter()

@@ -32,6 +32,7 @@ BLOCK = 100
 
 def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     """Lock-step both nodes ``steps`` times; figures per node, path and stage (module doc)."""
+    # lazy: python-can and the nodes: loaded when the benchmark runs, not for --help
     from tools.hil import buses as hil_buses
     from tools.hil import nodes as hil_nodes
     from tools.hil import run as hil

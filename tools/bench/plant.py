@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from plant.params import load_params
+
 RPM = np.pi / 30.0
 
 
@@ -39,7 +41,7 @@ def field_like_command(duration: float = 10.0, dt: float = 1e-3, seed: int = 0):
 
 
 def bench(seconds: float = 10.0, reps: int = 7) -> dict:
-    from plant.params import load_params
+    # lazy: numba kernels and scipy: loaded when the benchmark runs, not for --help
     from plant.reference import nrmse, solve_reference
     from plant.simulate import run_open_loop, settled_state
 

@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from tqdm import tqdm
+
 from dbc.errors import ConfigError
 from tools.campaign.spec import Campaign
 from tools.campaign.worker import run_batch, warm
@@ -109,7 +111,6 @@ def execute(
 
 def progress_bar(total: int, initial: int, desc: str) -> Any:
     """A tqdm bar on stderr when it is a terminal (else nothing is drawn)."""
-    from tqdm import tqdm
 
     return tqdm(
         total=total,

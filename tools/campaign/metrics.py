@@ -28,6 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from tools.cosim.ramp import ramp_metrics
+from tools.cosim.run_metrics import path_metrics
+
 _PATH = ("xte_rms_m", "xte_max_m", "convergence_distance_m")
 _RAMP = ("angle_error_deg", "rate_achieved_rad_s", "max_spool_pct", "max_power_w")
 
@@ -88,15 +91,11 @@ def run_figures(res: Any, wanted: tuple[str, ...]) -> dict[str, float]:
     out: dict[str, float] = {}
     if any(m in _PATH for m in wanted):
         if sc.mode in ("path", "guidance"):
-            from tools.cosim.run_metrics import path_metrics
-
             out.update({k: v for k, v in path_metrics(sc, res.trace).items() if k in _PATH})
         else:
             out.update(dict.fromkeys(_PATH, math.nan))
     if any(m in _RAMP for m in wanted):
         if sc.mode == "ramp":
-            from tools.cosim.ramp import ramp_metrics
-
             out.update({k: v for k, v in ramp_metrics(sc, res.trace).items() if k in _RAMP})
         else:
             out.update(dict.fromkeys(_RAMP, math.nan))

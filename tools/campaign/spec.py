@@ -68,6 +68,8 @@ from typing import Any
 import numpy as np
 
 from dbc.errors import ConfigError
+from plant.effects import CATALOGUE
+from plant.params import BY_KEY
 from tools.campaign.metrics import METRICS
 from tools.cosim.scenario import (
     FAULT_KINDS,
@@ -248,8 +250,6 @@ def apply_values(camp: Campaign, base: dict, drawn: dict[str, Any]) -> dict:
 def _target(src: str, where: str, raw: dict) -> tuple[str, tuple[str, ...], float, float]:
     """Where a target acts and the range the plant or effect schema allows (nan if checked
     only through the scenario schema)."""
-    from plant.effects import CATALOGUE
-    from plant.params import BY_KEY
 
     target = raw["target"]
     head, _, rest = target.partition(".")

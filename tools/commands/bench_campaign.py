@@ -13,6 +13,7 @@ import click
 
 from dbc.errors import ConfigError
 from tools.bench.campaign import run_campaign
+from tools.data.outputs import dumps
 
 
 @click.command("campaign")
@@ -64,8 +65,6 @@ def bench_campaign_cmd(spec: str, runs: int, workers: int, pairs: int, as_json: 
         },
     }
     if as_json:
-        from tools.data.outputs import dumps
-
         click.echo(dumps(doc, indent=2))
     else:
         click.echo(

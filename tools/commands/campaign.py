@@ -40,8 +40,10 @@ import click
 
 from dbc.errors import ConfigError
 from tools.campaign.engine import execute, progress_bar
+from tools.campaign.report import pass_rates, write_report
 from tools.campaign.spec import load_campaign
 from tools.campaign.table import ResultTable, read_table
+from tools.data.outputs import check_folder, report_folder, write_json
 
 
 def _execution(stats: dict[str, Any], results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -116,8 +118,6 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
         raise ConfigError(f"--worst {worst}: expected 0 or more")
     rep_dir = None
     if report:
-        from tools.data.outputs import check_folder
-
         rep_dir = check_folder(report, force)  # before any run: a bad target costs nothing
     path = Path(out) if out else Path(f"{camp.name}.csv")
     table = ResultTable(path, camp, resume=resume, force=force)
@@ -152,7 +152,6 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
     bar.close()
     table.close(sort=True)
     rows = [r for r in read_table(path, camp) if r["run"] < camp.runs]  # a longer table: its prefix
-    from tools.campaign.report import pass_rates
 
     doc: dict[str, Any] = {
         "campaign": camp.name,
@@ -166,9 +165,6 @@ def campaign_cmd(spec: str, runs: int | None, workers: int | None, scheduler: st
         "report": None,
     }
     if rep_dir is not None:
-        from tools.campaign.report import write_report
-        from tools.data.outputs import report_folder, write_json
-
         with report_folder(rep_dir, force=True) as folder:  # checked above; INCOMPLETE until done
             summary = write_report(camp, rows, folder, worst)
             write_json(folder / "summary.json", {**summary, "execution": doc["execution"]}, True)

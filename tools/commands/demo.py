@@ -7,6 +7,7 @@ import json
 import click
 
 from tools.cosim.demo import check_cases, plot_demo, run_demo
+from tools.data.outputs import check_figure
 
 
 @click.command("demo")
@@ -22,7 +23,6 @@ from tools.cosim.demo import check_cases, plot_demo, run_demo
 @click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
 def demo_cmd(as_json: bool, plot_path: str | None, jobs: int, force: bool) -> int:
     """The paper's 18-case steering test, firmware and plant closed over CAN in virtual time."""
-    from tools.data.outputs import check_figure
 
     if plot_path:
         check_figure(plot_path, force)

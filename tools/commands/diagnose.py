@@ -6,6 +6,7 @@ from __future__ import annotations
 import click
 
 from dbc.errors import ConfigError
+from plant.params import load_params
 from tools.data import outputs
 from tools.data.datafiles import accounts, read_runs
 from tools.diagnosis.engine import Diagnosis
@@ -18,6 +19,7 @@ from tools.diagnosis.passes import (
     write_diagnosis_report,
     write_model_file,
 )
+from tools.diagnosis.replay import PlantReplay
 from tools.diagnosis.validation import write_json
 
 
@@ -95,9 +97,6 @@ def diagnose_cmd(
     entry per pass: its base model, verdict, selected effect and held-out gain), ``overall``
     (held-out error of the starting model against the final one) and ``model_file`` (the
     final model)."""
-    from plant.params import load_params
-    from tools.diagnosis.replay import PlantReplay
-
     if passes < 1:  # before anything is read or written (diagnose_passes checks it too)
         raise ConfigError(f"--passes {passes}: expected 1 or more")
     if out_model:  # every output is checked before the diagnosis runs

@@ -12,10 +12,11 @@ import json
 
 import click
 
+from plant.effects import CATALOGUE
+
 
 def catalogue_json() -> list[dict]:
     """The catalogue as plain data (engineering units, as on the command line)."""
-    from plant.effects import CATALOGUE
 
     return [
         {

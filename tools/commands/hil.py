@@ -12,6 +12,7 @@ from typing import Any
 
 import click
 
+from dbc.errors import SignalError
 from tools.data import outputs
 from tools.hil.buses import (
     BusSpec,
@@ -274,7 +275,5 @@ def hil_run_cmd(**kw) -> None:
         if "result_dev_pct" in doc:
             click.echo(f"deviation from virtual time [%]: {doc['result_dev_pct']}")
     if doc.get("stopped_by"):  # the report covers the run until the signal came
-        from dbc.errors import SignalError
-
         name = doc["stopped_by"]
         raise SignalError(f"hil run: stopped by {name}", int(signal.Signals[name]))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from tools.data.can_log import check_log_file, open_bus, record
+from tools.data.outputs import atomic_path
 
 
 @click.command("log")
@@ -22,7 +23,6 @@ def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, nam
 
     The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
     ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
-    from tools.data.outputs import atomic_path
 
     check_log_file(output, force)
     bus = open_bus(interface, channel, bitrate, port)

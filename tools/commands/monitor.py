@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 
@@ -46,8 +47,8 @@ def monitor_cmd(
 
     Listens only, never transmits.
     """
-    from pathlib import Path
 
+    # lazy: python-can: loaded when the monitor starts, not for --help
     from tools.data.log_formats import check_map_targets, parse_map
     from tools.hil.buses import bus_specs
 

@@ -7,6 +7,9 @@ import json
 
 import click
 
+from plant.params import load_params
+from tools.data.outputs import check_figure, save_figure
+
 
 @click.command("priority")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
@@ -25,9 +28,8 @@ def priority_cmd(
     Paper targets: full-stroke points 2091/2494/2697 rpm; CF 24.33 L/min at 40 C rising to
     about 25.4 L/min at 100 C.
     """
+    # lazy: the numba plant: loaded when the test runs, not for --help
     from plant.paper_tests import priority_report
-    from plant.params import load_params
-    from tools.data.outputs import check_figure
 
     if not speed_step > 0:
         raise click.BadParameter("expected a positive number of rpm", param_hint="--speed-step")
@@ -50,8 +52,6 @@ def priority_cmd(
 
 def _plot(rep: dict, path: str, force: bool = False) -> None:
     import matplotlib
-
-    from tools.data.outputs import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

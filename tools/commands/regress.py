@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from dbc.errors import ConfigError
 from tools.cosim.regress import GOLDEN_DIR, SUITE, run_suite
 
 
@@ -29,7 +30,6 @@ from tools.cosim.regress import GOLDEN_DIR, SUITE, run_suite
 )
 def regress_cmd(update: bool, as_json: bool, only: tuple[str, ...], golden_dir: Path) -> int:
     """Run the firmware regression suite against the golden traces in tools/cosim/golden/."""
-    from dbc.errors import ConfigError
 
     names = list(only) if only else list(SUITE)
     for n in names:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import click
 
+from dbc import Codec
 from dbc.errors import ConfigError
 from tools.data import log_formats, outputs
 from tools.data.can_log import (
@@ -70,8 +73,6 @@ def replay_cmd(
     mapping = log_formats.parse_map(channel_map)
     msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:
-        from collections import Counter
-
         node = make_node(node_spec)
         buses = tuple(getattr(node, "buses", ("tractor", "steering_io")))
         log_formats.check_map_targets(mapping, buses)
@@ -102,6 +103,7 @@ def replay_cmd(
         click.echo(outputs.dumps(doc, default=str))
         return
     if interface is not None:
+        # lazy: python-can: loaded only when a bus is opened
         from dbc.pycan_adapter import is_simulation_bus
 
         bus = open_bus(interface, channel, bitrate, port)
@@ -116,9 +118,8 @@ def replay_cmd(
             bus.shutdown()
         click.echo(f"{n} frames replayed onto {interface}:{channel}")
         return
-    from collections import Counter
 
-    from dbc import Codec
+    # lazy: python-can: loaded only when a log is decoded
     from dbc.reassembly import Reassembler
 
     codec = Codec(dbc_name)

@@ -11,6 +11,7 @@ import numpy as np
 
 from tools.cosim.run_metrics import plot_run, run_metrics
 from tools.cosim.scenario import load_scenario
+from tools.data.outputs import check_figure
 
 
 @click.command("run")
@@ -20,8 +21,8 @@ from tools.cosim.scenario import load_scenario
 @click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
 def run_cmd(scenario: str, as_json: bool, plot_path: str | None, force: bool) -> int:
     """Run SCENARIO (a TOML file, or a shipped name such as ab_line) closed loop in virtual time."""
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import run_scenario
-    from tools.data.outputs import check_figure
 
     if plot_path:
         check_figure(plot_path, force)

@@ -7,8 +7,11 @@ from pathlib import Path
 import click
 
 from dbc.errors import ConfigError
+from plant.effects import apply_effects
+from plant.params import load_params
 from tools.cosim.field_runs import field_run, firmware_field_run, parse_effects, parse_scenario
 from tools.data.datafiles import write_run
+from tools.data.outputs import check_file
 
 # ----------------------------------------------------------------------------- CLI
 
@@ -40,9 +43,6 @@ def simulate_cmd(
     scenario, effects, noise, seed, duration, oil_temp, controller, out, force
 ) -> None:
     """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
-    from plant.effects import apply_effects
-    from plant.params import load_params
-    from tools.data.outputs import check_file
 
     case = parse_scenario(scenario)
     eff = parse_effects(effects)

@@ -7,6 +7,10 @@ import json
 
 import click
 
+from plant.paper_matrix import STEP_OPENINGS, STEP_SPEEDS
+from plant.params import load_params
+from tools.data.outputs import check_figure, save_figure
+
 
 @click.command("step")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
@@ -21,9 +25,8 @@ def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None, forc
     Flow and pressure are those of the hose EHPV -> cylinder A; hydraulic power by the paper's
     Eq. 1 (eta 0.9); overshoot by Eq. 2; rise time 10-90 %, settling time 5 % band.
     """
+    # lazy: the numba plant: loaded when the test runs, not for --help
     from plant.paper_tests import step_report
-    from plant.params import load_params
-    from tools.data.outputs import check_figure
 
     if plot_file:
         check_figure(plot_file, force)
@@ -53,9 +56,8 @@ def _plot(params, path: str, force: bool = False) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from plant.paper_matrix import STEP_OPENINGS, STEP_SPEEDS
+    # lazy: the numba plant: loaded when the test runs, not for --help
     from plant.paper_tests import LPM, step_run
-    from tools.data.outputs import save_figure
 
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=True)
     for j, rpm in enumerate(STEP_SPEEDS):

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import click
 
+from plant.params import load_params
 from tools.data import outputs
 from tools.data.datafiles import read_runs
+from tools.diagnosis.replay import PlantReplay
 from tools.diagnosis.validation import WINDOWS, validate_runs, write_validation_report
 
 
@@ -67,9 +69,6 @@ def validate_cmd(
     With ``--model`` the model is that parameter file; the phases of its oscillating effects
     (pump ripple, limit cycle), unknown in any record, are fitted per run
     (:meth:`tools.diagnosis.replay.PlantReplay.base_phases`)."""
-    from plant.params import load_params
-    from tools.diagnosis.replay import PlantReplay
-
     if report:
         outputs.check_folder(report, force)
     replay = PlantReplay(load_params(model) if model else None)

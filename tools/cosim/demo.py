@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import click
@@ -38,6 +39,7 @@ import numpy as np
 from plant.paper_matrix import DIRECTIONS, ENGINE_RPM, RATES, field_cases
 from tools.cosim.ramp import STROKE, ramp_metrics
 from tools.cosim.scenario import Scenario, paper_case
+from tools.data.outputs import save_figure
 
 TARGETS = {
     "max_spool_pct": (0.0, 50.0),
@@ -140,6 +142,7 @@ def check_cases(cases: list[dict[str, Any]]) -> list[str]:
 
 
 def _run_case(sc: Scenario) -> Any:
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import run_scenario
 
     return run_scenario(sc)
@@ -153,8 +156,6 @@ def run_demo(progress: bool = False, jobs: int = 1) -> tuple[dict[str, Any], lis
     t0 = time.perf_counter()
     scenarios = paper_cases()
     if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             results = list(pool.map(_run_case, scenarios))
     else:
@@ -232,8 +233,6 @@ def plot_demo(results: list, path: str, force: bool = False) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from tools.data.outputs import save_figure
 
     fig, axes = plt.subplots(4, 3, figsize=(15, 13))
     _plot_power_summary(axes[0], results)

@@ -35,8 +35,10 @@ from dbc import Codec, load_database
 from dbc.errors import ConfigError
 from dbc.virtual_bus import Fault as BusFault
 from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
+from firmware_sim.config import load_firmware_config
 from plant.can_node import PlantNode
 from plant.gnss import GnssReceiver
+from plant.params import load_params
 from plant.vehicle import LocalFrame, Vehicle
 from tools.cosim.faults import (
     Babbler,
@@ -266,7 +268,6 @@ def _message_id(codec: Codec, name: str) -> int:
 def firmware_config_for(sc: Scenario, params: Any, extra: dict | None = None) -> Any:
     """The firmware configuration of scenario ``sc`` (mode, engagement, test ramp, path,
     vehicle from the plant parameters ``params``), with ``extra`` overrides merged in."""
-    from firmware_sim.config import load_firmware_config
 
     wheelbase = sc.wheelbase if sc.wheelbase is not None else params["linkage.wheelbase"]
     over = firmware_overrides(sc, LocalFrame(sc.origin_lat, sc.origin_lon), wheelbase)
@@ -285,7 +286,6 @@ def build(
     ``plant_phases``: the pump shaft angle and the priority-valve limit cycle's phase at t = 0
     [rad] (:class:`plant.model.Plant`)."""
     from plant.model import Plant
-    from plant.params import load_params
 
     try:
         from plant.sensors import Sensors
@@ -342,6 +342,7 @@ def build(
     nodes: list[Any] = [pnode, fnode]
     nav = None
     if sc.mode == "guidance":
+        # lazy: cantools: only a guidance run has a navigation node
         from tools.cosim.navigation import NavigationNode
 
         nav = NavigationNode(sc.path, frame, engage_s=0.0)

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
+from dbc import Codec, load_database
+
 # A scenario field: (type, required, default, range or choices), as tools.cosim.scenario checks it.
 Field = tuple[str, bool, Any, Any]
 
@@ -175,7 +177,7 @@ def injections(kind: str, args: dict[str, Any]) -> tuple[Injection, ...]:
 @cache
 def frame_id(message: str) -> tuple[str, int]:
     """(bus, arbitration id) of ``message`` as its sender puts it on the wire."""
-    from dbc import Codec, load_database
+    # lazy: cantools: loaded on first use
     from dbc.database import BUS_NAMES
 
     for bus in BUS_NAMES:
@@ -187,6 +189,7 @@ def frame_id(message: str) -> tuple[str, int]:
 
 def bus_fault(w: WireFault, start: float, end: float) -> tuple[str, Any]:
     """(bus, :class:`dbc.virtual_bus.Fault`) of a wire fault from ``start`` to ``end`` [s]."""
+    # lazy: python-can: loaded on first use
     from dbc.virtual_bus import Fault
 
     if w.action == "bus_off":

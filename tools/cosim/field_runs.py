@@ -35,7 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from dbc.errors import ConfigError
+from plant.effects import CATALOGUE, apply_effects
+from plant.layout import INPUT
 from plant.paper_matrix import FIELD_RECORD, FIRMWARE_RECORD, RATES, TARGET_DEG
+from plant.params import SCHEMA, load_params
+from plant.sensors import Sensors, apply_calibration
+from tools.cosim.scenario import scenario_from_dict
 from tools.data import channels as ch
 from tools.data.datafiles import Run
 
@@ -94,7 +99,6 @@ def parse_scenario(text: str) -> PaperCase:
 
 def parse_effect(text: str) -> tuple[str, dict[str, float | str]]:
     """``NAME:param=value,...`` (catalogue units) -> (name, {param: value})."""
-    from plant.effects import CATALOGUE
 
     name, _, rest = text.partition(":")
     name = name.strip()
@@ -150,13 +154,14 @@ def paper_target(t: np.ndarray | float, case: PaperCase) -> np.ndarray:
 def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Advance the batch loop over grid ``t`` from the integrator memory ``st`` (kept);
     ``out[sample, output]``."""
+    # lazy: numba kernels: compiled or loaded from cache only when a run needs them
     from plant.simulate import integrate_chunk
 
     return integrate_chunk(st, t, U, P).T
 
 
 def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.ndarray:
-    from plant.layout import INPUT
+    # lazy: numba kernels: compiled or loaded from cache only when a run needs them
     from plant.simulate import input_grid
 
     U = input_grid(params, t, cmd, n_eng, temp, cutoff_open)
@@ -165,8 +170,8 @@ def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.n
 
 
 def _outputs(params, out: np.ndarray) -> dict[str, np.ndarray]:
+    # lazy: numba kernels: compiled or loaded from cache only when a run needs them
     from plant.circuit import OUTPUT_NAMES
-    from plant.sensors import apply_calibration
 
     res = {name: out[:, k] for k, name in enumerate(OUTPUT_NAMES)}
     res.update(apply_calibration(params, res))
@@ -199,6 +204,7 @@ def replay_outputs(
     ``cutoff_open``: the cut-off valve's command per sample (1 open), None for open throughout.
     The run starts settled at rest with the valve open.
     """
+    # lazy: numba kernels: compiled or loaded from cache only when a run needs them
     from plant.integrator import new_state
     from plant.simulate import settled_state
 
@@ -269,7 +275,6 @@ def _daq_sensors(p, rng: np.random.Generator, noise: bool, record_length: float)
     """The run's random start (pump shaft angle, limit-cycle phase) and its DAQ sensor model,
     drawn in that order from ``rng`` (shaft, sensor seed, phase: runs without the limit cycle
     keep their noise); ``record_length`` [s] for the sensor drift effect."""
-    from plant.sensors import Sensors
 
     phase = float(rng.uniform(0.0, 2.0 * math.pi))
     sensors = Sensors(p, seed=int(rng.integers(2**31)), record_length=record_length)
@@ -284,8 +289,6 @@ def _daq_sensors(p, rng: np.random.Generator, noise: bool, record_length: float)
 def _with_effects(effects, params=None):
     """(nominal parameters, the same with ``effects`` on); nominal = the plant file unless
     ``params`` is given."""
-    from plant.effects import apply_effects
-    from plant.params import load_params
 
     nominal = params if params is not None else load_params()
     return nominal, apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
@@ -331,6 +334,7 @@ def field_run(
     params=None,
 ) -> Run:
     """A run of ``case`` as the paper's DAQ would record it (see the module docstring)."""
+    # lazy: numba kernels: compiled or loaded from cache only when a run needs them
     from plant.integrator import new_state
     from plant.simulate import settled_state
 
@@ -400,9 +404,8 @@ def firmware_field_run(
     hold's pressures up to 3 x the sensor noise off). The pump's shaft angle and the limit
     cycle's phase start at random values.
     """
-    from plant.params import SCHEMA
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import build
-    from tools.cosim.scenario import scenario_from_dict
 
     nominal, p = _with_effects(effects)
     overrides = {

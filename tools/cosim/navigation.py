@@ -20,6 +20,8 @@ import math
 
 import can
 
+from dbc import Codec, load_database
+from dbc.schedule import slot
 from plant.vehicle import LocalFrame, cog_to_heading
 from tools.cosim.scenario import Path2D
 
@@ -74,8 +76,6 @@ class NavigationNode:
         t_la: float = 2.0,
         name: str = "navigation",
     ) -> None:
-        from dbc import Codec, load_database
-        from dbc.schedule import slot
 
         self.name = name
         sent = slot("GuidanceSystemCmd")

@@ -170,6 +170,7 @@ def run_suite(
     echo=None,
 ) -> dict[str, Any]:
     """Run (and compare or update) the named scenarios; the JSON document of ``ehpv regress``."""
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import run_scenario
 
     failed: list[str] = []

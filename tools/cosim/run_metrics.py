@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from tools.cosim.ramp import ramp_metrics
 from tools.cosim.scenario import Scenario
+from tools.data.outputs import save_figure
 
 CONVERGED_M = 0.10  # m, |cross-track| bound that counts as converged
 SETTLE_DISTANCE_M = 30.0  # m after engagement before the holding figures start
@@ -105,8 +107,6 @@ def run_metrics(res: Any) -> dict[str, Any]:
         "rtf": round(res.rtf, 2),
     }
     if sc.mode == "ramp":
-        from tools.cosim.ramp import ramp_metrics
-
         doc["metrics"] = {k: _finite(v) for k, v in ramp_metrics(sc, res.trace).items()}
     elif sc.mode in ("path", "guidance"):
         doc["metrics"] = {k: _finite(v) for k, v in path_metrics(sc, res.trace).items()}
@@ -134,8 +134,6 @@ def plot_run(res: Any, path: str, force: bool = False) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from tools.data.outputs import save_figure
 
     sc = res.scenario
     tr = res.trace

@@ -51,7 +51,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dbc.errors import ConfigError
+from firmware_sim.config import load_firmware_config
 from plant.paper_matrix import CLOSED_LOOP, Timing
+from plant.params import load_params
 from tools.cosim.faults import COMMON_FIELDS, FAULT_KINDS, KINDS
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -320,8 +322,6 @@ def _check_models(
 ) -> None:
     """Load the plant parameters and firmware configuration the scenario names, with its
     overrides, so that a bad key or value there stops the scenario here, before anything runs."""
-    from firmware_sim.config import load_firmware_config
-    from plant.params import load_params
 
     try:
         load_params(plant_path, plant_over or None)

@@ -19,6 +19,7 @@ suffix, ``.trc``, an explicit format, and a channel map (``--map can0=tractor``)
 
 from __future__ import annotations
 
+import importlib
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -28,6 +29,7 @@ import can
 from dbc.errors import ConfigError, DataError
 from dbc.node import Node
 from tools.data import log_formats
+from tools.data.outputs import atomic_path, check_file, refuse_fifo
 
 #: bus name -> python-can channel number in BLF/ASC files (written there as number + 1).
 CHANNEL_NUMBERS: dict[str, int] = {"tractor": 0, "steering_io": 1}
@@ -144,7 +146,6 @@ def _suffix(path: str | Path) -> str:
 def check_log_file(path: str | Path, force: bool = False) -> Path:
     """A log target by :mod:`tools.data.outputs`: a suffix this module writes, a new file unless
     ``force``, a folder that can be written (checked before any work starts)."""
-    from tools.data.outputs import check_file
 
     _suffix(path)
     return check_file(path, force, "log file")
@@ -178,7 +179,6 @@ def write_log(
 ) -> int:
     """Write ``messages`` to ``path`` (by :mod:`tools.data.outputs`: a new file unless ``force``,
     through a temporary file renamed into place); return how many."""
-    from tools.data.outputs import atomic_path
 
     _suffix(path)
     n = 0
@@ -203,7 +203,6 @@ def read_log(
     """Frames of a log file in file order; channel numbers map back to bus names (sidecar or
     :data:`CHANNEL_NUMBERS`), then ``channel_map`` renames channels (``{"can0": "tractor"}``).
     The format is ``fmt``, else the suffix's, else the content's (candump text)."""
-    from tools.data.outputs import refuse_fifo
 
     if not Path(path).exists():
         raise DataError(f"log file {path} not found")
@@ -340,7 +339,6 @@ NODE_SHORTHANDS = {"firmware": "firmware_sim.node:FirmwareNode"}
 def make_node(spec: str) -> Node:
     """Build a node from ``"module:callable"`` (a class or factory taking no arguments) or a
     shorthand of :data:`NODE_SHORTHANDS`."""
-    import importlib
 
     spec = NODE_SHORTHANDS.get(spec, spec)
     mod_name, _, attr = spec.partition(":")
@@ -357,6 +355,7 @@ def make_node(spec: str) -> Node:
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
+    # lazy: python-can: loaded only when a bus is opened
     from dbc.pycan_adapter import open_bus
 
     kw: dict = {"bitrate": bitrate} if bitrate else {}

@@ -38,8 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc import Codec, load_database
 from dbc.errors import DataError
 from tools.data import channels as ch
+from tools.data import log_formats
 from tools.data.inputs import Account, Span, assemble
 from tools.data.outputs import atomic_path, refuse_fifo, write_bytes
 
@@ -429,6 +431,7 @@ _CAN_WRITE = [
 
 def _codecs() -> dict[str, object]:
     try:
+        # lazy: cantools: the DBC is parsed only when a log is decoded
         from dbc import Codec, load_database
     except ImportError as exc:  # the codec is part of the project; a broken install is a user error
         raise DataError(f"CAN logs need the dbc codec ({exc}); expected an installed ehpv") from exc
@@ -441,7 +444,6 @@ def _codecs() -> dict[str, object]:
 def _can_format(path: Path) -> str | None:
     """The CAN log format of ``path`` (:func:`tools.data.log_formats.format_of`: by suffix, a
     python-can CSV by its header, else candump text by content), None if it is no CAN log."""
-    from tools.data import log_formats
 
     suf = "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix
     suf = suf.replace(".gz", "").lower()
@@ -490,7 +492,6 @@ def _message_of(names, bus: str, msg) -> str:
 def _log_reader(path: Path, kind: str):
     """The reader of a ``kind`` log (:mod:`tools.data.log_formats`): candump text with comment
     lines skipped and other non-frame lines counted, else python-can's reader."""
-    from tools.data import log_formats
 
     if kind == "candump":
         return log_formats.CandumpReader(path)
@@ -499,6 +500,7 @@ def _log_reader(path: Path, kind: str):
 
 def can_log_reader(path: str):
     """python-can's reader chosen by the suffix (compressed ``.gz`` logs)."""
+    # lazy: python-can: loaded only for a CAN log
     import can
 
     return can.LogReader(path)
@@ -677,9 +679,8 @@ def _rejections(rejected: dict[str, dict[str, int]]) -> str:
 
 def write_can_log(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
     """Encode ``run`` through the DBC at each message's cycle time and write a python-can log."""
+    # lazy: python-can: loaded only for a CAN log
     import can
-
-    from dbc import Codec, load_database
 
     path = Path(path)
     codecs: dict[str, Codec] = {}

@@ -24,7 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from plant.effects import CATALOGUE
+from plant.params import BY_KEY
 from plant.sensors import apparent_frequency
+from tools.cli import main
+from tools.data.datafiles import read_runs
+from tools.diagnosis.passes import diagnose_passes, extended_params
+from tools.diagnosis.replay import PlantReplay
 
 # (scenario, oil temperature degC): training runs 0 and 2, held-out run 1
 CASES = [("paper:900:0.16:left", 30), ("paper:1400:0.21:right", 40), ("paper:2200:0.26:left", 50)]
@@ -112,7 +117,6 @@ def simulate_argv(
 
 def run_simulate(argv: list[str]) -> str:
     """One ``ehpv simulate`` command (in a worker process as well); the file it wrote."""
-    from tools.cli import main
 
     if main(argv) != 0:
         raise RuntimeError(f"ehpv {' '.join(argv)} failed")
@@ -150,7 +154,6 @@ def write_runs(
 def within_tolerance(hidden: Mapping[str, Mapping], final) -> bool:
     """Every hidden effect is in the model parameters ``final``, each parameter within
     :data:`TOLERANCE` (the tooth count exact, a limit cycle's frequency within 1 %)."""
-    from plant.params import BY_KEY
 
     for name, values in hidden.items():
         eff = CATALOGUE[name]
@@ -180,10 +183,6 @@ def two_effect_draw(
     """One draw of two hidden effects (the pair, the magnitudes and the sensor channels from
     ``rng``), written as :func:`write_effect_runs` into ``folder`` and diagnosed in passes from
     the nominal model: (hidden effects, the passes' selections, both found)."""
-    from tools.data.datafiles import read_runs
-    from tools.diagnosis.passes import diagnose_passes, extended_params
-    from tools.diagnosis.replay import PlantReplay
-
     a, b = (str(x) for x in rng.choice(sorted(CATALOGUE), 2, replace=False))
     seed = int(rng.integers(1_000_000))
     hidden = {a: draw(a, seed), b: draw(b, seed + 1)}

@@ -39,16 +39,20 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from dbc.errors import ConfigError
+from plant.params import SCHEMA, PlantParams, load_params
 from tools.dask_cluster import dask_client
 from tools.data import outputs
 from tools.data.datafiles import Run, read_runs
-from tools.diagnosis.engine import Diagnosis, diagnose
+from tools.diagnosis import metrics
+from tools.diagnosis.engine import FIT_CHANNELS, NONE, Diagnosis, diagnose, headline
+from tools.diagnosis.replay import PlantReplay
 from tools.diagnosis.validation import identity_figure, spectrum_figure, time_figure, write_json
 
 
@@ -66,7 +70,6 @@ def make_executor(scheduler: str | None = None, workers: int | None = None) -> I
     if n == 0:
         yield None
         return
-    from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=n) as ex:
         yield ex
@@ -76,8 +79,6 @@ def diagnose_runs(
     runs: Sequence[Run], executor=None, progress: bool | None = None, replay=None
 ) -> Diagnosis:
     """Diagnose runs already read (see :func:`tools.diagnosis.engine.diagnose`)."""
-    from tools.diagnosis.replay import PlantReplay
-
     return diagnose(runs, replay or PlantReplay(), executor=executor, progress=progress)
 
 
@@ -123,7 +124,6 @@ def _fit_source(d: Diagnosis, replay) -> str:
 def extended_params(d: Diagnosis, replay):
     """The base model of ``replay`` with the diagnosis's selected effect (if any) set; the
     source text of every entry the selection changes names the fit."""
-    from plant.params import PlantParams
 
     if d.best is None:
         return replay.params
@@ -184,8 +184,6 @@ def diagnose_passes(
     their joint refit is a candidate too (one at a time alone would be a block coordinate
     descent). Each step is accepted only on the training BIC and the held-out gain.
     """
-    from tools.diagnosis.replay import PlantReplay
-
     if passes < 1:
         raise ConfigError(f"--passes {passes}: expected 1 or more")
     out: list[Pass] = []
@@ -202,9 +200,6 @@ def diagnose_passes(
 def overall_gain(runs: Sequence[Run], passes: Sequence[Pass]) -> dict:
     """Held-out error of the first pass's base model against the final model, over every fitted
     channel, and the held-out hydraulic-power MAPE per run (the reference study's metric)."""
-    from tools.diagnosis import metrics
-    from tools.diagnosis.engine import FIT_CHANNELS, NONE, headline
-
     first, last = passes[0], passes[-1]
     by_name = {r.name: r for r in runs}
     held = [by_name[n] for n in first.diagnosis.held]
@@ -241,7 +236,6 @@ def write_model_file(
 
     ``history``: what earlier passes selected (their effects are in ``replay``'s base model).
     """
-    from plant.params import SCHEMA, load_params
 
     path = outputs.check_file(path, force, "model file")
     p = extended_params(d, replay)
@@ -285,8 +279,6 @@ def write_diagnosis_report(out: Path, runs: Sequence[Run], d: Diagnosis, replay)
         write_json(out / "diagnose.json", d.to_json()),
         write_json(out / "signatures.json", {"train": d.train, "held": d.held, **d.signatures}),
     ]
-    from tools.diagnosis.engine import NONE
-
     by_name = {r.name: r for r in runs}
     held = [by_name[n] for n in d.held if n in by_name]
     train = [by_name[n] for n in d.train if n in by_name]

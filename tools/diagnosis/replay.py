@@ -13,20 +13,27 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
+from scipy import signal as sps
 
+from plant import sensor_effects as se
+from plant.effects import CATALOGUE, apply_effects
+from plant.params import BY_KEY, load_params
+from plant.sensors import apparent_frequency, apply_calibration, hydraulic_power
 from tools.cosim.field_runs import DAQ, replay_outputs
 from tools.data import channels as ch
 from tools.data.datafiles import Run
 from tools.diagnosis import signatures as sg
 from tools.diagnosis.engine import JOINT, NONE, Candidate, Param
+from tools.diagnosis.replay_cache import REPLAYS, digest
+from tools.diagnosis.signatures import noise_floor
 
 
 def catalogue_candidates() -> list[Candidate]:
     """Every catalogue effect as a diagnosis candidate (sensor effects once per channel)."""
-    from plant.effects import CATALOGUE
 
     out = []
     for name, eff in CATALOGUE.items():
@@ -74,7 +81,6 @@ class PlantReplay:
     """
 
     def __init__(self, params=None):
-        from plant.params import load_params
 
         self.params = params if params is not None else load_params()
         self.teeth = round(self.params["pump.teeth"])
@@ -104,10 +110,6 @@ class PlantReplay:
         level, so its "off" point (``Param.neutral``) is the base model's value. With two or
         more plant effects in the base model, the joint refit of all their levels is one more
         candidate (its parameters named ``effect.parameter``)."""
-        from dataclasses import replace
-
-        from plant.effects import CATALOGUE
-        from plant.params import BY_KEY
 
         out = []
         joint: list[Param] = []
@@ -179,7 +181,6 @@ class PlantReplay:
         return out
 
     def effect_params(self, cand: Candidate, values: Mapping[str, float]):
-        from plant.effects import apply_effects
 
         if cand is NONE or cand.effect == "none":
             return self.params
@@ -233,14 +234,12 @@ class PlantReplay:
 
         if not memo:
             return run_it()
-        from tools.diagnosis.replay_cache import REPLAYS
 
         return REPLAYS.get(self._memo_key(p, run, shaft, osc), run_it)
 
     def _memo_key(self, p, run: Run, shaft: float, osc: float) -> tuple:
         """What a replay depends on (:mod:`tools.diagnosis.replay_cache`): parameters, inputs,
         phases, and the measured channels when a sensor effect's interference is fitted to them."""
-        from tools.diagnosis.replay_cache import digest
 
         names = tuple(c for c in ch.INPUT_CHANNELS if c in run.data)
         inputs = [run.t, *(run.data[c] for c in names)]
@@ -251,7 +250,6 @@ class PlantReplay:
 
     @staticmethod
     def _sensor_dynamics(p) -> bool:
-        from plant import sensor_effects as se
 
         return any(se.is_on(p, c) for c in DAQ)
 
@@ -260,8 +258,6 @@ class PlantReplay:
         calibration, then lag, drift and interference (:mod:`plant.sensor_effects`), hydraulic
         power from the sensed channels. An interference's phase in the record is the least
         squares phase of the residual at its frequency (a nuisance parameter per run)."""
-        from plant import sensor_effects as se
-        from plant.sensors import apply_calibration, hydraulic_power
 
         out = dict(res)
         true = {c: res[f"{c}_true"] for c in DAQ}
@@ -291,7 +287,6 @@ class PlantReplay:
         run per call of ``run_map`` (an executor's ``map`` spreads them over its workers; the
         results are the same as made here), into this object's caches; what the diagnosis
         replays from the base model is then taken from them."""
-        from tools.diagnosis.replay_cache import REPLAYS
 
         self._map = run_map if run_map is not map else None  # prepare()'s replays too
         todo = [r for r in runs if self._key(r) not in self._cache]
@@ -349,10 +344,6 @@ class PlantReplay:
 
     def prepare(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
         """Tooth count of the ripple candidate from the training residual spectra."""
-        from scipy import signal as sps
-
-        from plant.effects import CATALOGUE
-        from plant.sensors import apparent_frequency
 
         tp = CATALOGUE["pump_ripple"].param("teeth")
         score = np.zeros(int(tp.max) + 1)  # summed over runs and channels: one tooth count
@@ -386,8 +377,6 @@ class PlantReplay:
         in every run at its refitted frequency (:meth:`_fitted_phase`, from the base model
         without it, the ripple at the base model's phase). A frequency estimated in an earlier
         pass carried the errors the model did not have yet; this is its refit."""
-        from plant import sensor_effects as se
-        from plant.effects import CATALOGUE
 
         self.refit, self._refit_phase = {}, {}
         if "priority_instability" in self.base_oscillating:
@@ -440,7 +429,6 @@ class PlantReplay:
         """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
         over the flows and pressures together, inside the catalogue's range. One frequency for
         all runs: a limit cycle of the valve does not follow the engine speed."""
-        from plant.effects import CATALOGUE
 
         fp = CATALOGUE["priority_instability"].param("frequency")
         return fixed_frequency(train, sims, DAQ_PHYSICAL, fp.min, fp.max, fp.default)
@@ -465,8 +453,6 @@ class PlantReplay:
         """Phase of the limit-cycle candidate at the start of a run, at the frequency found
         in the training residuals (:meth:`_fitted_phase`)."""
         if run.name not in self.oscillation_phase:
-            from plant.effects import apply_effects
-
             eff = {"amplitude": 0.1, "frequency": self.oscillation_frequency}
             p_ref = apply_effects(self.params, {"priority_instability": eff})
             self.oscillation_phase[run.name] = self._fitted_phase(
@@ -479,8 +465,6 @@ class PlantReplay:
         training residual spectra (:meth:`_fitted_phase`; the ripple also shifts pressure
         levels slowly, a part the band-pass leaves out)."""
         if run.name not in self.ripple_phase:
-            from plant.effects import apply_effects
-
             eff = {"amplitude": 0.1, "teeth": float(self.ripple_teeth)}
             p_ref = apply_effects(self.params, {"pump_ripple": eff})
             self.ripple_phase[run.name] = self._fitted_phase(
@@ -520,9 +504,6 @@ def fixed_frequency(
     [``fmin``, ``fmax``] (default: up to just below Nyquist), refined by a parabola through three
     bins, is the frequency.
     """
-    from scipy import signal as sps
-
-    from tools.diagnosis.signatures import noise_floor
 
     total = None
     freqs = None
@@ -560,10 +541,6 @@ def _phase_fit(run: Run, sim, d0, d90, fr: float) -> float:
     and ``d90`` (cosine) against the nominal ``sim``: least squares over the flows and pressures,
     band-passed to +-15 % around the frequency at which the DAQ shows ``fr`` (its alias above
     the Nyquist frequency) and weighted by each channel's sensor noise."""
-    from scipy import signal as sps
-
-    from plant.sensors import apparent_frequency
-    from tools.diagnosis.signatures import noise_floor
 
     nyq = 0.5 / run.dt
     fr = apparent_frequency(fr, 2.0 * nyq)  # where the DAQ shows it (folded above Nyquist)

@@ -112,6 +112,7 @@ def channel_account(
     lag_tau: float = 0.0,
 ) -> dict:
     """The residual account of one channel over ``runs`` (see the module docstring)."""
+    # lazy: scipy: loaded when the account is computed
     from plant.sensor_effects import inverse_lag
 
     unit, scale = UNIT.get(channel, ("SI", 1.0))

@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import signal as sps
+from scipy import stats
+
+from plant.sensors import apparent_frequency
 
 
 def _lowpass(x: np.ndarray, dt: float, fc: float) -> np.ndarray:
@@ -88,7 +91,6 @@ def noise_level(residual: np.ndarray, dt: float) -> float:
     degrees of freedom is chi2_nu's median / nu times the true level, so the level is divided
     by that factor (Hann segments, 50 % overlap: nu ~ 2 K / 1.056 for K segments, Welch 1967).
     Segments of at most 512 samples and at least eight of them where the record allows."""
-    from scipy import stats
 
     r = np.asarray(residual, float)
     n = r.size
@@ -134,7 +136,6 @@ def spectral_peak(
     i = int(np.argmax(np.where(band, p, -np.inf)))
     df = f[1] - f[0]
     op = 0.0
-    from plant.sensors import apparent_frequency
 
     for h in (1, 2, 3):
         fh = apparent_frequency(h * order, fs)  # the DAQ folds orders above Nyquist

@@ -22,12 +22,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from scipy import signal as sps
 
 from dbc.errors import DataError
 from tools.data import channels as ch
 from tools.data import outputs
 from tools.data.datafiles import Run, accounts
 from tools.diagnosis import metrics
+from tools.diagnosis.engine import NONE
+from tools.diagnosis.replay import PlantReplay
 
 _PLOT = ("hydraulic_power", "pressure_a", "pressure_b", "flow_a", "flow_b", "wheel_angle_left")
 
@@ -113,7 +116,6 @@ def spectrum_figure(
     run: Run, sim: Mapping[str, np.ndarray], teeth: int, path: Path, channel: str = "pressure_a"
 ) -> Path:
     """Welch spectrum of one channel's residual with the engine order z n / 60 and harmonics."""
-    from scipy import signal as sps
 
     plt = _plt()
     r = run[channel] - sim[channel]
@@ -157,11 +159,7 @@ def validate_runs(
 ) -> tuple[dict, list[dict[str, np.ndarray]]]:
     """Replay ``runs`` through the nominal model and score every channel of every run
     (over the samples that ``window`` selects; the replay always covers the whole record)."""
-    from tools.diagnosis.engine import NONE
-
     if replay is None:
-        from tools.diagnosis.replay import PlantReplay
-
         replay = PlantReplay()
     sims = [replay.simulate(r, NONE, {}) for r in runs]
     out_runs = []

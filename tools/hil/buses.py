@@ -21,6 +21,8 @@ listens only unless allowed to send (:func:`transmit_policy`).
 from __future__ import annotations
 
 import dataclasses
+import random
+import socket
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,7 @@ import can
 from dbc.errors import ConfigError
 from dbc.wire import keep_on_host
 from tools.hil.realtime import is_simulation
+from tools.hil.vcan_vm import host_has_vcan
 
 BUS_NAMES = ("tractor", "steering_io")
 BITRATES = {"tractor": 250_000, "steering_io": 1_000_000}
@@ -87,7 +90,6 @@ class BusSpec:
 
 def default_interface() -> str:
     """``socketcan`` where vcan0 and vcan1 exist, else ``udp_multicast``."""
-    from tools.hil.vcan_vm import host_has_vcan
 
     return "socketcan" if host_has_vcan() else "udp_multicast"
 
@@ -185,8 +187,6 @@ def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, Bu
     socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
     a port keep them, so tools can still join a run on known channels.
     """
-    import random
-    import socket
 
     rng = rng or random.SystemRandom()
     out = {}

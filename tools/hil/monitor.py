@@ -224,6 +224,7 @@ def spec_pgn(msg: can.Message) -> int | None:
 
 def monitor_log(path: str, fmt: str | None, mapping: dict[str, str], names: list[str]):
     """Decode a log file's frames on the buses ``names`` (other channels are counted)."""
+    # lazy: python-can: loaded only when a frame log is read or written
     from tools.data.can_log import read_log
 
     mon = BusMonitor(names)

@@ -15,6 +15,8 @@ from typing import Any
 import click
 
 from dbc.errors import ConfigError
+from plant.params import load_params
+from tools.cosim.scenario import load_scenario
 
 # Time-triggered output (tools.hil.realtime): the plant computes each 1 ms step in the 0.5 ms before
 # its instant t_k and its frames leave at t_k (sensor readings sent at their sampling instant);
@@ -92,7 +94,6 @@ pin_option = click.option(
 
 def load_hil_scenario(name: str, duration: float | None) -> Any:
     """The scenario by name or path, its duration replaced by ``duration`` [s] if given."""
-    from tools.cosim.scenario import load_scenario
 
     sc = load_scenario(name)
     if duration is not None:
@@ -104,6 +105,7 @@ def load_hil_scenario(name: str, duration: float | None) -> Any:
 
 def build_nodes(sc: Any) -> dict[str, Any]:
     """Plant and firmware nodes as the virtual-time co-simulation builds them."""
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import build
 
     return build(sc)
@@ -114,7 +116,6 @@ def build_firmware_node(sc: Any) -> Any:
     does (mode, engagement, test ramp, path, vehicle), without building the plant: the firmware
     process then never loads the plant's compiled kernels (minutes in the emulated VM)."""
     from firmware_sim.node import FirmwareNode
-    from plant.params import load_params
     from tools.cosim.engine import firmware_config_for
 
     params = load_params(sc.plant_params, sc.plant_overrides or None)

@@ -39,11 +39,15 @@ from typing import Any
 
 import numpy as np
 
+from dbc import Codec, load_database
 from dbc.errors import ConfigError
+from dbc.schedule import timetable
 from dbc.wire import SocketcanWire
 from tools.hil.buses import bus_specs, per_run_channels
 from tools.hil.nodes import BUDGET_S, build_firmware_node, build_nodes, node_timing
+from tools.hil.realtime import RealtimeRunner
 from tools.hil.rt_floor import floor_loop, normal_scheduling, quantiles_ms, scheduling_for
+from tools.hil.vcan_vm import in_vm
 
 STEPS = 600
 PAUSE_S = 0.4e-3  # between steps: a run sleeps the rest of each period
@@ -63,8 +67,6 @@ def hold_times(fnode: Any) -> dict[str, float]:
 def _peer_frames(role: str, sc: Any) -> Any:
     """A function ``k -> frames`` of what the other node sends at step ``k`` (synthetic values,
     on the message schedule of :mod:`dbc.schedule`)."""
-    from dbc import Codec, load_database
-    from dbc.schedule import timetable
 
     if role == "plant":  # the firmware's commands: a moving drive, the valve open
         io = Codec(load_database("steering_io"), node="SteeringController")
@@ -113,7 +115,6 @@ def _node(role: str, sc: Any) -> Any:
 def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
     """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps, and the
     node."""
-    from tools.hil.realtime import RealtimeRunner
 
     node = _node(role, sc)
     peer = _peer_frames(role, sc)
@@ -215,7 +216,6 @@ def measure(
     finally:
         if not keep_scheduling:
             normal_scheduling()
-    from tools.hil.vcan_vm import in_vm
 
     work = {r: w for r, (w, _) in measured.items()}
     fnode = measured["firmware"][1] if "firmware" in measured else build_firmware_node(sc)

@@ -49,6 +49,8 @@ from typing import Any
 import click
 import numpy as np
 
+from tools.data.outputs import write_text
+
 FIFO_PRIORITY = 20  # above every fair task, below threaded interrupt handlers (50)
 EEVDF_SLICE_S = 0.1e-3  # shortest slice request Linux accepts
 FLOOR_WORK_S = 30e-6
@@ -332,8 +334,6 @@ def floor_cmd(duration, start_at, phase, period, rt_priority, out, as_json) -> N
     )
     text = json.dumps(f.as_dict(), indent=1)
     if out:  # the benchmark's own file in its temporary folder (unique temporary, renamed)
-        from tools.data.outputs import write_text
-
         write_text(out, text, force=True)
     if as_json or not out:
         click.echo(text)

@@ -60,9 +60,11 @@ import can
 import click
 import numpy as np
 
-from dbc.errors import ConfigError
+from dbc.errors import ConfigError, SignalError
 from dbc.virtual_bus import corrupted
 from tools.cosim.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
+from tools.cosim.ramp import ramp_metrics
+from tools.data.outputs import atomic_path, check_file, check_folder, write_with
 from tools.hil import preflight
 from tools.hil.buses import (
     BUS_NAMES,
@@ -80,6 +82,7 @@ from tools.hil.nodes import (
 )
 from tools.hil.realtime import TIMELINE_COLUMNS, RealtimeReport, RealtimeRunner, pin_to_cpu
 from tools.hil.rt_floor import scheduling_for
+from tools.hil.vcan_vm import in_vm
 
 DEFAULT_SCENARIO = "paper_1400_021_left"
 
@@ -221,8 +224,6 @@ def ramp_result(sc: Any, trace: dict[str, np.ndarray]) -> dict[str, float]:
         "samples": int(t.size),
     }
     if getattr(sc, "ramp", None) is not None:
-        from tools.cosim.ramp import ramp_metrics
-
         with contextlib.suppress(Exception):
             m = ramp_metrics(sc, trace)
             res["mean_power_w"] = round(m["mean_power_ramp_w"], 3)  # over the commanded ramp
@@ -233,6 +234,7 @@ def ramp_result(sc: Any, trace: dict[str, np.ndarray]) -> dict[str, float]:
 
 def virtual_result(sc: Any) -> dict[str, float]:
     """The same figures from the virtual-time run of ``sc`` (the reference)."""
+    # lazy: the closed loop loads the numba plant, the firmware and python-can
     from tools.cosim.engine import run_scenario
 
     return ramp_result(sc, run_scenario(sc).trace)
@@ -251,8 +253,8 @@ def check_node_outputs(
 ) -> None:
     """Every file a node will write, checked by :mod:`tools.data.outputs` before it starts: a
     new file (an existing one only with ``force``) in a writable folder, of a known suffix."""
+    # lazy: python-can: loaded only when a frame log is read or written
     from tools.data.can_log import check_log_file
-    from tools.data.outputs import check_file
 
     if log_path is not None:
         check_log_file(log_path, force)
@@ -273,7 +275,6 @@ def check_run_outputs(
     """The logs and timelines of ``hil run`` per node, checked by :mod:`tools.data.outputs`: the
     folders writable (they may hold other files, or be made), ``plant.log`` etc. new unless
     ``force``."""
-    from tools.data.outputs import check_folder
 
     roles = ("plant", "firmware")
     logs = {r: log_dir / f"{r}.log" if log_dir and r in log_roles else None for r in roles}
@@ -295,7 +296,6 @@ def check_run_outputs(
 def save_npz(path: Path, force: bool, what: str, **arrays: Any) -> None:
     """``np.savez_compressed`` by :mod:`tools.data.outputs` (into an open file: given a name,
     numpy would append ``.npz`` to the temporary one)."""
-    from tools.data.outputs import write_with
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
@@ -336,7 +336,6 @@ def run_node_process(
     renamed into place (the log also when the run failed or was interrupted: what was
     recorded is kept)."""
     from tools.data.can_log import open_writer  # exact ASC times, bus names kept
-    from tools.data.outputs import atomic_path
 
     check_node_outputs(log_path, trace_path, timeline_path, None, force)
     sc = load_hil_scenario(scenario, duration)
@@ -368,8 +367,6 @@ def run_node_process(
         layer.set_claim(True)
     timing = node_timing(role, inner, budget_s, spin_s)
     if mlock is None:
-        from tools.hil.vcan_vm import in_vm
-
         # In the emulated VM mlockall faults in every mapped page of every library over 9p:
         # minutes of start-up, for no timing benefit there (the guest is for function).
         mlock = None if not in_vm() else False
@@ -616,7 +613,6 @@ def run_hil(
     machine for both nodes first (:mod:`tools.hil.preflight`; the figures go into the document as
     ``preflight``) and refuse with one line when it cannot hold ``time_scale``, unless
     ``ignore_preflight``."""
-    from dbc.errors import SignalError
 
     roles = ("plant", "firmware")
     logs, lines = check_run_outputs(log_dir, timeline_dir, log_roles, force)
@@ -655,7 +651,6 @@ def run_hil(
         common.append("--claim" if claim else "--no-claim")
     # Both processes import and build for a few seconds (far longer in the emulated VM):
     # start them at one epoch after that, so they share one simulated clock from t = 0.
-    from tools.hil.vcan_vm import in_vm
 
     startup = startup_s if startup_s is not None else (900.0 if in_vm() else 300.0)
     common += ["--start-at", "-1"]
