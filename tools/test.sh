@@ -29,7 +29,7 @@ run ruff-format python3 -m ruff format --check .
 run host-cpu python3 -m pytest -q -rfE -n auto --dist loadfile -m "not vcan and not realtime" \
   --durations=25 "$@"
 run host-realtime python3 -m pytest -q -rfE -m "realtime and not vcan" --durations=10 "$@"
-if [ -f tools/hil/vcan_vm.py ]; then
+if [ -f tools/commands/vm.py ]; then
   run vcan python3 -m tools.commands.vm test
 fi
 echo "==================== ehpv test summary ===================="

@@ -111,7 +111,6 @@ def execute(
 
 def progress_bar(total: int, initial: int, desc: str) -> Any:
     """A tqdm bar on stderr when it is a terminal (else nothing is drawn)."""
-
     return tqdm(
         total=total,
         initial=initial,

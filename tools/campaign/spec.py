@@ -250,7 +250,6 @@ def apply_values(camp: Campaign, base: dict, drawn: dict[str, Any]) -> dict:
 def _target(src: str, where: str, raw: dict) -> tuple[str, tuple[str, ...], float, float]:
     """Where a target acts and the range the plant or effect schema allows (nan if checked
     only through the scenario schema)."""
-
     target = raw["target"]
     head, _, rest = target.partition(".")
     if raw.get("channel") is not None and head != "effect":

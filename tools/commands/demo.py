@@ -23,7 +23,6 @@ from tools.data.outputs import check_figure
 @click.option("--force", is_flag=True, help="Overwrite an existing --plot file.")
 def demo_cmd(as_json: bool, plot_path: str | None, jobs: int, force: bool) -> int:
     """The paper's 18-case steering test, firmware and plant closed over CAN in virtual time."""
-
     if plot_path:
         check_figure(plot_path, force)
     doc, results = run_demo(progress=not as_json, jobs=jobs)

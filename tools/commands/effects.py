@@ -17,7 +17,6 @@ from plant.effects import CATALOGUE
 
 def catalogue_json() -> list[dict]:
     """The catalogue as plain data (engineering units, as on the command line)."""
-
     return [
         {
             "name": e.name,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from tools.data.can_log import check_log_file, open_bus, record
+from tools.data.can_log import check_log_file, open_command_bus, record
 from tools.data.outputs import atomic_path
 
 
@@ -23,9 +23,8 @@ def log_cmd(output, interface, channel, bitrate, port, duration, max_frames, nam
 
     The frames go to a temporary file next to OUTPUT, renamed to OUTPUT when the recording
     ends (also on Ctrl-C): an existing OUTPUT is refused unless --force and never truncated."""
-
     check_log_file(output, force)
-    bus = open_bus(interface, channel, bitrate, port)
+    bus = open_command_bus(interface, channel, bitrate, port)
     try:
         with atomic_path(output, force, "log file", keep_partial=True) as tmp:
             n = record(

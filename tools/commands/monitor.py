@@ -47,7 +47,6 @@ def monitor_cmd(
 
     Listens only, never transmits.
     """
-
     # lazy: python-can: loaded when the monitor starts, not for --help
     from tools.data.log_formats import check_map_targets, parse_map
     from tools.hil.buses import bus_specs

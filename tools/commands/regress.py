@@ -30,7 +30,6 @@ from tools.cosim.regress import GOLDEN_DIR, SUITE, run_suite
 )
 def regress_cmd(update: bool, as_json: bool, only: tuple[str, ...], golden_dir: Path) -> int:
     """Run the firmware regression suite against the golden traces in tools/cosim/golden/."""
-
     names = list(only) if only else list(SUITE)
     for n in names:
         if n not in SUITE:

@@ -12,7 +12,7 @@ from tools.data import log_formats, outputs
 from tools.data.can_log import (
     check_log_file,
     make_node,
-    open_bus,
+    open_command_bus,
     read_log,
     replay_into,
     replay_to_bus,
@@ -106,7 +106,7 @@ def replay_cmd(
         # lazy: python-can: loaded only when a bus is opened
         from dbc.pycan_adapter import is_simulation_bus
 
-        bus = open_bus(interface, channel, bitrate, port)
+        bus = open_command_bus(interface, channel, bitrate, port)
         try:
             if not allow_transmit and not is_simulation_bus(bus):
                 raise ConfigError(

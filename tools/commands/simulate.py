@@ -43,7 +43,6 @@ def simulate_cmd(
     scenario, effects, noise, seed, duration, oil_temp, controller, out, force
 ) -> None:
     """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
-
     case = parse_scenario(scenario)
     eff = parse_effects(effects)
     if duration is not None and not 1.0 <= duration <= 600.0:

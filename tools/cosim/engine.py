@@ -268,7 +268,6 @@ def _message_id(codec: Codec, name: str) -> int:
 def firmware_config_for(sc: Scenario, params: Any, extra: dict | None = None) -> Any:
     """The firmware configuration of scenario ``sc`` (mode, engagement, test ramp, path,
     vehicle from the plant parameters ``params``), with ``extra`` overrides merged in."""
-
     wheelbase = sc.wheelbase if sc.wheelbase is not None else params["linkage.wheelbase"]
     over = firmware_overrides(sc, LocalFrame(sc.origin_lat, sc.origin_lon), wheelbase)
     if extra:

@@ -99,7 +99,6 @@ def parse_scenario(text: str) -> PaperCase:
 
 def parse_effect(text: str) -> tuple[str, dict[str, float | str]]:
     """``NAME:param=value,...`` (catalogue units) -> (name, {param: value})."""
-
     name, _, rest = text.partition(":")
     name = name.strip()
     if name not in CATALOGUE:
@@ -275,7 +274,6 @@ def _daq_sensors(p, rng: np.random.Generator, noise: bool, record_length: float)
     """The run's random start (pump shaft angle, limit-cycle phase) and its DAQ sensor model,
     drawn in that order from ``rng`` (shaft, sensor seed, phase: runs without the limit cycle
     keep their noise); ``record_length`` [s] for the sensor drift effect."""
-
     phase = float(rng.uniform(0.0, 2.0 * math.pi))
     sensors = Sensors(p, seed=int(rng.integers(2**31)), record_length=record_length)
     osc_phase = float(rng.uniform(0.0, 2.0 * math.pi))
@@ -289,7 +287,6 @@ def _daq_sensors(p, rng: np.random.Generator, noise: bool, record_length: float)
 def _with_effects(effects, params=None):
     """(nominal parameters, the same with ``effects`` on); nominal = the plant file unless
     ``params`` is given."""
-
     nominal = params if params is not None else load_params()
     return nominal, apply_effects(nominal, {k: dict(v) for k, v in (effects or {}).items()})
 

@@ -322,7 +322,6 @@ def _check_models(
 ) -> None:
     """Load the plant parameters and firmware configuration the scenario names, with its
     overrides, so that a bad key or value there stops the scenario here, before anything runs."""
-
     try:
         load_params(plant_path, plant_over or None)
     except ConfigError as exc:

@@ -146,7 +146,6 @@ def _suffix(path: str | Path) -> str:
 def check_log_file(path: str | Path, force: bool = False) -> Path:
     """A log target by :mod:`tools.data.outputs`: a suffix this module writes, a new file unless
     ``force``, a folder that can be written (checked before any work starts)."""
-
     _suffix(path)
     return check_file(path, force, "log file")
 
@@ -179,7 +178,6 @@ def write_log(
 ) -> int:
     """Write ``messages`` to ``path`` (by :mod:`tools.data.outputs`: a new file unless ``force``,
     through a temporary file renamed into place); return how many."""
-
     _suffix(path)
     n = 0
     with atomic_path(path, force, "log file") as tmp:
@@ -203,7 +201,6 @@ def read_log(
     """Frames of a log file in file order; channel numbers map back to bus names (sidecar or
     :data:`CHANNEL_NUMBERS`), then ``channel_map`` renames channels (``{"can0": "tractor"}``).
     The format is ``fmt``, else the suffix's, else the content's (candump text)."""
-
     if not Path(path).exists():
         raise DataError(f"log file {path} not found")
     refuse_fifo(path, "a CAN log file")  # a FIFO would block the reader
@@ -339,7 +336,6 @@ NODE_SHORTHANDS = {"firmware": "firmware_sim.node:FirmwareNode"}
 def make_node(spec: str) -> Node:
     """Build a node from ``"module:callable"`` (a class or factory taking no arguments) or a
     shorthand of :data:`NODE_SHORTHANDS`."""
-
     spec = NODE_SHORTHANDS.get(spec, spec)
     mod_name, _, attr = spec.partition(":")
     if not mod_name or not attr:
@@ -354,7 +350,9 @@ def make_node(spec: str) -> Node:
     return node
 
 
-def open_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
+def open_command_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
+    """The bus ``ehpv log`` and ``ehpv replay`` name by their options (``--port`` only for
+    udp_multicast, as ``ehpv hil``)."""
     # lazy: python-can: loaded only when a bus is opened
     from dbc.pycan_adapter import open_bus
 

@@ -444,7 +444,6 @@ def _codecs() -> dict[str, object]:
 def _can_format(path: Path) -> str | None:
     """The CAN log format of ``path`` (:func:`tools.data.log_formats.format_of`: by suffix, a
     python-can CSV by its header, else candump text by content), None if it is no CAN log."""
-
     suf = "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix
     suf = suf.replace(".gz", "").lower()
     if suf in CAN_SUFFIXES:
@@ -492,7 +491,6 @@ def _message_of(names, bus: str, msg) -> str:
 def _log_reader(path: Path, kind: str):
     """The reader of a ``kind`` log (:mod:`tools.data.log_formats`): candump text with comment
     lines skipped and other non-frame lines counted, else python-can's reader."""
-
     if kind == "candump":
         return log_formats.CandumpReader(path)
     return log_formats.python_can_reader(path, kind)
@@ -544,7 +542,6 @@ def read_can_log(
     the holes they leave are spans like any gap (:mod:`tools.data.inputs`). Times are counted
     from the first time every channel has a frame.
     """
-
     path = Path(path)
     src = str(path)
     if not path.is_file():

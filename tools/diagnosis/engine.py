@@ -939,7 +939,6 @@ def residual_account(
     base model's excess residual it removes on the held-out runs named ``held``
     (:func:`tools.diagnosis.residual_account.explained_share`). ``run_map`` (an executor's ``map``)
     spreads the selected model's replays."""
-
     cand, values = (NONE, {}) if best is None else (best.candidate, best.values)
     lags = replay.sensor_lags(cand, values) if hasattr(replay, "sensor_lags") else {}
     mapper = run_map if run_map is not None else map

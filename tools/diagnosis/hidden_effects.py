@@ -117,7 +117,6 @@ def simulate_argv(
 
 def run_simulate(argv: list[str]) -> str:
     """One ``ehpv simulate`` command (in a worker process as well); the file it wrote."""
-
     if main(argv) != 0:
         raise RuntimeError(f"ehpv {' '.join(argv)} failed")
     return argv[argv.index("--out") + 1]
@@ -154,7 +153,6 @@ def write_runs(
 def within_tolerance(hidden: Mapping[str, Mapping], final) -> bool:
     """Every hidden effect is in the model parameters ``final``, each parameter within
     :data:`TOLERANCE` (the tooth count exact, a limit cycle's frequency within 1 %)."""
-
     for name, values in hidden.items():
         eff = CATALOGUE[name]
         channel = values.get("channel")

@@ -124,7 +124,6 @@ def _fit_source(d: Diagnosis, replay) -> str:
 def extended_params(d: Diagnosis, replay):
     """The base model of ``replay`` with the diagnosis's selected effect (if any) set; the
     source text of every entry the selection changes names the fit."""
-
     if d.best is None:
         return replay.params
     p = replay.effect_params(d.best.candidate, d.best.values)
@@ -236,7 +235,6 @@ def write_model_file(
 
     ``history``: what earlier passes selected (their effects are in ``replay``'s base model).
     """
-
     path = outputs.check_file(path, force, "model file")
     p = extended_params(d, replay)
     what = selected(d, replay)

@@ -34,7 +34,6 @@ from tools.diagnosis.signatures import noise_floor
 
 def catalogue_candidates() -> list[Candidate]:
     """Every catalogue effect as a diagnosis candidate (sensor effects once per channel)."""
-
     out = []
     for name, eff in CATALOGUE.items():
         params = tuple(Param(p.name, p.unit, p.min, p.max, p.default) for p in eff.params)
@@ -110,7 +109,6 @@ class PlantReplay:
         level, so its "off" point (``Param.neutral``) is the base model's value. With two or
         more plant effects in the base model, the joint refit of all their levels is one more
         candidate (its parameters named ``effect.parameter``)."""
-
         out = []
         joint: list[Param] = []
         for c in catalogue_candidates():
@@ -240,7 +238,6 @@ class PlantReplay:
     def _memo_key(self, p, run: Run, shaft: float, osc: float) -> tuple:
         """What a replay depends on (:mod:`tools.diagnosis.replay_cache`): parameters, inputs,
         phases, and the measured channels when a sensor effect's interference is fitted to them."""
-
         names = tuple(c for c in ch.INPUT_CHANNELS if c in run.data)
         inputs = [run.t, *(run.data[c] for c in names)]
         dynamics = self._sensor_dynamics(p)
@@ -258,7 +255,6 @@ class PlantReplay:
         calibration, then lag, drift and interference (:mod:`plant.sensor_effects`), hydraulic
         power from the sensed channels. An interference's phase in the record is the least
         squares phase of the residual at its frequency (a nuisance parameter per run)."""
-
         out = dict(res)
         true = {c: res[f"{c}_true"] for c in DAQ}
         true["hydraulic_power"] = res["hydraulic_power_true"]
@@ -287,7 +283,6 @@ class PlantReplay:
         run per call of ``run_map`` (an executor's ``map`` spreads them over its workers; the
         results are the same as made here), into this object's caches; what the diagnosis
         replays from the base model is then taken from them."""
-
         self._map = run_map if run_map is not map else None  # prepare()'s replays too
         todo = [r for r in runs if self._key(r) not in self._cache]
         for run, (phases, sim) in zip(todo, run_map(self._warmed, todo), strict=True):
@@ -344,7 +339,6 @@ class PlantReplay:
 
     def prepare(self, train: list[Run], held: list[Run], sims: list[dict]) -> None:
         """Tooth count of the ripple candidate from the training residual spectra."""
-
         tp = CATALOGUE["pump_ripple"].param("teeth")
         score = np.zeros(int(tp.max) + 1)  # summed over runs and channels: one tooth count
         for run, sim in zip(train, sims[: len(train)], strict=True):
@@ -377,7 +371,6 @@ class PlantReplay:
         in every run at its refitted frequency (:meth:`_fitted_phase`, from the base model
         without it, the ripple at the base model's phase). A frequency estimated in an earlier
         pass carried the errors the model did not have yet; this is its refit."""
-
         self.refit, self._refit_phase = {}, {}
         if "priority_instability" in self.base_oscillating:
             fp = CATALOGUE["priority_instability"].param("frequency")
@@ -429,7 +422,6 @@ class PlantReplay:
         """Frequency of the limit cycle in the training residuals [Hz]: :func:`fixed_frequency`
         over the flows and pressures together, inside the catalogue's range. One frequency for
         all runs: a limit cycle of the valve does not follow the engine speed."""
-
         fp = CATALOGUE["priority_instability"].param("frequency")
         return fixed_frequency(train, sims, DAQ_PHYSICAL, fp.min, fp.max, fp.default)
 
@@ -504,7 +496,6 @@ def fixed_frequency(
     [``fmin``, ``fmax``] (default: up to just below Nyquist), refined by a parabola through three
     bins, is the frequency.
     """
-
     total = None
     freqs = None
     hi = fmax
@@ -541,7 +532,6 @@ def _phase_fit(run: Run, sim, d0, d90, fr: float) -> float:
     and ``d90`` (cosine) against the nominal ``sim``: least squares over the flows and pressures,
     band-passed to +-15 % around the frequency at which the DAQ shows ``fr`` (its alias above
     the Nyquist frequency) and weighted by each channel's sensor noise."""
-
     nyq = 0.5 / run.dt
     fr = apparent_frequency(fr, 2.0 * nyq)  # where the DAQ shows it (folded above Nyquist)
     band = [0.85 * fr / nyq, min(1.15 * fr / nyq, 0.98)]

@@ -91,7 +91,6 @@ def noise_level(residual: np.ndarray, dt: float) -> float:
     degrees of freedom is chi2_nu's median / nu times the true level, so the level is divided
     by that factor (Hann segments, 50 % overlap: nu ~ 2 K / 1.056 for K segments, Welch 1967).
     Segments of at most 512 samples and at least eight of them where the record allows."""
-
     r = np.asarray(residual, float)
     n = r.size
     nper = int(min(512, max(16, n // 8)))

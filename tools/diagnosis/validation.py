@@ -116,7 +116,6 @@ def spectrum_figure(
     run: Run, sim: Mapping[str, np.ndarray], teeth: int, path: Path, channel: str = "pressure_a"
 ) -> Path:
     """Welch spectrum of one channel's residual with the engine order z n / 60 and harmonics."""
-
     plt = _plt()
     r = run[channel] - sim[channel]
     f, p = sps.welch(r - r.mean(), fs=1.0 / run.dt, nperseg=min(1024, len(r)))

@@ -90,7 +90,6 @@ class BusSpec:
 
 def default_interface() -> str:
     """``socketcan`` where vcan0 and vcan1 exist, else ``udp_multicast``."""
-
     return "socketcan" if host_has_vcan() else "udp_multicast"
 
 
@@ -187,7 +186,6 @@ def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, Bu
     socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
     a port keep them, so tools can still join a run on known channels.
     """
-
     rng = rng or random.SystemRandom()
     out = {}
     for name, s in specs.items():

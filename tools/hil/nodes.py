@@ -94,7 +94,6 @@ pin_option = click.option(
 
 def load_hil_scenario(name: str, duration: float | None) -> Any:
     """The scenario by name or path, its duration replaced by ``duration`` [s] if given."""
-
     sc = load_scenario(name)
     if duration is not None:
         if not duration > 0:

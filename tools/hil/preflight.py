@@ -67,7 +67,6 @@ def hold_times(fnode: Any) -> dict[str, float]:
 def _peer_frames(role: str, sc: Any) -> Any:
     """A function ``k -> frames`` of what the other node sends at step ``k`` (synthetic values,
     on the message schedule of :mod:`dbc.schedule`)."""
-
     if role == "plant":  # the firmware's commands: a moving drive, the valve open
         io = Codec(load_database("steering_io"), node="SteeringController")
         fw_table = timetable(("SolenoidDrive", "CutoffCommand"), 1e-3)
@@ -115,7 +114,6 @@ def _node(role: str, sc: Any) -> Any:
 def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
     """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps, and the
     node."""
-
     node = _node(role, sc)
     peer = _peer_frames(role, sc)
     try:

@@ -275,7 +275,6 @@ def check_run_outputs(
     """The logs and timelines of ``hil run`` per node, checked by :mod:`tools.data.outputs`: the
     folders writable (they may hold other files, or be made), ``plant.log`` etc. new unless
     ``force``."""
-
     roles = ("plant", "firmware")
     logs = {r: log_dir / f"{r}.log" if log_dir and r in log_roles else None for r in roles}
     lines = {r: timeline_dir / f"{r}.npz" if timeline_dir else None for r in roles}
@@ -613,7 +612,6 @@ def run_hil(
     machine for both nodes first (:mod:`tools.hil.preflight`; the figures go into the document as
     ``preflight``) and refuse with one line when it cannot hold ``time_scale``, unless
     ``ignore_preflight``."""
-
     roles = ("plant", "firmware")
     logs, lines = check_run_outputs(log_dir, timeline_dir, log_roles, force)
     sc = load_hil_scenario(scenario, duration)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from dbc.errors import ConfigError
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 BUSES: tuple[str, ...] = ("vcan0", "vcan1")  # tractor, steering_io
 DEFAULT_TIMEOUT = 1500.0  # s for one VM run (boot + command); CI allows 90 min in all
 DEFAULT_MEMORY = "2G"
