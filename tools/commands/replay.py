@@ -6,11 +6,11 @@ from collections import Counter
 
 import click
 
-from dbc import Codec
 from dbc.errors import ConfigError
 from tools.data import log_formats, outputs
 from tools.data.can_log import (
     check_log_file,
+    decode_summary,
     make_node,
     open_command_bus,
     read_log,
@@ -119,33 +119,4 @@ def replay_cmd(
         click.echo(f"{n} frames replayed onto {interface}:{channel}")
         return
 
-    # lazy: python-can: loaded only when a log is decoded
-    from dbc.reassembly import Reassembler
-
-    codec = Codec(dbc_name)
-    names = {m.pgn: m.name for m in codec.db.messages if m.is_extended}
-    counts: Counter[str] = Counter()
-    multi: Counter[str] = Counter()
-    asm = Reassembler()
-    total = 0
-    for msg in msgs:
-        total += 1
-        done = asm.feed(msg, msg.timestamp or 0.0)
-        if done is not None:  # a transport or fast-packet frame: counted when complete
-            multi.update(f"{names.get(pg.pgn, f'PGN {pg.pgn}')} ({pg.via})" for pg in done)
-            continue
-        d = codec.decode(msg)
-        if d is not None:
-            counts[d.name] += 1
-    click.echo(
-        outputs.dumps(
-            {
-                "frames": total,
-                "decoded": dict(sorted(counts.items())),
-                "reassembled": dict(sorted(multi.items())),
-                "rejections": dict(sorted(codec.rejections.items())),
-                "unprotected": dict(codec.unprotected),
-            },
-            indent=2,
-        )
-    )
+    click.echo(outputs.dumps(decode_summary(msgs, dbc_name), indent=2))

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import importlib
 import time
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import can
 
+from dbc import Codec
 from dbc.errors import ConfigError, DataError
 from dbc.node import Node
 from tools.data import log_formats
@@ -362,3 +364,34 @@ def open_command_bus(interface: str, channel: str, bitrate: int | None, port: in
             raise ConfigError(f"--port {port}: only for the udp_multicast interface")
         kw["port"] = port
     return open_bus(interface, channel, **kw)
+
+
+def decode_summary(msgs: Iterable[can.Message], dbc_name: str) -> dict:
+    """Frames of a log decoded through the codec ``dbc_name``: the count per message, the
+    multi-frame groups reassembled (J1939 transport, NMEA 2000 fast packet; each counted once,
+    when complete), the codec's rejections and the frames without end-to-end protection."""
+    # lazy: python-can: loaded only when a log is decoded
+    from dbc.reassembly import Reassembler
+
+    codec = Codec(dbc_name)
+    names = {m.pgn: m.name for m in codec.db.messages if m.is_extended}
+    counts: Counter[str] = Counter()
+    multi: Counter[str] = Counter()
+    asm = Reassembler()
+    total = 0
+    for msg in msgs:
+        total += 1
+        done = asm.feed(msg, msg.timestamp or 0.0)
+        if done is not None:  # a transport or fast-packet frame: counted when complete
+            multi.update(f"{names.get(pg.pgn, f'PGN {pg.pgn}')} ({pg.via})" for pg in done)
+            continue
+        d = codec.decode(msg)
+        if d is not None:
+            counts[d.name] += 1
+    return {
+        "frames": total,
+        "decoded": dict(sorted(counts.items())),
+        "reassembled": dict(sorted(multi.items())),
+        "rejections": dict(sorted(codec.rejections.items())),
+        "unprotected": dict(codec.unprotected),
+    }
