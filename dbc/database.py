@@ -106,6 +106,9 @@ class MessageSpec:
     composite_spn: bool = False  # DM1: SPN = SPN | SPNHigh << 16
     comment: str = ""
     by_signal: dict[str, SignalSpec] = field(default_factory=dict)
+    # GenMsgStartDelayTime: where in its cycle a periodic message's sender puts it [s]; None
+    # when the DBC gives the message no such attribute of its own (dbc.schedule)
+    phase: float | None = None
 
 
 @dataclass
@@ -213,6 +216,8 @@ def _compile_message(index: int, m, db, nodes: dict[str, int | None]) -> Message
     mode = int(mode)
     data_id = int(_attr(m, "EhpvE2EDataID", 0) or 0)
     cycle_ms = m.cycle_time or 0
+    delay = m.dbc.attributes.get("GenMsgStartDelayTime") if m.dbc is not None else None
+    phase = int(delay.value) / 1000.0 if delay is not None else None
     timeout_ms = int(_attr(m, "EhpvTimeout", 0) or 0)
     cycle = cycle_ms / 1000.0 if cycle_ms else None
     timeout = timeout_ms / 1000.0 if timeout_ms else (3.0 * cycle if cycle else None)
@@ -268,6 +273,7 @@ def _compile_message(index: int, m, db, nodes: dict[str, int | None]) -> Message
         composite_spn="SPN" in by and "SPNHigh" in by,
         comment=m.comment or "",
         by_signal=by,
+        phase=phase,
     )
 
 

@@ -1,11 +1,11 @@
 """The message schedule of both buses: when each periodic message is sent.
 
-A message's cycle is its DBC ``GenMsgCycleTime`` (:attr:`dbc.database.MessageSpec.cycle`), the
-one place it is written. Its phase, where in the cycle the sender's frame falls, is no DBC
-attribute; it is written here, once, in :data:`PHASE_MS`, for every message a simulated node
-sends periodically. Every sender, and every stand-in for one (the plant node, the firmware
-node, the navigation node, the real-time preflight's synthetic peer), reads both from
-:func:`slot`.
+Both halves are DBC attributes of the message, the one place each is written: its cycle,
+``GenMsgCycleTime`` (:attr:`dbc.database.MessageSpec.cycle`), and its phase, where in the cycle
+the sender's frame falls, ``GenMsgStartDelayTime`` (the delay of the first cyclic frame after
+the sender starts, :attr:`dbc.database.MessageSpec.phase`). Every simulated sender, and every
+stand-in for one (the plant node, the firmware node, the navigation node, the real-time
+preflight's synthetic peer), reads both from :func:`slot`.
 
 A sender that steps every ``period`` s sends a message at step ``k`` when ``k % every == at``
 with ``(every, at) = slot(name).steps(period)``; a firmware task counts its jobs the same way
@@ -13,7 +13,8 @@ with ``(every, at) = slot(name).steps(period)``; a firmware task counts its jobs
 frames leave at ``k % 10 == 1, 6, 3, 8``: spread over the period, as unsynchronised ECUs send.
 
 The firmware's phases are counted from its sending task's first release (the task's offset in
-``firmware_sim/firmware.toml`` and its response time come on top); a firmware message is also
+``firmware_sim/firmware.toml`` and its response time come on top): the cut-off command every
+second cut-off job from the second, DM1 on every tenth status job. A firmware message is also
 sent on the events its task names (the cut-off command on every state change, DM1 on a new
 fault).
 """
@@ -26,37 +27,10 @@ from functools import cache
 
 from dbc.errors import ConfigError
 
-# message -> phase [ms] within its DBC cycle
-PHASE_MS: dict[str, int] = {
-    # plant: the valve I/O and the DAQ (steering_io)
-    "LVDT": 0,
-    "DAQ_Hydraulics": 0,
-    "DAQ_Status": 60,
-    # plant: the tractor's ECUs (tractor), 10 ms sensors spread over their period
-    "WheelAngleLeft": 1,
-    "WheelAngleRight": 6,
-    "VDC2": 3,
-    "EEC1": 8,
-    "WBSD": 20,
-    "CutoffState": 40,
-    "GNSSPositionRapid": 50,
-    "GNSSCogSogRapid": 50,
-    # firmware: in jobs of the sending task (lvdt_loop, cutoff_logic every second job from the
-    # second, steering_angle_loop, status_tx; DM1 on every tenth status job)
-    "SolenoidDrive": 0,
-    "CutoffCommand": 5,
-    "EHPV_SpoolSetpoint": 0,
-    "GuidanceMachineStatus": 0,
-    "SteeringControllerStatus": 0,
-    "DM1": 900,
-    # the navigation controller
-    "GuidanceSystemCmd": 0,
-}
-
 
 @dataclass(frozen=True)
 class Slot:
-    """One periodic message: its bus, cycle (DBC) and phase (:data:`PHASE_MS`), in s."""
+    """One periodic message: its bus, cycle and phase (both DBC attributes), in s."""
 
     message: str
     bus: str
@@ -78,19 +52,19 @@ class Slot:
 
 @cache
 def slot(message: str) -> Slot:
-    """The schedule of ``message``; :class:`ConfigError` if no DBC gives it a cycle or it has
-    no phase in :data:`PHASE_MS`."""
+    """The schedule of ``message``; :class:`ConfigError` if no DBC gives it a cycle and a
+    phase."""
     from dbc.database import BUS_NAMES, load_database  # cantools, on first use only
 
     for bus in BUS_NAMES:
         db = load_database(bus)
         if message in db.message_names():
-            cycle = db.message(message).cycle
-            if cycle is None:
+            spec = db.message(message)
+            if spec.cycle is None:
                 raise ConfigError(f"{message}: {db.path.name} gives it no GenMsgCycleTime")
-            if message not in PHASE_MS:
-                raise ConfigError(f"{message}: no phase in dbc.schedule.PHASE_MS")
-            return Slot(message, bus, cycle, PHASE_MS[message] / 1000.0)
+            if spec.phase is None:
+                raise ConfigError(f"{message}: {db.path.name} gives it no GenMsgStartDelayTime")
+            return Slot(message, bus, spec.cycle, spec.phase)
     raise ConfigError(f"message {message!r} is in no DBC of {BUS_NAMES}")
 
 

@@ -1,17 +1,34 @@
-"""The message schedule: cycles from the DBC, phases from one table, read by every sender."""
+"""The message schedule: cycles and phases from the DBC (GenMsgCycleTime, GenMsgStartDelayTime)."""
 
 import pytest
 
 from dbc import load_database
+from dbc.database import BUS_NAMES
 from dbc.errors import ConfigError
-from dbc.schedule import PHASE_MS, slot, timetable
+from dbc.schedule import slot, timetable
+
+
+def _phased():
+    return [
+        (bus, m) for bus in BUS_NAMES for m in load_database(bus).messages if m.phase is not None
+    ]
 
 
 def test_every_phase_is_inside_its_dbc_cycle():
-    for name, phase_ms in PHASE_MS.items():
-        s = slot(name)
-        assert s.cycle == load_database(s.bus).message(name).cycle
-        assert 0 <= phase_ms < s.cycle * 1e3, name
+    phased = _phased()
+    assert len(phased) >= 18  # every message a simulated node sends periodically
+    for bus, m in phased:
+        s = slot(m.name)
+        assert (s.bus, s.cycle, s.phase) == (bus, m.cycle, m.phase)
+        assert m.cycle is not None and 0.0 <= m.phase < m.cycle, m.name
+
+
+def test_phases_are_the_documented_spread():
+    # the plant's 10 ms tractor sensors at 1, 6, 3 and 8 ms of their cycle
+    got = {
+        n: round(slot(n).phase * 1e3) for n in ("WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1")
+    }
+    assert got == {"WheelAngleLeft": 1, "WheelAngleRight": 6, "VDC2": 3, "EEC1": 8}
 
 
 def test_steps_in_a_sender_period():
@@ -23,7 +40,7 @@ def test_steps_in_a_sender_period():
 
 
 def test_message_without_cycle_or_phase_is_refused():
-    with pytest.raises(ConfigError, match="no phase"):
+    with pytest.raises(ConfigError, match="no GenMsgStartDelayTime"):
         slot("EHPV_SpoolStatus")
     with pytest.raises(ConfigError, match="in no DBC"):
         slot("NoSuchMessage")
