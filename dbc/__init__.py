@@ -1,7 +1,7 @@
 """The CAN contract of ehpv: the DBC files, the codec and the bus executors.
 
 ``load_database`` and ``Codec`` are the API the firmware and the plant code against;
-``dbc.virtual_bus`` runs nodes in virtual time, ``dbc.pycan_adapter`` on any python-can bus.
+``dbc.bus.virtual_time`` runs nodes in virtual time, ``dbc.bus.pycan`` on any python-can bus.
 The names below are imported on first use (PEP 562), so ``import dbc.errors`` stays light:
 the plant alone never pays for cantools.
 """

@@ -53,10 +53,10 @@ from collections import Counter
 
 import can
 
+from dbc.bus.wire import new_message
 from dbc.codegen import compile_message
 from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
 from dbc.errors import ConfigError
-from dbc.wire import new_message
 
 REJECTION_REASONS = (
     "unknown_id",
@@ -249,7 +249,7 @@ class Codec:
             v |= crc(v) << crc_shift
         if sa is not None or da is not None or priority is not None:
             fid = self._frame_id(m, sa, da, priority)
-        # the same can.Message the constructor makes, its slots set directly (dbc.wire)
+        # the same can.Message the constructor makes, its slots set directly (dbc.bus.wire)
         return new_message(t, fid, ext, bytearray(v.to_bytes(n, "little")), self.channel, False)
 
     # ------------------------------------------------------------------ decode

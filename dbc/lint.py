@@ -8,7 +8,7 @@ signals, signals beyond the DLC, Intel byte order, a unit on every scaled signal
 (``NmStationAddress``) matches the id, unique source addresses, and the end-to-end layout.
 
 Bus load: sum over messages of worst-case frame bits (bit stuffing, Davis et al. 2007; see
-:func:`dbc.virtual_bus.frame_bits_worst`) divided by cycle time and bitrate.
+:func:`dbc.bus.virtual_time.frame_bits_worst`) divided by cycle time and bitrate.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import cantools
 
+from dbc.bus.virtual_time import frame_bits_worst
 from dbc.database import _compile_message, resolve_path
 from dbc.errors import ConfigError, EhpvError
 from dbc.units import UNIT_TO_SI
-from dbc.virtual_bus import frame_bits_worst
 
 
 @dataclass

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from dbc import Codec, load_database
-from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
+from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from firmware_sim.config import load_firmware_config
 from firmware_sim.node import FirmwareNode
 from firmware_sim.sasa_filter import wheels_from_axle
@@ -225,6 +225,6 @@ def rig(overrides=None, gain=150.0, extra_nodes=()):
     cfg = load_firmware_config(overrides=overrides)
     fw = FirmwareNode(cfg)
     pl = StubPlant(gain=gain)
-    buses = [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 1_000_000)]
+    buses = [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 1_000_000)]
     ex = VirtualTimeExecutor([pl, fw, *extra_nodes], buses)
     return fw, pl, ex

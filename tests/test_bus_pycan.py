@@ -8,7 +8,7 @@ import time
 import can
 
 from dbc import Codec
-from dbc.pycan_adapter import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus, run_node
 
 
 class Nav:

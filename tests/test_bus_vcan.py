@@ -15,7 +15,7 @@ import can
 import pytest
 
 from dbc import Codec
-from dbc.pycan_adapter import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus, run_node
 from tools.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan

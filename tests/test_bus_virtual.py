@@ -8,14 +8,14 @@ import can
 import pytest
 
 from dbc import Codec, load_database
-from dbc.errors import ConfigError
-from dbc.virtual_bus import (
+from dbc.bus.virtual_time import (
     Fault,
-    VirtualBus,
+    VirtualTimeBus,
     VirtualTimeExecutor,
     frame_bits_exact,
     frame_bits_worst,
 )
+from dbc.errors import ConfigError
 
 
 class Sender:
@@ -60,7 +60,7 @@ def test_exact_stuffing_bounded_by_worst_case():
 
 def test_delivery_after_transmission_time():
     a, obs = Sender("a", 1e-3, [0x100]), Sender("obs", 1.0, [])
-    bus = VirtualBus("b", 1_000_000)
+    bus = VirtualTimeBus("b", 1_000_000)
     VirtualTimeExecutor([a, obs], [bus]).run(0.0015)
     # 135 bits at 1 Mbit/s; delivered at end of EOF, 3 bit times before the bus is free
     assert [r[0] for r in obs.rx] == [132_000, 1_132_000]
@@ -73,7 +73,7 @@ def test_arbitration_by_identifier_and_back_to_back():
     b = Sender("b", 0.01, [0x100, 0x7FF])
     c = Sender("c", 0.01, [0x0CF00400], ext=True)  # 11-bit base id 0x33C
     obs = Sender("obs", 1.0, [])
-    bus = VirtualBus("b", 250_000)
+    bus = VirtualTimeBus("b", 250_000)
     VirtualTimeExecutor([a, b, c, obs], [bus]).run(0.005)
     ids = [r[1] for r in obs.rx]
     assert ids == [0x100, 0x200, 0x300, 0x0CF00400, 0x7FF]
@@ -92,7 +92,7 @@ def test_standard_beats_extended_with_same_base_id():
     a = Sender("a", 0.01, [0x033 << 18 | 0x1234], ext=True)
     b = Sender("b", 0.01, [0x033])
     obs = Sender("obs", 1.0, [])
-    VirtualTimeExecutor([a, b, obs], [VirtualBus("b", 500_000)]).run(0.002)
+    VirtualTimeExecutor([a, b, obs], [VirtualTimeBus("b", 500_000)]).run(0.002)
     assert [r[1] for r in obs.rx] == [0x033, 0x033 << 18 | 0x1234]
 
 
@@ -100,10 +100,10 @@ def test_fifo_queue_gives_priority_inversion():
     lo = Sender("lo", 1e-3, [0x500, 0x050])  # FIFO: 0x500 leaves first, 0x050 waits
     other = Sender("other", 1e-3, [0x100])
     obs = Sender("obs", 1.0, [])
-    bus = VirtualBus("b", 1_000_000, tx_queue="fifo")
+    bus = VirtualTimeBus("b", 1_000_000, tx_queue="fifo")
     VirtualTimeExecutor([lo, other, obs], [bus]).run(0.0005)
     assert [r[1] for r in obs.rx] == [0x100, 0x500, 0x050]
-    bus = VirtualBus("b", 1_000_000)
+    bus = VirtualTimeBus("b", 1_000_000)
     obs.rx.clear()
     VirtualTimeExecutor([lo, other, obs], [bus]).run(0.0005)
     assert [r[1] for r in obs.rx] == [0x050, 0x100, 0x500]
@@ -111,7 +111,7 @@ def test_fifo_queue_gives_priority_inversion():
 
 def _run_with(fault, t_end=0.0105):
     a, obs = Sender("a", 1e-3, [0x100]), Sender("obs", 1.0, [])
-    bus = VirtualBus("b", 1_000_000, faults=[fault])
+    bus = VirtualTimeBus("b", 1_000_000, faults=[fault])
     VirtualTimeExecutor([a, obs], [bus]).run(t_end)
     return obs.rx, bus.counters
 
@@ -149,7 +149,7 @@ def test_fault_corrupt_is_caught_by_e2e():
         def receive(self, msg, t):
             rx_codec.decode(msg, t)
 
-    bus = VirtualBus("steering_io", io.bitrate, faults=[Fault("corrupt", ids=[0x110], every=4)])
+    bus = VirtualTimeBus("steering_io", io.bitrate, faults=[Fault("corrupt", ids=[0x110], every=4)])
     VirtualTimeExecutor([Lvdt(), Mcu()], [bus]).run(0.0199)
     assert bus.counters["corrupted"] == 5 and rx_codec.rejections["checksum"] == 5
 
@@ -163,7 +163,9 @@ def test_fault_duplicate_and_error_frame():
 
 def test_fault_bus_off_node():
     a, b, obs = Sender("a", 1e-3, [0x100]), Sender("b", 1e-3, [0x200]), Sender("obs", 1.0, [])
-    bus = VirtualBus("b", 1_000_000, faults=[Fault("bus_off", start=0.002, end=0.005, node="a")])
+    bus = VirtualTimeBus(
+        "b", 1_000_000, faults=[Fault("bus_off", start=0.002, end=0.005, node="a")]
+    )
     VirtualTimeExecutor([a, b, obs], [bus]).run(0.0095)
     from_a = [r[0] // 1_000_000 for r in obs.rx if r[1] == 0x100]
     from_b = [r for r in obs.rx if r[1] == 0x200]
@@ -178,7 +180,8 @@ def test_routing_by_channel_and_membership():
     only_t.buses = ("tractor",)
     both = Sender("both", 1.0, [])
     ex = VirtualTimeExecutor(
-        [t, s, only_t, both], [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 10**6)]
+        [t, s, only_t, both],
+        [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 10**6)],
     )
     seen = []
     ex.add_listener("tractor", lambda m: seen.append(m.arbitration_id))
@@ -188,7 +191,7 @@ def test_routing_by_channel_and_membership():
     assert seen == [0x0CF00400] * 3
     bad = Sender("bad", 1e-3, [1], channel="nope")
     with pytest.raises(ConfigError, match="nope"):
-        VirtualTimeExecutor([bad], [VirtualBus("tractor", 250_000)]).run(0.001)
+        VirtualTimeExecutor([bad], [VirtualTimeBus("tractor", 250_000)]).run(0.001)
 
 
 def test_run_is_deterministic_and_resumable():
@@ -196,7 +199,7 @@ def test_run_is_deterministic_and_resumable():
         a = Sender("a", 1e-3, [0x120, 0x110])
         b = Sender("b", 1e-4, [0x200], offset=5e-5)
         obs = Sender("obs", 1.0, [])
-        bus = VirtualBus(
+        bus = VirtualTimeBus(
             "b", 1_000_000, faults=[Fault("drop", probability=0.2, seed=3)], stuffing="exact"
         )
         ex = VirtualTimeExecutor([a, b, obs], [bus])

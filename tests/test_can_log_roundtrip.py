@@ -11,8 +11,8 @@ import can
 import pytest
 
 from dbc import Codec
+from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from dbc.errors import ConfigError, DataError
-from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from tools.can_log import (
     candump_line,
     open_writer,
@@ -82,7 +82,7 @@ def _virtual_traffic():
         def receive(self, msg, t):
             seen.append(msg)
 
-    buses = [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 1_000_000)]
+    buses = [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 1_000_000)]
     ex = VirtualTimeExecutor([Sensors(), Sink()], buses)
     return ex, seen
 

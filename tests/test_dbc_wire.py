@@ -1,4 +1,4 @@
-"""dbc.wire: the hot-path socket I/O speaks exactly python-can's formats."""
+"""dbc.bus.wire: the hot-path socket I/O speaks exactly python-can's formats."""
 
 import random
 import socket
@@ -9,7 +9,7 @@ import msgpack
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
-from dbc.wire import CAN_FRAME, SocketcanWire, UdpWire, keep_on_host, wire_for
+from dbc.bus.wire import CAN_FRAME, SocketcanWire, UdpWire, keep_on_host, wire_for
 from tools import hil_buses
 
 

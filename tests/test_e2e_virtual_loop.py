@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 from dbc import Codec
-from dbc.virtual_bus import Fault, VirtualBus, VirtualTimeExecutor
+from dbc.bus.virtual_time import Fault, VirtualTimeBus, VirtualTimeExecutor
 
 TARGET = 2e-3  # m
 
@@ -80,7 +80,10 @@ class Controller:
 
 def _run(faults_io=(), t_end=0.3):
     valve, mcu = ValveIO(), Controller()
-    buses = [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 1_000_000, faults=faults_io)]
+    buses = [
+        VirtualTimeBus("tractor", 250_000),
+        VirtualTimeBus("steering_io", 1_000_000, faults=faults_io),
+    ]
     ex = VirtualTimeExecutor([valve, mcu], buses)
     ex.run(t_end)
     return valve, mcu, buses

@@ -3,7 +3,7 @@ the next step (the real-time runner calls it in its slack)."""
 
 import numpy as np
 
-from dbc.virtual_bus import restamped
+from dbc.bus.virtual_time import restamped
 from tools import hil_nodes
 
 

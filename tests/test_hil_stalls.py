@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from dbc.virtual_bus import restamped
+from dbc.bus.virtual_time import restamped
 from tools import hil_nodes
 
 REPO = Path(__file__).resolve().parent.parent

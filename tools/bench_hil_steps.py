@@ -13,7 +13,7 @@ the thread's CPU clock (time the process is preempted does not count) and on the
 
 Two paths, alternated in blocks of 100 steps so that both see the same machine:
 ``python-can`` (``bus.recv`` / ``bus.send``, msgpack per frame, the firmware's slow tasks inside
-its next step: the runner before :mod:`dbc.wire`) and ``wire`` (:mod:`dbc.wire` and the idle
+its next step: the runner before :mod:`dbc.bus.wire`) and ``wire`` (:mod:`dbc.bus.wire` and the idle
 hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
 + pack + send: the step's own work; idle apart).
 """
@@ -123,7 +123,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
 @click.option("--steps", type=click.IntRange(400, 100_000), default=4000, show_default=True)
 @click.option("--json", "as_json", is_flag=True)
 def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
-    """Per-stage cost of one real-time step of each node: python-can path vs dbc.wire path."""
+    """Per-stage cost of one real-time step of each node: python-can path vs dbc.bus.wire path."""
     doc = measure(steps)
     if as_json:
         click.echo(json.dumps(doc, indent=1))

@@ -358,7 +358,7 @@ def _make_node(spec: str) -> Node:
 
 
 def _open_bus(interface: str, channel: str, bitrate: int | None, port: int | None = None):
-    from dbc.pycan_adapter import open_bus
+    from dbc.bus.pycan import open_bus
 
     kw: dict = {"bitrate": bitrate} if bitrate else {}
     if port is not None:
@@ -482,7 +482,7 @@ def replay_cmd(
         click.echo(outputs.dumps(doc, default=str))
         return
     if interface is not None:
-        from dbc.pycan_adapter import is_simulation_bus
+        from dbc.bus.pycan import is_simulation_bus
 
         bus = _open_bus(interface, channel, bitrate, port)
         try:

@@ -5,8 +5,8 @@
 - :class:`plant.can_node.PlantNode` (hydraulics, sensors, vehicle, GNSS) on both buses,
 - the firmware's MCU node (``firmware_sim.node.FirmwareNode``) on both buses,
 - for ``mode = "guidance"`` an external navigation controller (:mod:`tools.navigation`),
-- ``VirtualBus("tractor", 250 kbit/s)`` and ``VirtualBus("steering_io", 1 Mbit/s)``,
-- a :class:`dbc.virtual_bus.VirtualTimeExecutor` over all of them,
+- ``VirtualTimeBus("tractor", 250 kbit/s)`` and ``VirtualTimeBus("steering_io", 1 Mbit/s)``,
+- a :class:`dbc.bus.virtual_time.VirtualTimeExecutor` over all of them,
 
 runs it to the scenario's duration and returns a :class:`CosimResult`: the plant's 1 kHz trace,
 the firmware's report, the steering controller's state/exit-reason history as broadcast on the
@@ -32,9 +32,9 @@ import can
 import numpy as np
 
 from dbc import Codec, load_database
+from dbc.bus.virtual_time import Fault as BusFault
+from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from dbc.errors import ConfigError
-from dbc.virtual_bus import Fault as BusFault
-from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from plant.can_node import PlantNode
 from plant.gnss import GnssReceiver
 from plant.vehicle import LocalFrame, Vehicle
@@ -384,8 +384,8 @@ def build(
                 raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no injection")
     if actions:
         nodes.insert(0, _FaultSchedule(actions))
-    tractor = VirtualBus("tractor", TRACTOR_BITRATE, tr_faults)
-    steering_io = VirtualBus("steering_io", STEERING_IO_BITRATE, io_faults)
+    tractor = VirtualTimeBus("tractor", TRACTOR_BITRATE, tr_faults)
+    steering_io = VirtualTimeBus("steering_io", STEERING_IO_BITRATE, io_faults)
     ex = VirtualTimeExecutor(nodes, [tractor, steering_io])
     # Frame arrival times are needed only to time fault detection: watch them only then.
     watch = (

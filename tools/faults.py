@@ -9,7 +9,7 @@ into what happens on a tractor, as injections:
   at its end (:meth:`plant.can_node.PlantNode.set_fault`: operator steering, a wheel-angle
   sensor offset, an LVDT reading out of range, a jammed spool, a frozen rolling counter);
 - :class:`WireFault`: the frames of one message dropped or corrupted, or a whole bus off
-  (:class:`dbc.virtual_bus.Fault`, built by :func:`bus_fault`);
+  (:class:`dbc.bus.virtual_time.Fault`, built by :func:`bus_fault`);
 - :class:`MainLoopHang`: the firmware's main loop stops kicking its watchdog;
 - :class:`Babbler`: a faulty node floods a bus with frames the firmware accepts.
 
@@ -186,8 +186,8 @@ def frame_id(message: str) -> tuple[str, int]:
 
 
 def bus_fault(w: WireFault, start: float, end: float) -> tuple[str, Any]:
-    """(bus, :class:`dbc.virtual_bus.Fault`) of a wire fault from ``start`` to ``end`` [s]."""
-    from dbc.virtual_bus import Fault
+    """(bus, :class:`dbc.bus.virtual_time.Fault`) of a wire fault from ``start`` to ``end`` [s]."""
+    from dbc.bus.virtual_time import Fault
 
     if w.action == "bus_off":
         return str(w.bus), Fault("bus_off", start=start, end=end)

@@ -60,8 +60,8 @@ import can
 import click
 import numpy as np
 
+from dbc.bus.virtual_time import corrupted
 from dbc.errors import ConfigError
-from dbc.virtual_bus import corrupted
 from tools import outputs, preflight
 from tools.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
 from tools.hil_buses import (

@@ -27,8 +27,8 @@ from typing import Any
 
 import can
 
+from dbc.bus.wire import keep_on_host
 from dbc.errors import ConfigError
-from dbc.wire import keep_on_host
 from tools.realtime import is_simulation
 
 BUS_NAMES = ("tractor", "steering_io")
@@ -182,7 +182,7 @@ def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, Bu
 
     Two runs on one host then never hear each other: the port is one the kernel hands out as
     free (a socket bound to port 0), and the group a random one of 239.74.128.0/17 (each bus
-    socket receives only its own group, :func:`dbc.wire.keep_on_host`). Buses given a group or
+    socket receives only its own group, :func:`dbc.bus.wire.keep_on_host`). Buses given a group or
     a port keep them, so tools can still join a run on known channels.
     """
     import random

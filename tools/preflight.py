@@ -8,7 +8,7 @@ spends about two seconds on this machine as it is (its load, the scheduling the 
    delivery, the step, packing and sending; the firmware's slow tasks run in its ``idle``
    after the output, as in a run) over some 600 steps of a throwaway copy of the
    node, fed the frames its peer would send (synthetic, encoded by the DBC codec) through a
-   private udp_multicast group on this host (:mod:`dbc.wire`, the real-time I/O path; where
+   private udp_multicast group on this host (:mod:`dbc.bus.wire`, the real-time I/O path; where
    multicast is not available, as in the CI VM, a datagram socket pair per bus), with a
    pause between steps as in a run, so that caches are as cold as they will be.
 
@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from dbc.bus.wire import SocketcanWire
 from dbc.errors import ConfigError
-from dbc.wire import SocketcanWire
 from tools.hil_buses import bus_specs, per_run_channels
 from tools.hil_nodes import BUDGET_S, build_firmware_node, build_nodes, node_timing
 from tools.rt_floor import floor_loop, normal_scheduling, quantiles_ms, scheduling_for
@@ -162,7 +162,7 @@ def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
 
 class _PairBus:
     """One end of a datagram socket pair, standing for a bus where multicast is not available:
-    the frames cross as Linux ``can_frame`` structs (:class:`dbc.wire.SocketcanWire`), with the
+    the frames cross as Linux ``can_frame`` structs (:class:`dbc.bus.wire.SocketcanWire`), with the
     same system calls per frame as on SocketCAN."""
 
     def __init__(self, sock: socket.socket) -> None:

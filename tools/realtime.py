@@ -17,14 +17,14 @@ whose computing time varies (the plant's integrator, the firmware's 10 ms tasks 
 wire. Waiting for the output instant sleeps in ``select`` (receiving meanwhile) until ``spin``
 wall seconds before it and busy-waits the rest, because waking from ``select`` itself is late by
 tens to hundreds of microseconds. Frames are serialised before the wait where the interface
-allows it (udp_multicast and SocketCAN through :mod:`dbc.wire`: the datagram or ``can_frame`` is
+allows it (udp_multicast and SocketCAN through :mod:`dbc.bus.wire`: the datagram or ``can_frame`` is
 packed ahead, only the system call runs at the instant), and the burst goes out shortest DBC
 cycle first, so the 1 ms frames lead. A step that is not done by
 its output instant sends at once and is counted (``tx_late``). ``budget`` = 0 sends each step's
 frames as soon as it returns (compute time then shows on the wire).
 
 Reception. Between instants the runner waits on the buses' file descriptors (``select``;
-python-can's SocketCAN and udp_multicast buses have one, read there by :mod:`dbc.wire` without
+python-can's SocketCAN and udp_multicast buses have one, read there by :mod:`dbc.bus.wire` without
 python-can's per-frame work), in the same thread, and hands every
 frame to ``node.receive(msg, t)`` with ``t`` the simulated time of its reception time stamp;
 everything received before a step's release reaches the node before that step. Buses without a
@@ -78,11 +78,11 @@ import can
 import numpy as np
 
 from dbc import load_database
+from dbc.bus.pycan import Inbox
+from dbc.bus.virtual_time import restamped
+from dbc.bus.wire import wire_for
 from dbc.errors import ConfigError
 from dbc.node import Node
-from dbc.pycan_adapter import Inbox
-from dbc.virtual_bus import restamped
-from dbc.wire import wire_for
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -333,7 +333,7 @@ class RealtimeRunner:
         self._t0 = 0.0
         self._epoch = time.time()
         self._last_rx: dict[str, float] = {}
-        # direct socket I/O where the interface allows it (dbc.wire); python-can otherwise
+        # direct socket I/O where the interface allows it (dbc.bus.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
         self._rx_cpu = 0
@@ -367,7 +367,7 @@ class RealtimeRunner:
     def _prepare(self, msg: can.Message) -> tuple[str, can.Message, bytes | None] | None:
         """The frame as it will go out: (bus name, message, packed bytes or None).
 
-        On a bus with a :mod:`dbc.wire` the bytes are packed here, before the output instant,
+        On a bus with a :mod:`dbc.bus.wire` the bytes are packed here, before the output instant,
         and only the system call runs at it; elsewhere a copy for ``bus.send`` is made."""
         name = msg.channel
         if name not in self.buses:

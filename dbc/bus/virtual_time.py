@@ -1,6 +1,6 @@
 """Virtual-time CAN: a bus model with transmission time, arbitration and faults, and the executor.
 
-:class:`VirtualBus` models one CAN bus at its bitrate. A frame occupies the bus for its length
+:class:`VirtualTimeBus` models one CAN bus at its bitrate. A frame occupies the bus for its length
 in bits, bit stuffing included: worst case by default (Davis et al., "Controller Area Network
 (CAN) schedulability analysis: refuted, revisited and revised", 2007):
 
@@ -191,7 +191,7 @@ class Fault:
         return hit
 
 
-class VirtualBus:
+class VirtualTimeBus:
     """One CAN bus in virtual time: bitrate, TX queues, arbitration, faults, counters.
 
     ``counters``: frames_queued, frames_sent, frames_delivered (per frame, not per receiver),
@@ -353,7 +353,7 @@ def corrupted(
 
 @dataclass(slots=True)
 class _DelayedFrame:
-    bus: VirtualBus
+    bus: VirtualTimeBus
     msg: can.Message
     sender: str | None
     kinds: set
@@ -380,7 +380,7 @@ class VirtualTimeExecutor:
     def __init__(
         self,
         nodes: list[Node],
-        buses: list[VirtualBus],
+        buses: list[VirtualTimeBus],
         tick: float = 1e-4,
     ) -> None:
         if tick <= 0:
@@ -417,7 +417,7 @@ class VirtualTimeExecutor:
         """Current virtual time [s]."""
         return self.now_ns / _NS
 
-    def _bus_for(self, msg: can.Message, node: Node) -> VirtualBus:
+    def _bus_for(self, msg: can.Message, node: Node) -> VirtualTimeBus:
         ch = msg.channel
         bus = self.buses.get(ch) if ch is not None else None
         if bus is None:
@@ -429,7 +429,7 @@ class VirtualTimeExecutor:
             )
         return bus
 
-    def _start_tx(self, bus: VirtualBus, t_ns: int) -> None:
+    def _start_tx(self, bus: VirtualTimeBus, t_ns: int) -> None:
         """Start the next transmission on an idle ``bus`` at ``t_ns`` (or reserve the bus)."""
         if t_ns < bus.idle_at:
             # frames queued during the interframe space wait for the bus to be free
@@ -443,7 +443,7 @@ class VirtualTimeExecutor:
             if not bus._npending:
                 bus.transmitting = False
                 return
-            # arbitration (inlined VirtualBus.arbitrate: this is the hot path)
+            # arbitration (inlined VirtualTimeBus.arbitrate: this is the hot path)
             best = best_q = sender = None
             for s, q in queues.items():
                 if q:
@@ -493,7 +493,7 @@ class VirtualTimeExecutor:
             )
             return
 
-    def _receivers(self, bus: VirtualBus, sender: str | None) -> list:
+    def _receivers(self, bus: VirtualTimeBus, sender: str | None) -> list:
         key = (bus.name, sender)
         r = self._rx_cache.get(key)
         if r is None:
@@ -593,7 +593,7 @@ class VirtualTimeExecutor:
                         if bus is None:
                             bus = self._bus_for(msg, node)
                         self._seq += 1
-                        # inlined VirtualBus.queue
+                        # inlined VirtualTimeBus.queue
                         q = bus._queues.get(nname)
                         if q is None:
                             q = bus._queues[nname] = []

@@ -183,7 +183,7 @@ class UdpWire(Wire):
         if lay is None or msg.is_remote_frame or msg.is_error_frame or msg.channel != self.channel:
             from can.interfaces.udp_multicast.utils import pack_message
 
-            from dbc.virtual_bus import restamped
+            from dbc.bus.virtual_time import restamped
 
             return pack_message(restamped(msg, timestamp, msg.channel, is_rx=False))
         st, rest = lay

@@ -35,7 +35,7 @@ SIMULATION_INTERFACES = ("virtual", "udp_multicast")
 
 def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
     """``can.Bus(interface=..., channel=...)`` with a one-line :class:`ConfigError` on failure
-    (udp_multicast confined to this host and group, :func:`dbc.wire.keep_on_host`)."""
+    (udp_multicast confined to this host and group, :func:`dbc.bus.wire.keep_on_host`)."""
     try:
         bus = can.Bus(interface=interface, channel=channel, **kwargs)
     except Exception as exc:  # python-can raises interface-specific errors
@@ -43,7 +43,7 @@ def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
             f"cannot open CAN bus interface={interface!r} channel={channel!r}: {exc}"
         ) from None
     if interface == "udp_multicast":
-        from dbc.wire import keep_on_host
+        from dbc.bus.wire import keep_on_host
 
         keep_on_host(bus)  # as the HIL's buses: on this host, this group only
     return bus
