@@ -228,3 +228,10 @@ def rig(overrides=None, gain=150.0, extra_nodes=()):
     buses = [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 1_000_000)]
     ex = VirtualTimeExecutor([pl, fw, *extra_nodes], buses)
     return fw, pl, ex
+
+
+def run_node(node, buses: dict, duration: float, **kw):
+    """``node`` under the real-time executor on ``buses`` for ``duration`` s; its report."""
+    from tools.realtime import RealtimeRunner
+
+    return RealtimeRunner(node, buses, **kw).run(duration)

@@ -1,4 +1,4 @@
-"""The python-can adapter runs the same nodes on python-can buses in real time."""
+"""The real-time executor runs the same nodes on any python-can bus; it sends only where asked."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import time
 import can
 
 from dbc import Codec
-from dbc.bus.pycan import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus
+from tests.helpers import run_node
 
 
 class Nav:
@@ -79,6 +80,6 @@ def test_listen_only_on_a_vehicle_bus_unless_allowed():
     assert not is_simulation_bus(bus)
     st = run_node(Nav(), {"tractor": bus}, 0.05)
     assert st.counters["tx_suppressed"] == st.steps and not bus.sent
-    st = run_node(Nav(), {"tractor": bus}, 0.05, allow_transmit=True)
+    st = run_node(Nav(), {"tractor": bus}, 0.05, transmit={"tractor": True})
     assert len(bus.sent) == st.steps
     bus.shutdown()

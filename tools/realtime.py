@@ -78,7 +78,7 @@ import can
 import numpy as np
 
 from dbc import load_database
-from dbc.bus.pycan import Inbox
+from dbc.bus.pycan import Inbox, is_simulation_bus
 from dbc.bus.virtual_time import restamped
 from dbc.bus.wire import wire_for
 from dbc.errors import ConfigError
@@ -270,7 +270,8 @@ class RealtimeRunner:
 
     ``buses`` maps bus names (``"tractor"``, ``"steering_io"``) to open python-can buses; a frame
     goes out on the bus named by its ``channel``. ``transmit`` maps bus names to whether this node
-    may send there (listen-only otherwise: frames counted as ``tx_suppressed``). ``filter_own``
+    may send there (listen-only otherwise: frames counted as ``tx_suppressed``); by default it
+    sends on simulation buses only (:func:`dbc.bus.pycan.is_simulation_bus`). ``filter_own``
     drops received frames whose id this node sent (udp_multicast loops a sender's datagrams back).
     ``log`` is any python-can listener (``can.Logger``) that gets every frame in and out.
     ``budget`` and ``tx_phase`` [simulated s] set the time-triggered output (module docstring);
@@ -313,7 +314,13 @@ class RealtimeRunner:
         self.offset = float(getattr(node, "offset", 0.0) or 0.0)
         self.buses = dict(buses)
         self.scale = float(time_scale)
-        self.transmit = {n: True for n in self.buses} if transmit is None else dict(transmit)
+        # Sending where a real vehicle could hear it is asked for, never assumed: by default
+        # only on simulation buses (python-can virtual, udp_multicast, SocketCAN vcan*).
+        self.transmit = (
+            {n: is_simulation_bus(b) for n, b in self.buses.items()}
+            if transmit is None
+            else dict(transmit)
+        )
         self.start_at = start_at
         self.log = log
         self.filter_own = filter_own

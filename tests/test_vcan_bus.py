@@ -1,4 +1,4 @@
-"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): nodes over the python-can adapter, and
+"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): two nodes under the real-time executor, and
 can-utils' own candump -L output against the ehpv log writer."""
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import can
 import pytest
 
 from dbc import Codec
-from dbc.bus.pycan import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus
+from tests.helpers import run_node
 from tools.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan
