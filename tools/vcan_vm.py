@@ -345,7 +345,7 @@ def pytest_vcan_argv(extra: list[str] | None = None) -> list[str]:
     """The pytest call for the SocketCAN tests (marker ``vcan``) of this repository."""
     # Only the vcan test modules: collecting the whole suite imports everything, which costs
     # minutes under emulation.
-    files = sorted(str(p) for p in (REPO / "tests").glob("test_vcan_*.py"))
+    files = sorted(str(p) for p in (REPO / "tests").rglob("test_vcan_*.py"))
     return [
         sys.executable,
         "-m",

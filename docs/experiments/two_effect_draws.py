@@ -1,6 +1,6 @@
 """Two hidden effects at once, more draws than the test makes.
 
-``tests/test_diagnose_passes.py::test_two_hidden_effects_are_both_found`` draws 10 pairs from
+``tests/tools/test_diagnose_passes.py::test_two_hidden_effects_are_both_found`` draws 10 pairs from
 one seed and requires 8 found. This script makes the same draws
 (:func:`tools.hidden_effects.two_effect_draw`) from other seeds, diagnoses each pair in passes
 from the nominal model and prints every outcome and the count. Run from the repository root

@@ -20,7 +20,7 @@ from tools.can_log import read_log, write_log
 from tools.cli import main
 from tools.log_formats import CandumpReader, format_of, parse_map
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LAT, LON = 48.137154321987654, 11.575382198765432  # deg, more digits than 1e-7 deg frames carry
 T0 = 1765000000.0
 DTCS = [Dtc(520192, 9, 2), Dtc(1807, 9, 1), Dtc(190, 9, 5)]

@@ -15,7 +15,7 @@ import pytest
 from tests.helpers import BASE
 from tools.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 SPEC = """
 [campaign]

@@ -3,7 +3,7 @@ outside the catalogue: the diagnosis must name the first and leave the second ``
 on the right channel, never under a catalogue name.
 
 Three no-effect runs of the paper's test are written once by ``ehpv simulate`` (those of
-``tests/test_hidden_effects``); each case
+``tests/tools/test_hidden_effects``); each case
 changes copies of the CSV files here, on a channel and with a size drawn from a seed the
 diagnosis never sees (gain, offset, lag, drift and hum on a hose channel; an offset of a
 wheel-angle sensor and a gain error of the spool LVDT, which the catalogue does not have).

@@ -6,7 +6,7 @@ from pathlib import Path
 from plant import layout
 from plant.params import PARAM, SCHEMA, ix
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_slots_are_the_positions_of_the_names():

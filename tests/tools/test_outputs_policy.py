@@ -21,7 +21,7 @@ from tests.helpers import synthetic_run
 from tools.cli import main
 from tools.datafiles import write_run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cli(capsys, *argv):

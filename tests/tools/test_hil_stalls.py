@@ -18,7 +18,7 @@ import pytest
 from dbc.bus.virtual_time import restamped
 from tools import hil_nodes
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_backlog_of_both_buses_handed_over_bus_after_bus_is_taken_in_time_order():

@@ -96,7 +96,7 @@ def test_no_effect_gives_none(tmp_path, pool):
 
 
 # the sensor dynamics (lag, drift, hum) act in the DAQ model that both recorders share, after the
-# plant: tests/test_hidden_effects.py covers them; the seeds of the others stay as they were
+# plant: tests/tools/test_hidden_effects.py covers them; the seeds of the others stay as they were
 DAQ_DYNAMICS = ("sensor_drift", "sensor_hum", "sensor_lag")
 
 
