@@ -50,9 +50,9 @@ from dataclasses import dataclass
 import can
 
 from dbc.errors import ConfigError
+from dbc.requests import PGN_REQUEST
 
 PGN_ADDRESS_CLAIMED = 0xEE00  # 60928
-PGN_REQUEST = 0xEA00  # 59904
 PGN_COMMANDED_ADDRESS = 0xFED8  # 65240
 GLOBAL = 0xFF
 NULL = 0xFE  # 254: the "cannot claim" source address

@@ -78,11 +78,17 @@ import can
 import numpy as np
 
 from dbc import load_database
+from dbc.address_claim import PGN_ADDRESS_CLAIMED, PGN_COMMANDED_ADDRESS
 from dbc.bus.pycan import Inbox, is_simulation_bus
 from dbc.bus.virtual_time import restamped
 from dbc.bus.wire import wire_for
+from dbc.dm1 import PGN_DM2, PGN_DM3, PGN_DM11
+from dbc.dm13 import PGN_DM13
 from dbc.errors import ConfigError
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.node import Node
+from dbc.requests import PGN_ACK, PGN_COMPONENT_ID, PGN_REQUEST, PGN_SOFTWARE_ID
+from dbc.transport import PGN_TP_CM, PGN_TP_DT
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -93,6 +99,24 @@ def is_simulation(interface: str, channel: str | int | None) -> bool:
     if interface in SIMULATION_INTERFACES:
         return True
     return interface == "socketcan" and str(channel).startswith(("vcan", "vxcan"))
+
+
+# PGN -> name of the J1939 frames a node may send that no DBC message describes
+J1939_PROTOCOL_PGNS: dict[int, str] = {
+    PGN_REQUEST: "J1939_Request",
+    PGN_ACK: "J1939_Acknowledgment",
+    PGN_TP_DT: "J1939_TP_DT",
+    PGN_TP_CM: "J1939_TP_CM",
+    PGN_ADDRESS_CLAIMED: "J1939_AddressClaimed",
+    PGN_COMMANDED_ADDRESS: "J1939_CommandedAddress",
+    PGN_DM2: "DM2",
+    PGN_DM3: "DM3",
+    PGN_DM11: "DM11",
+    PGN_DM13: "DM13",
+    PGN_SOFTWARE_ID: "SoftwareIdentification",
+    PGN_COMPONENT_ID: "ComponentIdentification",
+    PGN_GNSS_POSITION_DATA: "GNSSPositionData",
+}
 
 
 class MessageNames:
@@ -115,6 +139,10 @@ class MessageNames:
                     self._ext[m.pgn] = entry
                 else:
                     self._std[m.frame_id] = entry
+        # J1939 network management and transport (SAE J1939-21, -81) and the diagnostic
+        # messages beside DM1 (J1939-73): frames of the protocol, not of the DBC, with no cycle
+        for pgn, name in J1939_PROTOCOL_PGNS.items():
+            self._ext.setdefault(pgn, (name, None))
         self._cache: dict[tuple[int, bool], tuple[str, float | None] | None] = {}
 
     def lookup(self, msg: can.Message) -> tuple[str, float | None] | None:
@@ -148,12 +176,18 @@ class PeriodStats:
         self.scale = scale
         self.stamps: dict[str, list[float]] = {}
         self.unknown = 0
+        self.unknown_ids: dict[str, int] = {}  # frames of no DBC message, by id (hex)
 
     def add(self, msg: can.Message, wall_t: float) -> None:
         """Record one frame received at wall time ``wall_t`` [s] (its reception time stamp)."""
         entry = self.names.lookup(msg)
         if entry is None:
             self.unknown += 1
+            aid = msg.arbitration_id
+            key = f"{aid:08X}" if msg.is_extended_id else f"{aid:03X}"
+            ids = self.unknown_ids
+            if key in ids or len(ids) < 32:  # a random flood cannot grow the report without end
+                ids[key] = ids.get(key, 0) + 1
             return
         st = self.stamps.get(entry[0])
         if st is None:
@@ -705,7 +739,12 @@ class RealtimeRunner:
             longest_skip=longest_skip,
             budget_s=self.budget,
             tx_phase_s=self.tx_phase,
-            extra={"epoch": epoch, "wall_start": wall0, "unknown_frames": self.periods.unknown},
+            extra={
+                "epoch": epoch,
+                "wall_start": wall0,
+                "unknown_frames": self.periods.unknown,
+                "unknown_ids": dict(self.periods.unknown_ids),
+            },
         )
 
 

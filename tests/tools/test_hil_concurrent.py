@@ -46,7 +46,9 @@ def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
         assert 0.9 * plant["steps"] < fw["rx_counts"]["LVDT"] <= plant["steps"] + 2
         fw_loops = fw["steps"] + fw["skipped"]
         assert 0.9 * fw["steps"] < plant["rx_counts"]["SolenoidDrive"] <= 1.05 * fw_loops + 10
-        assert fw["extra"]["unknown_frames"] == 0 and plant["extra"]["unknown_frames"] == 0
+        # every frame heard is a DBC message or a J1939 protocol frame of this run's nodes
+        for node in (plant, fw):
+            assert node["extra"]["unknown_frames"] == 0, node["extra"]["unknown_ids"]
         # no frame failed the end-to-end check: a second sender's rolling counters would
         rejections = [b["codec_rejections"] for b in d["result"]["firmware"]["can"].values()]
         rejections += list(plant["codec_rejections"].values())
