@@ -253,7 +253,7 @@ class EchoNode:
 def test_cli_replay_into_node(tmp_path, capsys):
     path = _tractor_log(tmp_path / "in.log")
     out = tmp_path / "out.blf"
-    spec = "tests.test_can_log_roundtrip:EchoNode"
+    spec = "tests.tools.test_can_log_roundtrip:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0
     # steps at 0, 50, 100, 150 ms in the 0.2 s log, then 0.1 s on: 200, 250 ms
     assert json.loads(capsys.readouterr().out)["frames_out"] == 6
