@@ -13,7 +13,7 @@ the thread's CPU clock (time the process is preempted does not count) and on the
 
 Two paths, alternated in blocks of 100 steps so that both see the same machine:
 ``python-can`` (``bus.recv`` / ``bus.send``, msgpack per frame, the firmware's slow tasks inside
-its next step: the runner before :mod:`dbc.wire`) and ``wire`` (:mod:`dbc.wire` and the idle
+its next step: the runner before :mod:`dbc.bus.wire`) and ``wire`` (:mod:`dbc.bus.wire` and the idle
 hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
 + pack + send: the step's own work; idle apart).
 """

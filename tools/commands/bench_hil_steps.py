@@ -13,7 +13,7 @@ from tools.bench.hil_steps import measure
 @click.option("--steps", type=click.IntRange(400, 100_000), default=4000, show_default=True)
 @click.option("--json", "as_json", is_flag=True)
 def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
-    """Per-stage cost of one real-time step of each node: python-can path vs dbc.wire path."""
+    """Per-stage cost of one real-time step of each node: python-can path vs dbc.bus.wire path."""
     doc = measure(steps)
     if as_json:
         click.echo(json.dumps(doc, indent=1))

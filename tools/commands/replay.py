@@ -104,7 +104,7 @@ def replay_cmd(
         return
     if interface is not None:
         # lazy: python-can: loaded only when a bus is opened
-        from dbc.pycan_adapter import is_simulation_bus
+        from dbc.bus.pycan import is_simulation_bus
 
         bus = open_command_bus(interface, channel, bitrate, port)
         try:

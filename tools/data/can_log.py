@@ -356,7 +356,7 @@ def open_command_bus(interface: str, channel: str, bitrate: int | None, port: in
     """The bus ``ehpv log`` and ``ehpv replay`` name by their options (``--port`` only for
     udp_multicast, as ``ehpv hil``)."""
     # lazy: python-can: loaded only when a bus is opened
-    from dbc.pycan_adapter import open_bus
+    from dbc.bus.pycan import open_bus
 
     kw: dict = {"bitrate": bitrate} if bitrate else {}
     if port is not None:

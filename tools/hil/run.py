@@ -60,8 +60,8 @@ import can
 import click
 import numpy as np
 
+from dbc.bus.virtual_time import corrupted
 from dbc.errors import ConfigError, SignalError
-from dbc.virtual_bus import corrupted
 from tools.cosim.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
 from tools.cosim.ramp import ramp_metrics
 from tools.data.outputs import atomic_path, check_file, check_folder, write_with

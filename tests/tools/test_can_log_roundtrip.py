@@ -11,8 +11,8 @@ import can
 import pytest
 
 from dbc import Codec
+from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from dbc.errors import ConfigError, DataError
-from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
 from tools.cli import main
 from tools.commands.replay import replay_cmd
 from tools.data.can_log import (
@@ -82,7 +82,7 @@ def _virtual_traffic():
         def receive(self, msg, t):
             seen.append(msg)
 
-    buses = [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 1_000_000)]
+    buses = [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 1_000_000)]
     ex = VirtualTimeExecutor([Sensors(), Sink()], buses)
     return ex, seen
 
@@ -253,7 +253,7 @@ class EchoNode:
 def test_cli_replay_into_node(tmp_path, capsys):
     path = _tractor_log(tmp_path / "in.log")
     out = tmp_path / "out.blf"
-    spec = "tests.test_can_log_roundtrip:EchoNode"
+    spec = "tests.tools.test_can_log_roundtrip:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0
     # steps at 0, 50, 100, 150 ms in the 0.2 s log, then 0.1 s on: 200, 250 ms
     assert json.loads(capsys.readouterr().out)["frames_out"] == 6

@@ -1,4 +1,4 @@
-"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): nodes over the python-can adapter, and
+"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): two nodes under the real-time executor, and
 can-utils' own candump -L output against the ehpv log writer."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import can
 import pytest
 
 from dbc import Codec
-from dbc.pycan_adapter import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus, run_node
 from tools.data.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan
