@@ -15,7 +15,8 @@ import can
 import pytest
 
 from dbc import Codec
-from dbc.bus.pycan import is_simulation_bus, run_node
+from dbc.bus.pycan import is_simulation_bus
+from tests.helpers import run_node
 from tools.data.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan
