@@ -134,4 +134,5 @@ def test_every_cli_command_is_a_command_module():
     modules = [t.split(":", 1)[0] for t in targets(COMMANDS)]
     assert len(modules) >= 25
     assert [m for m in modules if not m.startswith("tools.commands.")] == []
-    assert all(m in import_graph() for m in modules)
+    graph = import_graph()
+    assert all(m in graph for m in modules)
