@@ -5,13 +5,13 @@ import math
 import numpy as np
 
 from dbc import Codec, load_database
-from dbc.virtual_bus import VirtualBus, VirtualTimeExecutor
+from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from firmware_sim.config import load_firmware_config
 from firmware_sim.node import FirmwareNode
 from firmware_sim.tasks.sasa_filter import wheels_from_axle
-from tools import channels as ch
-from tools.datafiles import Run
-from tools.diagnosis import Candidate, Param
+from tools.data import channels as ch
+from tools.data.datafiles import Run
+from tools.diagnosis.engine import Candidate, Param
 
 # A short ramp scenario, the base of the campaign tests.
 BASE = """
@@ -225,6 +225,13 @@ def rig(overrides=None, gain=150.0, extra_nodes=()):
     cfg = load_firmware_config(overrides=overrides)
     fw = FirmwareNode(cfg)
     pl = StubPlant(gain=gain)
-    buses = [VirtualBus("tractor", 250_000), VirtualBus("steering_io", 1_000_000)]
+    buses = [VirtualTimeBus("tractor", 250_000), VirtualTimeBus("steering_io", 1_000_000)]
     ex = VirtualTimeExecutor([pl, fw, *extra_nodes], buses)
     return fw, pl, ex
+
+
+def run_node(node, buses: dict, duration: float, **kw):
+    """``node`` under the real-time executor on ``buses`` for ``duration`` s; its report."""
+    from tools.hil.realtime import RealtimeRunner
+
+    return RealtimeRunner(node, buses, **kw).run(duration)

@@ -1,0 +1,325 @@
+"""SocketCAN (vcan0 = tractor, vcan1 = steering I/O): plant and firmware as separate processes.
+
+Run inside the CI VM (``python3 -m tools.commands.vm test``) or on any Linux box with vcan0/vcan1.
+The guest is emulated and slow, so the nodes run at a time scale (simulated s per wall s) chosen
+from the preflight's figures measured here, inside the guest (:mod:`tools.hil.preflight`): the
+largest scale that holds (each node's wake-up p99 + step work p99 within half the period), at
+most 1 (``EHPV_TIME_SCALE`` overrides it). Below the declared
+minimum ``MIN_SCALE`` the closed loop cannot be run meaningfully: the test then skips with the
+figures, and under CI (``CI=true``) fails instead, because this is the one test of the whole
+loop over SocketCAN and a required check that cannot run must not pass. Functional results come
+from here, timing figures from the host run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from dbc import Codec, load_database
+from tools.hil import buses as hil_buses
+from tools.hil import nodes as hil_nodes
+from tools.hil import run as hil
+
+pytestmark = pytest.mark.vcan
+
+SCENARIO = "paper_1400_021_left"
+# Declared minimum (simulated s per wall s): the 5.16 s paper case in about 17 minutes of wall
+# time. The emulated guest measured 0.013 here (step work p99 about 36 ms a node).
+MIN_SCALE = 0.005
+# Of the preflight's largest scale (which keeps half the period free over its 2 s): the guest's
+# vCPUs are host threads, and a busier host later in the run stops them for 100 ms and more; at
+# 0.038 (the preflight's figure) such stalls overflowed the FIFO of a replaying firmware and
+# faulted the paper case (RX_OVERFLOW) in a VM on a host at load average 8 to 14.
+SCALE_MARGIN = 0.5
+CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+def _choose_scale() -> tuple[float, dict | None]:
+    """The time scale for this guest, and the preflight figures it came from."""
+    given = os.environ.get("EHPV_TIME_SCALE")
+    if given:
+        return float(given), None
+    from tools.hil import preflight
+
+    sc = hil_nodes.load_hil_scenario(SCENARIO, None)
+    pre = preflight.measure(sc, ("plant", "firmware"), time_scale=1.0)
+    scale = min(1.0, SCALE_MARGIN * pre["max_time_scale"])
+    return float(f"{scale:.2g}"), pre
+
+
+# Simulated s of the recorded run replayed into a fresh firmware: engaged at 0.5 s, then 1.5 s
+# of the ramp (half of it) to compare; under cangen's flood 1 s of the ramp suffices to show the
+# frames counted and every command safe. Each simulated second is about 90 s in the guest.
+REPLAY_S = 2.0
+REPLAY_NOISE_S = 1.5
+STARTUP_S = 900.0  # s for a node process to import and build in the emulated guest
+GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s per bus
+RANDOM = ("-I", "r", "-L", "r", "-D", "r")
+FW_SA = 0x13
+FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
+
+
+def _codecs():
+    return {
+        True: Codec(load_database("tractor"), node=None),
+        False: Codec(load_database("steering_io"), node=None),
+    }
+
+
+def _decode_all(frames):
+    codecs = _codecs()
+    out = []
+    for f in frames:
+        d = codecs[f.is_extended_id].decode(f, f.timestamp)
+        if d is not None:
+            out.append((f.timestamp, d))
+    return out, codecs
+
+
+def _is_fw(f: can.Message) -> bool:
+    if f.is_extended_id:
+        return (f.arbitration_id & 0xFF) == FW_SA
+    return f.arbitration_id in FW_STD_IDS
+
+
+def _series(decoded, name, signal):
+    pts = [(t, d[signal]) for t, d in decoded if d.name == name and d[signal] is not None]
+    return np.array(pts, dtype=float).reshape(-1, 2)
+
+
+def _candump(path: Path) -> subprocess.Popen:
+    if shutil.which("candump") is None:
+        _cannot_run("candump (can-utils) is not installed")
+    f = open(path, "w")  # noqa: SIM115 - closed by _stop
+    p = subprocess.Popen(["candump", "-L", "vcan0", "vcan1"], stdout=f)
+    p._ehpv_file = f  # type: ignore[attr-defined]
+    time.sleep(0.3)
+    return p
+
+
+def _stop(p: subprocess.Popen) -> None:
+    time.sleep(0.3)
+    p.terminate()
+    p.wait(timeout=10)
+    p._ehpv_file.close()  # type: ignore[attr-defined]
+
+
+def _cannot_run(reason: str) -> None:
+    """Skip, or under CI fail: a required check that cannot run must not pass."""
+    if CI:
+        pytest.fail(f"required closed-loop test cannot run: {reason}")
+    pytest.skip(reason)
+
+
+def _say(request, line: str) -> None:
+    """``line`` in the CI log whatever the outcome: a warning (the summary lists it on a pass,
+    where captured output is not shown) and the terminal."""
+    warnings.warn(line, UserWarning, stacklevel=2)
+    tr = request.config.pluginmanager.get_plugin("terminalreporter")
+    if tr is not None:
+        tr.write_line(line)
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory, request):
+    scale, pre = _choose_scale()
+    fig = None
+    if pre is not None:
+        fig = {
+            "max_time_scale": pre["max_time_scale"],
+            "wakeup_p99_ms": pre["wakeup_lateness_ms"]["p99"],
+            "work_p99_ms": {n: v["work_ms"]["p99"] for n, v in pre["nodes"].items()},
+            "scheduling": pre["scheduling"],
+        }
+    _say(request, f"ehpv vcan paper case: time scale {scale} chosen from preflight {fig}")
+    if scale < MIN_SCALE:
+        _cannot_run(
+            f"this guest holds time scale {scale} < the declared minimum {MIN_SCALE} "
+            f"(preflight {fig})"
+        )
+    d = tmp_path_factory.mktemp("paper")
+    dump = _candump(d / "candump.log")
+    try:
+        doc = hil.run_hil(
+            SCENARIO,
+            hil_buses.bus_specs("socketcan"),
+            duration=None,
+            time_scale=scale,
+            log_dir=d,
+            log_roles=("firmware",),
+            startup_s=STARTUP_S,
+        )
+    finally:
+        _stop(dump)
+    return doc, d
+
+
+def test_paper_case_completes_over_vcan(paper_run):
+    doc, _ = paper_run
+    scale = doc["time_scale"]
+    res = doc["result"]
+    fw = res["firmware"]
+    skipped = {n: doc["nodes"][n]["skipped"] for n in ("plant", "firmware")}
+    # the scale was chosen from this guest's own figures: no skip for slowness any more
+    assert fw["fault"] is None, (scale, skipped, fw)
+    assert any(h[2] == "ENGAGED" for h in fw["history"]), fw["history"]
+    # 38 deg left, held: the firmware's test mode reached its target
+    assert res["final_angle_deg"] == pytest.approx(38.0, abs=1.5), res
+    assert res["max_power_w"] > 50.0
+    assert scale >= MIN_SCALE
+    for node in ("plant", "firmware"):
+        assert doc["nodes"][node]["buses"]["tractor"]["channel"] == "vcan0"
+        assert doc["nodes"][node]["stopped_by"] == "duration"
+
+
+def test_candump_of_the_run_decodes_with_no_unknown_frame(paper_run):
+    _, d = paper_run
+    frames = list(can.LogReader(str(d / "candump.log")))
+    assert len(frames) > 5000
+    assert {f.channel for f in frames} == {"vcan0", "vcan1"}
+    assert all(f.is_extended_id for f in frames if f.channel == "vcan0")
+    assert not any(f.is_extended_id for f in frames if f.channel == "vcan1")
+    decoded, codecs = _decode_all(frames)
+    rej = codecs[True].rejections + codecs[False].rejections
+    assert rej["unknown_id"] == 0, rej
+    assert len(decoded) >= 0.99 * len(frames), rej
+    names = {dd.name for _, dd in decoded}
+    assert names >= {
+        "LVDT",
+        "SolenoidDrive",
+        "CutoffCommand",
+        "WheelAngleLeft",
+        "WheelAngleRight",
+        "VDC2",
+        "EEC1",
+        "EHPV_SpoolSetpoint",
+        "SteeringControllerStatus",
+        "GuidanceMachineStatus",
+    }
+
+
+def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
+    """canplayer plays the plant's side of the recorded run into a fresh firmware process
+    (at the recorded timing); with ``noise`` cangen floods both buses meanwhile."""
+    replay_s = REPLAY_NOISE_S if noise else REPLAY_S
+    for tool in ("canplayer", "cangen"):
+        if shutil.which(tool) is None:
+            _cannot_run(f"{tool} (can-utils) is not installed")
+    doc, d = paper_run
+    scale = doc["time_scale"]
+    epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
+    # the plant's side of the recorded run: everything the firmware did not send
+    lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
+    keep = []
+    t_end = epoch0 + replay_s / scale + 1.0
+    for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
+        if not _is_fw(f) and f.timestamp <= t_end:
+            keep.append(ln)
+    replay = tmp_path / "plant_side.log"
+    replay.write_text("\n".join(keep) + "\n")
+    first_ts = float(keep[0].split(")")[0][1:])
+    fw_log = tmp_path / "fw_replay.log"
+    stats = tmp_path / "fw.json"
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "tools", "hil", "firmware", "--interface", "socketcan"),
+            *("--scenario", SCENARIO, "--time-scale", repr(scale), "--start-at", "-1"),
+            *("--duration", repr(replay_s)),
+            *("--log", str(fw_log), "--stats", str(stats), "--skip-preflight"),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    gens = []
+    try:
+        assert proc.stdout.readline().strip() == "ehpv-ready"
+        epoch1 = time.time() + 2.0
+        proc.stdin.write(f"{epoch1!r}\n")
+        proc.stdin.flush()
+        if noise:
+            gens.append(subprocess.Popen(["cangen", "vcan0", "-e", "-g", GAP_MS, *RANDOM]))
+            gens.append(subprocess.Popen(["cangen", "vcan1", "-g", GAP_MS, *RANDOM]))
+        time.sleep(max(0.0, epoch1 + (first_ts - epoch0) - time.time()))
+        player = subprocess.run(["canplayer", "-I", str(replay)], check=False, timeout=900)
+        assert player.returncode == 0
+        proc.communicate(timeout=900)
+    finally:
+        for g in gens:
+            g.terminate()
+            g.wait(timeout=10)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    return d, epoch0, epoch1, fw_log, json.loads(stats.read_text())
+
+
+def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
+    d, epoch0, epoch1, fw_log, rep = _replay_into_firmware(paper_run, tmp_path)
+    scale = paper_run[0]["time_scale"]
+    why = {k: rep["firmware"].get(k) for k in ("history", "fault", "can", "deadline_misses")} | {
+        k: rep.get(k) for k in ("skipped", "skip_events", "tx_late", "lateness_ms")
+    }
+    orig = [f for f in can.LogReader(str(d / "firmware.log")) if not f.is_rx]
+    again = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+    o, _ = _decode_all(orig)
+    a, _ = _decode_all(again)
+    # state sequence as broadcast, and the fused angle through the manoeuvre
+    so = _series(o, "SteeringControllerStatus", "State")
+    sa = _series(a, "SteeringControllerStatus", "State")
+    assert [int(x) for x in np.unique(so[:, 1])] == [int(x) for x in np.unique(sa[:, 1])], why
+    fo = _series(o, "SteeringControllerStatus", "FusedAngle")
+    fa = _series(a, "SteeringControllerStatus", "FusedAngle")
+    to = (fo[:, 0] - epoch0) * scale
+    ta = (fa[:, 0] - epoch1) * scale
+    both = (to > 0.2) & (to < min(to[-1], ta[-1]) - 0.2)
+    diff = np.abs(np.interp(to[both], ta, fa[:, 1]) - fo[both, 1])
+    assert math.degrees(float(np.max(diff))) < 2.0
+    # the spool set-point it commands from the same inputs
+    po = _series(o, "EHPV_SpoolSetpoint", "SpoolSetpoint")
+    pa = _series(a, "EHPV_SpoolSetpoint", "SpoolSetpoint")
+    tpo, tpa = (po[:, 0] - epoch0) * scale, (pa[:, 0] - epoch1) * scale
+    sel = (tpo > 0.2) & (tpo < min(tpo[-1], tpa[-1]) - 0.2)
+    err = np.interp(tpo[sel], tpa, pa[:, 1]) - po[sel, 1]
+    assert float(np.sqrt(np.mean(err**2))) < 0.4 * float(np.max(np.abs(po[:, 1])) + 1e-6)
+
+
+def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, tmp_path):
+    # the firmware runs the manoeuvre from the replayed plant side while cangen floods both
+    # buses with random identifiers, lengths and data
+    _, _, _, fw_log, rep = _replay_into_firmware(paper_run, tmp_path, noise=True)
+    fw = rep["firmware"]
+    assert rep["stopped_by"] == "duration"
+    # the random frames were seen, filtered or rejected, and counted
+    fw_rej = sum(sum(c["codec_rejections"].values()) for c in fw["can"].values())
+    fw_filtered = sum(c["rx_filtered"] for c in fw["can"].values())
+    assert fw_filtered + fw_rej > 100, fw["can"]
+    assert rep["extra"]["unknown_frames"] > 100
+    # no unsafe command: the cut-off opens only while the firmware says ENGAGED, never in
+    # FAULT, every drive within -1..1, and the run ends closed and neutral
+    out = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+    decoded, _ = _decode_all(out)
+    state = 0
+    for _, dd in decoded:
+        if dd.name == "SteeringControllerStatus":
+            state = int(dd["State"])
+        elif dd.name == "CutoffCommand" and dd["CutoffOpen"]:
+            assert state in (1, 2), "cut-off commanded open outside READY/ENGAGED"
+        elif dd.name == "SolenoidDrive":
+            assert -1.0 <= dd["Drive"] <= 1.0
+    last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
+    last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
+    assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0
