@@ -63,11 +63,11 @@ class McuConfig:
 
 @dataclass(frozen=True)
 class CanBusConfig:
-    """One CAN controller: hardware RX FIFO depth, TX queue depth, messages accepted."""
+    """One CAN controller: hardware RX FIFO depth and TX queue depth. Its acceptance filters
+    pass the messages the tasks consume (their receive handlers), so they are not configured."""
 
     rx_fifo_depth: int = setting(1, 1024)
     tx_queue_depth: int = setting(1, 1024)
-    rx_messages: tuple[str, ...] = field()
 
 
 @dataclass(frozen=True)

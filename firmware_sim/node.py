@@ -99,13 +99,9 @@ class FirmwareNode:
             "tractor": Codec(load_database("tractor"), node=NODE),
             "steering_io": Codec(load_database("steering_io"), node=NODE),
         }
-        filters = {
-            bus: acceptance_filters(self.codec[bus], getattr(cfg.can, bus).rx_messages)
-            for bus in self.buses
-        }
-        filters["tractor"] += j1939_link.network_filters(self.codec["tractor"].sa)
         idle = tuple(n for n, cls in TASKS.items() if not cls.runs)
-        self.mcu = mcu = Mcu(cfg, filters, idle)
+        # the acceptance filters are set once the tasks say what they consume (below)
+        self.mcu = mcu = Mcu(cfg, {}, idle)
         self.record = record
         self.trace: list[tuple] = []
         self.safe_events: list[tuple[float, str]] = []
@@ -140,6 +136,15 @@ class FirmwareNode:
         self._range_faults = _one_owner(tasks, "range fault of", "range_fault_handlers")
         for msg in self._handlers:
             self.rx_t.setdefault(msg, -math.inf)
+        # each controller accepts the messages of its bus that a task consumes, nothing else
+        self.rx_messages = {
+            bus: tuple(m for m in self._handlers if m in self.codec[bus].db.message_names())
+            for bus in self.buses
+        }
+        mcu.can["steering_io"].set_filters(
+            acceptance_filters(self.codec["steering_io"], self.rx_messages["steering_io"])
+        )
+        self._follow_address(self.codec["tractor"].sa)
         self._start = [t.start if type(t).start is not Task.start else None for t in tasks]
         self._finish = [t.finish for t in tasks]
 
@@ -383,8 +388,7 @@ class FirmwareNode:
     def _follow_address(self, address: int | None) -> None:
         """The tractor acceptance filters follow the held address (J1939-81)."""
         codec = self.codec["tractor"]
-        names = self.cfg.can.tractor.rx_messages
-        filters = acceptance_filters(codec, names, own=address)
+        filters = acceptance_filters(codec, self.rx_messages["tractor"], own=address)
         self.mcu.can["tractor"].set_filters(filters + j1939_link.network_filters(address))
 
     # ------------------------------------------------------------------ report

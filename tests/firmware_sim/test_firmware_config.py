@@ -31,7 +31,6 @@ def test_default_loads():
         ({"guidance": {"test_ramp": {"target_deg": 60.0}}}, "exceeds vehicle.max_angle_deg"),
         ({"mcu": {"watchdog_timeout_s": 0.005}}, "must exceed tasks.background.period_s"),
         ({"sasa_filter": {"gate_nis": "high"}}, r"sasa_filter\.gate_nis must be a number"),
-        ({"can": {"tractor": {"rx_messages": "EEC1"}}}, "must be a list"),
         ({"cutoff_logic": {"tracking_limit": 2.0}}, r"out of range \[0\.0, 1\.0\]"),
     ],
 )
@@ -80,7 +79,21 @@ def test_unschedulable_task_set_refused_by_the_node_with_numbers():
         FirmwareNode(cfg)
 
 
-def test_unknown_rx_message_is_a_config_error():
-    cfg = load_firmware_config(overrides={"can": {"tractor": {"rx_messages": ["EEC9"]}}})
-    with pytest.raises(ConfigError, match="EEC9"):
-        FirmwareNode(cfg)
+def test_acceptance_filters_pass_what_the_tasks_consume():
+    """Each CAN controller accepts its bus's messages that a task handles: no list to keep."""
+    fw = FirmwareNode(load_firmware_config())
+    assert fw.rx_messages["steering_io"] == ("LVDT",)
+    assert set(fw.rx_messages["tractor"]) == {
+        "EEC1", "VDC2", "WheelAngleLeft", "WheelAngleRight", "GNSSPositionRapid",
+        "GNSSCogSogRapid", "GuidanceSystemCmd", "WBSD",
+    }  # fmt: skip
+    io, tr = fw.mcu.can["steering_io"], fw.mcu.can["tractor"]
+    lvdt = fw.codec["steering_io"].encode("LVDT", {"SpoolPosition": 0.0}, 0.0)
+    drive = fw.codec["steering_io"].encode("SolenoidDrive", {"Drive": 0.0}, 0.0)
+    assert io.accepts(lvdt) and not io.accepts(drive)  # its own output is not consumed
+    assert tr.accepts(fw.codec["tractor"].encode("EEC1", {"EngineSpeed": 150.0}, 0.0))
+
+
+def test_a_configured_rx_list_is_refused_as_unknown():
+    with pytest.raises(ConfigError, match="rx_messages"):
+        load_firmware_config(overrides={"can": {"tractor": {"rx_messages": ["EEC1"]}}})
