@@ -14,7 +14,19 @@ import math
 import numpy as np
 from numba import njit
 
-from plant import cutoff_valve, cylinder, ehpv_valve, gear_pump, hose, oil, priority_valve
+from plant.components import (
+    cutoff_valve,
+    cylinder,
+    ehpv_valve,
+    gear_pump,
+    hose,
+    oil,
+    priority_valve,
+)
+from plant.components.orifice import laminar_flow, orifice_flow, series_area
+from plant.components.relief_valve import relief_flow
+from plant.components.steering_linkage import front_axle_angle, wheel_angles
+from plant.components.steering_load import steering_torque
 from plant.layout import (  # noqa: F401  (the layout is part of this module's interface)
     INPUT,
     INPUT_NAMES,
@@ -26,11 +38,7 @@ from plant.layout import (  # noqa: F401  (the layout is part of this module's i
     STATE,
     STATE_NAMES,
 )
-from plant.orifice import laminar_flow, orifice_flow, series_area
 from plant.params import PARAM, PlantParams
-from plant.relief_valve import relief_flow
-from plant.steering_linkage import front_axle_angle, wheel_angles
-from plant.steering_load import steering_torque
 
 # Newton / tolerance scale of each state (its unit's typical size)
 _SCALE = {

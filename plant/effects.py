@@ -1,7 +1,7 @@
 """Catalogue of named, parameterised model extensions the diagnosis can switch on.
 
 Each effect maps its parameters onto ``effects.*`` keys of the plant parameters (all off by
-default), so it acts inside :func:`plant.simulate.run_open_loop` and :class:`plant.model.Plant`
+default), so it acts inside :func:`plant.solve.batch.run_open_loop` and :class:`plant.model.Plant`
 alike; sensor effects act on one DAQ channel in :mod:`plant.sensors`. Units of the effect
 parameters are engineering units (as in the parameter file); ranges are where the effect is
 clearly visible in the paper's conditions without being absurd.

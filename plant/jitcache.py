@@ -18,8 +18,8 @@ _DONE = False
 
 def _fingerprint() -> str:
     h = hashlib.sha1()
-    for f in sorted(_DIR.glob("*.py")):
-        h.update(f.name.encode())
+    for f in sorted(_DIR.rglob("*.py")):  # the subpackages' kernels too
+        h.update(f.relative_to(_DIR).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()
 
@@ -39,8 +39,10 @@ def ensure_fresh_cache() -> None:
         if stamp.exists() and stamp.read_text().strip() == fp:
             return
         cache_dir.mkdir(parents=True, exist_ok=True)
+        # numba keeps each subpackage's cache in that subpackage's own __pycache__
+        root = _DIR if cache is None else cache
         for pattern in ("*.nbi", "*.nbc"):
-            for f in cache_dir.rglob(pattern):
+            for f in root.rglob(pattern):
                 if cache is None or "plant" in str(f):
                     f.unlink(missing_ok=True)
         stamp.write_text(fp)

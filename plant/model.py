@@ -1,7 +1,7 @@
 """The stepwise plant of the closed loop: set inputs, advance dt, read outputs.
 
 Fixed step inside (integrator.step of the parameter file, the same compiled BDF2 step and the
-same right-hand side as :func:`plant.simulate.run_open_loop`). Inputs hold (zero-order) over
+same right-hand side as :func:`plant.solve.batch.run_open_loop`). Inputs hold (zero-order) over
 each ``advance``. Effects of the parameters (delay, backlash, ...) act here as in the batch run.
 """
 
@@ -13,13 +13,14 @@ import math
 import numpy as np
 
 from dbc.errors import ConfigError, DivergenceError
-from plant import circuit, integrator
+from plant import circuit
 from plant.circuit import N_INPUTS, OUTPUT_NAMES
 from plant.layout import INPUT, LOOP, VECTOR_NAMES
 from plant.layout import N_VECTOR_OUTPUTS as _N_VEC
 from plant.params import PlantParams
 from plant.sensors import apply_calibration
-from plant.simulate import divergence_message, settled_state, step_for_ripple
+from plant.solve import integrator
+from plant.solve.batch import divergence_message, settled_state, step_for_ripple
 
 # slots read or written on every step, bound once by name (a global int costs less than a field)
 _SETPOINT, _ENGINE, _SHAFT = INPUT.spool_setpoint, INPUT.engine_speed, INPUT.shaft_angle

@@ -20,7 +20,7 @@ scored on; each kind is one :class:`Timing` here:
   MAPE includes this hold.
 - :data:`FIRMWARE_RECORD` (engaged at once, hold 1.0 s): ``ehpv simulate --controller
   firmware``; the record must show the cut-off valve open from its start.
-- :data:`PLANT_RAMP` (no wait, hold 1.0 s): :func:`plant.paper_tests.field_ramp`, the plant
+- :data:`PLANT_RAMP` (no wait, hold 1.0 s): :func:`plant.paper_runs.field_ramp`, the plant
   with a plain angle loop.
 """
 

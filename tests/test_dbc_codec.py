@@ -273,8 +273,8 @@ def test_wheel_angle_covers_the_inner_wheel_at_full_lock():
     # wheel-angle messages must carry it without clamping.
     import math
 
+    from plant.components.steering_linkage import wheel_angles
     from plant.params import load_params
-    from plant.steering_linkage import wheel_angles
 
     p = load_params()
     c = Codec(load_database("tractor"), node="WheelAngleSensorLeft")

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from plant import circuit, integrator
+from plant import circuit
 from plant.params import load_params
+from plant.solve import integrator
 
 
 def test_colouring_is_valid():

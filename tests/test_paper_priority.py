@@ -4,7 +4,7 @@ import itertools
 
 import pytest
 
-from plant import paper_tests as pt
+from plant import paper_runs as pt
 from plant.params import load_params
 from tools.cli import main
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from plant import paper_tests as pt
+from plant import paper_runs as pt
 from plant.params import load_params
-from plant.reference import nrmse, solve_reference
-from plant.simulate import run_open_loop, settled_state
+from plant.solve.batch import run_open_loop, settled_state
+from plant.solve.reference import nrmse, solve_reference
 
 CHANNELS = ("pressure_a", "pressure_b", "flow_a", "flow_b", "cylinder_position")
 

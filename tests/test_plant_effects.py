@@ -8,7 +8,7 @@ import pytest
 from dbc.errors import ConfigError
 from plant.effects import CATALOGUE, apply_effects
 from plant.params import load_params
-from plant.simulate import run_open_loop, settled_state
+from plant.solve.batch import run_open_loop, settled_state
 
 RPM = math.pi / 30
 N = 1400 * RPM

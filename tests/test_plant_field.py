@@ -2,7 +2,7 @@
 
 import pytest
 
-from plant import paper_tests as pt
+from plant import paper_runs as pt
 from plant.paper_matrix import PLANT_RAMP, RAMPS
 from plant.params import load_params
 

@@ -9,7 +9,7 @@ from dbc.errors import ConfigError, DivergenceError
 from plant import circuit
 from plant.model import Plant
 from plant.params import load_params
-from plant.simulate import run_open_loop, settled_state
+from plant.solve.batch import run_open_loop, settled_state
 
 RPM = math.pi / 30
 
@@ -20,7 +20,7 @@ def params():
 
 
 def test_pump_flow_matches_the_paper(params):
-    from plant.gear_pump import pump_flow
+    from plant.components.gear_pump import pump_flow
 
     for rpm, lpm in ((900, 18.9), (1400, 29.4), (2200, 46.2)):
         q = pump_flow(rpm * RPM, 0.0, 0.0, params["pump.displacement"], 1.0, 0.0, 1.0, 1.0, 0, 9)
@@ -28,7 +28,7 @@ def test_pump_flow_matches_the_paper(params):
 
 
 def test_oil_viscosity_walther(params):
-    from plant.oil import kinematic_viscosity
+    from plant.components.oil import kinematic_viscosity
 
     a, b = params["oil.walther_a"], params["oil.walther_b"]
     for c, cst in ((0, 577), (20, 134), (40, 46.0), (60, 20.6), (80, 11.1), (100, 6.8)):
@@ -36,14 +36,14 @@ def test_oil_viscosity_walther(params):
 
 
 def test_bulk_modulus_collapses_with_air():
-    from plant.oil import bulk_modulus
+    from plant.components.oil import bulk_modulus
 
     assert bulk_modulus(5e5, 1.6e9, 0.01, 1.4, 1.013e5) == pytest.approx(0.2e9, rel=0.35)
     assert bulk_modulus(100e5, 1.6e9, 0.01, 1.4, 1.013e5) == pytest.approx(1.5e9, rel=0.15)
 
 
 def test_ackermann_and_track(params):
-    from plant.steering_linkage import wheel_angles
+    from plant.components.steering_linkage import wheel_angles
 
     left, right = wheel_angles(math.radians(30), 1.68, params["linkage.wheelbase"])
     assert left > math.radians(30) > right  # inner (left) wheel turns more in a left turn

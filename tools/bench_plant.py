@@ -42,8 +42,8 @@ def field_like_command(duration: float = 10.0, dt: float = 1e-3, seed: int = 0):
 
 def _bench(seconds: float = 10.0, reps: int = 7) -> dict:
     from plant.params import load_params
-    from plant.reference import nrmse, solve_reference
-    from plant.simulate import run_open_loop, settled_state
+    from plant.solve.batch import run_open_loop, settled_state
+    from plant.solve.reference import nrmse, solve_reference
 
     params = load_params()
     t, x = field_like_command(seconds)
@@ -75,7 +75,7 @@ def _bench(seconds: float = 10.0, reps: int = 7) -> dict:
 _RSS_SNIPPET = """
 import resource, sys, numpy as np
 from plant.params import load_params
-from plant.simulate import run_open_loop
+from plant.solve.batch import run_open_loop
 from tools.bench_plant import field_like_command
 t, x = field_like_command(60.0)
 r = run_open_loop(load_params(), t, x, 1400 * np.pi / 30, 313.15)

@@ -25,7 +25,7 @@ def priority_cmd(
     Paper targets: full-stroke points 2091/2494/2697 rpm; CF 24.33 L/min at 40 C rising to
     about 25.4 L/min at 100 C.
     """
-    from plant.paper_tests import priority_report
+    from plant.paper_runs import priority_report
     from plant.params import load_params
     from tools.outputs import check_figure
 

@@ -21,7 +21,7 @@ def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None, forc
     Flow and pressure are those of the hose EHPV -> cylinder A; hydraulic power by the paper's
     Eq. 1 (eta 0.9); overshoot by Eq. 2; rise time 10-90 %, settling time 5 % band.
     """
-    from plant.paper_tests import step_report
+    from plant.paper_runs import step_report
     from plant.params import load_params
     from tools.outputs import check_figure
 
@@ -54,7 +54,7 @@ def _plot(params, path: str, force: bool = False) -> None:
     import matplotlib.pyplot as plt
 
     from plant.paper_matrix import STEP_OPENINGS, STEP_SPEEDS
-    from plant.paper_tests import LPM, step_run
+    from plant.paper_runs import LPM, step_run
     from tools.outputs import save_figure
 
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=True)

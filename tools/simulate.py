@@ -5,7 +5,7 @@ angle ramps at RATE [rad/s] from 0 to 16 / 38 / 54 deg (for 0.16 / 0.21 / 0.26 r
 engagement and holds (the wait and the hold: :data:`plant.paper_matrix.FIELD_RECORD`). A
 rate-tracking controller (:class:`RateTracker`, 100 Hz, feed-forward from the target rate plus
 PI on the angle error, the angle estimated from the two measured wheel angles) closes the loop
-over the open-loop batch plant (:mod:`plant.simulate`), advanced 10 ms at a time with the
+over the open-loop batch plant (:mod:`plant.solve.batch`), advanced 10 ms at a time with the
 integrator's memory carried across, so that the recorded spool command, replayed at once,
 reproduces the run sample for sample. The DAQ records at 1 kHz with the plant's sensor model
 (:mod:`plant.sensors`: noise, resolution, sample-and-hold), EEC1-resolution engine speed and
@@ -155,14 +155,14 @@ def paper_target(t: np.ndarray | float, case: PaperCase) -> np.ndarray:
 def _integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Advance the batch loop over grid ``t`` from the integrator memory ``st`` (kept);
     ``out[sample, output]``."""
-    from plant.simulate import integrate_chunk
+    from plant.solve.batch import integrate_chunk
 
     return integrate_chunk(st, t, U, P).T
 
 
 def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.ndarray:
     from plant.layout import INPUT
-    from plant.simulate import input_grid
+    from plant.solve.batch import input_grid
 
     U = input_grid(params, t, cmd, n_eng, temp, cutoff_open)
     U[:, INPUT.shaft_angle] += phase  # pump shaft angle at t[0]: the ripple phase
@@ -204,8 +204,8 @@ def replay_outputs(
     ``cutoff_open``: the cut-off valve's command per sample (1 open), None for open throughout.
     The run starts settled at rest with the valve open.
     """
-    from plant.integrator import new_state
-    from plant.simulate import settled_state
+    from plant.solve.batch import settled_state
+    from plant.solve.integrator import new_state
 
     U = _inputs(params, t, cmd, n_eng, temp, phase, cutoff_open)
     z0 = settled_state(params, float(n_eng[0]), float(temp[0]), oscillation_phase=oscillation_phase)
@@ -336,8 +336,8 @@ def field_run(
     params=None,
 ) -> Run:
     """A run of ``case`` as the paper's DAQ would record it (see the module docstring)."""
-    from plant.integrator import new_state
-    from plant.simulate import settled_state
+    from plant.solve.batch import settled_state
+    from plant.solve.integrator import new_state
 
     nominal, p = _with_effects(effects, params)
     rng = np.random.default_rng(seed)

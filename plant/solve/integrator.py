@@ -8,7 +8,7 @@ step cost about two right-hand-side evaluations. A-stable and strongly damping o
 modes (small pilot volumes, end stops), second order on the slow ones.
 
 Integrator state lives in plain arrays (see :func:`new_state`) so the same compiled step serves
-the batch loop (:mod:`plant.simulate`) and the stepwise :class:`plant.model.Plant`.
+the batch loop (:mod:`plant.solve.batch`) and the stepwise :class:`plant.model.Plant`.
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ import numpy as np
 
 from plant.paper_matrix import PLANT_RAMP, PRIORITY_OPENINGS, STEP_OPENINGS, STEP_SPEEDS
 from plant.params import PlantParams
-from plant.simulate import run_open_loop, settled_state
+from plant.solve.batch import run_open_loop, settled_state
 
 RPM = math.pi / 30.0  # rpm -> rad/s
 LPM = 60000.0  # m^3/s -> L/min

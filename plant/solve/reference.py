@@ -18,7 +18,7 @@ from plant import circuit
 from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_SCALE
 from plant.layout import INPUT
 from plant.params import PlantParams
-from plant.simulate import input_grid, settled_state
+from plant.solve.batch import input_grid, settled_state
 
 
 @njit(cache=True)

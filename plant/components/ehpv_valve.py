@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from plant.orifice import softplus
+from plant.components.orifice import softplus
 
 
 @njit(cache=True)

@@ -12,11 +12,12 @@ import numpy as np
 from numba import njit
 
 from dbc.errors import ConfigError, DivergenceError
-from plant import circuit, integrator
+from plant import circuit
 from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_NAMES
 from plant.layout import INPUT, STATE
 from plant.params import PlantParams, ix
 from plant.sensors import apply_calibration
+from plant.solve import integrator
 
 SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
 
@@ -181,7 +182,7 @@ def divergence_message(t: float, st: dict, code: int) -> str:
 
 def integrate_chunk(st: dict, t: np.ndarray, U: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Integrate over the grid ``t`` (inputs ``U``, one row per sample) from the integrator
-    memory ``st`` (:func:`plant.integrator.new_state`), which it advances: consecutive chunks
+    memory ``st`` (:func:`plant.solve.integrator.new_state`), which it advances: consecutive chunks
     continue one run. Returns the outputs as ``out[output, sample]`` (OUTPUT_NAMES order).
     """
     out = np.empty((N_OUTPUTS, t.shape[0]))  # one contiguous row per output: no copies later

@@ -1,0 +1,1 @@
+"""The physical components of the EHPV steering circuit, one per module."""

@@ -1,0 +1,2 @@
+"""Solving the circuit: the fixed-step integrator, the batch runner, the reference solver and the
+initial state."""
