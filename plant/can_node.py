@@ -132,7 +132,7 @@ def read_channel(ch: Any, true: float, t: float, gauss: _Gauss) -> float:
 
 
 # The plant outputs the node uses, as one list in this order: Plant.output_vector()'s, the
-# compiled model's first outputs (plant.circuit.OUTPUT_NAMES) and the steering-wheel angle.
+# compiled model's first outputs (plant.layout.OUTPUT_NAMES) and the steering-wheel angle.
 VECTOR = VECTOR_NAMES
 # its slots read on every step, bound once by name (a global int costs less than a field)
 SPOOL, P_A, P_B, Q_A, Q_B = (

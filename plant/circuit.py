@@ -3,8 +3,8 @@
 Every integrator of the project (the fixed-step BDF2 loop, the stepwise :class:`Plant`, the
 scipy reference) calls :func:`evaluate`, so they cannot disagree in physics.
 
-States z (SI): see ``STATE_NAMES``. Inputs u: see ``INPUT_NAMES`` (oil properties are computed
-from the true oil temperature once per step by :func:`oil_inputs`).
+States z (SI): see ``plant.layout.STATE_NAMES``. Inputs u: see ``plant.layout.INPUT_NAMES`` (oil
+properties are computed from the true oil temperature once per step by :func:`oil_inputs`).
 """
 
 from __future__ import annotations
@@ -27,37 +27,8 @@ from plant.components.orifice import laminar_flow, orifice_flow, series_area
 from plant.components.relief_valve import relief_flow
 from plant.components.steering_linkage import front_axle_angle, wheel_angles
 from plant.components.steering_load import steering_torque
-from plant.layout import (  # noqa: F401  (the layout is part of this module's interface)
-    INPUT,
-    INPUT_NAMES,
-    N_INPUTS,
-    N_OUTPUTS,
-    N_STATES,
-    OUTPUT,
-    OUTPUT_NAMES,
-    STATE,
-    STATE_NAMES,
-)
-from plant.params import PARAM, PlantParams
-
-# Newton / tolerance scale of each state (its unit's typical size)
-_SCALE = {
-    "pump_pressure": 1e5,
-    "priority_spool": 1e-3,
-    "priority_spool_velocity": 1e-2,
-    "pilot_pressure": 1e5,
-    "ls_pressure": 1e5,
-    "control_pressure": 1e5,
-    "spool_position": 1e-3,
-    "spool_velocity": 1e-2,
-    "pressure_a": 1e5,
-    "pressure_b": 1e5,
-    "cylinder_position": 1e-2,
-    "cylinder_velocity": 1e-2,
-    "cutoff_opening": 1.0,
-    "priority_oscillation_phase": 1.0,
-}
-STATE_SCALE = np.array([_SCALE[n] for n in STATE_NAMES], dtype=np.float64)
+from plant.layout import INPUT, OUTPUT, STATE
+from plant.params import PARAM
 
 
 @njit(cache=True)
@@ -352,15 +323,3 @@ def wheel_outputs(aux: np.ndarray, P: np.ndarray) -> None:
     )
     aux[OUTPUT.wheel_angle_left] = left
     aux[OUTPUT.wheel_angle_right] = right
-
-
-def initial_state(params: PlantParams, cylinder_position: float = 0.0) -> np.ndarray:
-    """A rough rest state (tank pressures, spools centred, cut-off open); settle it before use."""
-    z = np.zeros(N_STATES)
-    z[STATE.pump_pressure] = z[STATE.pilot_pressure] = z[STATE.ls_pressure] = z[
-        STATE.control_pressure
-    ] = 5e5
-    z[STATE.pressure_a] = z[STATE.pressure_b] = 2e5
-    z[STATE.cylinder_position] = cylinder_position
-    z[STATE.cutoff_opening] = 1.0
-    return z

@@ -1,13 +1,20 @@
-"""Names of the circuit's state, input and output vectors, and the output vector of the 1 kHz
-loop; no numerics here, so a module that only needs the layout loads no compiled code.
+"""The circuit's state, input and output vectors, the output vector of the 1 kHz loop and the
+parameter array, generated from what the parts of the plant declare.
+
+:data:`DECLARATIONS` is every :class:`plant.declare.Declaration` in layout order: the
+components (:func:`plant.components.declarations`, the DAQ's sensors among them), the
+solver, then the effects of the catalogue. The states are theirs in that order, with each
+state's Newton scale (:data:`STATE_SCALE`) and rest value (:data:`STATE_REST`);
+:mod:`plant.params` makes the parameter schema from their parameters the same way.
 
 Every slot is reached by its name, never by its number: :data:`STATE`, :data:`INPUT`,
 :data:`OUTPUT` and :data:`LOOP` are named tuples of the slot numbers generated from the names
-below (``z[STATE.pressure_a]``, ``u[INPUT.engine_speed]``, ``aux[OUTPUT.flow_a]``), and
+(``z[STATE.pressure_a]``, ``u[INPUT.engine_speed]``, ``aux[OUTPUT.flow_a]``), and
 :func:`key_slots` does the same for the parameter array's dotted keys
 (``P[PARAM.oil.walther_a]``, :data:`plant.params.PARAM`). numba freezes a global named tuple and
 folds its attributes into constants, so a compiled kernel indexes by name at the cost of a
-literal.
+literal. Loading the layout imports the component modules (numba, not compiled code: a kernel
+compiles or loads its cache at its first call).
 """
 
 from __future__ import annotations
@@ -16,24 +23,37 @@ from collections import namedtuple
 from collections.abc import Sequence
 from typing import Any
 
-STATE_NAMES = (
-    "pump_pressure",  # 0 pump outlet / priority inlet [Pa]
-    "priority_spool",  # 1 [m]
-    "priority_spool_velocity",  # 2 [m/s]
-    "pilot_pressure",  # 3 priority pilot chamber (CF end) [Pa]
-    "ls_pressure",  # 4 priority spring chamber = dynamic LS chamber [Pa]
-    "control_pressure",  # 5 CF line, EHPV P port [Pa]
-    "spool_position",  # 6 EHPV spool [m]
-    "spool_velocity",  # 7 [m/s]
-    "pressure_a",  # 8 hose + chamber A [Pa]
-    "pressure_b",  # 9 hose + chamber B [Pa]
-    "cylinder_position",  # 10 [m], 0 = centre, + = left
-    "cylinder_velocity",  # 11 [m/s]
-    "cutoff_opening",  # 12 [-]
-    "priority_oscillation_phase",  # 13 phase of the priority-valve limit cycle [rad]
-)
-N_STATES = len(STATE_NAMES)
+import numpy as np
 
+from plant import components, solve
+from plant.declare import Declaration, Slot
+from plant.effects import CATALOGUE
+
+DECLARATIONS: tuple[Declaration, ...] = (
+    *components.declarations(),
+    solve.DECLARATION,
+    *(e.declaration() for e in CATALOGUE.values()),
+)
+
+
+def _unique(kind: str, slots: Sequence[Slot]) -> tuple[Slot, ...]:
+    seen: dict[str, Slot] = {}
+    for s in slots:
+        if s.name in seen:
+            raise ValueError(f"{kind} slot {s.name!r} declared twice")
+        seen[s.name] = s
+    return tuple(seen.values())
+
+
+STATES = _unique("state", [s for d in DECLARATIONS for s in d.states])
+STATE_NAMES = tuple(s.name for s in STATES)
+N_STATES = len(STATE_NAMES)
+#: Newton / tolerance scale of each state (its unit's typical size)
+STATE_SCALE = np.array([s.scale for s in STATES], dtype=np.float64)
+#: the rough rest state (tank pressures, spools centred, cut-off open) a settling run starts from
+STATE_REST = np.array([s.rest for s in STATES], dtype=np.float64)
+
+# the circuit's inputs: what the batch runner's input grid and the stepwise plant feed it
 INPUT_NAMES = (
     "spool_setpoint",  # 0 [m] after delay and backlash
     "engine_speed",  # 1 [rad/s]
@@ -47,7 +67,10 @@ INPUT_NAMES = (
 )
 N_INPUTS = len(INPUT_NAMES)
 
-OUTPUT_NAMES = (
+_DECLARED_OUTPUTS = _unique("output", [s for d in DECLARATIONS for s in d.outputs])
+# the channels of every run's results and files, in this order (the loop vector is the first
+# N_VECTOR_OUTPUTS of them); an output a component adds beyond them follows, in layout order
+_CHANNELS = (
     "spool_position",
     "pressure_a",
     "pressure_b",
@@ -69,6 +92,13 @@ OUTPUT_NAMES = (
     "priority_spool",
     "cutoff_opening",
     "steering_torque",
+)
+_undeclared = set(_CHANNELS) - {s.name for s in _DECLARED_OUTPUTS}
+if _undeclared:
+    raise ValueError(f"outputs {sorted(_undeclared)}: expected a component declaring each")
+OUTPUT_NAMES: tuple[str, ...] = (
+    *_CHANNELS,
+    *(s.name for s in _DECLARED_OUTPUTS if s.name not in _CHANNELS),
 )
 N_OUTPUTS = len(OUTPUT_NAMES)
 

@@ -14,8 +14,7 @@ import numpy as np
 
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit
-from plant.circuit import N_INPUTS, OUTPUT_NAMES
-from plant.layout import INPUT, LOOP, VECTOR_NAMES
+from plant.layout import INPUT, LOOP, N_INPUTS, OUTPUT_NAMES, VECTOR_NAMES
 from plant.layout import N_VECTOR_OUTPUTS as _N_VEC
 from plant.params import PlantParams
 from plant.sensors import apply_calibration
@@ -206,7 +205,7 @@ class Plant:
 
     @property
     def state(self) -> np.ndarray:
-        """Copy of the state vector (see plant.circuit.STATE_NAMES)."""
+        """Copy of the state vector (see plant.layout.STATE_NAMES)."""
         return self._st["z"].copy()
 
     def output_vector(self) -> list[float]:

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from plant.components.daq import DAQ_CHANNELS
 from plant.params import PlantParams
-
-DAQ_CHANNELS = ("pressure_a", "pressure_b", "flow_a", "flow_b")
 
 
 def apparent_frequency(f: float, rate: float) -> float:

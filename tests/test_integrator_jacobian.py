@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from plant import circuit
+from plant import circuit, layout
 from plant.params import load_params
 from plant.solve import integrator
+from plant.solve.initial_state import initial_state
 
 
 def test_colouring_is_valid():
@@ -24,10 +25,10 @@ def test_coloured_jacobian_equals_column_by_column(seed):
     p = load_params()
     P = p.array()
     rng = np.random.default_rng(seed)
-    n = circuit.N_STATES
-    z = circuit.initial_state(p) + circuit.STATE_SCALE * rng.normal(0.0, 3.0, n)
+    n = layout.N_STATES
+    z = initial_state(p) + layout.STATE_SCALE * rng.normal(0.0, 3.0, n)
     z[12] = rng.uniform(0.2, 1.0)
-    u = np.zeros(circuit.N_INPUTS)
+    u = np.zeros(layout.N_INPUTS)
     u[0], u[1] = 1e-3, 150.0
     u[2], u[3], u[4] = circuit.oil_inputs(313.15, P)
     u[5] = 1.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dbc.errors import ConfigError, DivergenceError
-from plant import circuit
+from plant import layout
 from plant.model import Plant
 from plant.params import load_params
 from plant.solve.batch import run_open_loop, settled_state
@@ -99,7 +99,7 @@ def test_operator_steering_through_the_hydrostatic_unit(params):
 
 def test_divergence_names_time_and_state(params):
     z0 = settled_state(params, 1400 * RPM, 313.15)
-    z0[circuit.STATE_NAMES.index("pressure_a")] = np.inf
+    z0[layout.STATE_NAMES.index("pressure_a")] = np.inf
     t = np.arange(0.0, 0.01, 1e-3)
     with pytest.raises(DivergenceError, match=r"t = 0\.001000 s: non-finite state .*pressure_a"):
         run_open_loop(params, t, 0.0, 1400 * RPM, 313.15, initial_state=z0)

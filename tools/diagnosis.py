@@ -45,6 +45,7 @@ import numpy as np
 from scipy import optimize
 
 from dbc.errors import DivergenceError
+from plant.effects import CATALOGUE
 from tools import metrics
 from tools import signatures as sg
 from tools.datafiles import Run
@@ -311,115 +312,18 @@ def _nanmean(xs) -> float:
     return float(a.mean()) if a.size else float("nan")
 
 
-_FLOW = ("flow_a", "flow_b")
-_PRESS = ("pressure_a", "pressure_b")
-_MOTION = ("spool_position", "flow_a", "flow_b", "wheel_angle_left", "wheel_angle_right")
-
-
 def plausibility(cand: Candidate, sig: Mapping[str, Mapping[str, float]]) -> tuple[float, dict]:
     """Signature score of a candidate (larger = more plausible) and the numbers behind it.
 
-    The rules follow the residual signature table of hydraulics_facts.md; the score is only a
-    prescreen, the decision is made by the fits.
+    The rule is the effect's own, in its catalogue entry (``plant.effects.CATALOGUE[...].screen``,
+    after the residual signature table of hydraulics_facts.md); the score is only a prescreen,
+    the decision is made by the fits. A non-finite score counts as 0.
     """
-    e = cand.effect
-    ev: dict[str, float] = {}
-    score = 0.0
-
-    def pick(chs, key):
-        return {c: sig[c][key] for c in chs if c in sig}
-
-    if e == "delay":
-        ev = {f"lag_ms.{c}": v for c, v in pick(_MOTION, "lag_ms").items()}
-        score = float(np.median(np.abs(list(ev.values())))) / 3.0
-    elif e == "pump_ripple":
-        ev = {
-            f"order_prominence.{c}": v for c, v in pick(_PRESS + _FLOW, "order_prominence").items()
-        }
-        c = max(_PRESS, key=lambda c: sig[c]["order_prominence"])
-        ev.update(
-            spectral_peak_hz=sig[c]["spectral_peak_hz"],
-            engine_order_hz=sig[c]["engine_order_hz"],
-            peak_to_order_ratio=sig[c]["peak_to_order_ratio"],
-        )
-        score = max(ev[f"order_prominence.{c}"] for c in _PRESS) / 8.0
-    elif e == "priority_instability":
-        # the same narrow peak in every run (median prominence over runs), at one frequency
-        # whatever the engine speed
-        ev = {f"band_prominence.{c}": v for c, v in pick(_PRESS + _FLOW, "band_prominence").items()}
-        c = max(_PRESS + _FLOW, key=lambda c: sig[c]["band_prominence"])
-        spread = sig[c]["band_peak_spread_hz"]
-        ev.update(
-            band_peak_hz=sig[c]["band_peak_hz"],
-            band_peak_spread_hz=spread,
-            engine_speed_span=sig[c]["band_peak_engine_speed_span"],
-        )
-        score = sig[c]["band_prominence"] / 8.0
-        if np.isfinite(spread) and spread > 2.0:  # it moves between runs: not one limit cycle
-            score *= 0.3
-    elif e == "deadband":
-        ev = {f"gain_small.{c}": sig[c]["gain_small"] for c in (*_FLOW, "wheel_angle_left")}
-        ev.update({f"gain_large.{c}": sig[c]["gain_large"] for c in _FLOW})
-        ratios = [
-            sig[c]["gain_small"] / sig[c]["gain_large"]
-            for c in _FLOW
-            if np.isfinite(sig[c]["gain_small"]) and sig[c]["gain_large"]
-        ]
-        score = (1.0 - min(ratios)) / 0.15 if ratios else 0.0
-    elif e == "hysteresis":
-        ev = {
-            f"direction_offset_in_noise.{c}": sig[c]["direction_offset"] / sig[c]["noise"]
-            for c in _MOTION
-            if sig[c]["noise"] > 0
-        }
-        ev.update({f"lag_ms.{c}": sig[c]["lag_ms"] for c in _FLOW})
-        score = max((abs(v) for v in ev.values() if np.isfinite(v)), default=0.0) / 3.0
-    elif e == "leakage":
-        ev = {f"corr_pressure_diff.{c}": sig[c]["corr_pressure_diff"] for c in _FLOW + _MOTION}
-        score = max(abs(v) for v in ev.values()) / 0.3
-    elif e == "oil_temperature":
-        ev = {f"corr_temperature.{c}": sig[c]["corr_temperature"] for c in FIT_CHANNELS}
-        score = max(abs(v) for v in ev.values()) / 0.3
-    elif e == "air":
-        ev = {f"corr_pressure.{c}": sig[c]["corr_pressure"] for c in _PRESS}
-        ev.update({f"lag_ms.{c}": sig[c]["lag_ms"] for c in _PRESS})
-        score = max(abs(sig[c]["corr_pressure"]) for c in _PRESS) / 0.3
-    elif e == "steering_load":
-        ev = {f"corr_angle.{c}": sig[c]["corr_angle"] for c in _PRESS}
-        score = max(abs(v) for v in ev.values()) / 0.3
-    elif cand.fixed:  # a sensor effect: a feature of one channel its linked ones do not share
-        c = dict(cand.fixed).get("channel", "")
-        if c in sig:
-            others = [sig[o]["excess_ratio"] for o in FIT_CHANNELS if o != c]
-            one = sig[c]["excess_ratio"] / max(np.median(others), 1e-9)
-            ev = {
-                "channel_excess_over_noise": sig[c]["excess_ratio"],
-                "excess_vs_other_channels": one,
-            }
-            if e in ("sensor_offset", "sensor_gain"):
-                ev.update(
-                    explained_share=sig[c]["sensor_explained"],
-                    offset=sig[c]["sensor_offset"],
-                    gain_error=sig[c]["sensor_gain_error"],
-                )
-            elif e == "sensor_lag":
-                ev.update(explained_share=sig[c]["lag_like_explained"])
-                ev.update(tau_ms=sig[c]["lag_like_tau_ms"])
-            elif e == "sensor_drift":
-                ev.update(explained_share=sig[c]["trend_explained"], drift=sig[c]["trend_drift"])
-            elif e == "sensor_hum":
-                # a narrow peak standing out of the channel's noise more than in the others'
-                other_p = [sig[o]["hum_prominence"] for o in FIT_CHANNELS if o != c]
-                share = 1.0 - 1.0 / max(sig[c]["hum_prominence"], 1.0)
-                ev.update(
-                    explained_share=share,
-                    peak_hz=sig[c]["hum_peak_hz"],
-                    prominence=sig[c]["hum_prominence"],
-                    prominence_vs_other_channels=sig[c]["hum_prominence"]
-                    / max(float(np.median(other_p)), 1e-9),
-                )
-                one = max(one, ev["prominence_vs_other_channels"] / 4.0)
-            score = one * ev.get("explained_share", 0.0) / 1.5
+    if cand.effect == JOINT:  # a refit of effects already in the model: fitted in full always
+        return 0.0, {}
+    rule = CATALOGUE[cand.effect].screen
+    assert rule is not None  # an Effect without one cannot be made
+    score, ev = rule(sig, dict(cand.fixed).get("channel"))
     return float(score if np.isfinite(score) else 0.0), ev
 
 

@@ -170,7 +170,7 @@ def _inputs(params, t, cmd, n_eng, temp, phase: float, cutoff_open=None) -> np.n
 
 
 def _outputs(params, out: np.ndarray) -> dict[str, np.ndarray]:
-    from plant.circuit import OUTPUT_NAMES
+    from plant.layout import OUTPUT_NAMES
     from plant.sensors import apply_calibration
 
     res = {name: out[:, k] for k, name in enumerate(OUTPUT_NAMES)}

@@ -9,6 +9,19 @@ from __future__ import annotations
 
 from numba import njit
 
+from plant.declare import Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "cutoff_valve",
+    params=(
+        Param("cutoff_valve.area_open", "mm^2", 1e-6, 1.0, 500.0),
+        Param("cutoff_valve.switching_time", "ms", 1e-3, 1.0, 1000.0),
+        Param("cutoff_valve.hydraulic_diameter", "mm", 1e-3, 0.5, 30.0),
+    ),
+    states=(Slot("cutoff_opening", "-", "0 closed, 1 open", 1.0, 1.0),),
+    outputs=(Slot("cutoff_opening", "-"),),
+)
+
 
 def cutoff_target(cutoff_open: bool, onoff_solenoid_on: bool) -> float:
     """Commanded opening (1 open, 0 closed) from the two digital commands."""

@@ -11,9 +11,43 @@ P->B, A->T (open for x < 0), each with its own area gradient (width) and overlap
 
 from __future__ import annotations
 
+import math
+
 from numba import njit
 
 from plant.components.orifice import softplus
+from plant.declare import LPM_100BAR, Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "ehpv_valve",
+    params=(
+        Param("ehpv.stroke", "mm", 1e-3, 1.0, 10.0),
+        Param("ehpv.natural_frequency", "Hz", 2 * math.pi, 1.0, 200.0),
+        Param("ehpv.damping_ratio", "-", 1.0, 0.1, 3.0),
+        Param("ehpv.width_pa", "mm", 1e-3, 0.1, 50.0, doc="P->A area gradient"),
+        Param("ehpv.width_bt", "mm", 1e-3, 0.1, 50.0),
+        Param("ehpv.width_pb", "mm", 1e-3, 0.1, 50.0),
+        Param("ehpv.width_at", "mm", 1e-3, 0.1, 50.0),
+        Param("ehpv.overlap_pa", "mm", 1e-3, -1.0, 2.0, doc="+ overlap (dead band), - underlap"),
+        Param("ehpv.overlap_bt", "mm", 1e-3, -1.0, 2.0),
+        Param("ehpv.overlap_pb", "mm", 1e-3, -1.0, 2.0),
+        Param("ehpv.overlap_at", "mm", 1e-3, -1.0, 2.0),
+        Param("ehpv.edge_smoothing", "mm", 1e-3, 0.0005, 0.1),
+        Param("ehpv.edge_hydraulic_diameter", "mm", 1e-3, 0.1, 20.0),
+        Param("ehpv.clearance_leakage", "L/min/100bar", LPM_100BAR, 0.0, 5.0, doc="per edge"),
+        Param("ehpv.ls_pickup_travel", "mm", 1e-3, 0.01, 2.0),
+        Param("ehpv.overtravel", "mm", 1e-3, 0.0, 2.0, doc="end stop beyond the rated stroke"),
+    ),
+    states=(
+        Slot("spool_position", "m", "", 1e-3),
+        Slot("spool_velocity", "m/s", "", 1e-2),
+    ),
+    outputs=(
+        Slot("spool_position", "m", "the LVDT's quantity"),
+        Slot("flow_a", "m^3/s", "into hose A: metering edges and LS pick-up"),
+        Slot("flow_b", "m^3/s", "into hose B"),
+    ),
+)
 
 
 @njit(cache=True)

@@ -6,6 +6,26 @@ import math
 
 from numba import njit
 
+from plant.declare import LPM_100BAR, Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "gear_pump",
+    params=(
+        Param("pump.displacement", "cm^3/rev", 1e-6, 1.0, 200.0),
+        Param("pump.volumetric_efficiency", "-", 1.0, 0.5, 1.0),
+        Param(
+            "pump.leakage", "L/min/100bar", LPM_100BAR, 0.0, 10.0, doc="at reference temperature"
+        ),
+        Param(
+            "pump.ripple_amplitude", "-", 1.0, 0.0, 0.5, doc="peak-to-peak fraction of mean flow"
+        ),
+        Param("pump.teeth", "-", 1.0, 5.0, 30.0, count=True),
+        Param("pump.outlet_volume", "L", 1e-3, 0.005, 5.0),
+    ),
+    states=(Slot("pump_pressure", "Pa", "pump outlet / priority inlet", 1e5, 5e5),),
+    outputs=(Slot("pump_flow", "m^3/s", "delivered flow"), Slot("pump_pressure", "Pa")),
+)
+
 
 @njit(cache=True)
 def pump_flow(

@@ -6,6 +6,23 @@ import math
 
 from numba import njit
 
+from plant.declare import Declaration, Param
+
+DECLARATION = Declaration(
+    "oil",
+    params=(
+        Param("oil.walther_a", "-", 1.0, 5.0, 15.0, doc="Walther constant A"),
+        Param("oil.walther_b", "-", 1.0, 2.0, 6.0, doc="Walther constant B"),
+        Param("oil.density_15c", "kg/m^3", 1.0, 800.0, 950.0),
+        Param("oil.thermal_expansion", "1/K", 1.0, 0.0, 1.5e-3),
+        Param("oil.bulk_modulus", "MPa", 1e6, 500.0, 2500.0, doc="air-free oil"),
+        Param("oil.air_fraction", "-", 1.0, 0.0, 0.2, doc="entrained air volume fraction at p_atm"),
+        Param("oil.polytropic_index", "-", 1.0, 1.0, 1.4),
+        Param("oil.atmospheric_pressure", "bar", 1e5, 0.8, 1.1),
+        Param("oil.reference_temperature", "degC", 1.0, 0.0, 100.0, doc="of leakage data"),
+    ),
+)
+
 P_ABS_FLOOR = 0.3e5  # Pa absolute, floor of the air-compression law
 
 

@@ -6,6 +6,16 @@ import math
 
 from numba import njit
 
+from plant.declare import Declaration, Param
+
+DECLARATION = Declaration(
+    "orifice",
+    params=(  # the AMESim-type Cq(lambda) law of orifice_flow
+        Param("orifice.cq_max", "-", 1.0, 0.5, 0.8),
+        Param("orifice.critical_flow_number", "-", 1.0, 10.0, 5000.0),
+    ),
+)
+
 
 @njit(cache=True)
 def orifice_flow(

@@ -23,6 +23,48 @@ import math
 
 from numba import njit
 
+from plant.declare import Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "priority_valve",
+    params=(
+        Param("priority_valve.spool_diameter", "mm", 1e-3, 5.0, 40.0),
+        Param("priority_valve.spool_mass", "g", 1e-3, 1.0, 500.0),
+        Param("priority_valve.spring_preload", "N", 1.0, 1.0, 2000.0),
+        Param("priority_valve.spring_rate", "N/mm", 1e3, 0.1, 200.0),
+        Param("priority_valve.stroke", "mm", 1e-3, 0.5, 20.0),
+        Param("priority_valve.viscous_damping", "N*s/m", 1.0, 0.0, 1e4),
+        Param("priority_valve.cf_area_max", "mm^2", 1e-6, 1.0, 500.0),
+        Param("priority_valve.cf_area_min", "mm^2", 1e-6, 0.0, 500.0),
+        Param("priority_valve.cf_closing_length", "mm", 1e-3, 0.5, 30.0),
+        Param("priority_valve.ef_overlap", "mm", 1e-3, -2.0, 10.0),
+        Param("priority_valve.ef_width", "mm", 1e-3, 0.1, 100.0, doc="EF area gradient"),
+        Param("priority_valve.edge_hydraulic_diameter", "mm", 1e-3, 0.1, 20.0),
+        Param("priority_valve.damping_orifice_diameter", "mm", 1e-3, 0.1, 5.0),
+        Param("priority_valve.dynamic_orifice_diameter", "mm", 1e-3, 0.1, 5.0),
+        Param("priority_valve.ls_line_length", "m", 1.0, 0.01, 10.0),
+        Param("priority_valve.ls_line_diameter", "mm", 1e-3, 0.2, 10.0),
+        Param("priority_valve.pilot_chamber_volume", "cm^3", 1e-6, 0.05, 100.0),
+        Param("priority_valve.spring_chamber_volume", "cm^3", 1e-6, 0.05, 100.0),
+        Param("priority_valve.ef_back_pressure", "bar", 1e5, 0.0, 50.0),
+        Param("priority_valve.cf_line_volume", "L", 1e-3, 0.005, 5.0),
+    ),
+    states=(
+        Slot("priority_spool", "m", "spool travel, + = EF opening", 1e-3),
+        Slot("priority_spool_velocity", "m/s", "", 1e-2),
+        Slot("pilot_pressure", "Pa", "pilot chamber (CF end)", 1e5, 5e5),
+        Slot("ls_pressure", "Pa", "spring chamber = dynamic LS chamber", 1e5, 5e5),
+        Slot("control_pressure", "Pa", "CF line, EHPV P port", 1e5, 5e5),
+    ),
+    outputs=(
+        Slot("control_flow", "m^3/s", "CF edge flow"),
+        Slot("excess_flow", "m^3/s", "EF edge flow"),
+        Slot("control_pressure", "Pa"),
+        Slot("ls_pressure", "Pa"),
+        Slot("priority_spool", "m"),
+    ),
+)
+
 
 @njit(cache=True)
 def cf_area(y: float, area_max: float, area_min: float, closing_length: float) -> float:

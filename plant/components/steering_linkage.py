@@ -13,6 +13,22 @@ import math
 import numpy as np
 from numba import njit
 
+from plant.declare import DEG, Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "steering_linkage",
+    params=(
+        Param("linkage.track_width", "mm", 1e-3, 1000.0, 3000.0),
+        Param("linkage.wheelbase", "mm", 1e-3, 1000.0, 5000.0),
+        Param("linkage.max_angle", "deg", DEG, 20.0, 70.0, doc="front-axle angle at the end stop"),
+    ),
+    outputs=(
+        Slot("front_axle_angle", "rad", "bicycle-model angle, + = left"),
+        Slot("wheel_angle_left", "rad", "Ackermann"),
+        Slot("wheel_angle_right", "rad", "Ackermann"),
+    ),
+)
+
 
 @njit(cache=True)
 def front_axle_angle(x: float, lever: float) -> float:

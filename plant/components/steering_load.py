@@ -11,6 +11,22 @@ import math
 
 from numba import njit
 
+from plant.declare import Declaration, Param, Slot
+
+DECLARATION = Declaration(
+    "steering_load",
+    params=(  # of the tyres on the ground
+        Param("steering_load.scrub_torque", "N*m", 1.0, 0.0, 20000.0, doc="at centre"),
+        Param("steering_load.scrub_gradient", "N*m/rad", 1.0, 0.0, 50000.0),
+        Param("steering_load.centring_stiffness", "N*m/rad", 1.0, -10000.0, 20000.0),
+        Param("steering_load.scrub_rate", "rad/s", 1.0, 1e-4, 1.0, doc="tanh smoothing"),
+        Param("steering_load.breakaway_ratio", "-", 1.0, 0.0, 5.0, doc="static/kinetic scrub - 1"),
+        Param("steering_load.breakaway_rate", "rad/s", 1.0, 1e-3, 2.0, doc="Stribeck rate"),
+        Param("steering_load.speed_factor", "1/(m/s)", 1.0, -0.5, 2.0, doc="load x (1 + k v)"),
+    ),
+    outputs=(Slot("steering_torque", "N*m", "load torque on the front axle"),),
+)
+
 
 @njit(cache=True)
 def steering_torque(

@@ -13,11 +13,11 @@ from numba import njit
 
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit
-from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_NAMES
-from plant.layout import INPUT, STATE
+from plant.layout import INPUT, N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE, STATE_NAMES
 from plant.params import PlantParams, ix
 from plant.sensors import apply_calibration
 from plant.solve import integrator
+from plant.solve.initial_state import initial_state
 
 SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
 
@@ -219,7 +219,7 @@ def settled_state(
     """
     t = np.arange(0.0, duration + 1e-12, 1e-3)
     U = input_grid(params, t, 0.0, engine_speed, oil_temp, float(cutoff_open))
-    z0 = circuit.initial_state(params, cylinder_position)
+    z0 = initial_state(params, cylinder_position)
     z0[STATE.cutoff_opening] = 1.0 if cutoff_open else 0.0
     if params["effects.priority_instability"] > 0.0:
         f = params["effects.priority_instability_frequency"]
@@ -249,7 +249,7 @@ def run_open_loop(
     by default, from the state settled at rest with the first samples' engine speed and oil
     temperature and the cylinder at ``cylinder_position`` [m].
 
-    Returns the arrays of ``plant.circuit.OUTPUT_NAMES`` plus "time" and "spool_setpoint". The DAQ
+    Returns the arrays of ``plant.layout.OUTPUT_NAMES`` plus "time" and "spool_setpoint". The DAQ
     channels pressure_a/b, flow_a/b (and hydraulic_power computed from them) are as the DAQ reports
     them with the sensor offset/gain effects (no noise); "*_true" keys hold the physical values.
     Raises DivergenceError naming the time and state if the run goes non-finite.

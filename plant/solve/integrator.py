@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from plant.circuit import N_OUTPUTS, N_STATES, STATE_SCALE, evaluate, wheel_outputs
-from plant.layout import INPUT, STATE
+from plant.circuit import evaluate, wheel_outputs
+from plant.layout import INPUT, N_OUTPUTS, N_STATES, STATE, STATE_SCALE
 from plant.params import ix
 
 _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
@@ -42,9 +42,11 @@ def jacobian_pattern(n_probe: int = 96, seed: int = 0) -> np.ndarray:
     middle of its range (an effect can add a dependence, e.g. the priority valve's limit cycle
     on its phase). An entry is in the pattern if any probe moved it.
     """
-    from plant.circuit import N_INPUTS, STATE_SCALE, initial_state, oil_inputs
+    from plant.circuit import oil_inputs
     from plant.effects import CATALOGUE, COUNT_PARAMS
+    from plant.layout import N_INPUTS
     from plant.params import load_params
+    from plant.solve.initial_state import initial_state
 
     base = load_params()
     over: dict[str, float] = {}

@@ -15,8 +15,7 @@ from scipy.integrate import solve_ivp
 
 from dbc.errors import DivergenceError
 from plant import circuit
-from plant.circuit import N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_SCALE
-from plant.layout import INPUT
+from plant.layout import INPUT, N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE_SCALE
 from plant.params import PlantParams
 from plant.solve.batch import input_grid, settled_state
 
