@@ -17,14 +17,14 @@ whose computing time varies (the plant's integrator, the firmware's 10 ms tasks 
 wire. Waiting for the output instant sleeps in ``select`` (receiving meanwhile) until ``spin``
 wall seconds before it and busy-waits the rest, because waking from ``select`` itself is late by
 tens to hundreds of microseconds. Frames are serialised before the wait where the interface
-allows it (udp_multicast and SocketCAN through :mod:`dbc.wire`: the datagram or ``can_frame`` is
+allows it (udp_multicast and SocketCAN through :mod:`dbc.bus.wire`: the datagram or ``can_frame`` is
 packed ahead, only the system call runs at the instant), and the burst goes out shortest DBC
 cycle first, so the 1 ms frames lead. A step that is not done by
 its output instant sends at once and is counted (``tx_late``). ``budget`` = 0 sends each step's
 frames as soon as it returns (compute time then shows on the wire).
 
 Reception. Between instants the runner waits on the buses' file descriptors (``select``;
-python-can's SocketCAN and udp_multicast buses have one, read there by :mod:`dbc.wire` without
+python-can's SocketCAN and udp_multicast buses have one, read there by :mod:`dbc.bus.wire` without
 python-can's per-frame work), in the same thread, and hands every
 frame to ``node.receive(msg, t)`` with ``t`` the simulated time of its reception time stamp;
 everything received before a step's release reaches the node before that step. Buses without a
@@ -78,11 +78,17 @@ import can
 import numpy as np
 
 from dbc import load_database
+from dbc.address_claim import PGN_ADDRESS_CLAIMED, PGN_COMMANDED_ADDRESS
+from dbc.bus.pycan import Inbox, is_simulation_bus
+from dbc.bus.virtual_time import restamped
+from dbc.bus.wire import wire_for
+from dbc.dm1 import PGN_DM2, PGN_DM3, PGN_DM11
+from dbc.dm13 import PGN_DM13
 from dbc.errors import ConfigError
+from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.node import Node
-from dbc.pycan_adapter import Inbox
-from dbc.virtual_bus import restamped
-from dbc.wire import wire_for
+from dbc.requests import PGN_ACK, PGN_COMPONENT_ID, PGN_REQUEST, PGN_SOFTWARE_ID
+from dbc.transport import PGN_TP_CM, PGN_TP_DT
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -93,6 +99,24 @@ def is_simulation(interface: str, channel: str | int | None) -> bool:
     if interface in SIMULATION_INTERFACES:
         return True
     return interface == "socketcan" and str(channel).startswith(("vcan", "vxcan"))
+
+
+# PGN -> name of the J1939 frames a node may send that no DBC message describes
+J1939_PROTOCOL_PGNS: dict[int, str] = {
+    PGN_REQUEST: "J1939_Request",
+    PGN_ACK: "J1939_Acknowledgment",
+    PGN_TP_DT: "J1939_TP_DT",
+    PGN_TP_CM: "J1939_TP_CM",
+    PGN_ADDRESS_CLAIMED: "J1939_AddressClaimed",
+    PGN_COMMANDED_ADDRESS: "J1939_CommandedAddress",
+    PGN_DM2: "DM2",
+    PGN_DM3: "DM3",
+    PGN_DM11: "DM11",
+    PGN_DM13: "DM13",
+    PGN_SOFTWARE_ID: "SoftwareIdentification",
+    PGN_COMPONENT_ID: "ComponentIdentification",
+    PGN_GNSS_POSITION_DATA: "GNSSPositionData",
+}
 
 
 class MessageNames:
@@ -115,6 +139,10 @@ class MessageNames:
                     self._ext[m.pgn] = entry
                 else:
                     self._std[m.frame_id] = entry
+        # J1939 network management and transport (SAE J1939-21, -81) and the diagnostic
+        # messages beside DM1 (J1939-73): frames of the protocol, not of the DBC, with no cycle
+        for pgn, name in J1939_PROTOCOL_PGNS.items():
+            self._ext.setdefault(pgn, (name, None))
         self._cache: dict[tuple[int, bool], tuple[str, float | None] | None] = {}
 
     def lookup(self, msg: can.Message) -> tuple[str, float | None] | None:
@@ -148,12 +176,18 @@ class PeriodStats:
         self.scale = scale
         self.stamps: dict[str, list[float]] = {}
         self.unknown = 0
+        self.unknown_ids: dict[str, int] = {}  # frames of no DBC message, by id (hex)
 
     def add(self, msg: can.Message, wall_t: float) -> None:
         """Record one frame received at wall time ``wall_t`` [s] (its reception time stamp)."""
         entry = self.names.lookup(msg)
         if entry is None:
             self.unknown += 1
+            aid = msg.arbitration_id
+            key = f"{aid:08X}" if msg.is_extended_id else f"{aid:03X}"
+            ids = self.unknown_ids
+            if key in ids or len(ids) < 32:  # a random flood cannot grow the report without end
+                ids[key] = ids.get(key, 0) + 1
             return
         st = self.stamps.get(entry[0])
         if st is None:
@@ -270,7 +304,8 @@ class RealtimeRunner:
 
     ``buses`` maps bus names (``"tractor"``, ``"steering_io"``) to open python-can buses; a frame
     goes out on the bus named by its ``channel``. ``transmit`` maps bus names to whether this node
-    may send there (listen-only otherwise: frames counted as ``tx_suppressed``). ``filter_own``
+    may send there (listen-only otherwise: frames counted as ``tx_suppressed``); by default it
+    sends on simulation buses only (:func:`dbc.bus.pycan.is_simulation_bus`). ``filter_own``
     drops received frames whose id this node sent (udp_multicast loops a sender's datagrams back).
     ``log`` is any python-can listener (``can.Logger``) that gets every frame in and out.
     ``budget`` and ``tx_phase`` [simulated s] set the time-triggered output (module docstring);
@@ -313,7 +348,13 @@ class RealtimeRunner:
         self.offset = float(getattr(node, "offset", 0.0) or 0.0)
         self.buses = dict(buses)
         self.scale = float(time_scale)
-        self.transmit = {n: True for n in self.buses} if transmit is None else dict(transmit)
+        # Sending where a real vehicle could hear it is asked for, never assumed: by default
+        # only on simulation buses (python-can virtual, udp_multicast, SocketCAN vcan*).
+        self.transmit = (
+            {n: is_simulation_bus(b) for n, b in self.buses.items()}
+            if transmit is None
+            else dict(transmit)
+        )
         self.start_at = start_at
         self.log = log
         self.filter_own = filter_own
@@ -333,7 +374,7 @@ class RealtimeRunner:
         self._t0 = 0.0
         self._epoch = time.time()
         self._last_rx: dict[str, float] = {}
-        # direct socket I/O where the interface allows it (dbc.wire); python-can otherwise
+        # direct socket I/O where the interface allows it (dbc.bus.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
         self._rx_cpu = 0
@@ -367,7 +408,7 @@ class RealtimeRunner:
     def _prepare(self, msg: can.Message) -> tuple[str, can.Message, bytes | None] | None:
         """The frame as it will go out: (bus name, message, packed bytes or None).
 
-        On a bus with a :mod:`dbc.wire` the bytes are packed here, before the output instant,
+        On a bus with a :mod:`dbc.bus.wire` the bytes are packed here, before the output instant,
         and only the system call runs at it; elsewhere a copy for ``bus.send`` is made."""
         name = msg.channel
         if name not in self.buses:
@@ -698,7 +739,12 @@ class RealtimeRunner:
             longest_skip=longest_skip,
             budget_s=self.budget,
             tx_phase_s=self.tx_phase,
-            extra={"epoch": epoch, "wall_start": wall0, "unknown_frames": self.periods.unknown},
+            extra={
+                "epoch": epoch,
+                "wall_start": wall0,
+                "unknown_frames": self.periods.unknown,
+                "unknown_ids": dict(self.periods.unknown_ids),
+            },
         )
 
 
