@@ -166,7 +166,13 @@ def test_replay_out_refuses_an_existing_file_before_replaying(tmp_path, capsys):
     log = write_run(synthetic_run(n=200), tmp_path / "in.log")
     out = _user_file(tmp_path / "out.log")
     rc, _, err = _cli(
-        capsys, "replay", str(log), "--node", "tests.tools.test_outputs_policy:_never", "--out", str(out)
+        capsys,
+        "replay",
+        str(log),
+        "--node",
+        "tests.tools.test_outputs_policy:_never",
+        "--out",
+        str(out),
     )
     _one_line_error(rc, err, "out.log", "exists")
     assert out.read_text() == "the user's own data\n"
@@ -435,7 +441,9 @@ class _OddNode:
 
 def test_replay_node_json_is_strict(tmp_path, capsys):
     log = write_run(synthetic_run(n=200), tmp_path / "in.log")
-    rc, out, err = _cli(capsys, "replay", str(log), "--node", "tests.tools.test_outputs_policy:_OddNode")
+    rc, out, err = _cli(
+        capsys, "replay", str(log), "--node", "tests.tools.test_outputs_policy:_OddNode"
+    )
     assert rc == 0, err
     assert _strict(out)["state"] == ODD_STRICT
 
