@@ -9,9 +9,9 @@ from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
 from firmware_sim.config import load_firmware_config
 from firmware_sim.node import FirmwareNode
 from firmware_sim.sasa_filter import wheels_from_axle
-from tools import channels as ch
-from tools.datafiles import Run
-from tools.diagnosis import Candidate, Param
+from tools.data import channels as ch
+from tools.data.datafiles import Run
+from tools.diagnosis.engine import Candidate, Param
 
 # A short ramp scenario, the base of the campaign tests.
 BASE = """
@@ -232,6 +232,6 @@ def rig(overrides=None, gain=150.0, extra_nodes=()):
 
 def run_node(node, buses: dict, duration: float, **kw):
     """``node`` under the real-time executor on ``buses`` for ``duration`` s; its report."""
-    from tools.realtime import RealtimeRunner
+    from tools.hil.realtime import RealtimeRunner
 
     return RealtimeRunner(node, buses, **kw).run(duration)

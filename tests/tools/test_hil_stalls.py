@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from dbc.bus.virtual_time import restamped
-from tools import hil_nodes
+from tools.hil import nodes as hil_nodes
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -17,7 +17,7 @@ import pytest
 from dbc import Codec
 from dbc.bus.pycan import is_simulation_bus
 from tests.helpers import run_node
-from tools.can_log import candump_line, read_log
+from tools.data.can_log import candump_line, read_log
 
 pytestmark = pytest.mark.vcan
 
