@@ -29,7 +29,7 @@ def priority_cmd(
     about 25.4 L/min at 100 C.
     """
     # lazy: the numba plant: loaded when the test runs, not for --help
-    from plant.paper_tests import priority_report
+    from plant.paper_runs import priority_report
 
     if not speed_step > 0:
         raise click.BadParameter("expected a positive number of rpm", param_hint="--speed-step")

@@ -26,7 +26,7 @@ def step_cmd(as_json: bool, plot_file: str | None, params_file: str | None, forc
     Eq. 1 (eta 0.9); overshoot by Eq. 2; rise time 10-90 %, settling time 5 % band.
     """
     # lazy: the numba plant: loaded when the test runs, not for --help
-    from plant.paper_tests import step_report
+    from plant.paper_runs import step_report
 
     if plot_file:
         check_figure(plot_file, force)
@@ -57,7 +57,7 @@ def _plot(params, path: str, force: bool = False) -> None:
     import matplotlib.pyplot as plt
 
     # lazy: the numba plant: loaded when the test runs, not for --help
-    from plant.paper_tests import LPM, step_run
+    from plant.paper_runs import LPM, step_run
 
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=True)
     for j, rpm in enumerate(STEP_SPEEDS):

@@ -1,6 +1,6 @@
 """Replay of measured runs through the nominal (or an extended) plant, for the diagnosis.
 
-:class:`PlantReplay` drives the batch plant (:mod:`plant.simulate`) with a run's measured spool
+:class:`PlantReplay` drives the batch plant (:mod:`plant.solve.batch`) with a run's measured spool
 command, engine speed and oil temperature, optionally with one catalogue effect, and returns
 the channels as the DAQ would record them without noise (wheel angles held at their sensor
 rate). Oscillating effects (pump ripple, the priority valve's limit cycle) get their frequency
