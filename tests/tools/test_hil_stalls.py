@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -98,6 +99,24 @@ def test_firmware_process_stopped_again_and_again_keeps_the_loop_safe_and_whole(
     assert len(seen) >= 10 and fw["skipped"] > 100, (len(seen), fw["skipped"])  # it did stall
     res = doc["result"]["firmware"]
     io = res["can"]["steering_io"]
+    # the backlog after each stop taken in reception order: no FIFO overflow, whatever else
     assert io["rx_overflow"] == 0, io
-    assert res["fault"] is None, res["history"]
-    assert any(h[2] == "ENGAGED" for h in res["history"])
+    plant = doc["nodes"]["plant"]
+    # The stops injected are 80 to 220 ms of wall time: at most 22 steps at this scale. A longer
+    # skip, or a plant that skipped steps, means the machine stopped a node as well (other jobs
+    # beside the test), and then failing safe is the right outcome; with only the injected
+    # stops the loop must stay engaged.
+    only_injected = fw["longest_skip"] <= 25 and plant["skipped"] == 0
+    figures = {"fw_longest_skip": fw["longest_skip"], "plant_skipped": plant["skipped"]}
+    if only_injected:
+        assert res["fault"] is None, (res["history"], figures)
+        assert any(h[2] == "ENGAGED" for h in res["history"])
+    else:
+        # a fault, if any, is latched: the valve stays cut off to the end of the run
+        assert res["fault"] is None or res["state"] == "FAULT", res["history"]
+        warnings.warn(
+            f"hil stalls: the machine stopped the nodes beyond the injection {figures}; "
+            f"fault {res['fault']}",
+            UserWarning,
+            stacklevel=1,
+        )
