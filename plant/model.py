@@ -7,13 +7,13 @@ each ``advance``. Effects of the parameters (delay, backlash, ...) act here as i
 
 from __future__ import annotations
 
-import collections
 import math
 
 import numpy as np
 
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit
+from plant.command_path import CommandPath
 from plant.layout import INPUT, LOOP, N_INPUTS, OUTPUT_NAMES, VECTOR_NAMES
 from plant.layout import N_VECTOR_OUTPUTS as _N_VEC
 from plant.params import PlantParams
@@ -64,17 +64,13 @@ class Plant:
         self._st = integrator.new_state(z0)
         self._u = np.zeros(N_INPUTS)
         self._h = params["integrator.step"]
-        self._delay = params["effects.delay"]
-        self._hyst = params["effects.hysteresis"]
+        self._command = CommandPath(params)  # delay, play: plant.command_path
         self._stroke = params["ehpv.stroke"]
         self._eta = params["power.efficiency"]
         self._hsu = params["hydrostatic_unit.displacement"] / (2.0 * math.pi)
-        self._queue: collections.deque = collections.deque()
         self._sub_dt = self._sub_n = math.nan  # advance(): sub-step cache key
         self._sub: tuple = (range(1), 0.0)
-        self._backlash = 0.0
         self._drive = 0.0
-        self._x_cmd = 0.0
         self._theta = float(shaft_angle)
         self.steering_wheel_angle = 0.0
         self._sw_rate = 0.0
@@ -141,23 +137,8 @@ class Plant:
         self._drive = 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
 
     def _spool_command(self) -> float:
-        """Set-point after the transport delay and the backlash effects."""
-        x = self._drive * self._stroke
-        if self._delay > 0.0:
-            self._queue.append((self.t, x))
-            x_out = self._x_cmd
-            while self._queue and self._queue[0][0] <= self.t - self._delay + 1e-12:
-                x_out = self._queue.popleft()[1]
-            self._x_cmd = x_out
-            x = x_out
-        if self._hyst > 0.0:
-            half = 0.5 * self._hyst
-            if x > self._backlash + half:
-                self._backlash = x - half
-            elif x < self._backlash - half:
-                self._backlash = x + half
-            x = self._backlash
-        return x
+        """Set-point after the command path's effects (transport delay, play)."""
+        return self._command(self.t, self._drive * self._stroke)
 
     def advance(self, dt: float) -> None:
         """Integrate ``dt`` seconds in fixed steps of at most integrator.step."""
@@ -177,7 +158,7 @@ class Plant:
         st = self._st
         z, z_prev, lu, piv, meta = st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"]
         work, aux, backup, P = st["work"], st["aux"], st["backup"], self._P
-        if self._delay <= 0.0 and self._hyst <= 0.0:
+        if not self._command.active:
             # constant set-point over dt: every sub-step in one compiled call (the same
             # arithmetic as the loop below, so the results are bit-identical)
             u[_SETPOINT] = self._drive * self._stroke

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from dbc.errors import ConfigError, DivergenceError
-from plant import circuit
+from plant import circuit, command_path
 from plant.layout import INPUT, N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE, STATE_NAMES
 from plant.params import PlantParams, ix
 from plant.sensors import apply_calibration
@@ -23,28 +23,9 @@ SETTLE_TIME = 0.5  # s of neutral-spool run that makes the default initial state
 
 _IX_STEP = ix("integrator.step")
 M_CODE = integrator.M_THETA + 1  # spare meta slot: why the run stopped
-_IX_DELAY = ix("effects.delay")
-_IX_HYST = ix("effects.hysteresis")
 _IX_HSU = ix("hydrostatic_unit.displacement")
 _IX_RIP, _IX_RIPZ = ix("effects.pump_ripple"), ix("effects.pump_ripple_teeth")
 _IX_RIP0, _IX_RIPZ0 = ix("pump.ripple_amplitude"), ix("pump.teeth")
-
-
-@njit(cache=True)
-def backlash(x: np.ndarray, width: float) -> np.ndarray:
-    """Play (backlash) operator of total ``width`` on a sampled command (spool hysteresis)."""
-    out = np.empty_like(x)
-    if x.shape[0] == 0:
-        return out
-    half = 0.5 * width
-    b = x[0]
-    for i in range(x.shape[0]):
-        if x[i] > b + half:
-            b = x[i] - half
-        elif x[i] < b - half:
-            b = x[i] + half
-        out[i] = b
-    return out
 
 
 @njit(cache=True)
@@ -120,7 +101,8 @@ def input_grid(
     steering_wheel_rate=0.0,
     vehicle_speed=0.0,
 ) -> np.ndarray:
-    """The sampled input matrix U (len(t) x N_INPUTS) with delay and backlash applied."""
+    """The sampled input matrix U (len(t) x N_INPUTS), the set-point through the command path
+    (:mod:`plant.command_path`)."""
     n = t.shape[0]
     P = params.array()
     x = _column("spool_setpoint", spool_setpoint, n)
@@ -130,11 +112,7 @@ def input_grid(
         raise ConfigError("input 'oil_temp': expected 233 to 423 K (-40 to 150 C)")
     if np.any(n_eng < 0.0) or np.any(n_eng > 400.0):
         raise ConfigError("input 'engine_speed': expected 0 to 400 rad/s")
-    delay = P[_IX_DELAY]
-    if delay > 0.0:
-        x = np.interp(t - delay, t, x, left=x[0])
-    if P[_IX_HYST] > 0.0:
-        x = backlash(x, P[_IX_HYST])
+    x = command_path.apply_batch(t, x, P)
     U = np.zeros((n, N_INPUTS))
     U[:, INPUT.spool_setpoint] = x
     U[:, INPUT.engine_speed] = n_eng
