@@ -34,21 +34,12 @@ import numpy as np
 from dbc import Codec, load_database
 from dbc.bus.virtual_time import Fault as BusFault
 from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
-from dbc.errors import ConfigError
 from firmware_sim.config import load_firmware_config
 from plant.can_node import PlantNode
 from plant.gnss import GnssReceiver
 from plant.params import load_params
 from plant.vehicle import LocalFrame, Vehicle
-from tools.cosim.faults import (
-    Babbler,
-    MainLoopHang,
-    PlantFault,
-    WireFault,
-    bus_fault,
-    frame_id,
-    injections,
-)
+from tools.cosim.faults import Staging, stage_faults
 from tools.cosim.scenario import Scenario
 
 TRACTOR_BITRATE = 250_000
@@ -109,38 +100,6 @@ def firmware_overrides(sc: Scenario, frame: LocalFrame, wheelbase: float) -> dic
         },
     }
     return deep_merge(over, sc.firmware_overrides)
-
-
-class _Babbler:
-    """A faulty node flooding the steering I/O bus with short frames the firmware accepts."""
-
-    buses = ("steering_io",)
-
-    def __init__(self, arbitration_id: int, start: float, end: float, per_ms: int) -> None:
-        self.name = "babbler"
-        self.period = 1e-3 / per_ms
-        self.start, self.end = start, end
-        self.arbitration_id = arbitration_id
-        self.sent = 0
-
-    def step(self, t: float) -> list[can.Message]:
-        if not (self.start <= t < self.end):
-            return []
-        self.sent += 1
-        return [
-            can.Message(
-                timestamp=t,
-                arbitration_id=self.arbitration_id,
-                is_extended_id=False,
-                dlc=0,
-                data=b"",
-                channel="steering_io",
-                check=False,
-            )
-        ]
-
-    def receive(self, msg: can.Message, t: float) -> None:
-        return None
 
 
 class _FaultSchedule:
@@ -365,23 +324,11 @@ def build(
         "GuidanceSystemCmd",
     ):
         ids[name] = _message_id(tr_codec, name)
-    tr_faults: list[BusFault] = []
-    io_faults: list[BusFault] = []
-    actions: list[tuple[float, int, Any]] = []
-    for i, f in enumerate(sc.faults):  # staged as tools.cosim.faults tells, in schedule order
-        a, b = f.at_s, f.end_s
-        for inj in injections(f.kind, f.args):
-            if isinstance(inj, WireFault):
-                bus, fault = bus_fault(inj, a, b)
-                (io_faults if bus == "steering_io" else tr_faults).append(fault)
-            elif isinstance(inj, PlantFault):
-                _plant_fault(actions, i, pnode, inj.kind, a, b, inj.args)
-            elif isinstance(inj, MainLoopHang):
-                fnode.hang_main_loop(a, b)  # the main loop stops kicking the watchdog
-            elif isinstance(inj, Babbler):
-                nodes.append(_Babbler(frame_id(inj.message)[1], a, b, inj.per_ms))
-            else:  # pragma: no cover - tools.cosim.faults has no other injection
-                raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no injection")
+    # each fault's injections stage themselves (tools.cosim.faults), in schedule order
+    staged = stage_faults(sc.faults, Staging("virtual", pnode, fnode, nodes=nodes))
+    tr_faults: list[BusFault] = [f for bus, f in staged.wire if bus != "steering_io"]
+    io_faults: list[BusFault] = [f for bus, f in staged.wire if bus == "steering_io"]
+    actions = staged.actions
     if actions:
         nodes.insert(0, _FaultSchedule(actions))
     tractor = VirtualTimeBus("tractor", TRACTOR_BITRATE, tr_faults)
@@ -418,12 +365,6 @@ class _IoWatch:
     def __call__(self, msg: can.Message) -> None:
         if msg.arbitration_id == self.lvdt_id and msg.dlc == 4:
             self.times.append(msg.timestamp)
-
-
-def _plant_fault(actions, i, pnode, kind, a, b, args) -> None:
-    actions.append((a, i, lambda: pnode.set_fault(kind, True, **args)))
-    if math.isfinite(b):
-        actions.append((b, i, lambda: pnode.set_fault(kind, False, **args)))
 
 
 def run_scenario(sc: Scenario, firmware_extra: dict | None = None) -> CosimResult:

@@ -13,11 +13,13 @@ into what happens on a tractor, as injections:
 - :class:`MainLoopHang`: the firmware's main loop stops kicking its watchdog;
 - :class:`Babbler`: a faulty node floods a bus with frames the firmware accepts.
 
-Virtual time (:func:`tools.cosim.engine.build`) puts wire faults on the virtual buses and adds the
-babbling node; real time (:func:`tools.hil.run.realtime_faults`) applies wire faults to the frames
-each node sends (the same as on the bus when every frame has one sender), plant faults in the
-plant process and the hang in the firmware process. A kind the real-time HIL cannot stage says
-why in ``realtime_refused``.
+Each injection stages itself (``stage``, into a :class:`Staging` that an executor hands it, by
+:func:`stage_faults`): virtual time (:func:`tools.cosim.engine.build`) puts wire faults on the
+virtual buses and adds the babbling node; real time (:func:`tools.hil.run.realtime_faults`)
+applies wire faults to the frames each node sends (the same as on the bus when every frame has
+one sender), plant faults in the plant process and the hang in the firmware process. A kind the
+real-time HIL cannot stage says why in ``realtime_refused``. A new kind of injection is one
+class here with its ``stage``; the executors do not change.
 """
 
 from __future__ import annotations
@@ -28,10 +30,28 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
+import can
+
 from dbc import Codec, load_database
+from dbc.errors import ConfigError
 
 # A scenario field: (type, required, default, range or choices), as tools.cosim.scenario checks it.
 Field = tuple[str, bool, Any, Any]
+
+
+@dataclass
+class Staging:
+    """What an executor hands a fault's injections to stage them: the nodes it runs here (None
+    where this process does not run that node: a real-time plant or firmware process), the
+    timed actions ``(t, fault index, fn)``, the wire faults ``(bus, dbc.bus.virtual_time.Fault)``
+    and extra nodes (virtual time only: a babbling node)."""
+
+    executor: str  # "virtual" or "realtime"
+    plant: Any | None
+    firmware: Any | None
+    actions: list[tuple[float, int, Callable[[], None]]] = field(default_factory=list)
+    wire: list[tuple[str, Any]] = field(default_factory=list)
+    nodes: list[Any] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -40,6 +60,16 @@ class PlantFault:
 
     kind: str
     args: dict[str, Any] = field(default_factory=dict)
+
+    def stage(self, st: Staging, i: int, start: float, end: float) -> None:
+        """Switch it on at ``start`` and off at ``end`` (if finite) in the plant's process."""
+        plant = st.plant
+        if plant is None:
+            return
+        kind, args = self.kind, self.args
+        st.actions.append((start, i, lambda: plant.set_fault(kind, True, **args)))
+        if math.isfinite(end):
+            st.actions.append((end, i, lambda: plant.set_fault(kind, False, **args)))
 
 
 @dataclass(frozen=True)
@@ -51,10 +81,19 @@ class WireFault:
     bus: str | None = None
     xor: int = 0
 
+    def stage(self, st: Staging, i: int, start: float, end: float) -> None:
+        """On the bus in virtual time; in real time on the frames this node sends."""
+        st.wire.append(bus_fault(self, start, end))
+
 
 @dataclass(frozen=True)
 class MainLoopHang:
     """The firmware's main loop hangs (``FirmwareNode.hang_main_loop``)."""
+
+    def stage(self, st: Staging, i: int, start: float, end: float) -> None:
+        """The main loop stops kicking the watchdog from ``start`` to ``end``."""
+        if st.firmware is not None:
+            st.firmware.hang_main_loop(start, end)
 
 
 @dataclass(frozen=True)
@@ -63,6 +102,44 @@ class Babbler:
 
     message: str
     per_ms: int
+
+    def stage(self, st: Staging, i: int, start: float, end: float) -> None:
+        """A babbling node on the bus (virtual time: the real-time HIL runs no third node)."""
+        if st.executor != "virtual":
+            raise ConfigError(f"a babbling node ({self.message}) has no real-time injection")
+        st.nodes.append(BabblerNode(frame_id(self.message)[1], start, end, self.per_ms))
+
+
+class BabblerNode:
+    """A faulty node flooding the steering I/O bus with short frames the firmware accepts."""
+
+    buses = ("steering_io",)
+
+    def __init__(self, arbitration_id: int, start: float, end: float, per_ms: int) -> None:
+        self.name = "babbler"
+        self.period = 1e-3 / per_ms
+        self.start, self.end = start, end
+        self.arbitration_id = arbitration_id
+        self.sent = 0
+
+    def step(self, t: float) -> list[can.Message]:
+        if not (self.start <= t < self.end):
+            return []
+        self.sent += 1
+        return [
+            can.Message(
+                timestamp=t,
+                arbitration_id=self.arbitration_id,
+                is_extended_id=False,
+                dlc=0,
+                data=b"",
+                channel="steering_io",
+                check=False,
+            )
+        ]
+
+    def receive(self, msg: can.Message, t: float) -> None:
+        return None
 
 
 Injection = PlantFault | WireFault | MainLoopHang | Babbler
@@ -172,6 +249,15 @@ COMMON_FIELDS: dict[str, Field] = {
 def injections(kind: str, args: dict[str, Any]) -> tuple[Injection, ...]:
     """What a fault of ``kind`` with fields ``args`` does, in the order to stage it."""
     return KINDS[kind].inject(args)
+
+
+def stage_faults(faults: Any, st: Staging) -> Staging:
+    """Every injection of the scenario's ``faults``, in schedule order, staged into ``st`` (each
+    injection knows how: :meth:`PlantFault.stage` and the others); ``st`` returned."""
+    for i, f in enumerate(faults):
+        for inj in injections(f.kind, f.args):
+            inj.stage(st, i, f.at_s, f.end_s)
+    return st
 
 
 @cache

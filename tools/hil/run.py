@@ -62,7 +62,7 @@ import numpy as np
 
 from dbc.bus.virtual_time import corrupted
 from dbc.errors import ConfigError, SignalError
-from tools.cosim.faults import KINDS, MainLoopHang, PlantFault, WireFault, bus_fault, injections
+from tools.cosim.faults import KINDS, Staging, stage_faults
 from tools.cosim.ramp import ramp_metrics
 from tools.data.outputs import atomic_path, check_file, check_folder, write_with
 from tools.hil import preflight
@@ -123,28 +123,14 @@ def realtime_faults(
     same as on the bus when every frame has one sender.
     """
     check_realtime_faults(sc)
-    actions: list[tuple[float, int, Callable[[], None]]] = []
-    wire: list[tuple[str, Any]] = []
-
-    def plant_fault(i: int, kind: str, a: float, b: float, args: dict[str, Any]) -> None:
-        if role != "plant":
-            return
-        actions.append((a, i, lambda: inner.set_fault(kind, True, **args)))
-        if math.isfinite(b):
-            actions.append((b, i, lambda: inner.set_fault(kind, False, **args)))
-
-    for i, f in enumerate(sc.faults):  # as tools.cosim.faults tells, in schedule order
-        a, b = f.at_s, f.end_s
-        for inj in injections(f.kind, f.args):
-            if isinstance(inj, WireFault):
-                wire.append(bus_fault(inj, a, b))
-            elif isinstance(inj, PlantFault):
-                plant_fault(i, inj.kind, a, b, inj.args)
-            elif isinstance(inj, MainLoopHang):
-                if role == "firmware":
-                    inner.hang_main_loop(a, b)
-            else:
-                raise ConfigError(f"{sc.source}: fault kind {f.kind!r} has no real-time injection")
+    # each fault's injections stage themselves (tools.cosim.faults), in schedule order
+    st = Staging(
+        "realtime",
+        inner if role == "plant" else None,
+        inner if role == "firmware" else None,
+    )
+    stage_faults(sc.faults, st)
+    actions, wire = st.actions, st.wire
     return sorted(actions, key=lambda x: (x[0], x[1])), wire
 
 
