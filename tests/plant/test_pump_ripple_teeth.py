@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 import pytest
 
 from plant.sensors import apparent_frequency
-from tools.diagnosis.hidden_effects import run_simulate
+from tools.diagnosis.hidden_effects import SimulateJob, run_simulate
 from tools.diagnosis.passes import diagnose_files
 
 pytestmark = pytest.mark.slow
@@ -33,14 +33,13 @@ RUNS = [
 def test_ripple_above_nyquist_is_found_with_its_tooth_count(teeth, tmp_path):
     tooth_hz = teeth * 2200 / 60  # at 2200 rpm: above the 1 kHz DAQ's Nyquist frequency
     assert tooth_hz > 500.0 and apparent_frequency(tooth_hz, 1000.0) < 500.0
-    argvs = []
-    for seed, sc in enumerate(RUNS):
-        path = str(tmp_path / f"run{seed}.csv")
-        argv = ["simulate", "--scenario", sc, "--seed", str(seed), "--duration", "3"]
-        argv += ["--effect", f"pump_ripple:amplitude=0.2,teeth={teeth}", "--out", path]
-        argvs.append(argv)
+    effect = (f"pump_ripple:amplitude=0.2,teeth={teeth}",)
+    jobs = [
+        SimulateJob(sc, str(tmp_path / f"run{seed}.csv"), seed, duration=3.0, effects=effect)
+        for seed, sc in enumerate(RUNS)
+    ]
     with ProcessPoolExecutor(2) as ex:
-        paths = list(ex.map(run_simulate, argvs))  # the runs side by side
+        paths = list(ex.map(run_simulate, jobs))  # the runs side by side
         d = diagnose_files(paths, executor=ex, progress=False)
     top = d.findings[0]
     assert d.verdict == "effect" and top["effect"] == "pump_ripple", d.findings[:3]

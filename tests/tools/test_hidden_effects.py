@@ -30,7 +30,7 @@ from tools.diagnosis.hidden_effects import (
     TOLERANCE,
     draw,
     run_simulate,
-    simulate_argv,
+    simulate_jobs,
     write_runs,
 )
 from tools.diagnosis.passes import diagnose_files
@@ -76,14 +76,14 @@ def test_hidden_effect_is_named_fitted_and_pays(effect, tmp_path, pool):
 
 
 def test_no_effect_hidden_gives_none(tmp_path, pool):
-    argvs = []
+    jobs = []
     for k in range(20):
         sub = tmp_path / f"seed{k}"
         sub.mkdir()
-        argvs.append(simulate_argv(sub, None, {}, SECRET + k))
-    paths = list(pool.map(run_simulate, [a for seed in argvs for a in seed]))
+        jobs.append(simulate_jobs(sub, None, {}, SECRET + k))
+    paths = list(pool.map(run_simulate, [a for seed in jobs for a in seed]))
     verdicts = []
-    for k, seed in enumerate(argvs):
+    for k, seed in enumerate(jobs):
         runs = paths[k * len(seed) : (k + 1) * len(seed)]
         d = diagnose_files(runs, executor=pool, progress=False)
         verdicts.append(d.verdict)  # no effect named, and nothing left unexplained
@@ -102,3 +102,15 @@ def test_files_carry_no_effect_metadata(tmp_path):
     assert len(ta.splitlines()) == len(tb.splitlines())
     for word in [*CATALOGUE, "coefficient", "effect", "seed"]:
         assert word not in ta
+
+
+def test_a_study_run_is_the_run_the_command_writes(tmp_path):
+    """A study's run (the engine) and its ``ehpv simulate`` command line write the same file."""
+    from tools.cli import main
+
+    job = simulate_jobs(tmp_path, "delay", {"time": 0.03}, 7, cases=CASES[:1])[0]
+    mine = Path(run_simulate(job))
+    argv = job.argv()
+    argv[argv.index("--out") + 1] = str(tmp_path / "cli.csv")
+    assert main(argv) == 0
+    assert (tmp_path / "cli.csv").read_bytes() == mine.read_bytes()

@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
-from dbc.errors import ConfigError
-from plant.effects import apply_effects
-from plant.params import load_params
-from tools.cosim.field_runs import field_run, firmware_field_run, parse_effects, parse_scenario
-from tools.data.datafiles import write_run
-from tools.data.outputs import check_file
+from tools.cosim.field_runs import write_simulated_run
 
 # ----------------------------------------------------------------------------- CLI
 
@@ -43,22 +36,15 @@ def simulate_cmd(
     scenario, effects, noise, seed, duration, oil_temp, controller, out, force
 ) -> None:
     """Write a field-like run of the paper's test (1 kHz DAQ record with sensor noise)."""
-    case = parse_scenario(scenario)
-    eff = parse_effects(effects)
-    if duration is not None and not 1.0 <= duration <= 600.0:
-        raise ConfigError(f"--duration {duration:g}: expected 1 to 600 s")
-    if seed < 0:
-        raise ConfigError(f"--seed {seed}: expected a whole number >= 0")
-    if Path(out).suffix.lower() not in (".csv", ".mf4", ".mdf", ".asc", ".blf", ".log", ".trc"):
-        raise ConfigError(
-            f"--out {out}: unknown suffix {Path(out).suffix!r}; expected .csv, .mf4, .asc, "
-            ".blf, .log or .trc"
-        )
-    check_file(out, force, "run file")
-    apply_effects(load_params(), eff)  # every effect checked before the run is simulated
-    make = firmware_field_run if controller == "firmware" else field_run
-    run = make(
-        case, eff, noise=noise == "default", seed=seed, duration=duration, oil_temp_c=oil_temp
+    path, run = write_simulated_run(
+        scenario,
+        effects,
+        out=out,
+        seed=seed,
+        noise=noise == "default",
+        duration=duration,
+        oil_temp_c=oil_temp,
+        controller=controller,
+        force=force,
     )
-    path = write_run(run, out, force=force)
-    click.echo(f"{path}: {case.name}, {run.duration:.3f} s at 1 kHz")
+    click.echo(f"{path}: {run.name}, {run.duration:.3f} s at 1 kHz")

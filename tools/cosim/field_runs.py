@@ -31,6 +31,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -42,7 +43,8 @@ from plant.params import SCHEMA, load_params
 from plant.sensors import Sensors, apply_calibration
 from tools.cosim.scenario import scenario_from_dict
 from tools.data import channels as ch
-from tools.data.datafiles import Run
+from tools.data.datafiles import Run, write_run
+from tools.data.outputs import check_file
 
 DAQ = ("pressure_a", "pressure_b", "flow_a", "flow_b")
 
@@ -476,3 +478,44 @@ def _check_engaged(case: PaperCase, t: np.ndarray, tr: dict, firmware) -> None:
 
 def _q(x: np.ndarray, res: float) -> np.ndarray:
     return np.round(x / res) * res
+
+
+RUN_SUFFIXES = (".csv", ".mf4", ".mdf", ".asc", ".blf", ".log", ".trc")
+
+
+def write_simulated_run(
+    scenario: str,
+    effects: Sequence[str] = (),
+    *,
+    out: str | Path,
+    seed: int = 0,
+    noise: bool = True,
+    duration: float | None = None,
+    oil_temp_c: float = 50.0,
+    controller: str = "tracker",
+    force: bool = False,
+) -> tuple[Path, Run]:
+    """Simulate the paper case ``scenario`` (``paper:RPM:RATE:left|right``) with the catalogue
+    ``effects`` (``NAME:param=value,...``, catalogue units) and write it to ``out``: the run of
+    ``ehpv simulate``. ``controller``: ``tracker`` (:func:`field_run`) or ``firmware``
+    (:func:`firmware_field_run`). Every argument is checked before anything runs; an existing
+    ``out`` is kept unless ``force``. Returns the path written and the run."""
+    case = parse_scenario(scenario)
+    eff = parse_effects(effects)
+    if duration is not None and not 1.0 <= duration <= 600.0:
+        raise ConfigError(f"--duration {duration:g}: expected 1 to 600 s")
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: expected a whole number >= 0")
+    if controller not in ("tracker", "firmware"):
+        raise ConfigError(f"--controller {controller!r}: expected tracker or firmware")
+    suffix = Path(out).suffix.lower()
+    if suffix not in RUN_SUFFIXES:
+        raise ConfigError(
+            f"--out {out}: unknown suffix {Path(out).suffix!r}; expected .csv, .mf4, .asc, "
+            ".blf, .log or .trc"
+        )
+    check_file(out, force, "run file")
+    apply_effects(load_params(), eff)  # every effect checked before the run is simulated
+    make = firmware_field_run if controller == "firmware" else field_run
+    run = make(case, eff, noise=noise, seed=seed, duration=duration, oil_temp_c=oil_temp_c)
+    return write_run(run, out, force=force), run

@@ -1,7 +1,7 @@
 """Hidden-effect studies: catalogue effects switched on in field-like runs the diagnosis then reads.
 
 A study draws an effect's magnitude from a seed the diagnosis never sees (:func:`draw`), writes
-the three noisy runs of the paper's test matrix through ``ehpv simulate`` with the effect on
+the three noisy runs of the paper's test matrix as ``ehpv simulate`` does, with the effect on
 (:func:`write_runs`, :data:`CASES` at oil temperatures of 30, 40 and 50 degC: a
 session warming up, so that a viscosity error shows where the oil is still viscous; runs 0 and
 2 train, run 1 is held out), and checks a fitted model against the truth within the stated
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ import numpy as np
 from plant.effects import CATALOGUE
 from plant.params import BY_KEY
 from plant.sensors import apparent_frequency
-from tools.cli import main
+from tools.cosim.field_runs import write_simulated_run
 from tools.data.datafiles import read_runs
 from tools.diagnosis.passes import diagnose_passes, extended_params
 from tools.diagnosis.replay import PlantReplay
@@ -82,44 +83,78 @@ def effect_text(name: str, values: Mapping) -> str:
     return name + ":" + ",".join(f"{k}={x}" for k, x in values.items())
 
 
-def effect_argv(
+@dataclass(frozen=True)
+class SimulateJob:
+    """One run of a study: the arguments of ``ehpv simulate`` (:meth:`argv`: its command line),
+    run by :func:`run_simulate` through the same engine as the command."""
+
+    scenario: str
+    out: str
+    seed: int = 0
+    controller: str = "tracker"
+    duration: float | None = None
+    oil_temp_c: float = 50.0
+    effects: tuple[str, ...] = ()
+
+    def argv(self) -> list[str]:
+        """The equivalent ``ehpv simulate`` command line."""
+        argv = ["simulate", "--scenario", self.scenario, "--controller", self.controller]
+        argv += ["--seed", str(self.seed)]
+        if self.duration is not None:
+            argv += ["--duration", str(self.duration)]
+        argv += ["--oil-temp", str(self.oil_temp_c), "--out", self.out]
+        for e in self.effects:
+            argv += ["--effect", e]
+        return argv
+
+
+def effect_jobs(
     folder: Path,
     effects: Mapping[str, Mapping],
     seed: int,
     controller: str = "tracker",
     cases: Sequence[tuple[str, float]] = CASES,
-) -> list[list[str]]:
-    """The ``ehpv simulate`` command lines of the ``cases`` runs with every effect of
-    ``effects`` on, written to ``folder`` as ``run0.csv`` ... (seed ``seed * 10 + i``)."""
-    out = []
-    for i, (scenario, oil_c) in enumerate(cases):
-        path = str(Path(folder) / f"run{i}.csv")
-        argv = ["simulate", "--scenario", scenario, "--controller", controller]
-        argv += ["--seed", str(seed * 10 + i)]
-        argv += ["--duration", str(DURATION), "--oil-temp", str(oil_c), "--out", path]
-        for e, v in effects.items():
-            argv += ["--effect", effect_text(e, v)]
-        out.append(argv)
-    return out
+) -> list[SimulateJob]:
+    """The ``cases`` runs with every effect of ``effects`` on, written to ``folder`` as
+    ``run0.csv`` ... (seed ``seed * 10 + i``)."""
+    return [
+        SimulateJob(
+            scenario,
+            str(Path(folder) / f"run{i}.csv"),
+            seed * 10 + i,
+            controller,
+            DURATION,
+            float(oil_c),
+            tuple(effect_text(e, v) for e, v in effects.items()),
+        )
+        for i, (scenario, oil_c) in enumerate(cases)
+    ]
 
 
-def simulate_argv(
+def simulate_jobs(
     folder: Path,
     effect: str | None,
     values: Mapping,
     seed: int,
     controller: str = "tracker",
     cases: Sequence[tuple[str, float]] = CASES,
-) -> list[list[str]]:
-    """:func:`effect_argv` with one effect hidden (``effect`` None: none)."""
-    return effect_argv(folder, {effect: values} if effect else {}, seed, controller, cases)
+) -> list[SimulateJob]:
+    """:func:`effect_jobs` with one effect hidden (``effect`` None: none)."""
+    return effect_jobs(folder, {effect: values} if effect else {}, seed, controller, cases)
 
 
-def run_simulate(argv: list[str]) -> str:
-    """One ``ehpv simulate`` command (in a worker process as well); the file it wrote."""
-    if main(argv) != 0:
-        raise RuntimeError(f"ehpv {' '.join(argv)} failed")
-    return argv[argv.index("--out") + 1]
+def run_simulate(job: SimulateJob) -> str:
+    """One run (in a worker process as well), as ``ehpv simulate`` writes it; the file."""
+    path, _ = write_simulated_run(
+        job.scenario,
+        job.effects,
+        out=job.out,
+        seed=job.seed,
+        duration=job.duration,
+        oil_temp_c=job.oil_temp_c,
+        controller=job.controller,
+    )
+    return str(path)
 
 
 def write_effect_runs(
@@ -130,10 +165,10 @@ def write_effect_runs(
     executor: Executor | None = None,
     cases: Sequence[tuple[str, float]] = CASES,
 ) -> list[str]:
-    """The runs of :func:`effect_argv`, through the ``ehpv simulate`` command, as CSV files;
-    with ``executor`` side by side (each is its own process's deterministic run)."""
-    argvs = effect_argv(folder, effects, seed, controller, cases)
-    return list((executor.map if executor is not None else map)(run_simulate, argvs))
+    """The runs of :func:`effect_jobs`, as ``ehpv simulate`` writes them, as CSV files; with
+    ``executor`` side by side (each is its own process's deterministic run)."""
+    jobs = effect_jobs(folder, effects, seed, controller, cases)
+    return list((executor.map if executor is not None else map)(run_simulate, jobs))
 
 
 def write_runs(
