@@ -12,8 +12,10 @@ each at levels up to its physical bound, and reports what the nominal model then
   urethane, the mechanical steering structure the study left out).
 
 Both ride on the limit cycle's phase state at 0.77 times its frequency (23 Hz, the cylinder on
-its oil column). They are not ehpv effects: a patch (``rated_speed_gap.patch``) adds them to a
-throw-away worktree of the current commit; the nominal model that scores the runs is the
+its oil column). They are not ehpv effects: a patch (``rated_speed_gap.patch``) adds them, as two
+catalogue effects (``ef_swing``, ``load_swing``: their entries and their terms in the circuit,
+the two files any effect takes), to a throw-away worktree of the current commit, and the runs
+switch them on with ``ehpv simulate --effect``; the nominal model that scores the runs is the
 unpatched one. Run from the repository root (about 3 min on 2 cores)::
 
     python docs/experiments/rated_speed_gap.py [--out out/gap] [--speeds 2200]
@@ -35,7 +37,7 @@ ROOT = HERE.parent.parent
 RATES = ("0.16", "0.21", "0.26")
 DIRS = ("left", "right")
 LEVELS = {"none": [0.0], "ef": [1.0, 2.0, 3.0], "load": [0.05, 0.1]}
-ENV = {"ef": "EHPV_GAP_EF_BAR", "load": "EHPV_GAP_LOAD"}
+EFFECT = {"ef": "ef_swing", "load": "load_swing"}  # the patch's catalogue effects
 RANGE = (7.45, 9.79)
 
 
@@ -46,7 +48,9 @@ def _worktree(tmp: Path) -> Path:
     return wt
 
 
-def _simulate(wt: Path, env: dict, rpm: str, rate: str, d: str, seed: int, out: Path) -> None:
+def _simulate(
+    wt: Path, env: dict, extra: list[str], rpm: str, rate: str, d: str, seed: int, out: Path
+) -> None:
     cmd = [
         sys.executable,
         "-m",
@@ -62,6 +66,7 @@ def _simulate(wt: Path, env: dict, rpm: str, rate: str, d: str, seed: int, out: 
         str(seed),
         "--out",
         str(out),
+        *extra,
     ]
     subprocess.run(cmd, cwd=wt, env=env, check=True, stdout=subprocess.DEVNULL)
 
@@ -84,17 +89,23 @@ def main() -> None:
                     tag = f"{mech}_{level:g}"
                     folder = (args.out / tag).resolve()
                     folder.mkdir(parents=True, exist_ok=True)
+                    # the patched kernels compile into a cache of their own
                     env = dict(os.environ, PYTHONPATH=str(wt))
-                    # the levels are compile-time constants of the kernel: one cache per level
-                    env["NUMBA_CACHE_DIR"] = str(Path(tmp) / f"numba_{tag}")
-                    if mech in ENV:
-                        env[ENV[mech]] = str(level)
+                    env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")
+                    extra = []
+                    if mech in EFFECT:
+                        extra = ["--effect", f"{EFFECT[mech]}:amplitude={level}"]
                     jobs = [m for m in matrix if m[0] in speeds]
                     with ThreadPoolExecutor(2) as ex:
                         list(
                             ex.map(
-                                lambda m, env=env, folder=folder: _simulate(
-                                    wt, env, *m, seeds[m], folder / f"paper_{'_'.join(m)}.csv"
+                                lambda m, env=env, folder=folder, extra=extra: _simulate(
+                                    wt,
+                                    env,
+                                    extra,
+                                    *m,
+                                    seeds[m],
+                                    folder / f"paper_{'_'.join(m)}.csv",
                                 ),
                                 jobs,
                             )
