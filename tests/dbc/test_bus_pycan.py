@@ -10,6 +10,7 @@ import can
 from dbc import Codec
 from dbc.bus.pycan import is_simulation_bus
 from tests.helpers import run_node
+from tools.hil.realtime import RealtimeRunner
 
 
 class Nav:
@@ -49,12 +50,19 @@ def test_two_nodes_on_python_can_virtual_bus():
     ):
         assert is_simulation_bus(b1)
         sc = Steering()
-        th = threading.Thread(target=run_node, args=(sc, {"tractor": b2}, 0.35))
+        # both runners built before either runs: building one (both DBCs for its period
+        # statistics) in one thread would hold the GIL while the other's loop should be running
+        steer = RealtimeRunner(sc, {"tractor": b2})
+        nav = RealtimeRunner(Nav(), {"tractor": b1})
+        th = threading.Thread(target=steer.run, args=(0.35,))
         th.start()
-        stats = run_node(Nav(), {"tractor": b1}, 0.25)
+        stats = nav.run(0.25)
         th.join()
-    assert stats.steps >= 20 and stats.counters["tx"] == stats.steps
-    assert len(sc.got) >= 20 and all(c == "tractor" for c, _ in sc.got)
+    # 26 releases in 0.25 s; a late one is skipped (counted), never made up in a burst
+    assert stats.steps + stats.skipped == 26 and stats.steps >= 20
+    assert stats.counters["tx"] == stats.steps  # one frame a step
+    # every frame crossed (the receiver runs 0.1 s longer), on the bus it was sent on
+    assert len(sc.got) == stats.counters["tx"] and all(c == "tractor" for c, _ in sc.got)
     assert abs(sc.got[0][1] - 0.002) < 1e-9
     assert not sc.codec.rejections
 
