@@ -43,7 +43,7 @@ from plant.params import SCHEMA, load_params
 from plant.sensors import Sensors, apply_calibration
 from tools.cosim.scenario import scenario_from_dict
 from tools.data import channels as ch
-from tools.data.datafiles import Run, write_run
+from tools.data.datafiles import RUN_SUFFIX_TEXT, RUN_SUFFIXES, Run, write_run
 from tools.data.outputs import check_file
 
 DAQ = ("pressure_a", "pressure_b", "flow_a", "flow_b")
@@ -480,9 +480,6 @@ def _q(x: np.ndarray, res: float) -> np.ndarray:
     return np.round(x / res) * res
 
 
-RUN_SUFFIXES = (".csv", ".mf4", ".mdf", ".asc", ".blf", ".log", ".trc")
-
-
 def write_simulated_run(
     scenario: str,
     effects: Sequence[str] = (),
@@ -508,11 +505,9 @@ def write_simulated_run(
         raise ConfigError(f"--seed {seed}: expected a whole number >= 0")
     if controller not in ("tracker", "firmware"):
         raise ConfigError(f"--controller {controller!r}: expected tracker or firmware")
-    suffix = Path(out).suffix.lower()
-    if suffix not in RUN_SUFFIXES:
+    if Path(out).suffix.lower() not in RUN_SUFFIXES:  # refused before the run is simulated
         raise ConfigError(
-            f"--out {out}: unknown suffix {Path(out).suffix!r}; expected .csv, .mf4, .asc, "
-            ".blf, .log or .trc"
+            f"--out {out}: unknown suffix {Path(out).suffix!r}; expected {RUN_SUFFIX_TEXT}"
         )
     check_file(out, force, "run file")
     apply_effects(load_params(), eff)  # every effect checked before the run is simulated

@@ -50,6 +50,8 @@ SPOOL_STROKE = 4e-3  # m, full spool stroke: SolenoidDrive 1.0 = 4 mm set-point 
 _JITTER = 0.01  # relative deviation of a sample interval still taken as uniform
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc")
 MDF_SUFFIXES = (".mf4", ".mdf")
+RUN_SUFFIXES = (".csv", *MDF_SUFFIXES, *CAN_SUFFIXES)  # what write_run writes
+RUN_SUFFIX_TEXT = ".csv, .mf4, .asc, .blf, .log or .trc"
 
 
 class DataWarning(UserWarning):
@@ -739,9 +741,7 @@ def read_record(
     refuse_fifo(path, "a run file (.csv, .mf4, .asc, .blf, .log, .trc)")
     suf = path.suffix.lower()
     if suf not in (".csv", *MDF_SUFFIXES) and not _is_can_file(path):
-        raise DataError(
-            f"{path}: unknown suffix {suf!r}; expected .csv, .mf4, .asc, .blf, .log or .trc"
-        )
+        raise DataError(f"{path}: unknown suffix {suf!r}; expected {RUN_SUFFIX_TEXT}")
     try:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError as exc:
@@ -774,9 +774,7 @@ def write_run(run: Run, path: str | os.PathLike, force: bool = False) -> Path:
         return write_mdf(run, path, force)
     if suf in CAN_SUFFIXES:
         return write_can_log(run, path, force)
-    raise DataError(
-        f"{path}: unknown suffix {suf!r}; expected .csv, .mf4, .asc, .blf, .log or .trc"
-    )
+    raise DataError(f"{path}: unknown suffix {suf!r}; expected {RUN_SUFFIX_TEXT}")
 
 
 def read_runs(paths: Iterable[str | os.PathLike], allow_gaps: bool = False) -> list[Run]:
