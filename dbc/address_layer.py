@@ -126,6 +126,12 @@ class J1939Layer:
             return c.address
         return None
 
+    def sync(self, t: float) -> None:
+        """Bring the held address (and ``on_address``) up to ``t`` now: a node calls it before
+        its hardware filters a received frame, so the filters change at the instant the address
+        is held (claim + 250 ms), not at the layer's next poll."""
+        self._sync(t)
+
     def _sync(self, t: float) -> None:
         h = self.held(t)
         if h != self._held:

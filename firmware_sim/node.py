@@ -246,6 +246,8 @@ class FirmwareNode:
             if bus < 0:
                 return
             ctrl = self._ctrl[bus]
+            if bus == 0:
+                self.j1939.sync(t)  # the filters follow the address held at arrival (J1939-81)
             if not ctrl.accepts(msg):  # the acceptance filter works at arrival, in hardware
                 ctrl.rx_filtered += 1
                 return
