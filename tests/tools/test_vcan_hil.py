@@ -69,6 +69,8 @@ GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s 
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
 FW_SA = 0x13
 FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
+MARKER_ID = 0x7FF  # the replay's clock marker: in neither DBC, filtered by the firmware
+LEAD_S = 3.0  # wall s from the marker to the first replayed frame: time to start the firmware
 
 
 def _codecs():
@@ -227,9 +229,18 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
         if not _is_fw(f) and f.timestamp <= t_end:
             keep.append(ln)
-    replay = tmp_path / "plant_side.log"
-    replay.write_text("\n".join(keep) + "\n")
+    tmp_path.mkdir(parents=True, exist_ok=True)
     first_ts = float(keep[0].split(")")[0][1:])
+    # canplayer keeps the log's timing from its first frame, sent the moment it has started
+    # (which in the guest takes a variable tenth of a second or more). A marker frame LEAD s
+    # before the first real one is that first frame: its reception time on vcan1 fixes the
+    # player's clock, and the firmware's epoch is set from it, so that the replayed frames
+    # reach the firmware at their recorded simulated times. The firmware's acceptance filter
+    # drops the marker (an identifier of neither DBC).
+    lead = LEAD_S + max(0.0, first_ts - epoch0)
+    marker = f"({first_ts - lead:.6f}) vcan1 {MARKER_ID:03X}#00"
+    replay = tmp_path / "plant_side.log"
+    replay.write_text("\n".join([marker, *keep]) + "\n")
     fw_log = tmp_path / "fw_replay.log"
     stats = tmp_path / "fw.json"
     proc = subprocess.Popen(
@@ -244,21 +255,33 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
         text=True,
     )
     gens = []
+    player = None
+    watch = can.Bus(
+        interface="socketcan",
+        channel="vcan1",
+        can_filters=[{"can_id": MARKER_ID, "can_mask": 0x7FF, "extended": False}],
+    )
     try:
         assert proc.stdout.readline().strip() == "ehpv-ready"
-        epoch1 = time.time() + 2.0
+        player = subprocess.Popen([*_above_firmware(), "canplayer", "-I", str(replay)])
+        seen = watch.recv(timeout=STARTUP_S)
+        assert seen is not None, "canplayer sent no marker frame"
+        # the frame logged at ts arrives at seen.timestamp + (ts - (first_ts - lead)), and is
+        # due at simulated (ts - epoch0) * scale: the firmware's t = 0 is then at epoch1
+        epoch1 = seen.timestamp + lead - first_ts + epoch0
+        assert epoch1 > time.time() + 0.2, "the marker came too late to start the firmware"
         proc.stdin.write(f"{epoch1!r}\n")
         proc.stdin.flush()
         if noise:
             gens.append(subprocess.Popen(["cangen", "vcan0", "-e", "-g", GAP_MS, *RANDOM]))
             gens.append(subprocess.Popen(["cangen", "vcan1", "-g", GAP_MS, *RANDOM]))
-        time.sleep(max(0.0, epoch1 + (first_ts - epoch0) - time.time()))
-        player = subprocess.run(["canplayer", "-I", str(replay)], check=False, timeout=900)
-        assert player.returncode == 0
+        assert player.wait(timeout=900) == 0
         proc.communicate(timeout=900)
     finally:
-        for g in gens:
-            g.terminate()
+        watch.shutdown()
+        for g in [*gens, *([player] if player is not None else [])]:
+            if g.poll() is None:
+                g.terminate()
             g.wait(timeout=10)
         if proc.poll() is None:
             proc.kill()
@@ -267,8 +290,66 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     return d, epoch0, epoch1, fw_log, json.loads(stats.read_text())
 
 
-def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path):
-    d, epoch0, epoch1, fw_log, rep = _replay_into_firmware(paper_run, tmp_path)
+def _above_firmware() -> list[str]:
+    """``chrt`` prefix that runs canplayer at a SCHED_FIFO priority above the firmware's (which
+    holds SCHED_FIFO 20 where granted), so the replayed inputs keep their recorded timing while
+    the firmware runs; nothing where the priority is not granted."""
+    cmd = ["chrt", "-f", "30"]
+    if shutil.which("chrt") is None:
+        return []
+    ok = subprocess.run([*cmd, "true"], check=False, capture_output=True).returncode == 0
+    return cmd if ok else []
+
+
+def _input_gaps(fw_log: Path, scale: float) -> dict[str, float]:
+    """Per received message with a DBC timeout, its longest gap where longer than the timeout,
+    in the frames the firmware received [simulated s]: where the machine held the player up."""
+    rx = [f for f in can.LogReader(str(fw_log)) if f.is_rx]
+    decoded, codecs = _decode_all(rx)
+    times: dict[str, list[float]] = {}
+    for t, dd in decoded:
+        times.setdefault(dd.name, []).append(t)
+    out = {}
+    for name, ts in times.items():
+        db = codecs[True].db if name in codecs[True].db.message_names() else codecs[False].db
+        tmo = db.message(name).timeout
+        gap = float(np.max(np.diff(ts))) * scale if len(ts) > 1 else 0.0
+        if tmo is not None and gap > tmo:
+            out[name] = round(gap, 4)
+    return out
+
+
+REPLAY_ATTEMPTS = 3
+
+
+def _undisturbed_replay(paper_run, tmp_path, request):
+    """A replay whose inputs reached the firmware at their recorded timing.
+
+    The guest's vCPUs are host threads: a stall of the player beyond a message's timeout (5 ms
+    simulated, about 40 ms of wall time at the guest's scale) leaves a real gap in the inputs,
+    and the firmware then rightly faults. Such a replay is not a comparison of outputs: it is
+    checked to have failed safe on a timeout, said, and replayed again, at most
+    ``REPLAY_ATTEMPTS`` times; a fault with no gap in the inputs is returned, and fails.
+    """
+    scale = paper_run[0]["time_scale"]
+    seen = []
+    for i in range(REPLAY_ATTEMPTS):
+        got = _replay_into_firmware(paper_run, tmp_path / f"attempt{i}")
+        fw = got[4]["firmware"]
+        gaps = _input_gaps(got[3], scale)
+        if fw["fault"] is None or not gaps:
+            if seen:
+                _say(request, f"ehpv canplayer replay: attempt {i + 1} undisturbed after {seen}")
+            return got
+        # disturbed inputs: the firmware must have failed safe on a timeout of them
+        assert "TIMEOUT" in fw["fault"], (fw["fault"], gaps)
+        seen.append({"fault": fw["fault"], "input_gaps_s": gaps})
+        _say(request, f"ehpv canplayer replay: attempt {i + 1} inputs disturbed {seen[-1]}")
+    pytest.fail(f"every canplayer replay had its inputs held up by the machine: {seen}")
+
+
+def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path, request):
+    d, epoch0, epoch1, fw_log, rep = _undisturbed_replay(paper_run, tmp_path, request)
     scale = paper_run[0]["time_scale"]
     why = {k: rep["firmware"].get(k) for k in ("history", "fault", "can", "deadline_misses")} | {
         k: rep.get(k) for k in ("skipped", "skip_events", "tx_late", "lateness_ms")
