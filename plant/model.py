@@ -14,6 +14,7 @@ import numpy as np
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit
 from plant.command_path import CommandPath
+from plant.components import hydrostatic_unit
 from plant.layout import INPUT, LOOP, N_INPUTS, OUTPUT_NAMES, VECTOR_NAMES
 from plant.layout import N_VECTOR_OUTPUTS as _N_VEC
 from plant.params import PlantParams
@@ -67,7 +68,7 @@ class Plant:
         self._command = CommandPath(params)  # delay, play: plant.command_path
         self._stroke = params["ehpv.stroke"]
         self._eta = params["power.efficiency"]
-        self._hsu = params["hydrostatic_unit.displacement"] / (2.0 * math.pi)
+        self._hsu = hydrostatic_unit.flow_per_rate(params["hydrostatic_unit.displacement"])
         self._sub_dt = self._sub_n = math.nan  # advance(): sub-step cache key
         self._sub: tuple = (range(1), 0.0)
         self._drive = 0.0

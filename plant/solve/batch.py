@@ -13,6 +13,7 @@ from numba import njit
 
 from dbc.errors import ConfigError, DivergenceError
 from plant import circuit, command_path
+from plant.components import hydrostatic_unit
 from plant.layout import INPUT, N_INPUTS, N_OUTPUTS, OUTPUT_NAMES, STATE, STATE_NAMES
 from plant.params import PlantParams, ix
 from plant.sensors import apply_calibration
@@ -123,7 +124,7 @@ def input_grid(
         cutoff = _column("cutoff_open", np.asarray(cutoff_open, dtype=float), n) > 0.5
         U[:, INPUT.cutoff_target] = cutoff
     sw_rate = _column("steering_wheel_rate", steering_wheel_rate, n)
-    U[:, INPUT.hsu_flow] = sw_rate * P[_IX_HSU] / (2 * math.pi)
+    U[:, INPUT.hsu_flow] = sw_rate * hydrostatic_unit.flow_per_rate(P[_IX_HSU])
     U[:, INPUT.vehicle_speed] = _column("vehicle_speed", vehicle_speed, n)
     # pump shaft angle = integral of engine speed (trapezoid), the ripple phase
     theta = np.zeros(n)
