@@ -14,6 +14,7 @@ import sys
 import click
 
 from dbc.errors import EhpvError, SignalError
+from tools import interrupts
 
 # name -> "module:attribute" of a click command, or a nested dict for a group.
 COMMANDS: dict[str, str | dict[str, str]] = {
@@ -88,7 +89,9 @@ class LazyGroup(click.Group):
         if not _available(target):
             return None
         module_name, attr = target.split(":", 1)
-        return getattr(importlib.import_module(module_name), attr)
+        cmd = getattr(importlib.import_module(module_name), attr)
+        interrupts.raise_pending()  # a Ctrl-C a library swallowed while the command loaded
+        return cmd
 
 
 @click.group(
@@ -103,6 +106,7 @@ def cli() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the CLI, turn user errors into one line and exit code 2."""
+    interrupts.install()
     try:
         rv = cli.main(args=argv, prog_name="ehpv", standalone_mode=False)
     except SignalError as exc:  # the signal's own exit status (130 for SIGINT)

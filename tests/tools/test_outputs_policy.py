@@ -399,10 +399,15 @@ def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
         time.sleep(0.2)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
+    t_sig = time.monotonic()
     _, err = proc.communicate(timeout=120)
+    stopped_after = time.monotonic() - t_sig
     assert "SIGINT" in err, err
     assert "status -15" not in err and "SIGTERM" not in err
     assert proc.returncode == 130, err
+    # it stopped, not ran out its 60 s: a Ctrl-C while a node was still importing python-can
+    # (asammdf swallows it around its sympy import) once let the run go on to the end
+    assert stopped_after < 30.0, (stopped_after, err)
 
 
 def test_strict_json_maps_nan_to_null():

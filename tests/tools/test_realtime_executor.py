@@ -194,3 +194,61 @@ def test_a_step_over_its_budget_is_counted_and_sent_at_once():
 def test_bad_budget_is_a_config_error():
     with _bus("rt-bad-budget") as bus, pytest.raises(ConfigError, match="budget"):
         RealtimeRunner(_Counter(), {"tractor": bus}, budget_s=2e-3)
+
+
+def test_a_sigint_a_library_swallowed_while_loading_stops_the_run_before_its_first_step():
+    """asammdf (imported by python-can) imports sympy inside a bare ``except:``: a Ctrl-C in
+    those seconds raises KeyboardInterrupt there and is swallowed. The recorded interrupt
+    (tools.interrupts) stops the runner as soon as it takes the signals over."""
+    import os
+    import signal
+
+    from tools import interrupts
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old_term = signal.getsignal(signal.SIGTERM)
+    try:
+        interrupts.install()
+        swallowed = False
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)  # the handler runs here
+        except:  # noqa: E722 - exactly what the library does
+            swallowed = True
+        assert swallowed
+        node = _Counter()
+        with _bus("rt-early-sigint") as bus:
+            runner = RealtimeRunner(node, {"tractor": bus})
+            runner.install_signal_handlers()
+            t0 = time.monotonic()
+            rep = runner.run(5.0)
+        assert rep.stopped_by == "SIGINT"
+        assert rep.steps == 0 and node.t == []
+        assert time.monotonic() - t0 < 2.0  # not the 5 s it was given
+        # taken once: a later runner is not stopped by the same interrupt
+        assert interrupts.take_pending() is None
+    finally:
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+
+
+def test_raise_pending_raises_a_swallowed_interrupt_once():
+    import os
+    import signal
+
+    from tools import interrupts
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        interrupts.install()
+        interrupts.raise_pending()  # nothing recorded: nothing raised
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.raise_pending()
+        interrupts.raise_pending()  # taken: not raised again
+    finally:
+        signal.signal(signal.SIGINT, old)

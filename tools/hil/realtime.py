@@ -89,6 +89,7 @@ from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.node import Node
 from dbc.requests import PGN_ACK, PGN_COMPONENT_ID, PGN_REQUEST, PGN_SOFTWARE_ID
 from dbc.transport import PGN_TP_CM, PGN_TP_DT
+from tools import interrupts
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
 SIMULATION_INTERFACES = ("virtual", "udp_multicast")
@@ -389,13 +390,19 @@ class RealtimeRunner:
         self._stop = why
 
     def install_signal_handlers(self) -> None:
-        """SIGINT and SIGTERM end the run cleanly (safe state, final status, flushed log)."""
+        """SIGINT and SIGTERM end the run cleanly (safe state, final status, flushed log).
+
+        A SIGINT that came while the process was loading and that a library swallowed
+        (:mod:`tools.interrupts`) stops the run before its first step."""
 
         def handler(signum, frame):
             self.request_stop(signal.Signals(signum).name)
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        early = interrupts.take_pending()
+        if early is not None:
+            self.request_stop(signal.Signals(early).name)
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n

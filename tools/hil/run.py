@@ -62,6 +62,7 @@ import numpy as np
 
 from dbc.bus.virtual_time import corrupted
 from dbc.errors import ConfigError, SignalError
+from tools import interrupts
 from tools.cosim.faults import KINDS, Staging, stage_faults
 from tools.cosim.ramp import ramp_metrics
 from tools.data.outputs import atomic_path, check_file, check_folder, write_with
@@ -646,6 +647,7 @@ def run_hil(
             if d:
                 d.mkdir(parents=True, exist_ok=True)
         cpus = node_cpus(pin is not False)  # None: pinned when SCHED_FIFO is granted
+        interrupts.raise_pending()  # a Ctrl-C swallowed while this process loaded: no nodes
         errf = {r: open(tmpd / f"{r}.err", "w+") for r in ("plant", "firmware")}  # noqa: SIM115
         procs = {
             r: subprocess.Popen(
