@@ -16,6 +16,13 @@ Two paths, alternated in blocks of 100 steps so that both see the same machine:
 its next step: the runner before :mod:`dbc.bus.wire`) and ``wire`` (:mod:`dbc.bus.wire` and the idle
 hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
 + pack + send: the step's own work; idle apart).
+
+``transport``: the floor of those stages that no node code can lower, measured in the same run
+on buses of another private group: one 8-byte frame a step sent by one :mod:`dbc.bus.wire` and
+received by another (``send``: the system call; ``select``; ``recv``: reading and parsing the
+datagram into a :class:`can.Message`), the least a node with one input and one output frame
+does each period. For udp_multicast, ``send`` includes the kernel's delivery of the datagram to
+every socket of the group (multicast loopback runs in the sender's system call).
 """
 
 from __future__ import annotations
@@ -116,5 +123,62 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
                     "wall_p99_us": round(float(np.percentile(w, 99)), 1),
                 }
             out["nodes"][role][path] = fig
+    out["transport"] = transport_floor(steps, pause_s)
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
+    return out
+
+
+def transport_floor(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
+    """p50/p99 [us] (thread CPU and wall) of one frame's ``send``, ``select`` and ``recv``
+    through :mod:`dbc.bus.wire` on a private udp_multicast group (module doc, ``transport``)."""
+    import select
+
+    import can
+
+    from dbc.bus.wire import wire_for
+    from tools.hil import buses as hil_buses
+
+    spec = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))["steering_io"]
+    a, b = spec.open(), spec.open()
+    try:
+        tx, rx = wire_for(a, "steering_io"), wire_for(b, "steering_io")
+        if tx is None or rx is None:
+            return {"error": "no direct wire for udp_multicast here"}
+        msg = can.Message(arbitration_id=0x110, is_extended_id=False, data=bytes(8))
+        msg.channel = "steering_io"
+        fd = b.fileno()
+        got: list = []
+        tn, pc = time.thread_time_ns, time.perf_counter_ns
+        keys = ("send", "select", "recv", "total")
+        cpu: dict[str, list[int]] = {k: [] for k in keys}
+        wall: dict[str, list[int]] = {k: [] for k in keys}
+        lost = 0
+        for _ in range(steps):
+            payload = tx.pack(msg, time.time())
+            c0, w0 = tn(), pc()
+            tx.send(payload)
+            c1, w1 = tn(), pc()
+            ready, _, _ = select.select([fd], [], [], 0.01)
+            c2, w2 = tn(), pc()
+            n = rx.recv(got.append) if ready else 0
+            c3, w3 = tn(), pc()
+            lost += n != 1
+            got.clear()
+            for k, i, j in (("send", 0, 1), ("select", 1, 2), ("recv", 2, 3), ("total", 0, 3)):
+                cpu[k].append((c0, c1, c2, c3)[j] - (c0, c1, c2, c3)[i])
+                wall[k].append((w0, w1, w2, w3)[j] - (w0, w1, w2, w3)[i])
+            time.sleep(pause_s)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    out: dict[str, Any] = {"interface": "udp_multicast", "steps": steps, "not_one_frame": lost}
+    for k in keys:
+        c = np.asarray(cpu[k][BLOCK:]) / 1e3
+        w = np.asarray(wall[k][BLOCK:]) / 1e3
+        out[k] = {
+            "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
+            "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
+            "wall_p50_us": round(float(np.percentile(w, 50)), 1),
+            "wall_p99_us": round(float(np.percentile(w, 99)), 1),
+        }
     return out

@@ -24,3 +24,14 @@ def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
                 f"{s} {v['cpu_p50_us']:.0f}/{v['cpu_p99_us']:.0f}" for s, v in fig.items()
             )
             click.echo(f"{role:8s} {path:10s} cpu p50/p99 [us]: {cells}")
+    tr = doc["transport"]
+    if "error" in tr:
+        click.echo(f"transport floor: {tr['error']}")
+        return
+    cells = ", ".join(
+        f"{s} {tr[s]['cpu_p50_us']:.0f}/{tr[s]['cpu_p99_us']:.0f}"
+        for s in ("send", "select", "recv", "total")
+    )
+    click.echo(
+        f"transport floor (one frame in, one out; {tr['interface']}) cpu p50/p99 [us]: {cells}"
+    )

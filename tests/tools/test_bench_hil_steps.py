@@ -1,0 +1,40 @@
+"""``ehpv bench hil-steps``: every stage of both nodes and the transport floor beside them.
+
+Only the shape and the sense of the figures are checked (machines are noisy; the figures are
+for the benchmark to print): each stage measured, p99 not below p50, every floor frame crossed,
+and a step's work above the floor of the one frame in and out that it contains.
+"""
+
+from __future__ import annotations
+
+import json
+
+from tools.bench.hil_steps import PATHS, STAGES
+from tools.cli import main
+
+
+def test_hil_steps_reports_every_stage_and_the_transport_floor(capsys):
+    assert main(["bench", "hil-steps", "--steps", "400", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for role in ("plant", "firmware"):
+        for path in PATHS:
+            fig = doc["nodes"][role][path]
+            assert set(fig) == set(STAGES)
+            for v in fig.values():
+                assert 0.0 <= v["cpu_p50_us"] <= v["cpu_p99_us"], (role, path, v)
+    tr = doc["transport"]
+    assert tr["interface"] == "udp_multicast"
+    assert tr["not_one_frame"] == 0, tr
+    for k in ("send", "select", "recv", "total"):
+        assert 0.0 < tr[k]["cpu_p50_us"] <= tr[k]["cpu_p99_us"], (k, tr[k])
+    # a node step receives and sends at least the floor's one frame each way
+    assert doc["nodes"]["plant"]["wire"]["total"]["cpu_p50_us"] > tr["total"]["cpu_p50_us"]
+    # the firmware went through its start-up as in a run
+    assert doc["firmware_history"], doc["firmware_history"]
+
+
+def test_hil_steps_text_names_the_transport_floor(capsys):
+    assert main(["bench", "hil-steps", "--steps", "400"]) == 0
+    out = capsys.readouterr().out
+    assert "plant    wire" in out and "firmware wire" in out
+    assert "transport floor (one frame in, one out; udp_multicast)" in out
