@@ -33,8 +33,11 @@ run.warm_up_plant(nodes.load_hil_scenario(run.DEFAULT_SCENARIO, 0.01))"
 run host-realtime python3 -m pytest -q -rfE -m "realtime and not vcan" --durations=10 "$@"
 # Then the SocketCAN tests (in the VM, or directly where vcan exists) beside the CPU-bound tests.
 # The VM's tests choose their time scale from what the guest measures; the CPU-bound tests run
-# at the lowest priority (nice 19), so the VM's threads take the CPU when they need it and
-# these take the rest: the two together take about the time of the CPU-bound tests alone.
+# at the lowest priority, so the VM's threads take the CPU when they need it and these take the
+# rest: the two together take about the time of the CPU-bound tests alone. With the kernel's
+# autogroups (sched_autogroup_enabled) a nice value counts only within a session, and the VM
+# runs in a session of its own: so the CPU-bound tests get a session of their own too, whose
+# autogroup is set to nice 19 (/proc/self/autogroup, sched(7)).
 # The VM's output is printed when it ends, after the CPU-bound tests' own.
 vm_pid=
 if [ -f tools/commands/vm.py ]; then
@@ -42,7 +45,27 @@ if [ -f tools/commands/vm.py ]; then
   vm_pid=$!
 fi
 # The CPU-bound tests on every core (one file a worker: a module's fixtures are made once).
-run host-cpu nice -n 19 python3 -m pytest -q -rfE -n auto --dist loadfile \
+# lowest CMD...: CMD in a session of its own at autogroup nice 19 and nice 19. A Ctrl-C or a
+# SIGTERM of this script is passed on to it as SIGTERM (a job started in the background of a
+# script ignores SIGINT).
+lowest() {
+  if ! command -v setsid >/dev/null; then
+    nice -n 19 "$@"
+    return
+  fi
+  setsid bash -c 'echo 19 >/proc/self/autogroup 2>/dev/null; exec nice -n 19 "$@"' lowest "$@" &
+  local pid=$! rc
+  trap 'kill -TERM -- "-$pid" 2>/dev/null' INT TERM
+  wait "$pid"
+  rc=$?
+  while kill -0 "$pid" 2>/dev/null; do
+    wait "$pid"
+    rc=$?
+  done
+  trap - INT TERM
+  return $rc
+}
+run host-cpu lowest python3 -m pytest -q -rfE -n auto --dist loadfile \
   -m "not vcan and not realtime" --durations=25 "$@"
 if [ -n "$vm_pid" ]; then
   wait "$vm_pid"
