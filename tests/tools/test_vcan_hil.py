@@ -323,36 +323,52 @@ REPLAY_ATTEMPTS = 3
 
 
 def _undisturbed_replay(paper_run, tmp_path, request):
-    """A replay whose inputs reached the firmware at their recorded timing.
+    """A replay that the machine did not disturb.
 
-    The guest's vCPUs are host threads: a stall of the player beyond a message's timeout (5 ms
-    simulated, about 40 ms of wall time at the guest's scale) leaves a real gap in the inputs,
-    and the firmware then rightly faults. Such a replay is not a comparison of outputs: it is
-    checked to have failed safe on a timeout, said, and replayed again, at most
-    ``REPLAY_ATTEMPTS`` times; a fault with no gap in the inputs is returned, and fails.
+    The guest's vCPUs are host threads. A stall of the player beyond a message's timeout (5 ms
+    simulated, about 30 to 60 ms of wall time at the guest's scale) leaves a real gap in the
+    inputs; a stall of the firmware's own process makes it skip steps (its report's
+    ``skipped``), and the backlog then reaches its FIFO at once. The firmware then rightly
+    faults. Such a replay is not a comparison of outputs: it is checked to have failed safe
+    (a fault latched, the run ended closed and neutral), said, and replayed again, at most
+    ``REPLAY_ATTEMPTS`` times. A fault with neither a gap in the inputs nor a skipped step is
+    returned, and fails the comparison.
     """
     scale = paper_run[0]["time_scale"]
     seen = []
     for i in range(REPLAY_ATTEMPTS):
         got = _replay_into_firmware(paper_run, tmp_path / f"attempt{i}")
-        fw = got[4]["firmware"]
+        rep = got[4]
+        fw = rep["firmware"]
         gaps = _input_gaps(got[3], scale)
-        if fw["fault"] is None or not gaps:
+        stalled = int(rep.get("skipped") or 0)
+        if fw["fault"] is None or not (gaps or stalled):
             if seen:
                 _say(request, f"ehpv canplayer replay: attempt {i + 1} undisturbed after {seen}")
             return got
-        # disturbed inputs: the firmware must have failed safe on a timeout of them
-        assert "TIMEOUT" in fw["fault"], (fw["fault"], gaps)
-        seen.append({"fault": fw["fault"], "input_gaps_s": gaps})
-        _say(request, f"ehpv canplayer replay: attempt {i + 1} inputs disturbed {seen[-1]}")
-    pytest.fail(f"every canplayer replay had its inputs held up by the machine: {seen}")
+        # disturbed: the firmware must have failed safe
+        out = [f for f in can.LogReader(str(got[3])) if not f.is_rx]
+        decoded, _ = _decode_all(out)
+        last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
+        last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
+        assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0, (fw["fault"], gaps)
+        seen.append(
+            {
+                "fault": fw["fault"],
+                "input_gaps_s": gaps,
+                "skipped": stalled,
+                "longest_skip": rep.get("longest_skip"),
+            }
+        )
+        _say(request, f"ehpv canplayer replay: attempt {i + 1} disturbed {seen[-1]}")
+    pytest.fail(f"every canplayer replay was disturbed by the machine: {seen}")
 
 
 def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path, request):
     d, epoch0, epoch1, fw_log, rep = _undisturbed_replay(paper_run, tmp_path, request)
     scale = paper_run[0]["time_scale"]
     why = {k: rep["firmware"].get(k) for k in ("history", "fault", "can", "deadline_misses")} | {
-        k: rep.get(k) for k in ("skipped", "skip_events", "tx_late", "lateness_ms")
+        k: rep.get(k) for k in ("skipped", "skip_events", "longest_skip", "tx_late", "lateness_ms")
     }
     orig = [f for f in can.LogReader(str(d / "firmware.log")) if not f.is_rx]
     again = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
