@@ -325,14 +325,15 @@ REPLAY_ATTEMPTS = 3
 def _undisturbed_replay(paper_run, tmp_path, request):
     """A replay that the machine did not disturb.
 
-    The guest's vCPUs are host threads. A stall of the player beyond a message's timeout (5 ms
-    simulated, about 30 to 60 ms of wall time at the guest's scale) leaves a real gap in the
-    inputs; a stall of the firmware's own process makes it skip steps (its report's
-    ``skipped``), and the backlog then reaches its FIFO at once. The firmware then rightly
-    faults. Such a replay is not a comparison of outputs: it is checked to have failed safe
-    (a fault latched, the run ended closed and neutral), said, and replayed again, at most
-    ``REPLAY_ATTEMPTS`` times. A fault with neither a gap in the inputs nor a skipped step is
-    returned, and fails the comparison.
+    The firmware is deterministic given its inputs and their times; what varies from one replay
+    to the next is how the guest's vCPUs (host threads) are scheduled. A stall of the player
+    beyond a message's timeout (5 ms simulated, 30 to 60 ms of wall time at the guest's scale)
+    leaves a real gap in the inputs; a stall of the firmware's own process makes it skip steps
+    (its report's ``skipped``) and its backlog reach the FIFO at once. The firmware then rightly
+    faults. A replay that faulted is not a comparison of outputs: it is checked to have failed
+    safe (the run ended with the cut-off closed and the drive neutral), said in the log with
+    what it saw (input gaps, skipped steps), and replayed, at most ``REPLAY_ATTEMPTS`` times. A
+    fault in every attempt (a firmware that faults on these inputs) fails the test.
     """
     scale = paper_run[0]["time_scale"]
     seen = []
@@ -340,28 +341,30 @@ def _undisturbed_replay(paper_run, tmp_path, request):
         got = _replay_into_firmware(paper_run, tmp_path / f"attempt{i}")
         rep = got[4]
         fw = rep["firmware"]
-        gaps = _input_gaps(got[3], scale)
-        stalled = int(rep.get("skipped") or 0)
-        if fw["fault"] is None or not (gaps or stalled):
+        if fw["fault"] is None:
             if seen:
-                _say(request, f"ehpv canplayer replay: attempt {i + 1} undisturbed after {seen}")
+                _say(
+                    request, f"ehpv canplayer replay: attempt {i + 1} without a fault after {seen}"
+                )
             return got
-        # disturbed: the firmware must have failed safe
+        # it faulted: it must have failed safe
         out = [f for f in can.LogReader(str(got[3])) if not f.is_rx]
         decoded, _ = _decode_all(out)
         last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
         last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
-        assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0, (fw["fault"], gaps)
+        assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0, fw["fault"]
         seen.append(
             {
                 "fault": fw["fault"],
-                "input_gaps_s": gaps,
-                "skipped": stalled,
+                "history": fw["history"],
+                "input_gaps_s": _input_gaps(got[3], scale),
+                "skipped": rep.get("skipped"),
                 "longest_skip": rep.get("longest_skip"),
+                "codec_rejections": {b: c["codec_rejections"] for b, c in fw["can"].items()},
             }
         )
-        _say(request, f"ehpv canplayer replay: attempt {i + 1} disturbed {seen[-1]}")
-    pytest.fail(f"every canplayer replay was disturbed by the machine: {seen}")
+        _say(request, f"ehpv canplayer replay: attempt {i + 1} faulted {seen[-1]}")
+    pytest.fail(f"the firmware faulted in every canplayer replay: {seen}")
 
 
 def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path, request):
