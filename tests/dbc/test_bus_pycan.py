@@ -32,8 +32,10 @@ class Steering:
     def __init__(self):
         self.codec = Codec("tractor", "SteeringController")
         self.got = []
+        self.started = threading.Event()
 
     def step(self, t):
+        self.started.set()
         return []
 
     def receive(self, msg, t):
@@ -50,18 +52,22 @@ def test_two_nodes_on_python_can_virtual_bus():
     ):
         assert is_simulation_bus(b1)
         sc = Steering()
-        # both runners built before either runs: building one (both DBCs for its period
-        # statistics) in one thread would hold the GIL while the other's loop should be running
+        # Both runners built before either runs, and the sender started once the receiver's
+        # loop runs: building a runner (both DBCs for its period statistics) and the full
+        # collection a runner makes before its loop (gc.collect, 110 ms in a CI run) hold the
+        # GIL, and in one process they stopped the other thread's loop (11 of 26 steps
+        # skipped). In a HIL each node has a process of its own.
         steer = RealtimeRunner(sc, {"tractor": b2})
         nav = RealtimeRunner(Nav(), {"tractor": b1})
-        th = threading.Thread(target=steer.run, args=(0.35,))
+        th = threading.Thread(target=steer.run, args=(1.0,))
         th.start()
+        assert sc.started.wait(10.0)
         stats = nav.run(0.25)
         th.join()
     # 26 releases in 0.25 s; a late one is skipped (counted), never made up in a burst
     assert stats.steps + stats.skipped == 26 and stats.steps >= 20
     assert stats.counters["tx"] == stats.steps  # one frame a step
-    # every frame crossed (the receiver runs 0.1 s longer), on the bus it was sent on
+    # every frame crossed (the receiver runs on after the sender), on the bus it was sent on
     assert len(sc.got) == stats.counters["tx"] and all(c == "tractor" for c, _ in sc.got)
     assert abs(sc.got[0][1] - 0.002) < 1e-9
     assert not sc.codec.rejections
