@@ -112,17 +112,9 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     for role in runners:
         out["nodes"][role] = {}
         for path in PATHS:
-            fig = {}
-            for s in STAGES:
-                c = np.asarray(cpu[(role, path, s)][BLOCK:]) / 1e3  # the first block warms up
-                w = np.asarray(wall[(role, path, s)][BLOCK:]) / 1e3
-                fig[s] = {
-                    "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
-                    "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
-                    "wall_p50_us": round(float(np.percentile(w, 50)), 1),
-                    "wall_p99_us": round(float(np.percentile(w, 99)), 1),
-                }
-            out["nodes"][role][path] = fig
+            out["nodes"][role][path] = {
+                s: _figures(cpu[(role, path, s)], wall[(role, path, s)]) for s in STAGES
+            }
     out["transport"] = transport_floor(steps, pause_s)
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
     return out
@@ -173,12 +165,18 @@ def transport_floor(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any
         b.shutdown()
     out: dict[str, Any] = {"interface": "udp_multicast", "steps": steps, "not_one_frame": lost}
     for k in keys:
-        c = np.asarray(cpu[k][BLOCK:]) / 1e3
-        w = np.asarray(wall[k][BLOCK:]) / 1e3
-        out[k] = {
-            "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
-            "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
-            "wall_p50_us": round(float(np.percentile(w, 50)), 1),
-            "wall_p99_us": round(float(np.percentile(w, 99)), 1),
-        }
+        out[k] = _figures(cpu[k], wall[k])
     return out
+
+
+def _figures(cpu_ns: list[int], wall_ns: list[int]) -> dict[str, float]:
+    """p50/p99 [us] of a stage's thread CPU and wall times [ns], the first block (warm-up) left
+    out."""
+    c = np.asarray(cpu_ns[BLOCK:]) / 1e3
+    w = np.asarray(wall_ns[BLOCK:]) / 1e3
+    return {
+        "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
+        "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
+        "wall_p50_us": round(float(np.percentile(w, 50)), 1),
+        "wall_p99_us": round(float(np.percentile(w, 99)), 1),
+    }

@@ -51,7 +51,7 @@ _JITTER = 0.01  # relative deviation of a sample interval still taken as uniform
 CAN_SUFFIXES = (".asc", ".blf", ".log", ".trc")
 MDF_SUFFIXES = (".mf4", ".mdf")
 RUN_SUFFIXES = (".csv", *MDF_SUFFIXES, *CAN_SUFFIXES)  # what write_run writes
-RUN_SUFFIX_TEXT = ".csv, .mf4, .asc, .blf, .log or .trc"
+RUN_SUFFIX_TEXT = ", ".join(RUN_SUFFIXES[:-1]) + " or " + RUN_SUFFIXES[-1]  # for messages
 
 
 class DataWarning(UserWarning):
@@ -738,7 +738,7 @@ def read_record(
         raise DataError(
             f"{path}: no such file; expected a run file (.csv, .mf4, .asc, .blf, .log, .trc)"
         )
-    refuse_fifo(path, "a run file (.csv, .mf4, .asc, .blf, .log, .trc)")
+    refuse_fifo(path, f"a run file ({RUN_SUFFIX_TEXT})")
     suf = path.suffix.lower()
     if suf not in (".csv", *MDF_SUFFIXES) and not _is_can_file(path):
         raise DataError(f"{path}: unknown suffix {suf!r}; expected {RUN_SUFFIX_TEXT}")

@@ -16,6 +16,7 @@ access over 9p), so it is for functional checks, not for timing figures.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import re
@@ -25,6 +26,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -256,6 +258,55 @@ class VmResult:
     detail: str = ""
 
 
+def _stop_vm(proc: subprocess.Popen) -> None:
+    """End the VM's whole session (vng, qemu and what they started): TERM, then KILL after 10 s."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    except ProcessLookupError:  # it ended between the poll and the signal
+        proc.wait()
+
+
+@contextlib.contextmanager
+def _signals_stop(proc: subprocess.Popen):
+    """While the VM runs: a SIGTERM, SIGHUP or Ctrl-C of this process stops the VM first.
+
+    The VM has a session of its own (so that a timeout can end all of it), which a signal to
+    this process's group does not reach: without this, a stopped runner left qemu running.
+    The runner then ends as the signal asked (SIGINT: KeyboardInterrupt; else exit 128 + N).
+    """
+    caught: list[int] = []
+
+    def on_signal(signum: int, _frame) -> None:
+        caught.append(signum)
+        if len(caught) == 1:  # a second signal while the VM is being stopped is noted only
+            raise KeyboardInterrupt
+
+    names = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    old = {s: signal.signal(s, on_signal) for s in names}
+    try:
+        yield
+    except KeyboardInterrupt:
+        _stop_vm(proc)
+        signum = caught[0] if caught else signal.SIGINT
+        print(f"ehpv-vm: {signal.Signals(signum).name}: the VM was stopped", flush=True)
+        if signum == signal.SIGINT:
+            raise
+        raise SystemExit(128 + signum) from None
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def run_in_vm(
     cmd: list[str],
     *,
@@ -313,14 +364,10 @@ def run_in_vm(
         t0 = time.monotonic()
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
         try:
-            rc = proc.wait(timeout=timeout)
+            with _signals_stop(proc):
+                rc = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            _stop_vm(proc)
             return VmResult(
                 None,
                 time.monotonic() - t0,
