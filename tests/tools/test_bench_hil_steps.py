@@ -29,6 +29,13 @@ def test_hil_steps_reports_every_stage_and_the_transport_floor(capsys):
         assert 0.0 < tr[k]["cpu_p50_us"] <= tr[k]["cpu_p99_us"], (k, tr[k])
     # a node step receives and sends at least the floor's one frame each way
     assert doc["nodes"]["plant"]["wire"]["total"]["cpu_p50_us"] > tr["total"]["cpu_p50_us"]
+    # the step cost by phase: every cycle's costliest residues, none cheaper than the next
+    for role in ("plant", "firmware"):
+        ph = doc["phases"][role]
+        assert ph["median_us"] > 0.0
+        for n, top in ph["top"].items():
+            assert len(top) == 3 and all(0 <= r < int(n) for r, _ in top), (role, n, top)
+            assert [m for _, m in top] == sorted((m for _, m in top), reverse=True)
     # the firmware went through its start-up as in a run
     assert doc["firmware_history"], doc["firmware_history"]
 
@@ -37,4 +44,5 @@ def test_hil_steps_text_names_the_transport_floor(capsys):
     assert main(["bench", "hil-steps", "--steps", "400"]) == 0
     out = capsys.readouterr().out
     assert "plant    wire" in out and "firmware wire" in out
+    assert "firmware step by phase, median cpu [us]: all " in out and "k%100: " in out
     assert "transport floor (one frame in, one out; udp_multicast)" in out

@@ -17,6 +17,10 @@ its next step: the runner before :mod:`dbc.bus.wire`) and ``wire`` (:mod:`dbc.bu
 hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
 + pack + send: the step's own work; idle apart).
 
+``phases``: each node's ``step`` cost by the step's phase in the 5, 10 and 100 step cycles of
+its schedule (:func:`step_cost_by_phase`): which phases (tasks released, messages due) set its
+p99.
+
 ``transport``: the floor of those stages that no node code can lower, measured in the same run
 on buses of another private group: one 8-byte frame a step sent by one :mod:`dbc.bus.wire` and
 received by another (``send``: the system call; ``select``; ``recv``: reading and parsing the
@@ -35,6 +39,7 @@ import numpy as np
 STAGES = ("rx", "step", "idle", "pack", "send", "total")
 PATHS = ("python-can", "wire")
 BLOCK = 100
+PHASE_CYCLES = (5, 10, 100)  # steps: the firmware's 5, 10 and 100 ms tasks at 1 ms
 
 
 def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
@@ -115,8 +120,32 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
             out["nodes"][role][path] = {
                 s: _figures(cpu[(role, path, s)], wall[(role, path, s)]) for s in STAGES
             }
+    out["phases"] = {
+        role: step_cost_by_phase(
+            [k for k in range(steps) if PATHS[(k // BLOCK) % 2] == "wire"],
+            cpu[(role, "wire", "step")],
+        )
+        for role in runners
+    }
     out["transport"] = transport_floor(steps, pause_s)
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
+    return out
+
+
+def step_cost_by_phase(ks: list[int], cpu_ns: list[int]) -> dict[str, Any]:
+    """Median thread CPU [us] of ``node.step`` by the step's phase in the cycles of the
+    schedule: for each cycle of N steps (5, 10, 100: the firmware's 5, 10 and 100 ms tasks at
+    1 ms), the residues ``k % N`` whose steps cost most, with their medians, beside the median
+    of all steps. A residue well above the rest is a task (or message) released in that step:
+    which one is read off its offset in ``firmware_sim/firmware.toml`` or its phase in the
+    DBC. The first block (warm-up) is left out."""
+    k = np.asarray(ks[BLOCK:])
+    c = np.asarray(cpu_ns[BLOCK:]) / 1e3
+    out: dict[str, Any] = {"median_us": round(float(np.median(c)), 1), "top": {}}
+    for n in PHASE_CYCLES:
+        med = [(r, float(np.median(c[k % n == r]))) for r in range(n) if np.any(k % n == r)]
+        med.sort(key=lambda rm: -rm[1])
+        out["top"][str(n)] = [[r, round(m, 1)] for r, m in med[:3]]
     return out
 
 

@@ -24,6 +24,11 @@ def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
                 f"{s} {v['cpu_p50_us']:.0f}/{v['cpu_p99_us']:.0f}" for s, v in fig.items()
             )
             click.echo(f"{role:8s} {path:10s} cpu p50/p99 [us]: {cells}")
+    for role, ph in doc["phases"].items():
+        cells = "; ".join(
+            f"k%{n}: " + ", ".join(f"{r} {m:.0f}" for r, m in top) for n, top in ph["top"].items()
+        )
+        click.echo(f"{role:8s} step by phase, median cpu [us]: all {ph['median_us']:.0f}; {cells}")
     tr = doc["transport"]
     if "error" in tr:
         click.echo(f"transport floor: {tr['error']}")
