@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
+from tools.data.can_log import candump_line
 from tools.hil import buses as hil_buses
 from tools.hil import nodes as hil_nodes
 from tools.hil import run as hil
@@ -69,6 +70,7 @@ GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s 
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
 FW_SA = 0x13
 FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
+VCAN = {"tractor": "vcan0", "steering_io": "vcan1"}  # the guest's device of each bus
 MARKER_ID = 0x7FF  # the replay's clock marker: in neither DBC, filtered by the firmware
 LEAD_S = 3.0  # wall s from the marker to the first replayed frame: time to start the firmware
 
@@ -105,7 +107,8 @@ def _candump(path: Path) -> subprocess.Popen:
     if shutil.which("candump") is None:
         _cannot_run("candump (can-utils) is not installed")
     f = open(path, "w")  # noqa: SIM115 - closed by _stop
-    p = subprocess.Popen(["candump", "-L", "vcan0", "vcan1"], stdout=f)
+    # a receive buffer for seconds of both buses: the real-time nodes can hold candump up
+    p = subprocess.Popen(["candump", "-L", "-r", str(8 << 20), "vcan0", "vcan1"], stdout=f)
     p._ehpv_file = f  # type: ignore[attr-defined]
     time.sleep(0.3)
     return p
@@ -222,15 +225,25 @@ def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
     doc, d = paper_run
     scale = doc["time_scale"]
     epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
-    # the plant's side of the recorded run: everything the firmware did not send
-    lines = [ln for ln in (d / "candump.log").read_text().splitlines() if ln.strip()]
-    keep = []
+    # The plant's side of the recorded run: the frames the firmware received, as its own log
+    # has them (every frame handed to it, stamped by the kernel at reception), on the vcan
+    # devices they came from. Not candump's recording: candump, which the run's real-time nodes
+    # can hold up, dropped frames from its socket's backlog (566 of 5117 LVDT frames in a CI
+    # run of the guest) and then wrote one bus's backlog before the other's, out of time order
+    # by up to 3.7 s. canplayer plays a file in line order, so a line stamped ahead held back
+    # every line after it, and a replay of those lines faulted (LVDT_TIMEOUT, or RX_OVERFLOW on
+    # the burst after) in every attempt. Sorted by their stamps, the lines are the inputs as
+    # the firmware saw them.
     t_end = epoch0 + replay_s / scale + 1.0
-    for ln, f in zip(lines, can.LogReader(str(d / "candump.log")), strict=True):
+    kept = []
+    for f in can.LogReader(str(d / "firmware.log")):
         if not _is_fw(f) and f.timestamp <= t_end:
-            keep.append(ln)
+            f.channel = VCAN[f.channel]
+            kept.append((f.timestamp, candump_line(f)))
+    kept.sort(key=lambda tl: tl[0])  # stable: frames of one stamp keep their order
+    keep = [ln for _, ln in kept]
     tmp_path.mkdir(parents=True, exist_ok=True)
-    first_ts = float(keep[0].split(")")[0][1:])
+    first_ts = kept[0][0]
     # canplayer keeps the log's timing from its first frame, sent the moment it has started
     # (which in the guest takes a variable tenth of a second or more). A marker frame LEAD s
     # before the first real one is that first frame: its reception time on vcan1 fixes the

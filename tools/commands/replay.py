@@ -9,8 +9,11 @@ import click
 from dbc.errors import ConfigError
 from tools.data import log_formats, outputs
 from tools.data.can_log import (
+    REORDER_WINDOW_S,
+    TimeOrder,
     check_log_file,
     decode_summary,
+    in_time_order,
     make_node,
     open_command_bus,
     read_log,
@@ -71,7 +74,11 @@ def replay_cmd(
             raise ConfigError("--out: expected --node (it logs the node's frames)")
         check_log_file(out_log, force)
     mapping = log_formats.parse_map(channel_map)
-    msgs = read_log(log, fmt=log_format, channel_map=mapping)
+    order = TimeOrder()
+    if node_spec is not None or interface is not None:  # played in time: in stamp order
+        msgs = in_time_order(read_log(log, fmt=log_format, channel_map=mapping), account=order)
+    else:
+        msgs = read_log(log, fmt=log_format, channel_map=mapping)
     if node_spec is not None:
         node = make_node(node_spec)
         buses = tuple(getattr(node, "buses", ("tractor", "steering_io")))
@@ -96,6 +103,10 @@ def replay_cmd(
             )
         doc = {"node": node.name, "frames_out": len(sent), "out": out_log}
         doc["channels"] = dict(seen)
+        doc["time_order"] = {
+            "out_of_order": order.out_of_order,
+            "beyond_window": order.beyond_window,
+        }
         rep = node.report() if hasattr(node, "report") else {}
         for key in ("gnss", "j1939", "peer_dm1", "state", "defects"):
             if key in rep:
@@ -116,7 +127,19 @@ def replay_cmd(
             n = replay_to_bus(msgs, bus, realtime=not fast, speed=speed)
         finally:
             bus.shutdown()
-        click.echo(f"{n} frames replayed onto {interface}:{channel}")
+        click.echo(f"{n} frames replayed onto {interface}:{channel}{_order_note(order)}")
         return
 
     click.echo(outputs.dumps(decode_summary(msgs, dbc_name), indent=2))
+
+
+def _order_note(order: TimeOrder) -> str:
+    """What the replay put back in time order, said beside its count (nothing when nothing)."""
+    if not (order.out_of_order or order.beyond_window):
+        return ""
+    note = f" ({order.out_of_order} frames out of time order in the log, played in stamp order"
+    if order.beyond_window:
+        note += (
+            f"; {order.beyond_window} more than {REORDER_WINDOW_S:g} s late, played where they were"
+        )
+    return note + ")"

@@ -19,10 +19,13 @@ suffix, ``.trc``, an explicit format, and a channel map (``--map can0=tractor``)
 
 from __future__ import annotations
 
+import heapq
 import importlib
+import math
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -231,6 +234,58 @@ def read_log(
         raise
     except Exception as exc:  # python-can raises format-specific errors on a broken file
         raise DataError(f"cannot read log {path}: {exc}") from None
+
+
+#: s: how far out of time order a log's frames may be and still be put back in order on replay
+REORDER_WINDOW_S = 2.0
+
+
+@dataclass
+class TimeOrder:
+    """What :func:`in_time_order` did: ``out_of_order``, frames stamped before one earlier in
+    the file (put back in their place); ``beyond_window``, frames stamped before one already
+    given out (more than the window late: given out at once, where they were)."""
+
+    out_of_order: int = 0
+    beyond_window: int = 0
+
+
+def in_time_order(
+    messages: Iterable[can.Message],
+    window_s: float = REORDER_WINDOW_S,
+    account: TimeOrder | None = None,
+) -> Iterator[can.Message]:
+    """``messages`` in the order of their time stamps, within a window of ``window_s`` s.
+
+    ``candump -L can0 can1`` writes each interface's frames as it reads them, stamped with the
+    kernel's reception time: when candump was held up, one interface's backlog comes before the
+    other's, and the file is out of time order by as long as the hold-up. Played in file order,
+    one frame stamped ahead holds back every frame after it (a replay that waits for the stamps
+    then sends them in a burst). The stamps are right, so their order is the bus as it was: a
+    heap holds the frames of the last ``window_s`` s of stamps and gives out the earliest
+    (frames of one stamp in file order), with memory bounded by the window, not the log. What
+    it put back, and what was too late to, is counted in ``account``.
+    """
+    heap: list[tuple[float, int, can.Message]] = []
+    newest = -math.inf
+    last_out = -math.inf
+    acc = account if account is not None else TimeOrder()
+    for seq, msg in enumerate(messages):
+        ts = msg.timestamp
+        if ts < newest:
+            acc.out_of_order += 1
+        if ts < last_out:  # later than the window allows: it goes out now, where it was
+            acc.beyond_window += 1
+            yield msg
+            continue
+        newest = max(newest, ts)
+        heapq.heappush(heap, (ts, seq, msg))
+        while heap and heap[0][0] <= newest - window_s:
+            last_out, _, out = heapq.heappop(heap)
+            yield out
+    while heap:
+        last_out, _, out = heapq.heappop(heap)
+        yield out
 
 
 def record(
