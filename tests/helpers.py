@@ -235,3 +235,18 @@ def run_node(node, buses: dict, duration: float, **kw):
     from tools.hil.realtime import RealtimeRunner
 
     return RealtimeRunner(node, buses, **kw).run(duration)
+
+
+class EchoNode:
+    """A node for ``ehpv replay --node``: answers every 50 ms with a CutoffState frame."""
+
+    name, period = "echo", 0.05
+
+    def __init__(self):
+        self.codec = Codec("tractor", "EHPV")
+
+    def step(self, t):
+        return [self.codec.encode("CutoffState", {"CutoffValveOpen": 1}, t)]
+
+    def receive(self, msg, t):
+        self.codec.decode(msg, t)

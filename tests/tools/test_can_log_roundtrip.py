@@ -235,25 +235,10 @@ def test_can_utils_parses_the_ehpv_log(tmp_path):
         assert bytes.fromhex("".join(fields[4 : 4 + m.dlc])) == bytes(m.data)
 
 
-class EchoNode:
-    """A node for ``ehpv replay --node``: answers every 50 ms with a CutoffState frame."""
-
-    name, period = "echo", 0.05
-
-    def __init__(self):
-        self.codec = Codec("tractor", "EHPV")
-
-    def step(self, t):
-        return [self.codec.encode("CutoffState", {"CutoffValveOpen": 1}, t)]
-
-    def receive(self, msg, t):
-        self.codec.decode(msg, t)
-
-
 def test_cli_replay_into_node(tmp_path, capsys):
     path = _tractor_log(tmp_path / "in.log")
     out = tmp_path / "out.blf"
-    spec = "tests.tools.test_can_log_roundtrip:EchoNode"
+    spec = "tests.helpers:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast", "--out", str(out)]) == 0
     # steps at 0, 50, 100, 150 ms in the 0.2 s log, then 0.1 s on: 200, 250 ms
     assert json.loads(capsys.readouterr().out)["frames_out"] == 6

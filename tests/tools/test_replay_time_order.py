@@ -87,7 +87,7 @@ def test_cli_replay_says_what_it_put_back_in_order(tmp_path, capsys):
         m.dlc, m.data = 8, bytearray(8)
     write_log(path, log)
     assert [m.timestamp for m in read_log(path)] == [m.timestamp for m in log]
-    spec = "tests.tools.test_can_log_roundtrip:EchoNode"
+    spec = "tests.helpers:EchoNode"
     assert main(["replay", str(path), "--node", spec, "--fast"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["time_order"] == {"out_of_order": 499, "beyond_window": 0}

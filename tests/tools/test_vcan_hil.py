@@ -70,7 +70,7 @@ GAP_MS = os.environ.get("EHPV_CANGEN_GAP_MS", "1")  # cangen gap: 1000 frames/s 
 RANDOM = ("-I", "r", "-L", "r", "-D", "r")
 FW_SA = 0x13
 FW_STD_IDS = {0x100, 0x120}  # CutoffCommand, SolenoidDrive
-VCAN = {"tractor": "vcan0", "steering_io": "vcan1"}  # the guest's device of each bus
+VCAN = {n: s.channel for n, s in hil_buses.bus_specs("socketcan").items()}  # bus: device
 MARKER_ID = 0x7FF  # the replay's clock marker: in neither DBC, filtered by the firmware
 LEAD_S = 3.0  # wall s from the marker to the first replayed frame: time to start the firmware
 

@@ -101,7 +101,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
 
     try:
         for k in range(steps):
-            path = PATHS[(k // BLOCK) % 2]
+            path = _path_of(k)
             for role, r in runners.items():
                 r._wires = wires[role] if path == "wire" else dict.fromkeys(wires[role])
             t = k * 1e-3
@@ -122,7 +122,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
             }
     out["phases"] = {
         role: step_cost_by_phase(
-            [k for k in range(steps) if PATHS[(k // BLOCK) % 2] == "wire"],
+            [k for k in range(steps) if _path_of(k) == "wire"],
             cpu[(role, "wire", "step")],
         )
         for role in runners
@@ -130,6 +130,11 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     out["transport"] = transport_floor(steps, pause_s)
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
     return out
+
+
+def _path_of(k: int) -> str:
+    """The path step ``k`` takes: the two alternate in blocks of ``BLOCK`` steps."""
+    return PATHS[(k // BLOCK) % 2]
 
 
 def step_cost_by_phase(ks: list[int], cpu_ns: list[int]) -> dict[str, Any]:

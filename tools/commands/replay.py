@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 
 import click
@@ -74,11 +75,10 @@ def replay_cmd(
             raise ConfigError("--out: expected --node (it logs the node's frames)")
         check_log_file(out_log, force)
     mapping = log_formats.parse_map(channel_map)
+    msgs = read_log(log, fmt=log_format, channel_map=mapping)
     order = TimeOrder()
     if node_spec is not None or interface is not None:  # played in time: in stamp order
-        msgs = in_time_order(read_log(log, fmt=log_format, channel_map=mapping), account=order)
-    else:
-        msgs = read_log(log, fmt=log_format, channel_map=mapping)
+        msgs = in_time_order(msgs, account=order)
     if node_spec is not None:
         node = make_node(node_spec)
         buses = tuple(getattr(node, "buses", ("tractor", "steering_io")))
@@ -103,10 +103,7 @@ def replay_cmd(
             )
         doc = {"node": node.name, "frames_out": len(sent), "out": out_log}
         doc["channels"] = dict(seen)
-        doc["time_order"] = {
-            "out_of_order": order.out_of_order,
-            "beyond_window": order.beyond_window,
-        }
+        doc["time_order"] = dataclasses.asdict(order)
         rep = node.report() if hasattr(node, "report") else {}
         for key in ("gnss", "j1939", "peer_dm1", "state", "defects"):
             if key in rep:

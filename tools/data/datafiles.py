@@ -734,11 +734,7 @@ def read_record(
     file's :class:`tools.data.inputs.Account`. The file is only read, and must be a regular file
     (a FIFO would block)."""
     path = Path(path)
-    if not path.exists():
-        raise DataError(
-            f"{path}: no such file; expected a run file (.csv, .mf4, .asc, .blf, .log, .trc)"
-        )
-    refuse_fifo(path, f"a run file ({RUN_SUFFIX_TEXT})")
+    refuse_fifo(path, f"a run file ({RUN_SUFFIX_TEXT})")  # also: no such file
     suf = path.suffix.lower()
     if suf not in (".csv", *MDF_SUFFIXES) and not _is_can_file(path):
         raise DataError(f"{path}: unknown suffix {suf!r}; expected {RUN_SUFFIX_TEXT}")
