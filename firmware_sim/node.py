@@ -282,10 +282,13 @@ class FirmwareNode:
         self._t = t
         out = self._watchdog(t) if t >= mcu.last_kick + mcu.watchdog_timeout else _EMPTY
         tx_tr, tx_io = self._ctrl
-        if tx_io.queued() or tx_tr.queued():
+        if tx_tr.queued():
             frames = tx_io.transmit() + tx_tr.transmit()
-            return out + frames if out else frames
-        return out
+        elif tx_io.queued():
+            frames = tx_io.transmit()  # most steps: the 1 ms SolenoidDrive alone
+        else:
+            return out
+        return out + frames if out else frames
 
     def idle(self, t: float) -> None:
         """Run the scheduler events up to ``t`` now, without sending (a real-time executor's

@@ -230,6 +230,18 @@ class PlantNode:
             "GNSSPositionRapid": self._gnss_position,
             "GNSSCogSogRapid": self._gnss_cog_sog,
         }
+        # per step of the timetable: its frames' encoders and which sensors are read (bound
+        # once: the names are looked up and compared on every step otherwise)
+        self._slots = tuple(
+            (
+                tuple(self._encoders[n] for n in due),
+                "WheelAngleLeft" in due,
+                "WheelAngleRight" in due,
+                "VDC2" in due,
+            )
+            for due in self._timetable
+        )
+        self._set_drive = getattr(plant, "set_drive", None)
         self._valves: tuple | None = None  # (cutoff_open, onoff_on, operator_rate) last set
         self._drive_in: float | None = None
         self._outputs = output_vector(plant)
@@ -337,7 +349,7 @@ class PlantNode:
                     steering_wheel_rate=self.operator_rate,
                 )
             elif drive != self._drive_in:
-                set_drive = getattr(p, "set_drive", None)
+                set_drive = self._set_drive
                 if set_drive is not None:
                     set_drive(drive)
                 else:
@@ -381,34 +393,37 @@ class PlantNode:
             return msg
         return codec.encode(name, signals, t)
 
-    def _measure(self, out: list[float], due: tuple[str, ...], t: float) -> None:
+    def _measure(self, out: list[float], left: bool, right: bool, sasa: bool, t: float) -> None:
         """Sensor readings as the controller sees them (``plant.sensors``: noise, resolution);
-        a wheel-angle or column sensor is read when its frame is due."""
+        a wheel-angle (``left``, ``right``) or column sensor (``sasa``) is read when its frame
+        is due."""
         s = self.sensors
         m = self._meas
-        g = self._gauss
         if s is None:
             m["lvdt"] = out[SPOOL]
             m["left"] = out[LEFT]
             m["right"] = out[RIGHT]
             m["sasa"] = out[SWA]
         else:
+            g = self._gauss
             m["lvdt"] = read_channel(s.lvdt, out[SPOOL], t, g)
-            if "WheelAngleLeft" in due:
+            if left:
                 m["left"] = read_channel(s.wheel_left, out[LEFT], t, g)
-            if "WheelAngleRight" in due:
+            if right:
                 m["right"] = read_channel(s.wheel_right, out[RIGHT], t, g)
-            if "VDC2" in due:
+            if sasa:
                 m["sasa"] = read_channel(s.sasa, out[SWA], t, g)
         if self.lvdt_override is not None:
             m["lvdt"] = self.lvdt_override
 
     def _frames(self, t: float, k: int, out: list[float]) -> list[can.Message]:
-        table = self._timetable
-        due = table[k % len(table)]
-        self._measure(out, due, t)
-        enc = self._encoders
-        return [enc[name](t, out) for name in due]
+        slots = self._slots
+        encoders, left, right, sasa = slots[k % len(slots)]
+        self._measure(out, left, right, sasa, t)
+        frames = []
+        for encode in encoders:  # a loop, not a comprehension: no function call of its own
+            frames.append(encode(t, out))
+        return frames
 
     def _lvdt(self, t: float, out: list[float]) -> can.Message:
         m = self._meas
@@ -503,33 +518,31 @@ class PlantNode:
         v = self.vehicle
         off = self.wheel_offset
         self._rows += _ROW.pack(
-            *(
-                t,
-                drive,
-                1.0 if self.cutoff_open else 0.0,
-                1.0 if self.onoff_on else 0.0,
-                self.fw_setpoint,
-                out[SPOOL],
-                m["lvdt"],
-                out[P_A],
-                out[P_B],
-                out[Q_A],
-                out[Q_B],
-                out[X_CYL],
-                out[V_CYL],
-                out[DELTA],
-                out[LEFT],
-                out[RIGHT],
-                m["left"] + off["left"],
-                m["right"] + off["right"],
-                out[SWA],
-                m["sasa"],
-                out[POWER],
-                out[Q_CF],
-                v.x,
-                v.y,
-                v.psi,
-            )
+            t,
+            drive,
+            1.0 if self.cutoff_open else 0.0,
+            1.0 if self.onoff_on else 0.0,
+            self.fw_setpoint,
+            out[SPOOL],
+            m["lvdt"],
+            out[P_A],
+            out[P_B],
+            out[Q_A],
+            out[Q_B],
+            out[X_CYL],
+            out[V_CYL],
+            out[DELTA],
+            out[LEFT],
+            out[RIGHT],
+            m["left"] + off["left"],
+            m["right"] + off["right"],
+            out[SWA],
+            m["sasa"],
+            out[POWER],
+            out[Q_CF],
+            v.x,
+            v.y,
+            v.psi,
         )
 
     def trace(self) -> dict[str, np.ndarray]:

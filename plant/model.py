@@ -26,6 +26,7 @@ from plant.solve.batch import divergence_message, settled_state, step_for_ripple
 _SETPOINT, _ENGINE, _SHAFT = INPUT.spool_setpoint, INPUT.engine_speed, INPUT.shaft_angle
 _PA, _PB, _QA, _QB = LOOP.pressure_a, LOOP.pressure_b, LOOP.flow_a, LOOP.flow_b
 _POWER = LOOP.hydraulic_power
+_advance_steps = integrator.advance_steps  # the compiled kernel of every 1 ms advance
 
 
 class Plant:
@@ -62,7 +63,11 @@ class Plant:
                 oscillation_phase=oscillation_phase,
             )
         )
-        self._st = integrator.new_state(z0)
+        self._st = st = integrator.new_state(z0)
+        # the arrays every step passes to the compiled kernels, in their argument order (bound
+        # once: ten dict lookups a step otherwise); new_state's arrays are never replaced
+        self._arrays = (st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"])
+        self._aux, self._backup = st["aux"], st["backup"]
         self._u = np.zeros(N_INPUTS)
         self._h = params["integrator.step"]
         self._command = CommandPath(params)  # delay, play: plant.command_path
@@ -156,22 +161,21 @@ class Plant:
             self._sub = (range(nsub), dt / nsub)
             self._sub_dt, self._sub_n = dt, n_eng
         steps, h = self._sub
-        st = self._st
-        z, z_prev, lu, piv, meta = st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"]
-        work, aux, backup, P = st["work"], st["aux"], st["backup"], self._P
+        z, z_prev, lu, piv, meta, work = self._arrays
+        aux, backup, P = self._aux, self._backup, self._P
         if not self._command.active:
             # constant set-point over dt: every sub-step in one compiled call (the same
             # arithmetic as the loop below, so the results are bit-identical)
             u[_SETPOINT] = self._drive * self._stroke
             u[_SHAFT] = self._theta
-            code, done = integrator.advance_steps(
+            code, done = _advance_steps(
                 z, z_prev, lu, piv, meta, work, aux, h, len(steps), u, P, backup
             )
             self._theta = float(u[_SHAFT])
             for _ in range(done):
                 self.t += h
             if code != 0:
-                raise DivergenceError(divergence_message(self.t + h, st, code))
+                raise DivergenceError(divergence_message(self.t + h, self._st, code))
             self.steering_wheel_angle += self._sw_rate * dt
             return
         adv = integrator.advance
@@ -181,7 +185,7 @@ class Plant:
             u[_SHAFT] = self._theta
             code = adv(z, z_prev, lu, piv, meta, work, aux, h, u, P, backup)
             if code != 0:
-                raise DivergenceError(divergence_message(self.t + h, st, code))
+                raise DivergenceError(divergence_message(self.t + h, self._st, code))
             self.t += h
         self.steering_wheel_angle += self._sw_rate * dt
 
@@ -200,7 +204,7 @@ class Plant:
         if self._calibrated:
             o = self.outputs()
             return [o[k] for k in VECTOR_NAMES]
-        a = self._st["aux"].tolist()[:_N_VEC]  # the first outputs are the vector's first slots
+        a = self._aux.tolist()[:_N_VEC]  # the first outputs are the vector's first slots
         qa, qb = a[_QA], a[_QB]
         qa, qb = (qa if qa > 0.0 else 0.0), (qb if qb > 0.0 else 0.0)
         a[_POWER] = (a[_PA] * qa + a[_PB] * qb) / self._eta

@@ -29,6 +29,8 @@ from firmware_sim.settings import setting
 from firmware_sim.tasks.base import NodeServices, Task
 from firmware_sim.tasks.cutoff_logic import State
 
+_ENGAGED = State.ENGAGED  # read every millisecond: a global costs less than the enum's
+
 
 @dataclass(frozen=True)
 class LvdtLoopConfig:
@@ -177,7 +179,7 @@ class LvdtLoopTask(Task):
         x, rail = self.adc.read(self.position)
         oor = rail or abs(x) > self.limit or self.fault
         fresh = t - self.rx_t["LVDT"] <= self.timeout
-        ok = self.cutoff.state == State.ENGAGED and not oor and fresh
+        ok = self.cutoff.state == _ENGAGED and not oor and fresh
         sp = self.angle.spool_sp
         self._pending = (self.loop.update(sp, x, ok), abs(sp - x) / self.stroke, oor)
 
