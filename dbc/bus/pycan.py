@@ -36,9 +36,10 @@ def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
 
 
 def is_simulation_bus(bus: can.BusABC) -> bool:
-    """True for python-can virtual / udp_multicast buses and SocketCAN vcan channels."""
+    """True for python-can virtual / udp_multicast buses, ``ehpv_shm`` buses
+    (:mod:`dbc.bus.shm`) and SocketCAN vcan channels."""
     cls = type(bus).__name__.lower()
-    if "virtual" in cls or "udpmulticast" in cls:
+    if "virtual" in cls or "udpmulticast" in cls or cls == "shmbus":
         return True
     info = str(getattr(bus, "channel_info", "")) + " " + str(getattr(bus, "channel", ""))
     return "vcan" in info

@@ -359,8 +359,8 @@ def keep_on_host(bus: can.BusABC) -> bool:
 
 
 def wire_for(bus: can.BusABC, channel: str | None) -> Wire | None:
-    """The direct wire of a python-can ``bus`` (udp_multicast or socketcan without software
-    filters), or None: the caller then uses ``bus.recv`` / ``bus.send``."""
+    """The direct wire of a python-can ``bus`` (udp_multicast, socketcan or ehpv_shm without
+    software filters), or None: the caller then uses ``bus.recv`` / ``bus.send``."""
     if getattr(bus, "_filters", None):
         return None  # python-can filters in software: keep its recv
     cls = type(bus).__name__
@@ -369,6 +369,9 @@ def wire_for(bus: can.BusABC, channel: str | None) -> Wire | None:
             return UdpWire(bus, channel)
         if cls == "SocketcanBus" and isinstance(getattr(bus, "socket", None), socket.socket):
             return SocketcanWire(bus, channel)
+        make = getattr(bus, "ehpv_wire", None)  # a bus that brings its own (dbc.bus.shm)
+        if callable(make):
+            return make(channel)
     except (AttributeError, OSError, struct.error):
         return None
     return None

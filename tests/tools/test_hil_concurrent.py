@@ -12,7 +12,10 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow
-def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
+@pytest.mark.parametrize("interface", [None, "udp_multicast"], ids=["default", "udp_multicast"])
+def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path, interface):
+    """With the default buses (``ehpv_shm`` on a host without vcan: a channel per run) and on
+    udp_multicast given no group or port (a group and a port per run)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     # --ignore-preflight: this test is about the buses, not about whether a loaded machine
     # holds the time scale (the preflight still runs and its figures are in the report)
@@ -20,6 +23,8 @@ def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
     # each keeps its steps on a slow shared machine, so a missing frame means a wrong bus
     argv = [sys.executable, "-m", "tools", "hil", "run", "--duration", "1.5", "--json"]
     argv += ["--ignore-preflight", "--time-scale", "0.5"]
+    if interface is not None:
+        argv += ["--interface", interface]
     procs = [
         subprocess.Popen(
             argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -33,12 +38,16 @@ def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path):
         docs.append(json.loads(out))
         errs.append(err)
     buses = [d["nodes"]["plant"]["buses"] for d in docs]
+    want = interface or "ehpv_shm"  # the host's default
     for name in ("tractor", "steering_io"):
         a, b = (bs[name] for bs in buses)
-        assert a["interface"] == "udp_multicast"
-        assert (a["channel"], a["kwargs"]["port"]) != (b["channel"], b["kwargs"]["port"])
+        assert a["interface"] == b["interface"] == want
+        if want == "udp_multicast":
+            assert (a["channel"], a["kwargs"]["port"]) != (b["channel"], b["kwargs"]["port"])
+        else:
+            assert a["channel"] != b["channel"]  # a channel of each run's own
     for d, err in zip(docs, errs, strict=True):
-        assert "ehpv: buses: --interface udp_multicast" in err  # how to join the run
+        assert f"ehpv: buses: --interface {want} --tractor-channel " in err  # how to join
         assert "preflight" in d
         plant, fw = d["nodes"]["plant"], d["nodes"]["firmware"]
         # each firmware heard one plant: one LVDT frame per plant step, not two (a firmware

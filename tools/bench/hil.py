@@ -1,10 +1,11 @@
 """Benchmark of the real-time HIL on this host, judged against this machine's own floor.
 
 Runs the paper's 1400 rpm, 0.21 rad/s, left case (ramp to 38 deg, then hold) for ``--duration``
-seconds (60 by default) with ``ehpv hil run`` (plant and firmware processes over
-udp_multicast), and beside it, from the same epoch, with the same scheduling and under the same
-load, the bare 1 kHz loop of :mod:`tools.hil.rt_floor` (30 us of work a period, at a phase of the
-period where neither node wakes). ``--load N`` starts N CPU-bound processes at normal priority
+seconds (60 by default) with ``ehpv hil run`` (plant and firmware processes on the host's
+default buses: ``ehpv_shm`` without vcan, or ``--interface``), and beside it, from the same
+epoch, with the same scheduling and under the same load, the bare 1 kHz loop of
+:mod:`tools.hil.rt_floor` (30 us of work a period, at a phase of the period where neither node
+wakes). ``--load N`` starts N CPU-bound processes at normal priority
 for the run and stops them after. Then the same scenario in virtual time, and the targets:
 
 - the firmware never faulted;
@@ -66,7 +67,7 @@ def bench_hil(
     pin: bool | None = None,
     mlock: bool | None = None,
     timeline_dir: Path | None = None,
-    interface: str = "udp_multicast",
+    interface: str | None = None,
     compare: bool = True,
     force: bool = False,
 ) -> dict[str, Any]:

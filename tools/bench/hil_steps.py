@@ -1,7 +1,7 @@
 """``ehpv bench hil-steps``: where one real-time step of each node spends its time.
 
 Both nodes of the paper case (plant and firmware, throwaway copies) are stepped in lock-step in
-this process, each on its own pair of udp_multicast buses of a private group, with a pause
+this process, each on its own pair of buses of private channels, with a pause
 between steps as in a run (caches as cold as in a run), through the real-time runner's own
 methods (:class:`tools.hil.realtime.RealtimeRunner`). Each step is split into its stages, timed on
 the thread's CPU clock (time the process is preempted does not count) and on the wall clock:
@@ -11,18 +11,21 @@ the thread's CPU clock (time the process is preempted does not count) and on the
 - ``idle``: the firmware's slow tasks run after the output (``FirmwareNode.idle``; wire path);
 - ``pack``: building what goes on the socket; ``send``: the system calls.
 
-Two paths, alternated in blocks of 100 steps so that both see the same machine:
-``python-can`` (``bus.recv`` / ``bus.send``, msgpack per frame, the firmware's slow tasks inside
-its next step: the runner before :mod:`dbc.bus.wire`) and ``wire`` (:mod:`dbc.bus.wire` and the idle
-hook: the runner now). Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step
-+ pack + send: the step's own work; idle apart).
+Three paths, taken in turn in blocks of 100 steps so that all see the same machine (the first
+block, warm-up, left out): ``python-can`` (``bus.recv`` / ``bus.send`` on udp_multicast, msgpack
+per frame, the firmware's slow tasks inside its next step: the runner before
+:mod:`dbc.bus.wire`), ``wire`` (:mod:`dbc.bus.wire` on udp_multicast and the idle hook) and
+``shm`` (the same runner on ``ehpv_shm`` buses, :mod:`dbc.bus.shm`: the host's default now).
+Figures: per node, path and stage p50/p99 [us] and ``total`` (rx + step + pack + send: the
+step's own work; idle apart).
 
 ``phases``: each node's ``step`` cost by the step's phase in the 5, 10 and 100 step cycles of
 its schedule (:func:`step_cost_by_phase`): which phases (tasks released, messages due) set its
 p99.
 
 ``transport``: the floor of those stages that no node code can lower, measured in the same run
-on buses of another private group: one 8-byte frame a step sent by one :mod:`dbc.bus.wire` and
+on buses of another private group (``transport_shm``: the same on an ``ehpv_shm`` channel of
+its own, without ``select``): one 8-byte frame a step sent by one :mod:`dbc.bus.wire` and
 received by another (``send``: the system call; ``select``; ``recv``: reading and parsing the
 datagram into a :class:`can.Message`), the least a node with one input and one output frame
 does each period. For udp_multicast, ``send`` includes the kernel's delivery of the datagram to
@@ -37,7 +40,7 @@ from typing import Any
 import numpy as np
 
 STAGES = ("rx", "step", "idle", "pack", "send", "total")
-PATHS = ("python-can", "wire")
+PATHS = ("python-can", "wire", "shm")
 BLOCK = 100
 PHASE_CYCLES = (5, 10, 100)  # steps: the firmware's 5, 10 and 100 ms tasks at 1 ms
 
@@ -55,24 +58,42 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     nodes = hil_nodes.build_nodes(sc)
     pn, fn = nodes["plant_node"], nodes["firmware_node"]
     specs = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))
-    buses = {r: {n: s.open() for n, s in specs.items()} for r in ("plant", "firmware")}
-    runners = {
-        "plant": RealtimeRunner(pn, buses["plant"], filter_own=True, budget_s=0.5e-3),
-        "firmware": RealtimeRunner(fn, buses["firmware"], filter_own=True, budget_s=0.25e-3),
+    shm_specs = hil_buses.per_run_channels(hil_buses.bus_specs("ehpv_shm"))
+    buses = {
+        (t, r): {n: s.open() for n, s in sp.items()}
+        for t, sp in (("udp", specs), ("shm", shm_specs))
+        for r in ("plant", "firmware")
+    }
+    budgets = {"plant": 0.5e-3, "firmware": 0.25e-3}
+    by_transport = {
+        t: {
+            r: RealtimeRunner(
+                (pn if r == "plant" else fn), buses[(t, r)], filter_own=True, budget_s=budgets[r]
+            )
+            for r in ("plant", "firmware")
+        }
+        for t in ("udp", "shm")
     }
     wires = {}
-    for role, r in runners.items():
-        for n, b in r.buses.items():
-            r._fds[b.fileno()] = n
-        wires[role] = dict(r._wires)
-        r._t0 = time.monotonic()
-        r._epoch = time.time()
+    for t, rs in by_transport.items():
+        for role, r in rs.items():
+            for n, b in r.buses.items():
+                if t == "udp":
+                    r._fds[b.fileno()] = n
+                else:
+                    r._polled.append(n)
+            wires[(t, role)] = dict(r._wires)
+            r._t0 = time.monotonic()
+            r._epoch = time.time()
+    runners = by_transport["udp"]
     cpu = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}
     wall = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}
     tn, pc = time.thread_time_ns, time.perf_counter_ns
 
-    def one(role: str, path: str, t: float) -> None:
-        r = runners[role]
+    step_cpu: dict[str, list[tuple[int, int]]] = {r: [] for r in runners}  # idle-hook paths
+
+    def one(role: str, path: str, k: int, t: float) -> None:
+        r = by_transport["shm" if path == "shm" else "udp"][role]
         node = r.node
         c0, w0 = tn(), pc()
         r._poll(0.0)
@@ -84,9 +105,13 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         sent = [r._emit(it) for it in items]
         r._logged(items, sent)
         c4, w4 = tn(), pc()
-        if path == "wire" and hasattr(node, "idle"):
+        if path != "python-can" and hasattr(node, "idle"):
             node.idle(t + 0.25e-3)
         c5, w5 = tn(), pc()
+        if k < BLOCK:
+            return  # the first block loads code and fills caches once: left out
+        if path != "python-can":
+            step_cpu[role].append((k, c2 - c1))
         for key, a, b in (
             ("rx", 0, 1),
             ("step", 1, 2),
@@ -100,15 +125,24 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
             wall[(role, path, key)].append(ws[b] - ws[a])
 
     try:
+        last = None
         for k in range(steps):
             path = _path_of(k)
-            for role, r in runners.items():
-                r._wires = wires[role] if path == "wire" else dict.fromkeys(wires[role])
+            if path != last:
+                for role, r in runners.items():
+                    w = wires[("udp", role)]
+                    r._wires = w if path == "wire" else dict.fromkeys(w)
+                if last is not None:  # what the last block's transport still holds, first
+                    for r in by_transport["shm" if last == "shm" else "udp"].values():
+                        r._poll(0.0)
+                last = path
             t = k * 1e-3
-            one("plant", path, t)
-            time.sleep(pause_s)
-            one("firmware", path, t + fn.offset)
-            time.sleep(pause_s)
+            one("plant", path, k, t)
+            if pause_s:
+                time.sleep(pause_s)
+            one("firmware", path, k, t + fn.offset)
+            if pause_s:
+                time.sleep(pause_s)
     finally:
         for bs in buses.values():
             for b in bs.values():
@@ -122,19 +156,20 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
             }
     out["phases"] = {
         role: step_cost_by_phase(
-            [k for k in range(steps) if _path_of(k) == "wire"],
-            cpu[(role, "wire", "step")],
+            [k for k, _ in step_cpu[role]],
+            [c for _, c in step_cpu[role]],
         )
         for role in runners
     }
     out["transport"] = transport_floor(steps, pause_s)
+    out["transport_shm"] = transport_floor(steps, pause_s, "ehpv_shm")
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
     return out
 
 
 def _path_of(k: int) -> str:
     """The path step ``k`` takes: the two alternate in blocks of ``BLOCK`` steps."""
-    return PATHS[(k // BLOCK) % 2]
+    return PATHS[(k // BLOCK) % len(PATHS)]
 
 
 def step_cost_by_phase(ks: list[int], cpu_ns: list[int]) -> dict[str, Any]:
@@ -143,9 +178,9 @@ def step_cost_by_phase(ks: list[int], cpu_ns: list[int]) -> dict[str, Any]:
     1 ms), the residues ``k % N`` whose steps cost most, with their medians, beside the median
     of all steps. A residue well above the rest is a task (or message) released in that step:
     which one is read off its offset in ``firmware_sim/firmware.toml`` or its phase in the
-    DBC. The first block (warm-up) is left out."""
-    k = np.asarray(ks[BLOCK:])
-    c = np.asarray(cpu_ns[BLOCK:]) / 1e3
+    DBC."""
+    k = np.asarray(ks)
+    c = np.asarray(cpu_ns) / 1e3
     out: dict[str, Any] = {"median_us": round(float(np.median(c)), 1), "top": {}}
     for n in PHASE_CYCLES:
         med = [(r, float(np.median(c[k % n == r]))) for r in range(n) if np.any(k % n == r)]
@@ -154,9 +189,13 @@ def step_cost_by_phase(ks: list[int], cpu_ns: list[int]) -> dict[str, Any]:
     return out
 
 
-def transport_floor(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
+def transport_floor(
+    steps: int = 4000, pause_s: float = 0.2e-3, interface: str = "udp_multicast"
+) -> dict[str, Any]:
     """p50/p99 [us] (thread CPU and wall) of one frame's ``send``, ``select`` and ``recv``
-    through :mod:`dbc.bus.wire` on a private udp_multicast group (module doc, ``transport``)."""
+    through :mod:`dbc.bus.wire` on a private udp_multicast group (module doc, ``transport``);
+    for ``ehpv_shm`` (:mod:`dbc.bus.shm`, a channel of its own) ``send`` and ``recv`` only:
+    there is nothing to ``select`` on, the receiver looks."""
     import select
 
     import can
@@ -164,18 +203,19 @@ def transport_floor(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any
     from dbc.bus.wire import wire_for
     from tools.hil import buses as hil_buses
 
-    spec = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))["steering_io"]
+    spec = hil_buses.per_run_channels(hil_buses.bus_specs(interface))["steering_io"]
     a, b = spec.open(), spec.open()
+    polled = interface == "ehpv_shm"
     try:
         tx, rx = wire_for(a, "steering_io"), wire_for(b, "steering_io")
         if tx is None or rx is None:
-            return {"error": "no direct wire for udp_multicast here"}
+            return {"error": f"no direct wire for {interface} here"}
         msg = can.Message(arbitration_id=0x110, is_extended_id=False, data=bytes(8))
         msg.channel = "steering_io"
-        fd = b.fileno()
+        fd = None if polled else b.fileno()
         got: list = []
         tn, pc = time.thread_time_ns, time.perf_counter_ns
-        keys = ("send", "select", "recv", "total")
+        keys = ("send", "recv", "total") if polled else ("send", "select", "recv", "total")
         cpu: dict[str, list[int]] = {k: [] for k in keys}
         wall: dict[str, list[int]] = {k: [] for k in keys}
         lost = 0
@@ -184,30 +224,32 @@ def transport_floor(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any
             c0, w0 = tn(), pc()
             tx.send(payload)
             c1, w1 = tn(), pc()
-            ready, _, _ = select.select([fd], [], [], 0.01)
+            ready = True if polled else select.select([fd], [], [], 0.01)[0]
             c2, w2 = tn(), pc()
             n = rx.recv(got.append) if ready else 0
             c3, w3 = tn(), pc()
             lost += n != 1
             got.clear()
             for k, i, j in (("send", 0, 1), ("select", 1, 2), ("recv", 2, 3), ("total", 0, 3)):
+                if k not in cpu:
+                    continue
                 cpu[k].append((c0, c1, c2, c3)[j] - (c0, c1, c2, c3)[i])
                 wall[k].append((w0, w1, w2, w3)[j] - (w0, w1, w2, w3)[i])
-            time.sleep(pause_s)
+            if pause_s:
+                time.sleep(pause_s)
     finally:
         a.shutdown()
         b.shutdown()
-    out: dict[str, Any] = {"interface": "udp_multicast", "steps": steps, "not_one_frame": lost}
+    out: dict[str, Any] = {"interface": interface, "steps": steps, "not_one_frame": lost}
     for k in keys:
-        out[k] = _figures(cpu[k], wall[k])
+        out[k] = _figures(cpu[k][BLOCK:], wall[k][BLOCK:])  # the first block: warm-up
     return out
 
 
 def _figures(cpu_ns: list[int], wall_ns: list[int]) -> dict[str, float]:
-    """p50/p99 [us] of a stage's thread CPU and wall times [ns], the first block (warm-up) left
-    out."""
-    c = np.asarray(cpu_ns[BLOCK:]) / 1e3
-    w = np.asarray(wall_ns[BLOCK:]) / 1e3
+    """p50/p99 [us] of a stage's thread CPU and wall times [ns]."""
+    c = np.asarray(cpu_ns) / 1e3
+    w = np.asarray(wall_ns) / 1e3
     return {
         "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
         "cpu_p99_us": round(float(np.percentile(c, 99)), 1),

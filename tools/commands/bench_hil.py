@@ -29,7 +29,11 @@ from tools.hil.rt_floor import mlock_option, rt_priority_option
 @mlock_option
 @hil.timeline_dir_option
 @click.option("--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir")
-@click.option("--interface", default="udp_multicast", show_default=True)
+@click.option(
+    "--interface",
+    default=None,
+    help="python-can interface of both buses [default: vcan where it exists, else ehpv_shm]",
+)
 @click.option("--no-compare", is_flag=True, help="skip the virtual-time reference run")
 @click.option("--json", "as_json", is_flag=True)
 def bench_hil_cmd(

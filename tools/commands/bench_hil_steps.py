@@ -11,10 +11,19 @@ from tools.bench.hil_steps import measure
 
 @click.command("hil-steps")
 @click.option("--steps", type=click.IntRange(400, 100_000), default=4000, show_default=True)
+@click.option(
+    "--pause-us",
+    type=click.FloatRange(0.0, 900.0),
+    default=200.0,
+    show_default=True,
+    help="sleep between steps [us], as a run sleeps the rest of each period; 0: back to back "
+    "(caches and the CPU kept warm: what the same code costs hot)",
+)
 @click.option("--json", "as_json", is_flag=True)
-def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
-    """Per-stage cost of one real-time step of each node: python-can path vs dbc.bus.wire path."""
-    doc = measure(steps)
+def bench_hil_steps_cmd(steps: int, pause_us: float, as_json: bool) -> None:
+    """Per-stage cost of one real-time step of each node: python-can, dbc.bus.wire on
+    udp_multicast, and ehpv_shm (dbc.bus.shm)."""
+    doc = measure(steps, pause_s=pause_us * 1e-6)
     if as_json:
         click.echo(json.dumps(doc, indent=1))
         return
@@ -29,14 +38,16 @@ def bench_hil_steps_cmd(steps: int, as_json: bool) -> None:
             f"k%{n}: " + ", ".join(f"{r} {m:.0f}" for r, m in top) for n, top in ph["top"].items()
         )
         click.echo(f"{role:8s} step by phase, median cpu [us]: all {ph['median_us']:.0f}; {cells}")
-    tr = doc["transport"]
-    if "error" in tr:
-        click.echo(f"transport floor: {tr['error']}")
-        return
-    cells = ", ".join(
-        f"{s} {tr[s]['cpu_p50_us']:.0f}/{tr[s]['cpu_p99_us']:.0f}"
-        for s in ("send", "select", "recv", "total")
-    )
-    click.echo(
-        f"transport floor (one frame in, one out; {tr['interface']}) cpu p50/p99 [us]: {cells}"
-    )
+    for key in ("transport", "transport_shm"):
+        tr = doc[key]
+        if "error" in tr:
+            click.echo(f"transport floor: {tr['error']}")
+            continue
+        cells = ", ".join(
+            f"{s} {tr[s]['cpu_p50_us']:.0f}/{tr[s]['cpu_p99_us']:.0f}"
+            for s in ("send", "select", "recv", "total")
+            if s in tr
+        )
+        click.echo(
+            f"transport floor (one frame in, one out; {tr['interface']}) cpu p50/p99 [us]: {cells}"
+        )

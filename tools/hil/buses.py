@@ -1,8 +1,10 @@
 """The two buses of a real-time HIL run: which python-can interface and channel each opens.
 
 Interfaces: any python-can interface by name. Defaults: SocketCAN ``vcan0``/``vcan1`` where they
-exist, else ``udp_multicast`` (crosses processes on one host; groups 239.74.163.2 and
-239.74.163.3, ports 43113 and 43114). A TOML file (``--config``) can give the interface, channel,
+exist, else ``ehpv_shm`` (:mod:`dbc.bus.shm`: the processes of one host in shared memory;
+channels ``ehpv_tractor`` and ``ehpv_steering_io``). ``udp_multicast`` also crosses processes
+on one host (groups 239.74.163.2 and 239.74.163.3, ports 43113 and 43114), at a system call
+per frame sent and received. A TOML file (``--config``) can give the interface, channel,
 bitrate and any other python-can argument of each bus::
 
     interface = "pcan"            # both buses, unless a bus table says otherwise
@@ -14,8 +16,8 @@ bitrate and any other python-can argument of each bus::
     channel = "can1"
 
 Command-line options win over the file, the file over the defaults (:func:`bus_specs`). On
-anything but a simulation bus (``virtual``, ``udp_multicast``, SocketCAN ``vcan*``) a node
-listens only unless allowed to send (:func:`transmit_policy`).
+anything but a simulation bus (``virtual``, ``udp_multicast``, ``ehpv_shm``, SocketCAN
+``vcan*``) a node listens only unless allowed to send (:func:`transmit_policy`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ DEFAULT_CHANNELS: dict[str, dict[str, str]] = {
     "udp_multicast": {"tractor": "239.74.163.2", "steering_io": "239.74.163.3"},
     "socketcan": {"tractor": "vcan0", "steering_io": "vcan1"},
     "virtual": {"tractor": "ehpv_tractor", "steering_io": "ehpv_steering_io"},
+    "ehpv_shm": {"tractor": "ehpv_tractor", "steering_io": "ehpv_steering_io"},
 }
 UDP_PORTS = {"tractor": 43113, "steering_io": 43114}
 
@@ -53,7 +56,7 @@ class BusSpec:
     channel: str
     bitrate: int
     kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
-    auto: bool = False  # udp_multicast with neither group nor port given: chosen per run
+    auto: bool = False  # udp_multicast or ehpv_shm with no channel (nor port) given: per run
 
     @property
     def simulation(self) -> bool:
@@ -89,8 +92,9 @@ class BusSpec:
 
 
 def default_interface() -> str:
-    """``socketcan`` where vcan0 and vcan1 exist, else ``udp_multicast``."""
-    return "socketcan" if host_has_vcan() else "udp_multicast"
+    """``socketcan`` where vcan0 and vcan1 exist, else ``ehpv_shm`` (:mod:`dbc.bus.shm`: the
+    host's processes in shared memory, no system call per frame)."""
+    return "socketcan" if host_has_vcan() else "ehpv_shm"
 
 
 def read_bus_config(path: Path | None) -> dict[str, Any]:
@@ -146,7 +150,9 @@ def bus_specs(
             if not 1 <= int(port) <= 65535:
                 raise ConfigError(f"--{bus_flag(name)}-port {port}: expected 1 to 65535")
             table["port"] = int(port)
-        auto = iface == "udp_multicast" and channel is None and "port" not in table
+        auto = channel is None and (
+            (iface == "udp_multicast" and "port" not in table) or iface == "ehpv_shm"
+        )
         if channel is None:
             if iface not in DEFAULT_CHANNELS:
                 raise ConfigError(
@@ -179,7 +185,8 @@ def bus_flag(name: str) -> str:
 
 
 def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, BusSpec]:
-    """``specs`` with every ``auto`` bus given a multicast group and a UDP port of this run.
+    """``specs`` with every ``auto`` bus given a multicast group and a UDP port of this run
+    (an ``ehpv_shm`` bus: a channel name of this run).
 
     Two runs on one host then never hear each other: the port is one the kernel hands out as
     free (a socket bound to port 0), and the group a random one of 239.74.128.0/17 (each bus
@@ -188,9 +195,13 @@ def per_run_channels(specs: dict[str, BusSpec], rng: Any = None) -> dict[str, Bu
     """
     rng = rng or random.SystemRandom()
     out = {}
+    tag = f"{rng.getrandbits(48):012x}"
     for name, s in specs.items():
         if not s.auto:
             out[name] = s
+            continue
+        if s.interface == "ehpv_shm":  # a channel file of this run's own (dbc.bus.shm)
+            out[name] = dataclasses.replace(s, channel=f"ehpv-{tag}-{name}")
             continue
         probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:

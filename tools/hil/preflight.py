@@ -9,7 +9,8 @@ spends about two seconds on this machine as it is (its load, the scheduling the 
    after the output, as in a run) over some 600 steps of a throwaway copy of the
    node, fed the frames its peer would send (synthetic, encoded by the DBC codec) through a
    private udp_multicast group on this host (:mod:`dbc.bus.wire`, the real-time I/O path; where
-   multicast is not available, as in the CI VM, a datagram socket pair per bus), with a
+   multicast is not available, as in the CI VM, a datagram socket pair per bus; for a run on
+   ``ehpv_shm`` buses, channels of that interface), with a
    pause between steps as in a run, so that caches are as cold as they will be.
 
 The budget. In a run both nodes send time-triggered (:func:`tools.hil.nodes.node_timing`): the plant
@@ -111,13 +112,15 @@ def _node(role: str, sc: Any) -> Any:
     return build_firmware_node(sc)
 
 
-def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
+def step_work(
+    role: str, sc: Any, steps: int = STEPS, interface: str = "udp_multicast"
+) -> tuple[np.ndarray, Any]:
     """Wall s of a throwaway ``role`` node's own work in each of ``steps`` steps, and the
-    node."""
+    node; on ``interface`` (``udp_multicast`` or ``ehpv_shm``, channels of its own)."""
     node = _node(role, sc)
     peer = _peer_frames(role, sc)
     try:
-        specs = per_run_channels(bus_specs("udp_multicast"))
+        specs = per_run_channels(bus_specs(interface))
         buses = {n: s.open() for n, s in specs.items()}
         pbuses = {n: s.open() for n, s in specs.items()}
     except ConfigError:  # no multicast here (a VM without a network): a socket pair per bus
@@ -127,6 +130,9 @@ def step_work(role: str, sc: Any, steps: int = STEPS) -> tuple[np.ndarray, Any]:
         other = RealtimeRunner(_Null(node.period), pbuses)
         for r in (mine, other):
             for n, b in r.buses.items():
+                if getattr(r._wires[n], "polled", False):
+                    r._polled.append(n)  # an ehpv_shm bus: looked at, as in a run
+                    continue
                 r._fds[b.fileno()] = n  # the runner's select set, as in a run
                 if isinstance(b, _PairBus):
                     r._wires[n] = SocketcanWire(b, n)
@@ -204,13 +210,15 @@ def measure(
     time_scale: float = 1.0,
     rt_priority: int = -1,
     keep_scheduling: bool = False,
+    interface: str = "udp_multicast",
 ) -> dict[str, Any]:
-    """Measure this machine for ``roles`` (module docstring); the preflight document."""
+    """Measure this machine for ``roles`` (module docstring) on the run's host transport
+    ``interface``; the preflight document."""
     t_start = time.monotonic()
     sched = scheduling_for(rt_priority, mlock=False)
     try:
         floor = floor_loop(FLOOR_S, scheduling=sched["policy"])
-        measured = {r: step_work(r, sc) for r in roles}
+        measured = {r: step_work(r, sc, interface=interface) for r in roles}
     finally:
         if not keep_scheduling:
             normal_scheduling()
@@ -253,6 +261,7 @@ def measure(
         "order_holds": time_scale <= order_scale,
         "order_time_scale": order_scale,
         "scheduling": sched["policy"],
+        "transport": interface,
         "wakeup_lateness_ms": lat,
         "floor_interval_dev_pct_p99": floor.interval_dev_pct_p99,
         "nodes": nodes,

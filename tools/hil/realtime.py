@@ -92,11 +92,12 @@ from dbc.transport import PGN_TP_CM, PGN_TP_DT
 from tools import interrupts
 
 # python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
-SIMULATION_INTERFACES = ("virtual", "udp_multicast")
+SIMULATION_INTERFACES = ("virtual", "udp_multicast", "ehpv_shm")
 
 
 def is_simulation(interface: str, channel: str | int | None) -> bool:
-    """True for python-can's ``virtual``/``udp_multicast`` and SocketCAN ``vcan*``/``vxcan*``."""
+    """True for python-can's ``virtual``/``udp_multicast``, ``ehpv_shm`` (:mod:`dbc.bus.shm`)
+    and SocketCAN ``vcan*``/``vxcan*``."""
     if interface in SIMULATION_INTERFACES:
         return True
     return interface == "socketcan" and str(channel).startswith(("vcan", "vxcan"))
@@ -371,6 +372,7 @@ class RealtimeRunner:
         self._stop: str | None = None
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._fds: dict[int, str] = {}
+        self._polled: list[str] = []  # buses read by looking (no file descriptor)
         self._threaded: list[str] = []
         self._t0 = 0.0
         self._epoch = time.time()
@@ -512,45 +514,65 @@ class RealtimeRunner:
             self._count("receive_exceptions")
 
     def _poll(self, timeout: float) -> None:
-        """Receive and deliver frames for up to ``timeout`` wall seconds (one pass at least)."""
-        if self._fds:
-            try:
-                ready, _, _ = select.select(list(self._fds), [], [], max(timeout, 0.0))
-            except (InterruptedError, OSError, ValueError):
-                ready = []
-            if ready:
-                w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-                got = self._got
-                for fd in ready:
-                    name = self._fds[fd]
-                    wire = self._wires[name]
-                    if wire is not None:
-                        try:
-                            wire.recv(self._sinks[name])
-                        except OSError:
-                            self._count("rx_errors")
-                        continue
-                    bus = self.buses[name]
-                    for _ in range(256):  # bounded: a babbling bus cannot starve the loop
-                        try:
-                            msg = bus.recv(timeout=0.0)
-                        except (can.CanError, OSError, ValueError):
-                            self._count("rx_errors")
-                            break
-                        if msg is None:
-                            break
-                        got.append((name, msg))
-                if len(ready) > 1 and len(got) > 1:
-                    # Both buses had frames waiting (after a stall, a backlog on each): hand them
-                    # over in reception order, not bus after bus, or the clamp to monotonic
-                    # reception times in _deliver would stack one bus's backlog at the other's
-                    # last time stamp (and overflow a FIFO that its frames, spread out, never
-                    # would).
+        """Receive and deliver frames for up to ``timeout`` wall seconds (one pass at least).
+
+        Buses with a file descriptor are waited on with ``select``; a polled wire (an
+        ``ehpv_shm`` bus, :mod:`dbc.bus.shm`, which has none) is read after the wait."""
+        polled = self._polled
+        if self._fds or polled:
+            ready: list[int] = []
+            if self._fds:
+                try:
+                    ready, _, _ = select.select(list(self._fds), [], [], max(timeout, 0.0))
+                except (InterruptedError, OSError, ValueError):
+                    ready = []
+            elif timeout > 0.0:
+                with contextlib.suppress(InterruptedError, OSError, ValueError):
+                    select.select([], [], [], timeout)
+            w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            got = self._got
+            sources = 0
+            for fd in ready:
+                name = self._fds[fd]
+                wire = self._wires[name]
+                sources += 1
+                if wire is not None:
+                    try:
+                        wire.recv(self._sinks[name])
+                    except OSError:
+                        self._count("rx_errors")
+                    continue
+                bus = self.buses[name]
+                for _ in range(256):  # bounded: a babbling bus cannot starve the loop
+                    try:
+                        msg = bus.recv(timeout=0.0)
+                    except (can.CanError, OSError, ValueError):
+                        self._count("rx_errors")
+                        break
+                    if msg is None:
+                        break
+                    got.append((name, msg))
+            for name in polled:
+                try:
+                    if self._wires[name].recv(self._sinks[name]):
+                        sources += 1
+                except OSError:
+                    self._count("rx_errors")
+            if got:
+                if sources > 1 and len(got) > 1:
+                    # Both buses had frames waiting (after a stall, a backlog on each): hand
+                    # them over in reception order, not bus after bus, or the clamp to
+                    # monotonic reception times in _deliver would stack one bus's backlog at
+                    # the other's last time stamp (and overflow a FIFO that its frames, spread
+                    # out, never would).
                     got.sort(key=_rx_time)
                 for name, msg in got:
                     self._deliver(name, msg)
                 got.clear()
                 self._rx_wall += time.perf_counter_ns() - w0
+                self._rx_cpu += time.thread_time_ns() - c0
+            elif polled:
+                self._rx_wall += time.perf_counter_ns() - w0  # looking costs, too
                 self._rx_cpu += time.thread_time_ns() - c0
             timeout = 0.0
         if self._threaded:
@@ -602,6 +624,8 @@ class RealtimeRunner:
             fd = _fileno(bus)
             if fd is not None:
                 self._fds[fd] = name
+            elif getattr(self._wires[name], "polled", False):
+                self._polled.append(name)
             else:
                 self._threaded.append(name)
                 notifiers.append(can.Notifier(bus, [Inbox(name, self._q)], timeout=0.02))

@@ -328,7 +328,9 @@ def run_node_process(
     check_realtime_faults(sc)
     pre = None
     if preflight:
-        pre = run_preflight(sc, (role,), time_scale, rt_priority, ignore_preflight)
+        pre = run_preflight(
+            sc, (role,), time_scale, rt_priority, ignore_preflight, _host_transport(specs)
+        )
     if role == "plant":
         warm_up_plant(sc)
         inner = build_nodes(sc)["plant_node"]
@@ -460,12 +462,26 @@ def run_node_process(
     return _jsonable(out)
 
 
+def _host_transport(specs: dict[str, Any]) -> str:
+    """The host transport the preflight measures the nodes' work on: ``ehpv_shm`` when every
+    bus of the run is one, else ``udp_multicast`` (:mod:`tools.hil.preflight`)."""
+    shm = all(s.interface == "ehpv_shm" for s in specs.values())
+    return "ehpv_shm" if shm else "udp_multicast"
+
+
 def run_preflight(
-    sc: Any, roles: tuple[str, ...], time_scale: float, rt_priority: int, ignore: bool
+    sc: Any,
+    roles: tuple[str, ...],
+    time_scale: float,
+    rt_priority: int,
+    ignore: bool,
+    interface: str = "udp_multicast",
 ) -> dict[str, Any]:
     """:func:`tools.hil.preflight.measure` for ``roles``; refuses (ConfigError) or warns on stderr
     (``ignore``: ``--ignore-preflight``, a refusal becomes a warning)."""
-    doc = preflight.measure(sc, roles, time_scale=time_scale, rt_priority=rt_priority)
+    doc = preflight.measure(
+        sc, roles, time_scale=time_scale, rt_priority=rt_priority, interface=interface
+    )
     preflight.check(doc, ignore)
     note = preflight.warning(doc) if doc["holds"] else None
     if not doc["holds"]:
@@ -605,7 +621,9 @@ def run_hil(
     check_realtime_faults(sc)
     pre = None
     if preflight:
-        pre = run_preflight(sc, roles, time_scale, rt_priority, ignore_preflight)
+        pre = run_preflight(
+            sc, roles, time_scale, rt_priority, ignore_preflight, _host_transport(specs)
+        )
     common = ["--scenario", scenario, "--duration", repr(sc.duration), "--skip-preflight"]
     if force:  # checked above; the nodes write them by the same policy
         common.append("--force")
