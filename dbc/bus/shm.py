@@ -363,8 +363,9 @@ class ShmBus(can.BusABC):
         self._readers = [[i, n, _RINGS_AT + i * RING * _SLOT.size] for i, n in nxt.items()]
 
     # ------------------------------------------------------------------ frames
-    def pack(self, msg: can.Message, timestamp: float) -> tuple[float, int, int, bytes]:
-        """The slot fields of ``msg`` stamped ``timestamp``: stamp, id with flags, len, data."""
+    def pack(self, msg: can.Message) -> tuple[int, int, bytes]:
+        """The slot fields of ``msg``: id with flags, len, data (``ValueError`` for a frame this
+        bus cannot carry)."""
         data = bytes(msg.data)
         n = len(data)
         if n > 8 or msg.is_fd:
@@ -380,15 +381,16 @@ class ShmBus(can.BusABC):
             cid |= CAN_RTR_FLAG
         if msg.is_error_frame:
             cid |= CAN_ERR_FLAG
-        return timestamp, cid, n, data
+        return cid, n, data
 
-    def write(self, fields: tuple[float, int, int, bytes]) -> None:
-        """Write one packed frame into this bus's ring (never waits: module docstring)."""
+    def write(self, fields: tuple[int, int, bytes], ts: float) -> None:
+        """Write one packed frame into this bus's ring stamped ``ts`` [s, ``time.time()``]:
+        the instant it is on the bus (never waits: module docstring)."""
         k = self._written
         mm = self._ch.mm
         at = self._ring_at + (k % RING) * _SLOT.size
         _Q.pack_into(mm, at, 0)  # the slot is not a frame while it is written
-        ts, cid, n, data = fields
+        cid, n, data = fields
         _SLOT_BODY.pack_into(mm, at + 8, ts, cid, n, data)
         _Q.pack_into(mm, at, k + 1)
         self._written = k = k + 1
@@ -438,7 +440,7 @@ class ShmBus(can.BusABC):
         if self._closed:
             raise can.CanOperationError("ehpv_shm: bus is shut down")
         try:
-            self.write(self.pack(msg, time.time()))
+            self.write(self.pack(msg), time.time())
         except ValueError as exc:
             raise can.CanOperationError(str(exc)) from None
 
@@ -505,13 +507,16 @@ class ShmWire(Wire):
         self.channel = channel
         self.own = 0
 
-    def pack(self, msg: can.Message, timestamp: float) -> tuple[float, int, int, bytes]:
-        return self.bus.pack(msg, timestamp)
+    def pack(self, msg: can.Message, timestamp: float) -> tuple[int, int, bytes]:
+        """The slot fields (the stamp is taken when it is written: :meth:`send`)."""
+        return self.bus.pack(msg)
 
-    def send(self, payload: tuple[float, int, int, bytes]) -> None:
+    def send(self, payload: tuple[int, int, bytes]) -> None:
+        """Write the frame, stamped now: its instant on the bus, as a kernel stamps a frame it
+        receives (the runner packs ahead of the output instant and sends at it)."""
         if self.bus._closed:
             raise OSError(errno.EBADF, "ehpv_shm: bus is shut down")
-        self.bus.write(payload)
+        self.bus.write(payload, time.time())
 
     def recv(self, sink: Callable[[can.Message], None], limit: int = 256) -> int:
         rx = self.bus._rx

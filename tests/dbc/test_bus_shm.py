@@ -257,3 +257,21 @@ def test_making_a_second_channel_keeps_the_first_channels_sender_entry():
     finally:
         p.kill()
         p.wait(10)
+
+
+def test_a_frame_is_stamped_when_it_goes_on_the_bus_not_when_it_was_packed():
+    """The runner packs a step's frames before its output instant and sends them at it: the
+    receiver's stamp (the period figures are made of them) is the instant it was sent."""
+    ch = _channel()
+    a, b = _bus(ch), _bus(ch)
+    try:
+        tx = wire_for(a, ch)
+        payload = tx.pack(can.Message(arbitration_id=0x10, is_extended_id=False), time.time())
+        time.sleep(0.05)
+        t_send = time.time()
+        tx.send(payload)
+        (m,) = _drain(b)
+        assert t_send <= m.timestamp <= time.time()
+    finally:
+        a.shutdown()
+        b.shutdown()
