@@ -298,6 +298,7 @@ class ShmBus(can.BusABC):
         self._gen = -1
         self._readers: list[list[int]] | None = None  # [entry, next frame, ring offset]
         self._next: dict[int, int] = {}  # entry -> next frame to read
+        self._seen: dict[int, int] = {}  # entry -> frames it had written at the last look
         self._scan()
         self._closed = False
         super().__init__(channel=channel, **kwargs)
@@ -340,25 +341,24 @@ class ShmBus(can.BusABC):
         """Read the senders' table again (it changed): which rings to read, from which frame.
 
         Frame numbers run on across the senders that hold one entry one after another, so a
-        ring already read goes on where it was. A ring new to this bus is read from where its
-        sender started, unless this is the bus's first look (then from now: a bus hears what
-        is sent after it opened)."""
+        ring goes on where this bus left it, and a ring it was not reading is read from the
+        count it had at this bus's last look: everything written since is from a sender that
+        came after this bus opened, even one that has left again. The first look takes every
+        ring from now (a bus hears what is sent after it opened)."""
         ch = self._ch
         self._gen = ch.generation()
         first = self._readers is None
         nxt: dict[int, int] = {}
+        seen = self._seen
         for i in range(WRITERS):
-            if i == self._slot:
-                continue  # its own frames: in its queue when asked for (write)
-            written, start, _claims, _pid, active, _ = ch.entry(i)
-            n = self._next.get(i)
-            if n is None:
-                if not active:
-                    continue
-                n = written if first else start
-            elif not active and n >= written:
-                continue  # gone, and everything it sent has been read
-            nxt[i] = n
+            written, _start, _claims, _pid, active, _ = ch.entry(i)
+            if i != self._slot:  # its own frames: in its queue when asked for (write)
+                n = self._next.get(i)
+                if n is None:
+                    n = written if first else seen.get(i, written)
+                if active or n < written:
+                    nxt[i] = n
+            seen[i] = written
         self._next = nxt
         self._readers = [[i, n, _RINGS_AT + i * RING * _SLOT.size] for i, n in nxt.items()]
 

@@ -275,3 +275,21 @@ def test_a_frame_is_stamped_when_it_goes_on_the_bus_not_when_it_was_packed():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_a_sender_that_came_and_left_between_two_looks_is_heard():
+    """ehpv replay opens a bus, sends and leaves before a receiver looks again."""
+    ch = _channel()
+    rx = _bus(ch)
+    try:
+        assert _drain(rx) == []
+        for k in range(3):  # three short-lived senders, one after the other, on one entry
+            tx = _bus(ch)
+            for i in range(4):
+                tx.send(can.Message(arbitration_id=16 * k + i, is_extended_id=False))
+            tx.shutdown()
+        assert [m.arbitration_id for m in _drain(rx)] == [
+            16 * k + i for k in range(3) for i in range(4)
+        ]
+    finally:
+        rx.shutdown()

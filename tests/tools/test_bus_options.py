@@ -1,21 +1,31 @@
-"""log, replay and monitor take the HIL's bus options (group and port), so they can join a run."""
+"""log, replay and monitor take the HIL's bus options (interface, channel or group, port), so
+they can join a run: on udp_multicast (a group and a port of the run's own) and on ehpv_shm (a
+channel of the run's own, the host's default)."""
 
 import threading
 import time
 
 import can
+import pytest
 
 from tools.cli import main
 from tools.hil import buses as hil_buses
 
+IFACES = pytest.mark.parametrize("iface", ["udp_multicast", "ehpv_shm"])
 
-def _run_bus():
-    spec = hil_buses.per_run_channels(hil_buses.bus_specs("udp_multicast"))["steering_io"]
+
+def _run_bus(iface: str):
+    spec = hil_buses.per_run_channels(hil_buses.bus_specs(iface))["steering_io"]
     return spec, spec.open()
 
 
-def test_log_records_a_run_bus_given_its_group_and_port(tmp_path):
-    spec, bus = _run_bus()
+def _options(spec) -> list[str]:
+    return ["--port", str(spec.port)] if spec.port is not None else []
+
+
+@IFACES
+def test_log_records_a_run_bus_given_its_group_and_port(tmp_path, iface):
+    spec, bus = _run_bus(iface)
     out = tmp_path / "run.log"
     stop = threading.Event()
 
@@ -27,8 +37,8 @@ def test_log_records_a_run_bus_given_its_group_and_port(tmp_path):
     th = threading.Thread(target=talk)
     th.start()
     try:
-        argv = ["log", str(out), "-i", "udp_multicast", "-c", spec.channel]
-        rc = main([*argv, "--port", str(spec.port), "-d", "1.0"])
+        argv = ["log", str(out), "-i", iface, "-c", spec.channel]
+        rc = main([*argv, *_options(spec), "-d", "1.0"])
     finally:
         stop.set()
         th.join()
@@ -38,13 +48,14 @@ def test_log_records_a_run_bus_given_its_group_and_port(tmp_path):
     assert len(frames) > 10 and all(f.arbitration_id == 0x120 for f in frames)
 
 
-def test_replay_feeds_a_run_bus_given_its_group_and_port(tmp_path):
+@IFACES
+def test_replay_feeds_a_run_bus_given_its_group_and_port(tmp_path, iface):
     log = tmp_path / "in.log"
     log.write_text("".join(f"({1.0 + i * 0.001:.6f}) vcan1 120#0{i % 10}\n" for i in range(20)))
-    spec, bus = _run_bus()
+    spec, bus = _run_bus(iface)
     try:
-        argv = ["replay", str(log), "-i", "udp_multicast", "-c", spec.channel]
-        assert main([*argv, "--port", str(spec.port), "--fast"]) == 0
+        argv = ["replay", str(log), "-i", iface, "-c", spec.channel]
+        assert main([*argv, *_options(spec), "--fast"]) == 0
         got = []
         while (m := bus.recv(timeout=0.5)) is not None:
             got.append(m)
