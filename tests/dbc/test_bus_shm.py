@@ -205,6 +205,8 @@ def test_python_can_logger_records_a_channel(tmp_path):
     logger = subprocess.Popen(
         [PY, "-m", "can.logger", "-i", "ehpv_shm", "-c", ch, "-f", str(out)],
         env=env,
+        # a shell's background job ignores SIGINT and its children inherit that: undo it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
