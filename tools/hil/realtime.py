@@ -38,10 +38,13 @@ Figures (:class:`RealtimeReport`, ms are wall milliseconds):
   that arrived meanwhile are handled: that is the step's work);
 - ``compute_ms``: the node's ``step`` call; ``work_ms``: all of a step's own work, the wall
   time of receiving and delivering its frames (since the previous step), ``step``, packing and
-  sending, waits left out; ``work_cpu_ms``: the same on the thread's CPU clock, so time the
-  process was preempted is not counted (the lateness figures show that); ``idle_work_ms``: a
-  node with ``idle(t)`` (the firmware) runs its slow tasks there, after a step's burst when at
-  least ``IDLE_MARGIN_S`` remain before the next release, so they leave the next step's work;
+  sending, waits left out; ``work_cpu_ms``: the same with the step and packing on the thread's
+  CPU clock, so time the process was preempted there is not counted (the lateness figures show
+  that; reception and sending stay on the wall clock: reading the CPU clock is a system call,
+  about a microsecond, and one around every look at the buses cost more than it measured);
+  ``idle_work_ms``: a node with ``idle(t)`` (the firmware) runs its slow tasks there, after a
+  step's burst when at least ``IDLE_MARGIN_S`` remain before the next release, so they leave
+  the next step's work;
 - ``tx_lateness_ms``: first frame of a burst handed to the interface minus its output instant
   (for ``budget`` = 0: minus the release);
 - ``overruns`` (skipped steps plus steps still busy at the next release), ``skipped`` (with
@@ -291,7 +294,7 @@ TIMELINE_COLUMNS = (
     "tx_end",  # wall time after the last frame of the burst, after the start
     "frames",  # frames the step returned
     "work",  # the step's own work: its frames' reception and delivery, step, packing, sending
-    "work_cpu",  # the same on the thread's CPU clock (time preempted by others left out)
+    "work_cpu",  # the same, step and packing on the thread's CPU clock (preemption left out)
     "idle_work",  # the node's idle() after the burst: work done in the slack (NaN: none)
 )
 
@@ -380,7 +383,6 @@ class RealtimeRunner:
         # direct socket I/O where the interface allows it (dbc.bus.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
-        self._rx_cpu = 0
         self._order: dict[tuple[int, bool], float] = {}
         self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
         self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
@@ -529,7 +531,7 @@ class RealtimeRunner:
             elif timeout > 0.0:
                 with contextlib.suppress(InterruptedError, OSError, ValueError):
                     select.select([], [], [], timeout)
-            w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            w0 = time.perf_counter_ns()  # the wall clock only: the CPU clock is a system call
             got = self._got
             sources = 0
             for fd in ready:
@@ -570,10 +572,8 @@ class RealtimeRunner:
                     self._deliver(name, msg)
                 got.clear()
                 self._rx_wall += time.perf_counter_ns() - w0
-                self._rx_cpu += time.thread_time_ns() - c0
             elif polled:
                 self._rx_wall += time.perf_counter_ns() - w0  # looking costs, too
-                self._rx_cpu += time.thread_time_ns() - c0
             timeout = 0.0
         if self._threaded:
             end = self.clock() + max(timeout, 0.0)
@@ -594,11 +594,14 @@ class RealtimeRunner:
         right after it, as the step's reception work, with everything else that arrived."""
         clock = self.clock
         guard = spin + RX_GUARD_S
+        # Only polled buses (ehpv_shm): nothing wakes the wait, and each frame carries its
+        # stamp, so it sleeps to the spin and the frames are read after the instant.
+        looks = bool(self._fds or self._threaded)
         while True:
             remaining = deadline - clock()
             if remaining <= spin or self._stop:
                 break
-            if remaining <= guard:
+            if remaining <= guard or not looks:
                 with contextlib.suppress(InterruptedError, OSError, ValueError):
                     select.select([], [], [], remaining - spin)
                 continue
@@ -668,12 +671,12 @@ class RealtimeRunner:
                     longest_skip = max(longest_skip, missed)
                     k += missed
                     continue
-                s0, cpu0 = clock(), thread_ns()
+                cpu0 = thread_ns()  # before the wall stamp: its system call is not the step's
+                s0 = clock()
                 frames = node.step(t_k)
                 c_end = clock()
                 tx0 = tx1 = math.nan
                 w_tx = 0.0
-                c_tx = 0
                 if frames:
                     if len(frames) > 1:
                         frames = sorted(frames, key=cycle)  # 1 ms frames lead the burst
@@ -686,12 +689,11 @@ class RealtimeRunner:
                                 tx_late += 1
                             else:
                                 self._wait_until(due, spin_out)
-                        e_cpu = thread_ns()
                         tx0 = clock()
                         sent = [self._emit(it) for it in items]
                         tx1 = clock()
                         self._logged(items, sent)
-                        w_tx, c_tx = clock() - tx0, thread_ns() - e_cpu
+                        w_tx = clock() - tx0
                         tx0 -= due
                 else:
                     p_end, cpu1 = c_end, thread_ns()
@@ -707,8 +709,11 @@ class RealtimeRunner:
                     w_idle = clock() - i0
                 # the frames handled since the last step are this step's reception work
                 work = self._rx_wall * 1e-9 + (p_end - s0) + w_tx
-                work_cpu = (self._rx_cpu + (cpu1 - cpu0) + c_tx) * 1e-9
-                self._rx_wall = self._rx_cpu = 0
+                # the step and packing on the CPU clock (preemption left out), reception and
+                # sending on the wall clock: two system calls a step, not one per look at the
+                # buses (a microsecond each here, more than some of what they measured)
+                work_cpu = self._rx_wall * 1e-9 + (cpu1 - cpu0) * 1e-9 + w_tx
+                self._rx_wall = 0
                 if steps < n_max:
                     nf = len(frames) if frames else 0
                     tl[steps] = (
