@@ -259,7 +259,8 @@ class ShmBus(can.BusABC):
 
     ``channel``: the channel's name (letters, digits, ``_.-``). ``receive_own_messages``: also
     receive what this bus sent (python-can's meaning). ``poll_interval`` [s]: how often a
-    blocking :meth:`recv` looks for frames (there is no file descriptor to wait on).
+    blocking :meth:`recv` looks for frames while they come (there is no file descriptor to
+    wait on; on a quiet channel the looks thin out to one in 20 intervals).
     """
 
     def __init__(
@@ -283,6 +284,7 @@ class ShmBus(can.BusABC):
         self.channel = str(channel)
         self._own = bool(receive_own_messages)
         self.poll_interval = float(poll_interval)
+        self._nap = self.poll_interval
         self.lost = 0  # frames overwritten before this bus read them (counted, never silent)
         self._rx: collections.deque[can.Message] = collections.deque()
         self._slot = -1
@@ -445,6 +447,10 @@ class ShmBus(can.BusABC):
             raise can.CanOperationError(str(exc)) from None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        # No descriptor to wait on: look, sleep, look again; the sleep doubles while the
+        # channel is quiet, up to 20 poll intervals (an idle logger then costs a few tenths of
+        # a percent of a CPU, not a few percent), and is the poll interval again once frames
+        # come. The frames keep their senders' stamps, so a later look loses no time.
         if self._closed:
             raise can.CanOperationError("ehpv_shm: bus is shut down")
         end = None if timeout is None else time.monotonic() + timeout
@@ -453,14 +459,16 @@ class ShmBus(can.BusABC):
             if not rx:
                 self.read(rx.append)
             if rx:
+                self._nap = self.poll_interval
                 return rx.popleft(), False
+            nap = self._nap
+            self._nap = min(2.0 * nap, 20.0 * self.poll_interval)
             if end is not None:
                 left = end - time.monotonic()
                 if left <= 0:
                     return None, False
-                time.sleep(min(self.poll_interval, left))
-            else:
-                time.sleep(self.poll_interval)
+                nap = min(nap, left)
+            time.sleep(nap)
 
     def shutdown(self) -> None:
         """Leave the channel (the last bus on it removes its file)."""

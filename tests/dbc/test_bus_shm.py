@@ -225,8 +225,14 @@ def test_python_can_logger_records_a_channel(tmp_path):
         time.sleep(0.5)
     finally:
         logger.send_signal(signal.SIGINT)
-        text, _ = logger.communicate(timeout=20)
+        try:
+            text, _ = logger.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            logger.kill()  # never left running
+            text, _ = logger.communicate(timeout=10)
+            text = f"python-can's logger did not stop on SIGINT within 20 s\n{text}"
         tx.shutdown()
+    assert logger.returncode == 0, text
     lines = [ln for ln in out.read_text().splitlines() if " Rx " in ln]
     assert len(lines) == 10, text
     assert "200" in lines[0] and "209" in lines[-1]
