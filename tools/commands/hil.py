@@ -44,11 +44,20 @@ def _bus_options(f):
         click.option(
             "--interface",
             default=None,
-            help="python-can interface for both buses: udp_multicast (default without kernel "
-            "CAN), socketcan, virtual, pcan, kvaser, gs_usb, slcan, vector, ...",
+            help="python-can interface for both buses: socketcan (default where vcan0/vcan1 "
+            "exist), ehpv_shm (default without them: this host's processes in shared memory), "
+            "udp_multicast, virtual, pcan, kvaser, gs_usb, slcan, vector, ...",
         ),
-        click.option("--tractor-channel", default=None, help="channel of the tractor bus"),
-        click.option("--io-channel", default=None, help="channel of the steering I/O bus"),
+        click.option(
+            "--tractor-channel",
+            default=None,
+            help="channel of the tractor bus [hil run, ehpv_shm or udp_multicast: its own]",
+        ),
+        click.option(
+            "--io-channel",
+            default=None,
+            help="channel of the steering I/O bus [hil run: as --tractor-channel]",
+        ),
         click.option(
             "--tractor-port",
             type=int,

@@ -13,7 +13,9 @@ from tools.hil.monitor import monitor_buses, monitor_log
 
 
 @click.command("monitor")
-@click.option("--interface", default=None, help="python-can interface (default: vcan or udp)")
+@click.option(
+    "--interface", default=None, help="python-can interface (default: vcan, else ehpv_shm)"
+)
 @click.option("--tractor-channel", default=None, help="channel of the tractor bus")
 @click.option("--io-channel", default=None, help="channel of the steering I/O bus")
 @click.option(
