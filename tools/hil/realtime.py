@@ -594,14 +594,11 @@ class RealtimeRunner:
         right after it, as the step's reception work, with everything else that arrived."""
         clock = self.clock
         guard = spin + RX_GUARD_S
-        # Only polled buses (ehpv_shm): nothing wakes the wait, and each frame carries its
-        # stamp, so it sleeps to the spin and the frames are read after the instant.
-        looks = bool(self._fds or self._threaded)
         while True:
             remaining = deadline - clock()
             if remaining <= spin or self._stop:
                 break
-            if remaining <= guard or not looks:
+            if remaining <= guard:
                 with contextlib.suppress(InterruptedError, OSError, ValueError):
                     select.select([], [], [], remaining - spin)
                 continue
