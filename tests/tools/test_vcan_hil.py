@@ -137,8 +137,67 @@ def _say(request, line: str) -> None:
         tr.write_line(line)
 
 
+PAPER_ATTEMPTS = 3
+STEP_S = 1e-3  # both nodes' base period [simulated s]
+
+
+def _paper_attempt(scale: float, d: Path) -> dict:
+    dump = _candump(d / "candump.log")
+    try:
+        return hil.run_hil(
+            SCENARIO,
+            hil_buses.bus_specs("socketcan"),
+            duration=None,
+            time_scale=scale,
+            log_dir=d,
+            log_roles=("firmware",),
+            startup_s=STARTUP_S,
+        )
+    finally:
+        _stop(dump)
+
+
+def _disturbance(doc: dict, fw_log: Path, scale: float) -> dict:
+    """What the guest did to a run that faulted: the firmware's input gaps beyond their DBC
+    timeouts (as the kernel stamped the frames it received), and the steps each node skipped
+    at once where that span reaches the shortest of those timeouts. Empty: nothing explains
+    the fault but the firmware."""
+    shortest = min(
+        m.timeout
+        for c in _codecs().values()
+        for m in c.db.messages
+        if m.timeout is not None and m.timeout > 0
+    )
+    stalls = {
+        n: doc["nodes"][n]["longest_skip"]
+        for n in ("plant", "firmware")
+        if doc["nodes"][n]["longest_skip"] * STEP_S >= shortest
+    }
+    gaps = _input_gaps(fw_log, scale)
+    return ({"input_gaps_s": gaps} if gaps else {}) | ({"longest_skip": stalls} if stalls else {})
+
+
+def _failed_safe(fw_log: Path) -> bool:
+    out = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+    decoded, _ = _decode_all(out)
+    last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
+    last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
+    return last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0
+
+
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory, request):
+    """The paper case over vcan, at the scale the guest's preflight allows.
+
+    The guest's vCPUs are host threads: a busy host stops one for tens of milliseconds now and
+    then, longer than the LVDT timeout at the guest's scale (5 ms simulated is about 45 ms of
+    wall time at 0.11), and the firmware then rightly faults (LVDT_TIMEOUT, seen in a CI run
+    after passes at 0.12 and 0.14). A run that faulted counts as disturbed only where the run's
+    own records show it (:func:`_disturbance`: input gaps beyond their timeouts, or a node that
+    skipped that long at once) and the firmware failed safe; it is said in the log and run again
+    at half the scale, at most ``PAPER_ATTEMPTS`` times in all and never below ``MIN_SCALE``. A
+    fault that nothing in the records explains, or one in every attempt, fails the test.
+    """
     scale, pre = _choose_scale()
     fig = None
     if pre is not None:
@@ -154,21 +213,25 @@ def paper_run(tmp_path_factory, request):
             f"this guest holds time scale {scale} < the declared minimum {MIN_SCALE} "
             f"(preflight {fig})"
         )
-    d = tmp_path_factory.mktemp("paper")
-    dump = _candump(d / "candump.log")
-    try:
-        doc = hil.run_hil(
-            SCENARIO,
-            hil_buses.bus_specs("socketcan"),
-            duration=None,
-            time_scale=scale,
-            log_dir=d,
-            log_roles=("firmware",),
-            startup_s=STARTUP_S,
-        )
-    finally:
-        _stop(dump)
-    return doc, d
+    seen: list[dict] = []
+    for i in range(PAPER_ATTEMPTS):
+        d = tmp_path_factory.mktemp(f"paper{i}")
+        doc = _paper_attempt(scale, d)
+        fault = doc["result"]["firmware"]["fault"]
+        if fault is None:
+            if seen:
+                _say(request, f"ehpv vcan paper case: attempt {i + 1} at {scale} after {seen}")
+            doc["earlier_attempts"] = seen
+            return doc, d
+        why = _disturbance(doc, d / "firmware.log", scale)
+        assert why, ("a fault the run's records do not explain", fault, doc)
+        assert _failed_safe(d / "firmware.log"), ("faulted and did not fail safe", fault)
+        seen.append({"time_scale": scale, "fault": fault} | why)
+        _say(request, f"ehpv vcan paper case: attempt {i + 1} disturbed {seen[-1]}")
+        scale = float(f"{scale / 2:.2g}")
+        if scale < MIN_SCALE:
+            break
+    pytest.fail(f"the paper case faulted in every run over vcan: {seen}")
 
 
 def test_paper_case_completes_over_vcan(paper_run):
