@@ -400,9 +400,12 @@ class ShmBus(can.BusABC):
         if self._own:
             self._rx.append(_message(ts, cid, n, data, self.channel, False))
 
-    def read(self, sink: Callable[[can.Message], None], limit: int = 256) -> int:
+    def read(
+        self, sink: Callable[[can.Message], None], limit: int = 256, channel: str | None = None
+    ) -> int:
         """Hand every frame waiting from the other senders (at most ``limit``) to ``sink``,
-        in each sender's order; how many. ``OSError`` once the bus is shut down."""
+        in each sender's order, labelled ``channel`` (default: this bus's); how many.
+        ``OSError`` once the bus is shut down."""
         if self._closed:
             raise OSError(errno.EBADF, "ehpv_shm: bus is shut down")
         mm = self._ch.mm
@@ -412,7 +415,7 @@ class ShmBus(can.BusABC):
         unpack = _SLOT.unpack_from
         seq_at = _Q.unpack_from
         size = _SLOT.size
-        chan = self.channel
+        chan = self.channel if channel is None else channel
         for r in self._readers:
             i, k, base = r
             while got < limit:
@@ -528,16 +531,12 @@ class ShmWire(Wire):
 
     def recv(self, sink: Callable[[can.Message], None], limit: int = 256) -> int:
         rx = self.bus._rx
+        chan = self.channel
         n = 0
         while rx and n < limit:  # frames python-can's recv took but did not hand out
-            sink(rx.popleft())
-            n += 1
-        if self.channel is not None and self.channel != self.bus.channel:
-            chan = self.channel
-
-            def relabel(msg: can.Message) -> None:
+            msg = rx.popleft()
+            if chan is not None:
                 msg.channel = chan
-                sink(msg)
-
-            return n + self.bus.read(relabel, limit - n)
-        return n + self.bus.read(sink, limit - n)
+            sink(msg)
+            n += 1
+        return n + self.bus.read(sink, limit - n, chan)
