@@ -77,11 +77,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     wires = {}
     for t, rs in by_transport.items():
         for role, r in rs.items():
-            for n, b in r.buses.items():
-                if t == "udp":
-                    r._fds[b.fileno()] = n
-                else:
-                    r._polled.append(n)
+            r.sort_buses()  # udp: the select set; shm: looked at (as in a run)
             wires[(t, role)] = dict(r._wires)
             r._t0 = time.monotonic()
             r._epoch = time.time()

@@ -130,12 +130,10 @@ def step_work(
         other = RealtimeRunner(_Null(node.period), pbuses)
         for r in (mine, other):
             for n, b in r.buses.items():
-                if getattr(r._wires[n], "polled", False):
-                    r._polled.append(n)  # an ehpv_shm bus: looked at, as in a run
-                    continue
-                r._fds[b.fileno()] = n  # the runner's select set, as in a run
                 if isinstance(b, _PairBus):
                     r._wires[n] = SocketcanWire(b, n)
+            if r.sort_buses():  # read as in a run: select set, looked at (ehpv_shm)
+                raise ConfigError(f"preflight: {interface} buses need a notifier thread")
         mine._t0 = other._t0 = time.monotonic()
         mine._epoch = other._epoch = time.time()
         pc = time.perf_counter

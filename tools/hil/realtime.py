@@ -389,6 +389,28 @@ class RealtimeRunner:
         self.timeline = np.zeros((0, len(TIMELINE_COLUMNS)))
 
     # ------------------------------------------------------------------ control
+    def sort_buses(self) -> list[str]:
+        """Sort the buses by how the loop reads them, and return the names of those that need
+        a python-can ``Notifier`` thread (the caller starts it).
+
+        A bus with a file descriptor is in the loop's ``select`` set (``_fds``); one without
+        whose direct path is looked at (``polled``: ``ehpv_shm``) is read at every look
+        (``_polled``); any other is read by a notifier thread into the queue (``_threaded``).
+        The one place this is decided: :meth:`run`, the preflight and ``bench hil-steps``
+        call it so that they measure the loop as it runs. Sorting again starts afresh."""
+        self._fds.clear()
+        self._polled.clear()
+        self._threaded.clear()
+        for name, bus in self.buses.items():
+            fd = _fileno(bus)
+            if fd is not None:
+                self._fds[fd] = name
+            elif getattr(self._wires[name], "polled", False):
+                self._polled.append(name)
+            else:
+                self._threaded.append(name)
+        return list(self._threaded)
+
     def request_stop(self, why: str = "stop") -> None:
         """End the loop at its next iteration (async-signal safe: sets one attribute)."""
         self._stop = why
@@ -619,16 +641,10 @@ class RealtimeRunner:
         spin_out = self.spin_s
         n_max = int(duration / period) + 2
         tl = np.full((n_max, len(TIMELINE_COLUMNS)), np.nan)
-        notifiers = []
-        for name, bus in self.buses.items():
-            fd = _fileno(bus)
-            if fd is not None:
-                self._fds[fd] = name
-            elif getattr(self._wires[name], "polled", False):
-                self._polled.append(name)
-            else:
-                self._threaded.append(name)
-                notifiers.append(can.Notifier(bus, [Inbox(name, self._q)], timeout=0.02))
+        notifiers = [
+            can.Notifier(self.buses[name], [Inbox(name, self._q)], timeout=0.02)
+            for name in self.sort_buses()
+        ]
         gc_was = gc.isenabled()
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (nodes allocate no cycles per step)
