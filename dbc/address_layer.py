@@ -58,9 +58,10 @@ from dbc.transport import (
     pgn_of,
 )
 
-#: PDU formats the layer itself handles on reception.
-NM_PF = frozenset({PGN_REQUEST >> 8, PGN_ADDRESS_CLAIMED >> 8, PGN_TP_CM >> 8, PGN_TP_DT >> 8,
-                   PGN_ACK >> 8, PGN_DM13 >> 8})  # fmt: skip
+#: Parameter groups the layer itself handles on reception (network management, requests,
+#: transport protocol, DM13), and their PDU formats.
+NM_PGNS = (PGN_REQUEST, PGN_ADDRESS_CLAIMED, PGN_TP_CM, PGN_TP_DT, PGN_ACK, PGN_DM13)
+NM_PF = frozenset(pgn >> 8 for pgn in NM_PGNS)
 _INF = float("inf")
 
 

@@ -20,21 +20,19 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from dbc.address_claim import PGN_ADDRESS_CLAIMED, Name
-from dbc.address_layer import J1939Layer
-from dbc.dm13 import PGN_DM13
+from dbc.address_layer import NM_PGNS, J1939Layer
 from dbc.fast_packet import PGN_GNSS_POSITION_DATA
 from dbc.requests import (
-    PGN_ACK,
     PGN_COMPONENT_ID,
-    PGN_REQUEST,
     PGN_SOFTWARE_ID,
     component_identification,
     software_identification,
 )
-from dbc.transport import GLOBAL, PGN_TP_CM, PGN_TP_DT
+from dbc.transport import GLOBAL
 
 SOFTWARE_VERSION = "ehpv-firmware_sim 0.1.0"
-_PDU1_NM = (PGN_REQUEST, PGN_TP_CM, PGN_TP_DT, PGN_ACK, PGN_DM13)
+# the layer's own groups, to this node or to all (Address Claimed: to all only, below)
+_PDU1_NM = tuple(pgn for pgn in NM_PGNS if pgn != PGN_ADDRESS_CLAIMED)
 TP_RX_BUFFER = 1785  # bytes: one message of the largest size
 
 
