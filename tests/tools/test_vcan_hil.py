@@ -423,12 +423,7 @@ def _undisturbed_replay(paper_run, tmp_path, request):
                     request, f"ehpv canplayer replay: attempt {i + 1} without a fault after {seen}"
                 )
             return got
-        # it faulted: it must have failed safe
-        out = [f for f in can.LogReader(str(got[3])) if not f.is_rx]
-        decoded, _ = _decode_all(out)
-        last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
-        last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
-        assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0, fw["fault"]
+        assert _failed_safe(got[3]), fw["fault"]  # it faulted: it must have failed safe
         seen.append(
             {
                 "fault": fw["fault"],
@@ -496,6 +491,4 @@ def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, t
             assert state in (1, 2), "cut-off commanded open outside READY/ENGAGED"
         elif dd.name == "SolenoidDrive":
             assert -1.0 <= dd["Drive"] <= 1.0
-    last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
-    last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
-    assert last_cut["CutoffOpen"] == 0 and last_drive["Drive"] == 0.0
+    assert _failed_safe(fw_log)
