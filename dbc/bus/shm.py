@@ -28,10 +28,10 @@ tools join a channel as they join any bus (``python -m can.logger -i ehpv_shm -c
 
 Layout of a channel file (little-endian, the machine's own): a 4096-byte header (magic, version,
 sizes, a generation counter bumped whenever a sender joins or leaves), a table of ``WRITERS``
-sender entries (frames written, the count at which the present sender took the entry, claims,
-pid, active), then one ring of ``RING`` slots per entry. A slot is the frame number + 1, the time
-stamp, the identifier with the SocketCAN flags (``CAN_EFF_FLAG``, ``CAN_RTR_FLAG``,
-``CAN_ERR_FLAG``), the length and 8 data bytes. The writer clears the slot's number, writes the
+sender entries (frames written, a reserved word kept at 0, claims, pid, active), then one ring
+of ``RING`` slots per entry. A slot is the frame number + 1, the time stamp, the identifier with
+the SocketCAN flags (``CAN_EFF_FLAG``, ``CAN_RTR_FLAG``, ``CAN_ERR_FLAG``), the length and 8 data
+bytes. The writer clears the slot's number, writes the
 rest, then the number (a sequence lock); a reader reads the slot, then its number again, and
 takes it only when both reads give the frame it expects, so a slot being overwritten is never
 read as a frame. This needs stores, and loads, to become visible in program order, as on x86-64,
@@ -72,7 +72,7 @@ RING = 8192  # frames a receiver may fall behind one sender (about 3 s of the io
 HEADER = 4096
 _HDR = struct.Struct("<8sIIIIQ")  # magic, version, writers, ring, slot size, generation
 _GEN_AT = 24
-_ENTRY = struct.Struct("<QQIIII")  # written, start, claims, pid, active, pad
+_ENTRY = struct.Struct("<QQIIII")  # written, reserved (0), claims, pid, active, pad
 _ENTRY_AT = 64
 _SLOT = struct.Struct("<QdIB3x8s")  # frame number + 1, stamp, id | flags, len, data
 _SLOT_BODY = struct.Struct("<dIB3x8s")  # the slot after its number
@@ -316,8 +316,8 @@ class ShmBus(can.BusABC):
                     fcntl.lockf(ch.fd, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, _LOCK_AT + i)
                 except OSError:
                     continue
-                written, _start, claims, _pid, _act, _ = ch.entry(i)
-                ch.set_entry(i, written, written, claims + 1, os.getpid(), 1, 0)
+                written, _res, claims, _pid, _act, _ = ch.entry(i)
+                ch.set_entry(i, written, 0, claims + 1, os.getpid(), 1, 0)
                 ch.bump()
                 ch.mine |= 1 << i
                 self._slot = i
@@ -332,8 +332,8 @@ class ShmBus(can.BusABC):
         if i < 0:
             return
         with ch.table_lock():
-            written, start, claims, pid, _act, _ = ch.entry(i)
-            ch.set_entry(i, written, start, claims, pid, 0, 0)
+            written, _res, claims, pid, _act, _ = ch.entry(i)
+            ch.set_entry(i, written, 0, claims, pid, 0, 0)
             ch.bump()
             ch.mine &= ~(1 << i)
             fcntl.lockf(ch.fd, fcntl.LOCK_UN, 1, _LOCK_AT + i)
@@ -353,7 +353,7 @@ class ShmBus(can.BusABC):
         nxt: dict[int, int] = {}
         seen = self._seen
         for i in range(WRITERS):
-            written, _start, _claims, _pid, active, _ = ch.entry(i)
+            written, _res, _claims, _pid, active, _ = ch.entry(i)
             if i != self._slot:  # its own frames: in its queue when asked for (write)
                 n = self._next.get(i)
                 if n is None:
