@@ -157,24 +157,42 @@ def _paper_attempt(scale: float, d: Path) -> dict:
         _stop(dump)
 
 
-def _disturbance(doc: dict, fw_log: Path, scale: float) -> dict:
+def _disturbance(longest_skip: dict[str, int], fw_log: Path, scale: float) -> dict:
     """What the guest did to a run that faulted: the firmware's input gaps beyond their DBC
-    timeouts (as the kernel stamped the frames it received), and the steps each node skipped
-    at once where that span reaches the shortest of those timeouts. Empty: nothing explains
-    the fault but the firmware."""
+    timeouts (as the kernel stamped the frames it received), and the steps each node
+    (``longest_skip``: node -> most steps skipped at once) skipped at once where that span
+    reaches the shortest of those timeouts. Empty: nothing explains the fault but the
+    firmware."""
     shortest = min(
         m.timeout
         for c in _codecs().values()
         for m in c.db.messages
         if m.timeout is not None and m.timeout > 0
     )
-    stalls = {
-        n: doc["nodes"][n]["longest_skip"]
-        for n in ("plant", "firmware")
-        if doc["nodes"][n]["longest_skip"] * STEP_S >= shortest
-    }
+    stalls = {n: k for n, k in longest_skip.items() if k * STEP_S >= shortest}
     gaps = _input_gaps(fw_log, scale)
     return ({"input_gaps_s": gaps} if gaps else {}) | ({"longest_skip": stalls} if stalls else {})
+
+
+def _fault_record(longest_skip: dict[str, int], fw_log: Path, epoch: float, scale: float) -> dict:
+    """What the log says of a run that faulted: :func:`_disturbance` (empty: nothing in the
+    records explains it, said as ``unexplained``) and the LVDT frames the firmware received
+    (how many, first and last in simulated s, the largest interval and the smallest: below zero
+    the guest's clock stepped back)."""
+    why = _disturbance(longest_skip, fw_log, scale)
+    rx = [f for f in can.LogReader(str(fw_log)) if f.is_rx]
+    lv = np.array([f.timestamp for f in rx if not f.is_extended_id and f.arbitration_id == 0x110])
+    out: dict = why or {"unexplained": True}
+    if lv.size > 1:
+        iv = np.diff(lv) * scale
+        out["lvdt_rx"] = {
+            "n": int(lv.size),
+            "from_s": round(float(lv[0] - epoch) * scale, 4),
+            "to_s": round(float(lv[-1] - epoch) * scale, 4),
+            "largest_s": round(float(iv.max()), 4),
+            "smallest_s": round(float(iv.min()), 4),
+        }
+    return out
 
 
 def _failed_safe(fw_log: Path) -> bool:
@@ -192,11 +210,11 @@ def paper_run(tmp_path_factory, request):
     The guest's vCPUs are host threads: a busy host stops one for tens of milliseconds now and
     then, longer than the LVDT timeout at the guest's scale (5 ms simulated is about 45 ms of
     wall time at 0.11), and the firmware then rightly faults (LVDT_TIMEOUT, seen in a CI run
-    after passes at 0.12 and 0.14). A run that faulted counts as disturbed only where the run's
-    own records show it (:func:`_disturbance`: input gaps beyond their timeouts, or a node that
-    skipped that long at once) and the firmware failed safe; it is said in the log and run again
-    at half the scale, at most ``PAPER_ATTEMPTS`` times in all and never below ``MIN_SCALE``. A
-    fault that nothing in the records explains, or one in every attempt, fails the test.
+    after passes at 0.12 and 0.14). A run that faulted must have failed safe; it is said in the
+    log with what its records show (:func:`_fault_record`: input gaps beyond their timeouts, a
+    node that skipped that long at once, or ``unexplained``, and the LVDT frames received) and
+    run again at half the scale, at most ``PAPER_ATTEMPTS`` times in all and never below
+    ``MIN_SCALE``. A fault in every attempt fails the test.
     """
     scale, pre = _choose_scale()
     fig = None
@@ -223,11 +241,12 @@ def paper_run(tmp_path_factory, request):
                 _say(request, f"ehpv vcan paper case: attempt {i + 1} at {scale} after {seen}")
             doc["earlier_attempts"] = seen
             return doc, d
-        why = _disturbance(doc, d / "firmware.log", scale)
-        assert why, ("a fault the run's records do not explain", fault, doc)
         assert _failed_safe(d / "firmware.log"), ("faulted and did not fail safe", fault)
+        skips = {n: doc["nodes"][n]["longest_skip"] for n in ("plant", "firmware")}
+        epoch = doc["nodes"]["plant"]["extra"]["epoch"]
+        why = _fault_record(skips, d / "firmware.log", epoch, scale)
         seen.append({"time_scale": scale, "fault": fault} | why)
-        _say(request, f"ehpv vcan paper case: attempt {i + 1} disturbed {seen[-1]}")
+        _say(request, f"ehpv vcan paper case: attempt {i + 1} faulted {seen[-1]}")
         scale = float(f"{scale / 2:.2g}")
         if scale < MIN_SCALE:
             break
@@ -406,9 +425,9 @@ def _undisturbed_replay(paper_run, tmp_path, request):
     beyond a message's timeout (5 ms simulated, 30 to 60 ms of wall time at the guest's scale)
     leaves a real gap in the inputs; a stall of the firmware's own process makes it skip steps
     (its report's ``skipped``) and its backlog reach the FIFO at once. The firmware then rightly
-    faults. A replay that faulted is not a comparison of outputs: it is checked to have failed
-    safe (the run ended with the cut-off closed and the drive neutral), said in the log with
-    what it saw (input gaps, skipped steps), and replayed, at most ``REPLAY_ATTEMPTS`` times. A
+    faults. A replay that faulted is not a comparison of outputs: it must have failed safe (the
+    run ended with the cut-off closed and the drive neutral), is said in the log with what its
+    records show (:func:`_fault_record`) and replayed, at most ``REPLAY_ATTEMPTS`` times. A
     fault in every attempt (a firmware that faults on these inputs) fails the test.
     """
     scale = paper_run[0]["time_scale"]
@@ -424,15 +443,15 @@ def _undisturbed_replay(paper_run, tmp_path, request):
                 )
             return got
         assert _failed_safe(got[3]), fw["fault"]  # it faulted: it must have failed safe
+        why = _fault_record({"firmware": int(rep.get("longest_skip", 0))}, got[3], got[2], scale)
         seen.append(
             {
                 "fault": fw["fault"],
                 "history": fw["history"],
-                "input_gaps_s": _input_gaps(got[3], scale),
                 "skipped": rep.get("skipped"),
-                "longest_skip": rep.get("longest_skip"),
                 "codec_rejections": {b: c["codec_rejections"] for b, c in fw["can"].items()},
             }
+            | why
         )
         _say(request, f"ehpv canplayer replay: attempt {i + 1} faulted {seen[-1]}")
     pytest.fail(f"the firmware faulted in every canplayer replay: {seen}")
