@@ -161,15 +161,10 @@ def _disturbance(longest_skip: dict[str, int], fw_log: Path, scale: float) -> di
     """What the guest did to a run that faulted: the firmware's input gaps beyond their DBC
     timeouts (as the kernel stamped the frames it received), and the steps each node
     (``longest_skip``: node -> most steps skipped at once) skipped at once where that span
-    reaches the shortest of those timeouts. Empty: nothing explains the fault but the
-    firmware."""
-    shortest = min(
-        m.timeout
-        for c in _codecs().values()
-        for m in c.db.messages
-        if m.timeout is not None and m.timeout > 0
-    )
-    stalls = {n: k for n, k in longest_skip.items() if k * STEP_S >= shortest}
+    reaches the LVDT timeout (the shortest the firmware supervises). Empty: nothing in the
+    records explains the fault."""
+    lvdt_timeout = _codecs()[False].db.message("LVDT").timeout
+    stalls = {n: k for n, k in longest_skip.items() if k * STEP_S >= lvdt_timeout}
     gaps = _input_gaps(fw_log, scale)
     return ({"input_gaps_s": gaps} if gaps else {}) | ({"longest_skip": stalls} if stalls else {})
 
@@ -180,9 +175,11 @@ def _fault_record(longest_skip: dict[str, int], fw_log: Path, epoch: float, scal
     (how many, first and last in simulated s, the largest interval and the smallest: below zero
     the guest's clock stepped back)."""
     why = _disturbance(longest_skip, fw_log, scale)
-    rx = [f for f in can.LogReader(str(fw_log)) if f.is_rx]
+    frames = list(can.LogReader(str(fw_log)))
+    rx = [f for f in frames if f.is_rx]
     lv = np.array([f.timestamp for f in rx if not f.is_extended_id and f.arbitration_id == 0x110])
     out: dict = why or {"unexplained": True}
+    out["log_frames"] = {"rx": len(rx), "tx": len(frames) - len(rx), "lvdt_rx": int(lv.size)}
     if lv.size > 1:
         iv = np.diff(lv) * scale
         out["lvdt_rx"] = {
@@ -245,7 +242,13 @@ def paper_run(tmp_path_factory, request):
         skips = {n: doc["nodes"][n]["longest_skip"] for n in ("plant", "firmware")}
         epoch = doc["nodes"]["plant"]["extra"]["epoch"]
         why = _fault_record(skips, d / "firmware.log", epoch, scale)
-        seen.append({"time_scale": scale, "fault": fault} | why)
+        fw = doc["result"]["firmware"]
+        stopped = {n: doc["nodes"][n]["stopped_by"] for n in ("plant", "firmware")}
+        seen.append(
+            {"time_scale": scale, "fault": fault, "history": fw["history"], "stopped_by": stopped}
+            | {"skipped": {n: doc["nodes"][n]["skipped"] for n in ("plant", "firmware")}}
+            | why
+        )
         _say(request, f"ehpv vcan paper case: attempt {i + 1} faulted {seen[-1]}")
         scale = float(f"{scale / 2:.2g}")
         if scale < MIN_SCALE:
