@@ -321,7 +321,7 @@ class SocketcanWire(Wire):
                 ext,
                 bytearray(data[: min(dlc, 8)]),
                 self.channel,
-                not (flags & socket.MSG_DONTROUTE),
+                not (flags & socket.MSG_CONFIRM),  # sent on this very socket: not received
                 bool(cid & CAN_RTR_FLAG),
                 bool(cid & CAN_ERR_FLAG),
             )

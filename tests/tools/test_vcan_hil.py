@@ -257,7 +257,7 @@ def paper_run(tmp_path_factory, request):
 
 
 def test_paper_case_completes_over_vcan(paper_run):
-    doc, _ = paper_run
+    doc, d = paper_run
     scale = doc["time_scale"]
     res = doc["result"]
     fw = res["firmware"]
@@ -269,6 +269,11 @@ def test_paper_case_completes_over_vcan(paper_run):
     assert res["final_angle_deg"] == pytest.approx(38.0, abs=1.5), res
     assert res["max_power_w"] > 50.0
     assert scale >= MIN_SCALE
+    # the firmware's log holds what it received as received (every frame made on this host
+    # carries MSG_DONTROUTE on vcan, which python-can takes for "sent")
+    got = [f for f in can.LogReader(str(d / "firmware.log")) if f.is_rx]
+    assert sum(not f.is_extended_id and f.arbitration_id == 0x110 for f in got) > 4000
+    assert not any(_is_fw(f) for f in got)
     for node in ("plant", "firmware"):
         assert doc["nodes"][node]["buses"]["tractor"]["channel"] == "vcan0"
         assert doc["nodes"][node]["stopped_by"] == "duration"

@@ -525,6 +525,10 @@ class RealtimeRunner:
         t_rx = min(max(t_rx, self._last_rx.get(name, 0.0)), now)
         self._last_rx[name] = t_rx
         msg.channel = name
+        # Received, whoever made it: python-can's SocketCAN marks every frame made on this host
+        # as not received (MSG_DONTROUTE), and on vcan every frame is, so the node's log had
+        # each received frame as sent. Its own frames never get here (filter_own, the wires).
+        msg.is_rx = True
         self._count("rx")
         self.periods.add(msg, ts)
         if self.log is not None:
