@@ -157,7 +157,7 @@ def _paper_attempt(scale: float, d: Path) -> dict:
         _stop(dump)
 
 
-def _disturbance(longest_skip: dict[str, int], fw_log: Path, scale: float) -> dict:
+def _disturbance(longest_skip: dict[str, int], frames: list[can.Message], scale: float) -> dict:
     """What the guest did to a run that faulted: the firmware's input gaps beyond their DBC
     timeouts (as the kernel stamped the frames it received), and the steps each node
     (``longest_skip``: node -> most steps skipped at once) skipped at once where that span
@@ -165,17 +165,19 @@ def _disturbance(longest_skip: dict[str, int], fw_log: Path, scale: float) -> di
     records explains the fault."""
     lvdt_timeout = _codecs()[False].db.message("LVDT").timeout
     stalls = {n: k for n, k in longest_skip.items() if k * STEP_S >= lvdt_timeout}
-    gaps = _input_gaps(fw_log, scale)
+    gaps = _input_gaps(frames, scale)
     return ({"input_gaps_s": gaps} if gaps else {}) | ({"longest_skip": stalls} if stalls else {})
 
 
-def _fault_record(longest_skip: dict[str, int], fw_log: Path, epoch: float, scale: float) -> dict:
-    """What the log says of a run that faulted: :func:`_disturbance` (empty: nothing in the
+def _fault_record(
+    longest_skip: dict[str, int], frames: list[can.Message], epoch: float, scale: float
+) -> dict:
+    """What the firmware's log (its ``frames``) says of a run that faulted: :func:`_disturbance`
+    (empty: nothing in the
     records explains it, said as ``unexplained``) and the LVDT frames the firmware received
     (how many, first and last in simulated s, the largest interval and the smallest: below zero
     the guest's clock stepped back)."""
-    why = _disturbance(longest_skip, fw_log, scale)
-    frames = list(can.LogReader(str(fw_log)))
+    why = _disturbance(longest_skip, frames, scale)
     rx = [f for f in frames if f.is_rx]
     lv = np.array([f.timestamp for f in rx if not f.is_extended_id and f.arbitration_id == 0x110])
     out: dict = why or {"unexplained": True}
@@ -192,8 +194,15 @@ def _fault_record(longest_skip: dict[str, int], fw_log: Path, epoch: float, scal
     return out
 
 
-def _failed_safe(fw_log: Path) -> bool:
-    out = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+def _log(path: Path) -> list[can.Message]:
+    """Every frame of a node's log, read once for all the checks on it."""
+    return list(can.LogReader(str(path)))
+
+
+def _failed_safe(frames: list[can.Message]) -> bool:
+    """The run (its firmware's log ``frames``) ended with the cut-off commanded closed and the
+    drive neutral."""
+    out = [f for f in frames if not f.is_rx]
     decoded, _ = _decode_all(out)
     last_cut = [dd for _, dd in decoded if dd.name == "CutoffCommand"][-1]
     last_drive = [dd for _, dd in decoded if dd.name == "SolenoidDrive"][-1]
@@ -238,10 +247,11 @@ def paper_run(tmp_path_factory, request):
                 _say(request, f"ehpv vcan paper case: attempt {i + 1} at {scale} after {seen}")
             doc["earlier_attempts"] = seen
             return doc, d
-        assert _failed_safe(d / "firmware.log"), ("faulted and did not fail safe", fault)
+        frames = _log(d / "firmware.log")
+        assert _failed_safe(frames), ("faulted and did not fail safe", fault)
         skips = {n: doc["nodes"][n]["longest_skip"] for n in ("plant", "firmware")}
         epoch = doc["nodes"]["plant"]["extra"]["epoch"]
-        why = _fault_record(skips, d / "firmware.log", epoch, scale)
+        why = _fault_record(skips, frames, epoch, scale)
         fw = doc["result"]["firmware"]
         stopped = {n: doc["nodes"][n]["stopped_by"] for n in ("plant", "firmware")}
         seen.append(
@@ -404,10 +414,11 @@ def _above_firmware() -> list[str]:
     return cmd if ok else []
 
 
-def _input_gaps(fw_log: Path, scale: float) -> dict[str, float]:
+def _input_gaps(frames: list[can.Message], scale: float) -> dict[str, float]:
     """Per received message with a DBC timeout, its longest gap where longer than the timeout,
-    in the frames the firmware received [simulated s]: where the machine held the player up."""
-    rx = [f for f in can.LogReader(str(fw_log)) if f.is_rx]
+    in the frames the firmware received (of its log's ``frames``) [simulated s]: where the
+    machine held the player up."""
+    rx = [f for f in frames if f.is_rx]
     decoded, codecs = _decode_all(rx)
     times: dict[str, list[float]] = {}
     for t, dd in decoded:
@@ -450,8 +461,9 @@ def _undisturbed_replay(paper_run, tmp_path, request):
                     request, f"ehpv canplayer replay: attempt {i + 1} without a fault after {seen}"
                 )
             return got
-        assert _failed_safe(got[3]), fw["fault"]  # it faulted: it must have failed safe
-        why = _fault_record({"firmware": int(rep.get("longest_skip", 0))}, got[3], got[2], scale)
+        frames = _log(got[3])
+        assert _failed_safe(frames), fw["fault"]  # it faulted: it must have failed safe
+        why = _fault_record({"firmware": int(rep.get("longest_skip", 0))}, frames, got[2], scale)
         seen.append(
             {
                 "fault": fw["fault"],
@@ -508,7 +520,8 @@ def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, t
     assert rep["extra"]["unknown_frames"] > 100
     # no unsafe command: the cut-off opens only while the firmware says ENGAGED, never in
     # FAULT, every drive within -1..1, and the run ends closed and neutral
-    out = [f for f in can.LogReader(str(fw_log)) if not f.is_rx]
+    frames = _log(fw_log)
+    out = [f for f in frames if not f.is_rx]
     decoded, _ = _decode_all(out)
     state = 0
     for _, dd in decoded:
@@ -518,4 +531,4 @@ def test_cangen_random_traffic_beside_a_run_is_survived_and_counted(paper_run, t
             assert state in (1, 2), "cut-off commanded open outside READY/ENGAGED"
         elif dd.name == "SolenoidDrive":
             assert -1.0 <= dd["Drive"] <= 1.0
-    assert _failed_safe(fw_log)
+    assert _failed_safe(frames)

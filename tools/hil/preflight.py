@@ -134,8 +134,8 @@ def step_work(
                     r._wires[n] = SocketcanWire(b, n)
             if r.sort_buses():  # read as in a run: select set, looked at (ehpv_shm)
                 raise ConfigError(f"preflight: {interface} buses need a notifier thread")
-        mine._t0 = other._t0 = time.monotonic()
-        mine._epoch = other._epoch = time.time()
+        mine.start_clock()
+        other.start_clock()
         pc = time.perf_counter
         out = np.zeros(steps)
         offset = float(getattr(node, "offset", 0.0) or 0.0)

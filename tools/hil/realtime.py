@@ -299,6 +299,17 @@ TIMELINE_COLUMNS = (
 )
 
 
+def _received(name: str, msg: can.Message) -> can.Message:
+    """A frame from python-can's ``recv`` as the node and the log take it: on the runner's bus
+    ``name``, and received. The direct wires (:mod:`dbc.bus.wire`) make their frames so; python-
+    can's SocketCAN marks every frame made on this host as not received (``MSG_DONTROUTE``),
+    and on vcan every frame is, so the log would have each received frame as sent. The node's
+    own frames never get here (``filter_own``)."""
+    msg.channel = name
+    msg.is_rx = True
+    return msg
+
+
 def _rx_time(item: tuple[str, can.Message | None]) -> float:
     msg = item[1]
     return (msg.timestamp or 0.0) if msg is not None else 0.0
@@ -410,6 +421,17 @@ class RealtimeRunner:
             else:
                 self._threaded.append(name)
         return list(self._threaded)
+
+    def start_clock(self) -> float:
+        """Set simulated t = 0 (at ``start_at`` [wall s] when given, else now) on this
+        runner's clock and on the wall clock the frames' reception stamps are on; the clock's
+        value of t = 0. :meth:`run` calls it, and so do the preflight and ``bench hil-steps``,
+        which step the node through the loop's own methods."""
+        clock = self.clock
+        self._t0 = clock() if self.start_at is None else clock() + (self.start_at - time.time())
+        self._epoch = time.time() + (self._t0 - clock())  # wall time of simulated t = 0
+        self._last_rx = {}
+        return self._t0
 
     def request_stop(self, why: str = "stop") -> None:
         """End the loop at its next iteration (async-signal safe: sets one attribute)."""
@@ -524,11 +546,6 @@ class RealtimeRunner:
         # time itself), never after now.
         t_rx = min(max(t_rx, self._last_rx.get(name, 0.0)), now)
         self._last_rx[name] = t_rx
-        msg.channel = name
-        # Received, whoever made it: python-can's SocketCAN marks every frame made on this host
-        # as not received (MSG_DONTROUTE), and on vcan every frame is, so the node's log had
-        # each received frame as sent. Its own frames never get here (filter_own, the wires).
-        msg.is_rx = True
         self._count("rx")
         self.periods.add(msg, ts)
         if self.log is not None:
@@ -579,7 +596,7 @@ class RealtimeRunner:
                         break
                     if msg is None:
                         break
-                    got.append((name, msg))
+                    got.append((name, _received(name, msg)))
             for name in polled:
                 try:
                     if self._wires[name].recv(self._sinks[name]):
@@ -609,7 +626,8 @@ class RealtimeRunner:
                     item = self._q.get(timeout=remaining) if remaining > 0 else self._q.get_nowait()
                 except queue.Empty:
                     return
-                self._deliver(*item)
+                name, msg = item
+                self._deliver(name, None if msg is None else _received(name, msg))
 
     def _wait_until(self, deadline: float, spin: float) -> None:
         """Receive until ``RX_GUARD_S`` + ``spin`` before ``deadline``, sleep to ``spin``
@@ -652,15 +670,8 @@ class RealtimeRunner:
         gc_was = gc.isenabled()
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (nodes allocate no cycles per step)
-        if self.start_at is not None:
-            self._t0 = clock() + (self.start_at - time.time())
-        else:
-            self._t0 = clock()
-        t0 = self._t0
-        wall0 = time.time()
-        epoch = wall0 + (t0 - clock())  # wall time of simulated t = 0
-        self._epoch = epoch
-        self._last_rx: dict[str, float] = {}
+        t0 = self.start_clock()
+        wall0, epoch = time.time(), self._epoch
         k = steps = overruns = skipped = tx_late = skip_events = longest_skip = 0
         t_k = 0.0
         last_t = 0.0
