@@ -290,6 +290,11 @@ class FirmwareNode:
             return out
         return out + frames if out else frames
 
+    def next_event(self) -> float:
+        """Simulated time [s] of the MCU's next scheduler event (a job's release or end): when
+        a real-time executor's wait should call :meth:`idle`."""
+        return self.mcu.next_time
+
     def idle(self, t: float) -> None:
         """Run the scheduler events up to ``t`` now, without sending (a real-time executor's
         idle time between steps). Their frames leave at the next :meth:`step`, as they would

@@ -252,3 +252,64 @@ def test_raise_pending_raises_a_swallowed_interrupt_once():
         interrupts.raise_pending()  # taken: not raised again
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+class _Jobs:
+    """A node with a scheduler: a job at 2.5 ms of every 5 ms (mid-period) and one at every
+    5 ms (at a release); records where each ran (``idle`` in the runner's wait, or ``step``) and
+    the runner's clock when an idle call started."""
+
+    name = "jobs"
+    period = 1e-3
+
+    def __init__(self, clock):
+        self.clock = clock
+        self.jobs = sorted(
+            [j * 5e-3 for j in range(1, 80)] + [j * 5e-3 + 2.5e-3 for j in range(80)]
+        )
+        self.ran: list[tuple[float, str, float]] = []  # (job time, where, arg)
+        self.idle_wall: list[float] = []
+
+    def next_event(self):
+        return self.jobs[0] if self.jobs else float("inf")
+
+    def _run(self, t, where):
+        while self.jobs and self.jobs[0] <= t:
+            self.ran.append((self.jobs.pop(0), where, t))
+
+    def idle(self, t):
+        self.idle_wall.append(self.clock())
+        self._run(t, "idle")
+
+    def step(self, t):
+        self._run(t, "step")
+        return []
+
+    def receive(self, msg, t):
+        pass
+
+
+def test_scheduler_jobs_run_in_the_wait_when_due_and_never_in_the_guard_before_a_release():
+    from tools.hil.realtime import IDLE_GUARD_S
+
+    clock = time.monotonic
+    node = _Jobs(clock)
+    with _bus("rt-jobs") as bus:
+        r = RealtimeRunner(node, {"tractor": bus})
+        rep = r.run(0.4)
+    assert rep.stopped_by == "duration" and rep.steps > 390
+    mid = [(j, w, t) for j, w, t in node.ran if round(j * 1e3 % 5, 6) == 2.5]
+    on_release = [w for j, w, _ in node.ran if round(j * 1e3 % 5, 6) == 0]
+    # a job due at a release is within the guard: the step runs it
+    assert on_release and set(on_release) == {"step"}
+    # a job due mid-period runs in the wait, never before its time (a late wake-up on a
+    # shared machine may leave one to the step)
+    in_idle = [(j, t) for j, w, t in mid if w == "idle"]
+    assert len(in_idle) >= 0.9 * len(mid), node.ran
+    assert all(t >= j for j, t in in_idle)
+    # no idle call starts within the guard before a release (t_k on the wall clock)
+    t0 = r._t0
+    for w in node.idle_wall:
+        to_next = (np.ceil((w - t0) / 1e-3 - 1e-9) * 1e-3) - (w - t0)
+        assert to_next >= IDLE_GUARD_S - 20e-6, (w - t0, to_next)
+    assert rep.idle_work_ms and rep.idle_work_ms["p99"] >= 0.0

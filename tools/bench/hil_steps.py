@@ -8,7 +8,9 @@ the thread's CPU clock (time the process is preempted does not count) and on the
 
 - ``rx``: ``select`` and reading every frame waiting, decoding it and handing it to the node;
 - ``step``: ``node.step``;
-- ``idle``: the firmware's slow tasks run after the output (``FirmwareNode.idle``; wire path);
+- ``idle``: the firmware's slow tasks' jobs due by ``IDLE_GUARD_S`` before its release, run
+  in the wait before it as a run does (:func:`tools.hil.realtime.idle_before_release`; wire
+  and shm paths);
 - ``pack``: building what goes on the socket; ``send``: the system calls.
 
 Three paths, taken in turn in blocks of 100 steps so that all see the same machine (the first
@@ -51,7 +53,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     from tools.hil import buses as hil_buses
     from tools.hil import nodes as hil_nodes
     from tools.hil import run as hil
-    from tools.hil.realtime import RealtimeRunner
+    from tools.hil.realtime import RealtimeRunner, idle_before_release
 
     sc = hil_nodes.load_hil_scenario("paper_1400_021_left", steps * 1e-3 + 0.01)
     hil.warm_up_plant(sc)
@@ -65,6 +67,7 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         for r in ("plant", "firmware")
     }
     budgets = {"plant": 0.5e-3, "firmware": 0.25e-3}
+    response = {"plant": 0.0, "firmware": hil_nodes.firmware_response_s(fn)}  # release: t - it
     by_transport = {
         t: {
             r: RealtimeRunner(
@@ -92,6 +95,9 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         node = r.node
         c0, w0 = tn(), pc()
         r._poll(0.0)
+        c5, w5 = tn(), pc()
+        if path != "python-can":  # the slow tasks' jobs run in the wait, as in a run
+            idle_before_release(node, t - response[role])
         c1, w1 = tn(), pc()
         frames = node.step(t)
         c2, w2 = tn(), pc()
@@ -100,24 +106,19 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         sent = [r._emit(it) for it in items]
         r._logged(items, sent)
         c4, w4 = tn(), pc()
-        if path != "python-can" and hasattr(node, "idle"):
-            node.idle(t + 0.25e-3)
-        c5, w5 = tn(), pc()
         if k < BLOCK:
             return  # the first block loads code and fills caches once: left out
         if path != "python-can":
             step_cpu[role].append((k, c2 - c1))
-        for key, a, b in (
-            ("rx", 0, 1),
-            ("step", 1, 2),
-            ("pack", 2, 3),
-            ("send", 3, 4),
-            ("idle", 4, 5),
-            ("total", 0, 4),
-        ):
-            cs, ws = (c0, c1, c2, c3, c4, c5), (w0, w1, w2, w3, w4, w5)
+        cs, ws = (c0, c5, c1, c2, c3, c4), (w0, w5, w1, w2, w3, w4)
+        for key, a, b in (("rx", 0, 1), ("idle", 1, 2), ("step", 2, 3), ("pack", 3, 4)):
             cpu[(role, path, key)].append(cs[b] - cs[a])
             wall[(role, path, key)].append(ws[b] - ws[a])
+        cpu[(role, path, "send")].append(c4 - c3)
+        wall[(role, path, "send")].append(w4 - w3)
+        # the step's own work: reception, step, packing, sending (the jobs of the wait apart)
+        cpu[(role, path, "total")].append(c4 - c0 - (c1 - c5))
+        wall[(role, path, "total")].append(w4 - w0 - (w1 - w5))
 
     try:
         last = None

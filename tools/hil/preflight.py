@@ -45,8 +45,14 @@ from dbc.bus.wire import SocketcanWire
 from dbc.errors import ConfigError
 from dbc.schedule import timetable
 from tools.hil.buses import bus_specs, per_run_channels
-from tools.hil.nodes import BUDGET_S, build_firmware_node, build_nodes, node_timing
-from tools.hil.realtime import RealtimeRunner
+from tools.hil.nodes import (
+    BUDGET_S,
+    build_firmware_node,
+    build_nodes,
+    firmware_response_s,
+    node_timing,
+)
+from tools.hil.realtime import RealtimeRunner, idle_before_release
 from tools.hil.rt_floor import floor_loop, normal_scheduling, quantiles_ms, scheduling_for
 from tools.hil.vcan_vm import in_vm
 
@@ -139,23 +145,26 @@ def step_work(
         pc = time.perf_counter
         out = np.zeros(steps)
         offset = float(getattr(node, "offset", 0.0) or 0.0)
+        release = offset - (firmware_response_s(node) if role == "firmware" else 0.0)
         for k in range(steps):
             for m in peer(k):
                 item = other._prepare(m)
                 if item is not None:
                     other._emit(item)
             time.sleep(PAUSE_S)
-            mine._rx_wall = 0
-            a = pc()
+            # as a run: what came is delivered, the slow tasks' jobs due run in the wait, and
+            # the reception belongs to the step's work (idle apart)
+            r0 = pc()
+            mine._poll(0.0)
+            rx = pc() - r0
+            idle_before_release(node, k * node.period + release)
+            a = pc() - rx
             mine._poll(0.0)
             frames = node.step(k * node.period + offset)
             items = [it for it in map(mine._prepare, frames or ()) if it is not None]
             for it in items:
                 mine._emit(it)
             out[k] = pc() - a
-            idle = getattr(node, "idle", None)
-            if idle is not None:  # the slow tasks, in the slack after the output (a run's way)
-                idle(k * node.period + offset + 0.25e-3)
             other._poll(0.0)  # the peer drains what this node sent
         return out[steps // 10 :], node  # the first steps load code and caches once
     finally:

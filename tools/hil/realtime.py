@@ -42,9 +42,11 @@ Figures (:class:`RealtimeReport`, ms are wall milliseconds):
   CPU clock, so time the process was preempted there is not counted (the lateness figures show
   that; reception and sending stay on the wall clock: reading the CPU clock is a system call,
   about a microsecond, and one around every look at the buses cost more than it measured);
-  ``idle_work_ms``: a node with ``idle(t)`` (the firmware) runs its slow tasks there, after a
-  step's burst when at least ``IDLE_MARGIN_S`` remain before the next release, so they leave
-  the next step's work;
+  ``idle_work_ms``: a node with ``idle(t)`` and ``next_event()`` (the firmware: its MCU's
+  scheduler) has its slow tasks' jobs run when they are due, in the wait between steps, as the
+  MCU runs a task when it is released (:meth:`RealtimeRunner._idle_until`): the wall time of
+  those run since the last step; what falls within ``IDLE_GUARD_S`` before a release stays in
+  the step;
 - ``tx_lateness_ms``: first frame of a burst handed to the interface minus its output instant
   (for ``budget`` = 0: minus the release);
 - ``overruns`` (skipped steps plus steps still busy at the next release), ``skipped`` (with
@@ -281,8 +283,23 @@ def _fileno(bus: can.BusABC) -> int | None:
     return fd if isinstance(fd, int) and fd >= 0 else None
 
 
-IDLE_MARGIN_S = 0.3e-3  # wall s an idle() call must leave before the next release
+# wall s before a release within which no idle() call starts: it would make the release late.
+# Above the firmware's costliest job cold (the 100 ms status, about 0.12 ms here) would keep
+# the 5 ms cut-off logic's end (0.15 ms of wall before the loop's release at time scale 1) in
+# the step; a job that starts before the guard ends before the release but in its rare worst.
+IDLE_GUARD_S = 0.12e-3
 RX_GUARD_S = 0.1e-3  # wall s before an instant in which no frame is handled
+
+
+def idle_before_release(node: Any, t_release: float) -> None:
+    """What a run's wait (:meth:`RealtimeRunner._idle_until`) does for ``node`` before its
+    release at simulated ``t_release`` [s] at time scale 1, for the benchmarks that step nodes
+    in lock-step: every scheduler job due up to ``IDLE_GUARD_S`` before it (none for a node
+    without ``idle`` and ``next_event``)."""
+    idle = getattr(node, "idle", None)
+    if idle is not None and getattr(node, "next_event", None) is not None:
+        idle(t_release - IDLE_GUARD_S)
+
 
 # Columns of :attr:`RealtimeRunner.timeline`, one row per step (s; wall s from the start).
 TIMELINE_COLUMNS = (
@@ -295,7 +312,7 @@ TIMELINE_COLUMNS = (
     "frames",  # frames the step returned
     "work",  # the step's own work: its frames' reception and delivery, step, packing, sending
     "work_cpu",  # the same, step and packing on the thread's CPU clock (preemption left out)
-    "idle_work",  # the node's idle() after the burst: work done in the slack (NaN: none)
+    "idle_work",  # the node's idle() jobs since the last step: work done in the wait (NaN: none)
 )
 
 
@@ -650,6 +667,32 @@ class RealtimeRunner:
         while clock() < deadline and not self._stop:
             pass
 
+    def _idle_until(
+        self, release: float, idle: Callable[[float], None], next_event: Callable[[], float]
+    ) -> None:
+        """Run the node's scheduler jobs as they fall due until ``IDLE_GUARD_S`` before
+        ``release`` (receiving meanwhile), as the MCU runs a task when it is released: the
+        firmware's 5, 10 and 100 ms tasks then leave the 1 ms step's work. Each call of
+        ``idle(t)`` follows the delivery of every frame received by then, so the jobs run on
+        what they would see in the step (:meth:`firmware_sim.node.FirmwareNode.idle`)."""
+        clock, t0, scale = self.clock, self._t0, self.scale
+        limit = release - IDLE_GUARD_S
+        while self._stop is None:
+            t_ev = next_event()
+            due = t0 + t_ev / scale
+            if due > limit:
+                return
+            self._wait_until(due, 0.0)
+            if self._stop is not None:
+                return
+            self._poll(0.0)
+            i0 = clock()
+            if i0 > limit:
+                return  # it stays for the step
+            idle(max((i0 - t0) * scale, t_ev))  # never before the job the wait was for
+            self._idle_wall += clock() - i0
+            self._idle_jobs += 1
+
     # ------------------------------------------------------------------ loop
     def run(self, duration: float) -> RealtimeReport:
         """Run until simulated time ``duration`` [s] or a stop request; return the figures."""
@@ -677,13 +720,19 @@ class RealtimeRunner:
         last_t = 0.0
         cycle = self._cycle
         thread_ns = time.thread_time_ns
-        idle = getattr(node, "idle", None)
+        idle, next_event = getattr(node, "idle", None), getattr(node, "next_event", None)
+        if next_event is None:
+            idle = None
+        self._idle_wall = 0.0
+        self._idle_jobs = 0
         try:
             while self._stop is None:
                 t_k = k * period + self.offset
                 if t_k > duration + 1e-9:
                     break
                 release = t0 + t_k / scale - lead
+                if idle is not None:
+                    self._idle_until(release, idle, next_event)
                 self._wait_until(release, spin_rel)
                 if self._stop is not None:
                     break
@@ -725,16 +774,6 @@ class RealtimeRunner:
                         tx0 -= due
                 else:
                     p_end, cpu1 = c_end, thread_ns()
-                # The node's slow tasks run now, in the slack before the next release, as an
-                # MCU runs them when released (FirmwareNode.idle); the frames received until
-                # now are delivered first, so they run on what they would see at the step.
-                w_idle = math.nan
-                if idle is not None and clock() < release + pw - IDLE_MARGIN_S:
-                    t_now = (clock() - t0) * scale
-                    self._poll(0.0)
-                    i0 = clock()
-                    idle(t_now)
-                    w_idle = clock() - i0
                 # the frames handled since the last step are this step's reception work
                 work = self._rx_wall * 1e-9 + (p_end - s0) + w_tx
                 # the step and packing on the CPU clock (preemption left out), reception and
@@ -746,8 +785,10 @@ class RealtimeRunner:
                     nf = len(frames) if frames else 0
                     tl[steps] = (
                         t_k, release - t0, lat, c_end - s0, tx0, tx1 - t0, nf, work, work_cpu,
-                        w_idle,
+                        self._idle_wall if self._idle_jobs else math.nan,
                     )  # fmt: skip
+                self._idle_wall = 0.0
+                self._idle_jobs = 0
                 steps += 1
                 last_t = t_k
                 if clock() - release > pw:
