@@ -313,3 +313,50 @@ def test_scheduler_jobs_run_in_the_wait_when_due_and_never_in_the_guard_before_a
         to_next = (np.ceil((w - t0) / 1e-3 - 1e-9) * 1e-3) - (w - t0)
         assert to_next >= IDLE_GUARD_S - 20e-6, (w - t0, to_next)
     assert rep.idle_work_ms and rep.idle_work_ms["p99"] >= 0.0
+
+
+class _Arrivals(_Counter):
+    """Records each frame's reception time and the node's last step time when it came."""
+
+    def __init__(self):
+        super().__init__()
+        self.got: list[tuple[float, float]] = []  # (t given, last step t before it)
+
+    def step(self, t):
+        self.t.append(t)
+        return []
+
+    def receive(self, msg, t):
+        self.got.append((t, self.t[-1] if self.t else -1.0))
+
+
+def test_a_frame_reaches_the_node_at_the_end_of_its_transmission_on_the_modelled_wire():
+    from dbc.bus.virtual_time import frame_bits_worst
+
+    node = _Arrivals()
+    tr = Codec(load_database("tractor"), node=None)
+    with _bus("rt-wire") as bus, _bus("rt-wire") as peer:
+        r = RealtimeRunner(node, {"tractor": bus}, wire_bitrates={"tractor": 250_000})
+
+        def burst():
+            time.sleep(0.05)
+            for _ in range(3):  # sent at once: on a 250 kbit/s bus they follow each other
+                peer.send(tr.encode("VDC2", {"SteeringWheelAngle": 0.0}, 0.0))
+
+        th = threading.Thread(target=burst)
+        th.start()
+        rep = r.run(0.12)
+        th.join()
+    one = frame_bits_worst(8, True) / 250_000  # 160 bits: 0.64 ms
+    ts = [t for t, _ in node.got]
+    assert len(ts) == 3 and rep.counters["rx"] == 3
+    assert np.allclose(np.diff(ts), one, rtol=0, atol=1e-9)  # serialised on the wire
+    # none reaches the node before the end of its transmission: given before the first step
+    # at or after it, never before a step that precedes it
+    for t, last in node.got:
+        assert last < t
+        nxt = min(s for s in node.t if s >= t)
+        assert nxt - t < 1e-3 + 1e-9
+    assert rep.extra["wire_bitrates"] == {"tractor": 250_000}
+    with pytest.raises(ConfigError, match="wire bitrate"):
+        RealtimeRunner(_Counter(), {"tractor": object()}, wire_bitrates={"tractor": 0})

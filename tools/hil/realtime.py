@@ -87,6 +87,7 @@ from dbc.address_claim import PGN_ADDRESS_CLAIMED, PGN_COMMANDED_ADDRESS
 from dbc.bus.pycan import Inbox, is_simulation_bus
 from dbc.bus.virtual_time import restamped
 from dbc.bus.wire import wire_for
+from dbc.bus.wire_time import WireTime
 from dbc.dm1 import PGN_DM2, PGN_DM3, PGN_DM11
 from dbc.dm13 import PGN_DM13
 from dbc.errors import ConfigError
@@ -343,7 +344,12 @@ class RealtimeRunner:
     ``log`` is any python-can listener (``can.Logger``) that gets every frame in and out.
     ``budget`` and ``tx_phase`` [simulated s] set the time-triggered output (module docstring);
     ``spin`` [wall s] is the busy-wait before each output instant (before each release when
-    ``budget`` is 0).
+    ``budget`` is 0). ``wire_bitrates`` maps the names of buses whose interface has no
+    transmission time (vcan, ``ehpv_shm``, udp_multicast: a frame is there the instant it is
+    sent) to the bitrate [bit/s] of the CAN bus they stand for: each received frame then reaches
+    the node at the end of its transmission on that bus, arbitrated with the frames sent around
+    it, this node's own included (:class:`dbc.bus.wire_time.WireTime`, the virtual-time bus's
+    rule). A real bus's interface stamps its frames at their end already.
     """
 
     def __init__(
@@ -360,6 +366,7 @@ class RealtimeRunner:
         spin_s: float = 0.0,
         budget_s: float = 0.0,
         tx_phase_s: float = 0.0,
+        wire_bitrates: dict[str, int] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not buses:
@@ -411,6 +418,13 @@ class RealtimeRunner:
         # direct socket I/O where the interface allows it (dbc.bus.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
+        # the modelled wire of each bus in wire_bitrates (dbc.bus.wire_time)
+        self.wire_bitrates = dict(wire_bitrates or {})
+        for n, br in self.wire_bitrates.items():
+            if n not in self.buses or not (isinstance(br, int) and br > 0):
+                raise ConfigError(f"wire bitrate of bus {n!r}: {br!r}, expected a bus's bit/s > 0")
+        self._wire = {n: WireTime(br) for n, br in self.wire_bitrates.items()}
+        self._on_the_wire = 0  # received frames the node has not got yet
         self._order: dict[tuple[int, bool], float] = {}
         self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
         self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
@@ -519,6 +533,12 @@ class RealtimeRunner:
         n = sum(sent)
         if n:
             self._count("tx", n)
+        if self._wire:
+            t = self.sim_now()
+            for (name, out, _), ok in zip(items, sent, strict=True):
+                wire = self._wire.get(name)
+                if ok and wire is not None:
+                    wire.sent(out, t, received=False)  # this node's frames take the wire too
         if self.log is None:
             return
         now = time.time()
@@ -570,10 +590,31 @@ class RealtimeRunner:
                 self.log.on_message_received(msg)
             except Exception:
                 self._count("log_errors")
+        wire = self._wire.get(name)
+        if wire is not None:
+            # sent at t_rx (the interface has no wire time): the node gets it at the end of its
+            # transmission (_arrived, before the node's next call with a later time)
+            if wire.sent(msg, t_rx):
+                self._on_the_wire += 1
+                return
+            self._count("rx_wire_overflow")  # the modelled bus is overloaded: taken as stamped
         try:
             self.node.receive(msg, t_rx)
         except Exception:  # a node must not raise; count it and go on
             self._count("receive_exceptions")
+
+    def _arrived(self, t: float) -> None:
+        """Hand the node every received frame whose transmission on the modelled wire has
+        ended by simulated ``t``, at its end, bus after bus (the node orders the buses' frames
+        by time itself), before the node's call at ``t``."""
+        node = self.node
+        for wire in self._wire.values():
+            for t_end, msg in wire.arrived(t):
+                self._on_the_wire -= 1
+                try:
+                    node.receive(msg, t_end)
+                except Exception:  # a node must not raise; count it and go on
+                    self._count("receive_exceptions")
 
     def _poll(self, timeout: float) -> None:
         """Receive and deliver frames for up to ``timeout`` wall seconds (one pass at least).
@@ -689,7 +730,10 @@ class RealtimeRunner:
             i0 = clock()
             if i0 > limit:
                 return  # it stays for the step
-            idle(max((i0 - t0) * scale, t_ev))  # never before the job the wait was for
+            t_idle = max((i0 - t0) * scale, t_ev)  # never before the job the wait was for
+            if self._wire:
+                self._arrived(t_idle)
+            idle(t_idle)
             self._idle_wall += clock() - i0
             self._idle_jobs += 1
 
@@ -748,6 +792,10 @@ class RealtimeRunner:
                     longest_skip = max(longest_skip, missed)
                     k += missed
                     continue
+                if self._wire:
+                    w0 = time.perf_counter_ns()
+                    self._arrived(t_k)  # what reached the node by t_k on the modelled wire
+                    self._rx_wall += time.perf_counter_ns() - w0
                 cpu0 = thread_ns()  # before the wall stamp: its system call is not the step's
                 s0 = clock()
                 frames = node.step(t_k)
@@ -795,6 +843,8 @@ class RealtimeRunner:
                     overruns += 1  # the step was still busy at the next release
                 k += 1
             stopped_by = self._stop or "duration"
+            if self._on_the_wire:  # still waiting or in transmission on the modelled wire
+                self._count("rx_on_wire_at_end", self._on_the_wire)
             t_end = self.sim_now()
             if self.on_stop is not None:
                 for msg in self.on_stop(t_end) or ():
@@ -847,6 +897,7 @@ class RealtimeRunner:
             extra={
                 "epoch": epoch,
                 "wall_start": wall0,
+                "wire_bitrates": dict(self.wire_bitrates),
                 "unknown_frames": self.periods.unknown,
                 "unknown_ids": dict(self.periods.unknown_ids),
             },

@@ -382,6 +382,9 @@ def run_node_process(
                 spin_s=timing.spin_s,
                 budget_s=timing.budget_s,
                 tx_phase_s=timing.tx_phase_s,
+                # vcan, ehpv_shm, udp_multicast carry a frame in no time: the CAN bus each
+                # stands for takes its transmission time (a real bus's stamps have it)
+                wire_bitrates={n: s.bitrate for n, s in specs.items() if s.simulation},
             )
             runner.install_signal_handlers()
             if start_at is not None and start_at < 0:
