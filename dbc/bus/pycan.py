@@ -16,7 +16,9 @@ import can
 
 from dbc.errors import ConfigError
 
-SIMULATION_INTERFACES = ("virtual", "udp_multicast")
+# python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle
+SIMULATION_INTERFACES = ("virtual", "udp_multicast", "ehpv_shm")
+SIMULATION_CHANNELS = ("vcan", "vxcan")
 
 
 def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
@@ -35,14 +37,23 @@ def open_bus(interface: str, channel: str | int, **kwargs) -> can.BusABC:
     return bus
 
 
+def is_simulation(interface: str, channel: str | int | None) -> bool:
+    """True for python-can's ``virtual``/``udp_multicast``, ``ehpv_shm`` (:mod:`dbc.bus.shm`)
+    and SocketCAN ``vcan*``/``vxcan*``: an interface and channel that cannot be a vehicle's."""
+    if interface in SIMULATION_INTERFACES:
+        return True
+    return interface == "socketcan" and str(channel).startswith(SIMULATION_CHANNELS)
+
+
 def is_simulation_bus(bus: can.BusABC) -> bool:
     """True for python-can virtual / udp_multicast buses, ``ehpv_shm`` buses
-    (:mod:`dbc.bus.shm`) and SocketCAN vcan channels."""
+    (:mod:`dbc.bus.shm`) and SocketCAN vcan/vxcan channels (the same as :func:`is_simulation`,
+    told from the open bus)."""
     cls = type(bus).__name__.lower()
     if "virtual" in cls or "udpmulticast" in cls or cls == "shmbus":
         return True
     info = str(getattr(bus, "channel_info", "")) + " " + str(getattr(bus, "channel", ""))
-    return "vcan" in info
+    return any(p in info for p in SIMULATION_CHANNELS)
 
 
 class Inbox(can.Listener):

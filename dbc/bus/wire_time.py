@@ -1,95 +1,82 @@
-"""The CAN bus that a transmission-free interface stands for, as one node on it sees it.
+"""The CAN bus that a transmission-free interface stands for, as one receiver sees it.
 
 vcan, ``ehpv_shm`` and udp_multicast carry a frame in no time: it is at every receiver the
 instant it is sent. On the CAN bus they stand for, a frame occupies the wire for its length in
-bits, the frames waiting arbitrate when the wire falls idle (lowest identifier first), and a
-receiver gets a frame at the end of its transmission, which is also what a real interface
-stamps. Without that, a soft-HIL over vcan hears its peer earlier than the tractor's bus would
-deliver it: the firmware's 10 ms tasks, released 0.3 ms after the plant sends its wheel angles,
-take the angles of this period over vcan and those of the last one on a 250 kbit/s bus (where
-each frame takes 0.64 ms), and the maximum power of the paper case differs by 1.6 %.
+bits, and a receiver gets it at the end of its transmission, which is also what a real
+interface stamps. Without that, a soft-HIL over vcan hears its peer earlier than the tractor's
+bus would deliver it: the firmware's 10 ms tasks, released 0.3 ms after the plant sends its
+wheel angles, take the angles of this period over vcan and those of the last one on a
+250 kbit/s bus (where each frame takes 0.64 ms), and the maximum power of the paper case
+differs by 1.6 %.
 
-:class:`WireTime` rebuilds that timing at one node from what it sees: every frame on the bus,
-sent by the others (received, with the interface's time stamp of its sending) and by itself. The
-rule is the virtual-time bus's (:mod:`dbc.bus.virtual_time`): a frame lasts
-:func:`~dbc.bus.virtual_time.frame_bits_worst` bits (worst-case stuffing, the 3-bit interframe
-space included) at the bitrate; when the wire is free, the frames sent by then arbitrate by
-:func:`~dbc.bus.virtual_time.arbitration_key`. What it cannot know: a frame sent after the
-instant asked about (it lost no arbitration it could have won). A bus offered more than it can
-carry (``cangen -g 0``) has a backlog that a real sender would hold in its controller; with
-``limit`` frames waiting, a further frame is not modelled: the caller takes it at its
-interface's time and it is counted (``overflow``), so the model never grows without bound and
-no frame is lost.
+:class:`WireTime` gives each received frame the end of its own transmission: sent at ``t``, it
+arrives at ``t + bits / bitrate`` with :func:`~dbc.bus.virtual_time.frame_bits_worst` bits (the
+virtual-time bus's rule: worst-case stuffing, the 3-bit interframe space included), and never
+before the frame received before it on the same bus (a bus delivers in order).
+
+What it leaves out, on purpose: the bus's load, that is the queueing of frames sent at one
+instant and their arbitration. A receiver cannot know the senders' transmit queues, and
+modelling one queue for all of them makes a flood that no real bus could carry (``cangen`` on
+vcan in an emulated guest, a thousand frames per wall second at a time scale of 0.14: seven
+thousand per simulated second on a bus that carries two) starve every other sender's frames
+without bound. The virtual-time bus (:mod:`dbc.bus.virtual_time`), which knows every sender,
+models both; against it the paper case's maximum power over the HIL differs by 0.2 % with this
+rule (queueing and arbitration added at the receiver: 0.17 %).
 """
 
 from __future__ import annotations
 
-import heapq
 from collections import deque
 
 import can
 
-from dbc.bus.virtual_time import arbitration_key, frame_bits_worst
+from dbc.bus.virtual_time import frame_bits_worst
 from dbc.errors import ConfigError
 
 
 class WireTime:
     """One modelled CAN bus at ``bitrate`` [bit/s] (module docstring).
 
-    ``sent(msg, t, received)`` adds a frame sent at simulated ``t`` [s]: ``received`` for one
-    another node sent (it is handed out when its transmission ends), not for this node's own
-    (it only takes the wire). ``arrived(t)`` returns the received frames whose transmission has
-    ended by ``t``, as ``(t_end, msg)`` in that order.
+    ``sent(msg, t)`` takes a received frame that its interface stamped as sent at simulated
+    ``t`` [s]; ``arrived(t)`` returns those whose transmission has ended by ``t``, as
+    ``(t_end, msg)`` in the order received.
     """
 
-    def __init__(self, bitrate: int, limit: int = 4096) -> None:
+    def __init__(self, bitrate: int) -> None:
         if not (isinstance(bitrate, int) and bitrate > 0):
             raise ConfigError(f"modelled wire: bitrate {bitrate!r}, expected bit/s > 0")
         self.bitrate = bitrate
-        self.limit = int(limit)
-        self.free = float("-inf")  # when the wire is idle again [s]
-        self.overflow = 0
-        self._seq = 0
-        self._sent: list = []  # heap (t_sent, seq, received, msg): not yet arbitrating
-        self._waiting: list = []  # heap (arbitration key, seq, t_sent, received, msg)
-        self._done: deque[tuple[float, can.Message]] = deque()  # received, on or off the wire
+        self._last_end = float("-inf")
+        self._bits: dict[tuple[int, bool], float] = {}  # (dlc, extended) -> s on the wire
+        self._on: deque[tuple[float, can.Message]] = deque()
 
     def __len__(self) -> int:
-        """Received frames not handed out yet (waiting, or still in transmission)."""
-        return (
-            sum(r for _, _, r, _ in self._sent) + sum(e[3] for e in self._waiting) + len(self._done)
-        )
+        """Frames received and still in transmission."""
+        return len(self._on)
 
-    def sent(self, msg: can.Message, t: float, received: bool = True) -> bool:
-        """A frame sent at ``t`` [s] on this bus (by another node if ``received``); False, and
-        counted in ``overflow``, when ``limit`` frames are already waiting for the wire: the
-        caller then takes the frame at its interface's time."""
-        if len(self._sent) + len(self._waiting) >= self.limit:
-            self.overflow += 1
-            return False
-        heapq.heappush(self._sent, (t, self._seq, received, msg))
-        self._seq += 1
-        return True
+    def end_of(self, msg: can.Message, t: float) -> float:
+        """When ``msg``, sent at ``t`` [s], has been received: the end of its transmission,
+        not before that of the frame received before it."""
+        key = (msg.dlc, msg.is_extended_id)
+        d = self._bits.get(key)
+        if d is None:
+            d = self._bits[key] = frame_bits_worst(msg.dlc, msg.is_extended_id) / self.bitrate
+        end = t + d
+        if end < self._last_end:
+            end = self._last_end
+        self._last_end = end
+        return end
+
+    def sent(self, msg: can.Message, t: float) -> float:
+        """Put ``msg``, sent at ``t`` [s], on the wire; the end of its transmission."""
+        end = self.end_of(msg, t)
+        self._on.append((end, msg))
+        return end
 
     def arrived(self, t: float) -> list[tuple[float, can.Message]]:
-        """The received frames whose transmission ended by ``t`` [s], each with that end."""
-        sent, waiting, done = self._sent, self._waiting, self._done
-        br = self.bitrate
-        while sent or waiting:
-            start = self.free
-            if not waiting:
-                start = max(start, sent[0][0])  # the wire idles until the next is sent
-            if start > t:
-                break
-            while sent and sent[0][0] <= start:  # every frame sent by then arbitrates
-                ts, seq, rx, msg = heapq.heappop(sent)
-                heapq.heappush(waiting, (arbitration_key(msg), seq, ts, rx, msg))
-            _, _, _, rx, msg = heapq.heappop(waiting)
-            end = start + frame_bits_worst(msg.dlc, msg.is_extended_id) / br
-            self.free = end
-            if rx:
-                done.append((end, msg))
+        """The frames whose transmission ended by ``t`` [s], each with that end."""
+        on = self._on
         out = []
-        while done and done[0][0] <= t:
-            out.append(done.popleft())
+        while on and on[0][0] <= t:
+            out.append(on.popleft())
         return out

@@ -1,5 +1,5 @@
-"""dbc.bus.wire_time: a transmission-free interface's frames timed as on the CAN bus it stands
-for (length in bits at the bitrate, arbitration when the wire falls idle, own frames too)."""
+"""dbc.bus.wire_time: a transmission-free interface's frames received at the end of their
+transmission on the CAN bus it stands for (length in bits at the bitrate), in order."""
 
 import can
 import pytest
@@ -13,57 +13,38 @@ def _frame(aid: int, ext: bool = False, n: int = 8) -> can.Message:
     return can.Message(arbitration_id=aid, is_extended_id=ext, data=bytes(n))
 
 
-def test_frames_sent_at_once_follow_each_other_on_the_wire():
+def test_a_frame_arrives_at_the_end_of_its_transmission_and_not_before():
+    w = WireTime(250_000)
+    m = _frame(0x18FE6E00, ext=True)
+    one = frame_bits_worst(8, True) / 250_000  # 160 bits: 0.64 ms
+    assert w.sent(m, 1.0) == pytest.approx(1.0 + one)
+    assert w.arrived(1.0 + one - 1e-9) == [] and len(w) == 1
+    ((t, got),) = w.arrived(2.0)
+    assert got is m and t == pytest.approx(1.0 + one) and len(w) == 0
+
+
+def test_its_length_is_the_virtual_time_bus_s_by_dlc_and_id_length():
+    w = WireTime(1_000_000)
+    for i, (ext, n) in enumerate(((False, 0), (False, 8), (True, 3), (True, 8))):
+        t = float(i)  # each on an idle bus
+        assert w.sent(_frame(0x10, ext, n), t) - t == pytest.approx(frame_bits_worst(n, ext) / 1e6)
+
+
+def test_a_bus_delivers_in_order_a_short_frame_waits_for_a_long_one_before_it():
+    w = WireTime(250_000)
+    long_end = w.sent(_frame(0x18FE6E00, ext=True), 0.0)
+    short_end = w.sent(_frame(0x10, n=0), 1e-5)  # would end first: it follows the long one
+    assert short_end == long_end
+    assert [m.arbitration_id for _, m in w.arrived(1.0)] == [0x18FE6E00, 0x10]
+
+
+def test_a_flood_does_not_pile_up():
+    # a thousand frames sent within 1 ms: each still arrives within one frame time of its
+    # sending (the load of the bus is not modelled: module docstring)
     w = WireTime(250_000)
     one = frame_bits_worst(8, True) / 250_000
-    msgs = [_frame(0x18FE6E00 + i, ext=True) for i in range(3)]
-    for m in msgs:
-        assert w.sent(m, 1.0)
-    assert w.arrived(1.0 + one - 1e-9) == []  # none before the end of its transmission
-    got = w.arrived(2.0)
-    assert [t for t, _ in got] == pytest.approx([1.0 + one, 1.0 + 2 * one, 1.0 + 3 * one])
-    assert [m for _, m in got] == msgs  # extended ids in ascending order: their own order
-    assert len(w) == 0
-
-
-def test_the_lowest_identifier_waiting_wins_when_the_wire_falls_idle():
-    w = WireTime(1_000_000)
-    one = frame_bits_worst(8, False) / 1e6
-    a, b, c = _frame(0x300), _frame(0x500), _frame(0x100)
-    w.sent(a, 0.0)  # the wire is idle: a starts at once
-    w.sent(b, 0.2 * one)  # b and c wait for a; c has the lower id
-    w.sent(c, 0.5 * one)
-    got = w.arrived(1.0)
-    assert [m.arbitration_id for _, m in got] == [0x300, 0x100, 0x500]
-    assert [t for t, _ in got] == pytest.approx([one, 2 * one, 3 * one])
-
-
-def test_own_frames_take_the_wire_and_are_not_handed_out():
-    w = WireTime(500_000)
-    own, theirs = _frame(0x050), _frame(0x200, n=2)
-    w.sent(own, 0.0, received=False)
-    w.sent(theirs, 0.0)
-    got = w.arrived(1.0)
-    assert [m for _, m in got] == [theirs]
-    t_own = frame_bits_worst(8, False) / 500_000
-    assert got[0][0] == pytest.approx(t_own + frame_bits_worst(2, False) / 500_000)
-
-
-def test_an_idle_wire_carries_a_frame_from_its_sending():
-    w = WireTime(250_000)
-    w.sent(_frame(0x10), 0.0)
-    w.arrived(1.0)
-    w.sent(_frame(0x10), 5.0)  # long after: no queue left from the first
-    ((t, _),) = w.arrived(6.0)
-    assert t == pytest.approx(5.0 + frame_bits_worst(8, False) / 250_000)
-
-
-def test_an_overloaded_wire_refuses_to_model_more_and_counts_it():
-    w = WireTime(250_000, limit=3)
-    assert all(w.sent(_frame(0x100 + i), 0.0) for i in range(3))
-    assert not w.sent(_frame(0x7FF), 0.0)
-    assert w.overflow == 1 and len(w) == 3
-    assert len(w.arrived(1.0)) == 3  # the three modelled ones still arrive
+    ends = [w.sent(_frame(0x18FE6E00 + i, ext=True), i * 1e-6) for i in range(1000)]
+    assert max(e - i * 1e-6 for i, e in enumerate(ends)) <= one + 1e-12
 
 
 def test_bad_bitrate_is_a_config_error():

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
+from dbc.bus.pycan import is_simulation
 from dbc.errors import ConfigError
-from tools.hil.realtime import MessageNames, PeriodStats, RealtimeRunner, is_simulation
+from tools.hil.realtime import MessageNames, PeriodStats, RealtimeRunner
 
 
 class _Counter:
@@ -337,20 +338,25 @@ def test_a_frame_reaches_the_node_at_the_end_of_its_transmission_on_the_modelled
     tr = Codec(load_database("tractor"), node=None)
     with _bus("rt-wire") as bus, _bus("rt-wire") as peer:
         r = RealtimeRunner(node, {"tractor": bus}, wire_bitrates={"tractor": 250_000})
+        sent: list[float] = []
 
         def burst():
-            time.sleep(0.05)
-            for _ in range(3):  # sent at once: on a 250 kbit/s bus they follow each other
+            time.sleep(0.25)  # well after the run's start
+            for _ in range(3):
+                sent.append(time.time())
                 peer.send(tr.encode("VDC2", {"SteeringWheelAngle": 0.0}, 0.0))
+                time.sleep(0.004)
 
         th = threading.Thread(target=burst)
         th.start()
-        rep = r.run(0.12)
+        rep = r.run(0.4)
         th.join()
     one = frame_bits_worst(8, True) / 250_000  # 160 bits: 0.64 ms
     ts = [t for t, _ in node.got]
     assert len(ts) == 3 and rep.counters["rx"] == 3
-    assert np.allclose(np.diff(ts), one, rtol=0, atol=1e-9)  # serialised on the wire
+    # each one frame time after its sending (the interface's stamp), to within the stamping
+    sim_sent = [(w - rep.extra["epoch"]) for w in sent]
+    assert np.allclose(np.asarray(ts) - sim_sent, one, rtol=0, atol=0.3e-3)
     # none reaches the node before the end of its transmission: given before the first step
     # at or after it, never before a step that precedes it
     for t, last in node.got:

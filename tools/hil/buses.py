@@ -31,9 +31,9 @@ from typing import Any
 
 import can
 
+from dbc.bus.pycan import is_simulation
 from dbc.bus.wire import keep_on_host
 from dbc.errors import ConfigError
-from tools.hil.realtime import is_simulation
 from tools.hil.vcan_vm import host_has_vcan
 
 BUS_NAMES = ("tractor", "steering_io")

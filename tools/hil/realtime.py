@@ -97,18 +97,6 @@ from dbc.requests import PGN_ACK, PGN_COMPONENT_ID, PGN_REQUEST, PGN_SOFTWARE_ID
 from dbc.transport import PGN_TP_CM, PGN_TP_DT
 from tools import interrupts
 
-# python-can interfaces (and SocketCAN channel prefixes) that are simulations, never a vehicle.
-SIMULATION_INTERFACES = ("virtual", "udp_multicast", "ehpv_shm")
-
-
-def is_simulation(interface: str, channel: str | int | None) -> bool:
-    """True for python-can's ``virtual``/``udp_multicast``, ``ehpv_shm`` (:mod:`dbc.bus.shm`)
-    and SocketCAN ``vcan*``/``vxcan*``."""
-    if interface in SIMULATION_INTERFACES:
-        return True
-    return interface == "socketcan" and str(channel).startswith(("vcan", "vxcan"))
-
-
 # PGN -> name of the J1939 frames a node may send that no DBC message describes
 J1939_PROTOCOL_PGNS: dict[int, str] = {
     PGN_REQUEST: "J1939_Request",
@@ -347,9 +335,8 @@ class RealtimeRunner:
     ``budget`` is 0). ``wire_bitrates`` maps the names of buses whose interface has no
     transmission time (vcan, ``ehpv_shm``, udp_multicast: a frame is there the instant it is
     sent) to the bitrate [bit/s] of the CAN bus they stand for: each received frame then reaches
-    the node at the end of its transmission on that bus, arbitrated with the frames sent around
-    it, this node's own included (:class:`dbc.bus.wire_time.WireTime`, the virtual-time bus's
-    rule). A real bus's interface stamps its frames at their end already.
+    the node at the end of its transmission on that bus (:class:`dbc.bus.wire_time.WireTime`).
+    A real bus's interface stamps its frames at their end already.
     """
 
     def __init__(
@@ -533,12 +520,6 @@ class RealtimeRunner:
         n = sum(sent)
         if n:
             self._count("tx", n)
-        if self._wire:
-            t = self.sim_now()
-            for (name, out, _), ok in zip(items, sent, strict=True):
-                wire = self._wire.get(name)
-                if ok and wire is not None:
-                    wire.sent(out, t, received=False)  # this node's frames take the wire too
         if self.log is None:
             return
         now = time.time()
@@ -594,10 +575,9 @@ class RealtimeRunner:
         if wire is not None:
             # sent at t_rx (the interface has no wire time): the node gets it at the end of its
             # transmission (_arrived, before the node's next call with a later time)
-            if wire.sent(msg, t_rx):
-                self._on_the_wire += 1
-                return
-            self._count("rx_wire_overflow")  # the modelled bus is overloaded: taken as stamped
+            wire.sent(msg, t_rx)
+            self._on_the_wire += 1
+            return
         try:
             self.node.receive(msg, t_rx)
         except Exception:  # a node must not raise; count it and go on
@@ -843,7 +823,7 @@ class RealtimeRunner:
                     overruns += 1  # the step was still busy at the next release
                 k += 1
             stopped_by = self._stop or "duration"
-            if self._on_the_wire:  # still waiting or in transmission on the modelled wire
+            if self._on_the_wire:  # still in transmission on the modelled wire at the end
                 self._count("rx_on_wire_at_end", self._on_the_wire)
             t_end = self.sim_now()
             if self.on_stop is not None:
