@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 
-from tools.bench.hil_steps import PATHS, STAGES
+from tools.bench.hil_steps import PATHS, STAGES, firmware_fault
 from tools.cli import main
 
 
@@ -36,8 +36,17 @@ def test_hil_steps_reports_every_stage_and_the_transport_floor(capsys):
         for n, top in ph["top"].items():
             assert len(top) == 3 and all(0 <= r < int(n) for r, _ in top), (role, n, top)
             assert [m for _, m in top] == sorted((m for _, m in top), reverse=True)
-    # the firmware went through its start-up as in a run
+    # the firmware went through its start-up as in a run, and a fault would be said
     assert doc["firmware_history"], doc["firmware_history"]
+    assert doc["firmware_fault"] == firmware_fault(doc["firmware_history"])
+
+
+def test_a_firmware_fault_in_the_history_is_found():
+    hist = [[0.015, "OFF", "READY", "NONE"], [0.5, "READY", "ENGAGED", "NONE"]]
+    assert firmware_fault(hist) is None
+    hist.append([0.615, "ENGAGED", "FAULT", "WHEEL_DISAGREEMENT"])
+    hist.append([0.9, "FAULT", "OFF", "NONE"])
+    assert firmware_fault(hist) == {"t_s": 0.615, "reason": "WHEEL_DISAGREEMENT", "step": 615}
 
 
 def test_hil_steps_text_names_the_transport_floor(capsys):

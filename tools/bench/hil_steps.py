@@ -25,6 +25,10 @@ step's own work; idle apart).
 its schedule (:func:`step_cost_by_phase`): which phases (tasks released, messages due) set its
 p99.
 
+``firmware_fault``: the firmware's first FAULT (time, reason, step) or None. Its figures after
+a fault are of its safe state: a benchmark that faulted says so, and its firmware figures are not
+those of a run.
+
 ``transport``: the floor of those stages that no node code can lower, measured in the same run
 on buses of another private group (``transport_shm``: the same on an ``ehpv_shm`` channel of
 its own, without ``select``): one 8-byte frame a step sent by one :mod:`dbc.bus.wire` and
@@ -93,6 +97,9 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     def one(role: str, path: str, k: int, t: float) -> None:
         r = by_transport["shm" if path == "shm" else "udp"][role]
         node = r.node
+        # the lock-step runs at its own pace: now is this step's time, or the frames' stamps
+        # would drift from it and the firmware would find its inputs stale (LVDT_TIMEOUT)
+        r.start_clock(t)
         c0, w0 = tn(), pc()
         r._poll(0.0)
         c5, w5 = tn(), pc()
@@ -160,7 +167,18 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
     out["transport"] = transport_floor(steps, pause_s)
     out["transport_shm"] = transport_floor(steps, pause_s, "ehpv_shm")
     out["firmware_history"] = [list(h) for h in fn.report()["history"]]
+    out["firmware_fault"] = firmware_fault(out["firmware_history"], fn.period)
     return out
+
+
+def firmware_fault(history: list[list], period: float = 1e-3) -> dict[str, Any] | None:
+    """The firmware's first FAULT in its state history (``[t, from, to, reason]`` rows) as
+    ``{"t_s", "reason", "step"}`` (the step of ``period`` s it fell in), or None: the
+    firmware's figures after it are of its safe state, not of the loop a run holds."""
+    for t, _, to, reason in history:
+        if to == "FAULT":
+            return {"t_s": float(t), "reason": str(reason), "step": round(float(t) / period)}
+    return None
 
 
 def _path_of(k: int) -> str:

@@ -24,6 +24,13 @@ def bench_hil_steps_cmd(steps: int, pause_us: float, as_json: bool) -> None:
     """Per-stage cost of one real-time step of each node: python-can, dbc.bus.wire on
     udp_multicast, and ehpv_shm (dbc.bus.shm)."""
     doc = measure(steps, pause_s=pause_us * 1e-6)
+    fault = doc["firmware_fault"]
+    if fault is not None:
+        click.echo(
+            f"ehpv: the firmware faulted at step {fault['step']} ({fault['reason']}): its "
+            "figures after that are of its safe state, not of a run; measure again",
+            err=True,
+        )
     if as_json:
         click.echo(json.dumps(doc, indent=1))
         return

@@ -152,6 +152,7 @@ def step_work(
                 if item is not None:
                     other._emit(item)
             time.sleep(PAUSE_S)
+            mine.start_clock(k * node.period + offset)  # at its own pace: now is this step's
             # as a run: what came is delivered, the slow tasks' jobs due run in the wait, and
             # the reception belongs to the step's work (idle apart)
             r0 = pc()

@@ -440,13 +440,16 @@ class RealtimeRunner:
                 self._threaded.append(name)
         return list(self._threaded)
 
-    def start_clock(self) -> float:
-        """Set simulated t = 0 (at ``start_at`` [wall s] when given, else now) on this
-        runner's clock and on the wall clock the frames' reception stamps are on; the clock's
-        value of t = 0. :meth:`run` calls it, and so do the preflight and ``bench hil-steps``,
-        which step the node through the loop's own methods."""
+    def start_clock(self, at: float = 0.0) -> float:
+        """Make now simulated time ``at`` [s] (a run: t = 0 now, or at ``start_at`` [wall s]
+        when given) on this runner's clock and on the wall clock the frames' reception stamps
+        are on; the clock's value of t = 0. :meth:`run` calls it once. The preflight and
+        ``bench hil-steps``, which step nodes in lock-step through the loop's own methods at
+        their own pace, call it before each step with that step's time, so that a frame
+        received just now is stamped at about that time, as in a run."""
         clock = self.clock
-        self._t0 = clock() if self.start_at is None else clock() + (self.start_at - time.time())
+        base = clock() if self.start_at is None else clock() + (self.start_at - time.time())
+        self._t0 = base - at / self.scale
         self._epoch = time.time() + (self._t0 - clock())  # wall time of simulated t = 0
         self._last_rx = {}
         return self._t0
