@@ -44,7 +44,7 @@ class WireTime:
 
     def __init__(self, bitrate: int) -> None:
         if not (isinstance(bitrate, int) and bitrate > 0):
-            raise ConfigError(f"modelled wire: bitrate {bitrate!r}, expected bit/s > 0")
+            raise ConfigError(f"modelled wire bitrate {bitrate!r}: expected bit/s > 0")
         self.bitrate = bitrate
         self._last_end = float("-inf")
         self._bits: dict[tuple[int, bool], float] = {}  # (dlc, extended) -> s on the wire
@@ -54,9 +54,9 @@ class WireTime:
         """Frames received and still in transmission."""
         return len(self._on)
 
-    def end_of(self, msg: can.Message, t: float) -> float:
-        """When ``msg``, sent at ``t`` [s], has been received: the end of its transmission,
-        not before that of the frame received before it."""
+    def sent(self, msg: can.Message, t: float) -> float:
+        """Put ``msg``, sent at ``t`` [s], on the wire; the end of its transmission, not before
+        that of the frame received before it."""
         key = (msg.dlc, msg.is_extended_id)
         d = self._bits.get(key)
         if d is None:
@@ -65,11 +65,6 @@ class WireTime:
         if end < self._last_end:
             end = self._last_end
         self._last_end = end
-        return end
-
-    def sent(self, msg: can.Message, t: float) -> float:
-        """Put ``msg``, sent at ``t`` [s], on the wire; the end of its transmission."""
-        end = self.end_of(msg, t)
         self._on.append((end, msg))
         return end
 

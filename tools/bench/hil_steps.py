@@ -86,7 +86,6 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         for role, r in rs.items():
             r.sort_buses()  # udp: the select set; shm: looked at (as in a run)
             wires[(t, role)] = dict(r._wires)
-            r.start_clock()
     runners = by_transport["udp"]
     cpu = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}
     wall = {(r, p, s): [] for r in runners for p in PATHS for s in STAGES}

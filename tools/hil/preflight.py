@@ -140,8 +140,7 @@ def step_work(
                     r._wires[n] = SocketcanWire(b, n)
             if r.sort_buses():  # read as in a run: select set, looked at (ehpv_shm)
                 raise ConfigError(f"preflight: {interface} buses need a notifier thread")
-        mine.start_clock()
-        other.start_clock()
+        other.start_clock()  # this node's clock is set at each of its steps (below)
         pc = time.perf_counter
         out = np.zeros(steps)
         offset = float(getattr(node, "offset", 0.0) or 0.0)

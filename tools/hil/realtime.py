@@ -405,13 +405,11 @@ class RealtimeRunner:
         # direct socket I/O where the interface allows it (dbc.bus.wire); python-can otherwise
         self._wires = {n: wire_for(b, n) for n, b in self.buses.items()}
         self._rx_wall = 0  # ns of frame handling (reception, delivery) since the last step
-        # the modelled wire of each bus in wire_bitrates (dbc.bus.wire_time)
-        self.wire_bitrates = dict(wire_bitrates or {})
-        for n, br in self.wire_bitrates.items():
-            if n not in self.buses or not (isinstance(br, int) and br > 0):
-                raise ConfigError(f"wire bitrate of bus {n!r}: {br!r}, expected a bus's bit/s > 0")
-        self._wire = {n: WireTime(br) for n, br in self.wire_bitrates.items()}
-        self._on_the_wire = 0  # received frames the node has not got yet
+        # the modelled wire of each bus in wire_bitrates (dbc.bus.wire_time checks the bitrate)
+        for n in wire_bitrates or {}:
+            if n not in self.buses:
+                raise ConfigError(f"wire bitrate of bus {n!r}: no such bus in {sorted(self.buses)}")
+        self._wire = {n: WireTime(br) for n, br in (wire_bitrates or {}).items()}
         self._order: dict[tuple[int, bool], float] = {}
         self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
         self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
@@ -579,7 +577,6 @@ class RealtimeRunner:
             # sent at t_rx (the interface has no wire time): the node gets it at the end of its
             # transmission (_arrived, before the node's next call with a later time)
             wire.sent(msg, t_rx)
-            self._on_the_wire += 1
             return
         try:
             self.node.receive(msg, t_rx)
@@ -593,7 +590,6 @@ class RealtimeRunner:
         node = self.node
         for wire in self._wire.values():
             for t_end, msg in wire.arrived(t):
-                self._on_the_wire -= 1
                 try:
                     node.receive(msg, t_end)
                 except Exception:  # a node must not raise; count it and go on
@@ -826,8 +822,9 @@ class RealtimeRunner:
                     overruns += 1  # the step was still busy at the next release
                 k += 1
             stopped_by = self._stop or "duration"
-            if self._on_the_wire:  # still in transmission on the modelled wire at the end
-                self._count("rx_on_wire_at_end", self._on_the_wire)
+            on_wire = sum(map(len, self._wire.values()))
+            if on_wire:  # still in transmission on the modelled wire at the end
+                self._count("rx_on_wire_at_end", on_wire)
             t_end = self.sim_now()
             if self.on_stop is not None:
                 for msg in self.on_stop(t_end) or ():
@@ -880,7 +877,7 @@ class RealtimeRunner:
             extra={
                 "epoch": epoch,
                 "wall_start": wall0,
-                "wire_bitrates": dict(self.wire_bitrates),
+                "wire_bitrates": {n: w.bitrate for n, w in self._wire.items()},
                 "unknown_frames": self.periods.unknown,
                 "unknown_ids": dict(self.periods.unknown_ids),
             },
