@@ -241,6 +241,15 @@ class PlantNode:
             )
             for due in self._timetable
         )
+        # per step of the timetable: the sensor draws of its frames beyond _measure's (the
+        # DAQ's channels, the GNSS receiver's fixes), taken for a step a real-time runner had
+        # to skip (_catch_up)
+        draws = {
+            "DAQ_Hydraulics": self._daq_values,
+            "GNSSPositionRapid": lambda t, out: self.gnss.position(self.vehicle, t),
+            "GNSSCogSogRapid": lambda t, out: self.gnss.cog_sog(self.vehicle),
+        }
+        self._draws = tuple(tuple(draws[n] for n in due if n in draws) for due in self._timetable)
         self._set_drive = getattr(plant, "set_drive", None)
         self._valves: tuple | None = None  # (cutoff_open, onoff_on, operator_rate) last set
         self._drive_in: float | None = None
@@ -368,6 +377,8 @@ class PlantNode:
         k = round(t / self.period)
         if k != self._k:
             self.realigned += 1
+            if k > self._k:
+                self._catch_up(self._k, k, out)
         self._k = k + 1
         frames = self._frames(t, k, out)
         if k % self.decimation == 0:
@@ -416,6 +427,25 @@ class PlantNode:
         if self.lvdt_override is not None:
             m["lvdt"] = self.lvdt_override
 
+    def _catch_up(self, k0: int, k1: int, out: list[float]) -> None:
+        """Take the sensor readings of the skipped steps ``k0 .. k1 - 1`` (their frames are
+        lost), as the sensors sample on their own clocks while the plant's process is late.
+
+        Every noise draw of those steps is taken in the order of virtual time, so the readings
+        after the gap get the same draws as in a run without it: otherwise one skipped step
+        shifts every later sample's noise by a draw, and from then on the run is another noise
+        realisation of the same manoeuvre (its maximum power several percent off the
+        virtual-time run's). The true values are the step's (``out``): only held samples whose
+        instant fell in the gap carry them."""
+        slots, draws, period = self._slots, self._draws, self.period
+        n = len(slots)
+        for j in range(k0, k1):
+            t_j = j * period
+            _, left, right, sasa = slots[j % n]
+            self._measure(out, left, right, sasa, t_j)
+            for draw in draws[j % n]:
+                draw(t_j, out)
+
     def _frames(self, t: float, k: int, out: list[float]) -> list[can.Message]:
         slots = self._slots
         encoders, left, right, sasa = slots[k % len(slots)]
@@ -429,24 +459,26 @@ class PlantNode:
         m = self._meas
         return self._send(self._io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)
 
-    def _daq_hydraulics(self, t: float, out: list[float]) -> can.Message:
+    def _daq_values(self, t: float, out: list[float]) -> dict[str, float]:
+        """The DAQ's hose channels as measured at ``t`` (``plant.sensors``' DAQ channels)."""
         d = self._daq
-        g = self._gauss
         if d is None:
-            daq = {
+            return {
                 "PressureA": out[P_A],
                 "PressureB": out[P_B],
                 "FlowA": out[Q_A],
                 "FlowB": out[Q_B],
             }
-        else:
-            daq = {
-                "PressureA": read_channel(d[0], out[P_A], t, g),
-                "PressureB": read_channel(d[1], out[P_B], t, g),
-                "FlowA": read_channel(d[2], out[Q_A], t, g),
-                "FlowB": read_channel(d[3], out[Q_B], t, g),
-            }
-        return self._io.encode("DAQ_Hydraulics", daq, t)
+        g = self._gauss
+        return {
+            "PressureA": read_channel(d[0], out[P_A], t, g),
+            "PressureB": read_channel(d[1], out[P_B], t, g),
+            "FlowA": read_channel(d[2], out[Q_A], t, g),
+            "FlowB": read_channel(d[3], out[Q_B], t, g),
+        }
+
+    def _daq_hydraulics(self, t: float, out: list[float]) -> can.Message:
+        return self._io.encode("DAQ_Hydraulics", self._daq_values(t, out), t)
 
     def _wheel_left(self, t: float, out: list[float]) -> can.Message:
         angle = self._meas["left"] + self.wheel_offset["left"]

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
-from plant.can_node import TRACE_CHANNELS, PlantNode, _Gauss, read_channel
+from plant.can_node import SPOOL, TRACE_CHANNELS, PlantNode, _Gauss, read_channel
+from plant.gnss import GnssReceiver
 from plant.model import Plant
 from plant.params import load_params
 from plant.sensors import Sensors
-from plant.vehicle import Vehicle
+from plant.vehicle import LocalFrame, Vehicle
 
 
 @pytest.fixture(scope="module")
@@ -97,3 +98,49 @@ def test_output_vector_matches_outputs_by_name(params):
     oc = cal.outputs()
     assert output_vector(cal)() == [oc[n] for n in VECTOR]
     assert oc["flow_a"] != oc["flow_a_true"]  # the calibration effect is in the vector
+
+
+def _noisy_node(params, seed=3):
+    gnss = GnssReceiver(LocalFrame(math.radians(50.0), math.radians(8.0)), seed=seed, tau=30.0)
+    return PlantNode(
+        Plant(params),
+        Vehicle(),
+        gnss,
+        engine_speed=150.0,
+        oil_temp=320.0,
+        sensors=Sensors(params, seed=seed),
+        seed=seed,
+        daq_frames=True,
+        speed=1.0,
+    )
+
+
+def _draws(n):
+    """Where a node's random streams stand: the sensors' block draw, the GNSS receiver's
+    generator, each sampled channel's next sample instant."""
+    s = n.sensors
+    chans = [s.lvdt, s.wheel_left, s.wheel_right, s.sasa, *n._daq]
+    return (
+        n._gauss._i,
+        n._gauss._buf[:8],
+        n.gnss._rng.bit_generator.state["state"]["state"],
+        n.gnss.sid,
+        [round(c.t_next, 9) for c in chans],
+    )
+
+
+def test_a_skipped_step_takes_its_sensor_draws_so_later_noise_is_unshifted(params):
+    """A real-time runner that skips steps (the machine stalled) must leave the sensors'
+    noise where virtual time has it: the skipped steps' readings are taken, not dropped, or
+    every later sample is another noise draw and the run another noise realisation."""
+    every, gappy = _noisy_node(params), _noisy_node(params)
+    skipped = set(range(95, 105)) | set(range(190, 460))  # 10 ms, 100 ms and 250 ms frames
+    for k in range(600):
+        every.step(k * 1e-3)
+        if k not in skipped:
+            gappy.step(k * 1e-3)
+    assert gappy.realigned == 2 and every.realigned == 0
+    assert _draws(gappy) == _draws(every)
+    # the sample after the gaps: the same noise on (almost) the same true spool position
+    lvdt = [n._meas["lvdt"] - n._out[SPOOL] for n in (every, gappy)]
+    assert lvdt[0] == pytest.approx(lvdt[1], abs=2 * every.sensors.lvdt.resolution)
