@@ -16,6 +16,14 @@ for the run and stops them after. Then the same scenario in virtual time, and th
 - drift of simulated against wall time at most 1 ms at the end;
 - final front-axle angle, maximum and mean hydraulic power within 2 % of the virtual-time run.
 
+Beside the last (``seed_spread``, with ``--seeds N``): the same scenario in virtual time with
+the sensor-noise seeds after the scenario's, each figure's deviation from the reference run
+(signed, %) at its least and most, and whether the HIL's signed deviation lies between them
+(``result_within_seed_spread``). The maximum power is one sample of a noisy signal: the
+microseconds by which frames arrive later than in virtual time move it by as much as another
+seed does (``docs/realtime.md``), so a miss of the 2 % target there says more when it is set
+beside the spread of equally valid runs. It is context, not a target.
+
 Beside them (``step_work``, ``work_target_met``): each node's own work per step (its frames'
 reception and delivery, the step, packing and sending; :mod:`tools.hil.realtime` ``work_ms``)
 p50/p99/max in ms and as a fraction of the period, on the wall clock and on the thread's CPU
@@ -37,6 +45,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +79,7 @@ def bench_hil(
     interface: str | None = None,
     compare: bool = True,
     force: bool = False,
+    seeds: int = 0,
 ) -> dict[str, Any]:
     """Run the benchmark; the ``hil run`` document plus the floor, the reference and the
     verdicts."""
@@ -116,6 +126,8 @@ def bench_hil(
         dev = hil.result_deviation(doc["result"], ref)
         doc["result_dev_pct"] = dev
         checks["result_dev_pct"] = {k: v <= TARGETS["result_dev_pct"] for k, v in dev.items()}
+        if seeds > 0:
+            doc["seed_spread"] = seed_spread(sc, ref, doc["result"], seeds)
     doc["targets"] = TARGETS
     doc["checks"] = checks
     doc["all_met"] = _all(checks)
@@ -145,6 +157,44 @@ def step_work(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
             "step_only_ms": n.get("compute_ms"),
         }
     return out
+
+
+FIGURES = ("final_angle_deg", "max_power_w", "mean_power_w")
+
+
+def signed_dev_pct(res: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
+    """``(res - ref) / |ref|`` [%] of each figure both hold."""
+    out = {}
+    for k in FIGURES:
+        a, b = res.get(k), ref.get(k)
+        if isinstance(a, int | float) and isinstance(b, int | float) and b != 0:
+            out[k] = round((a - b) / abs(b) * 100.0, 3)
+    return out
+
+
+def seed_spread(sc: Any, ref: dict[str, Any], result: dict[str, Any], n: int) -> dict[str, Any]:
+    """The virtual-time runs of ``sc`` with the ``n`` sensor-noise seeds after its own: each
+    figure's least and most signed deviation from ``ref`` [%] (the reference's own, 0,
+    included), and whether ``result``'s lies between them (module docstring)."""
+    devs = [
+        signed_dev_pct(hil.virtual_result(replace(sc, seed=sc.seed + i)), ref)
+        for i in range(1, n + 1)
+    ]
+    hil_dev = signed_dev_pct(result, ref)
+    # the reference is one of the equally valid runs: its own deviation, 0, is in the span
+    spread = {
+        k: [min(0.0, *(d[k] for d in devs)), max(0.0, *(d[k] for d in devs))]
+        for k in FIGURES
+        if all(k in d for d in devs)
+    }
+    return {
+        "seeds": [sc.seed + i for i in range(1, n + 1)],
+        "dev_pct": spread,
+        "hil_dev_pct": hil_dev,
+        "result_within_seed_spread": {
+            k: lo <= hil_dev[k] <= hi for k, (lo, hi) in spread.items() if k in hil_dev
+        },
+    }
 
 
 def judge(doc: dict[str, Any], floor: dict[str, Any] | None) -> dict[str, Any]:

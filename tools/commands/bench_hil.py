@@ -35,6 +35,14 @@ from tools.hil.rt_floor import mlock_option, rt_priority_option
     help="python-can interface of both buses [default: vcan where it exists, else ehpv_shm]",
 )
 @click.option("--no-compare", is_flag=True, help="skip the virtual-time reference run")
+@click.option(
+    "--seeds",
+    type=click.IntRange(0, 64),
+    default=8,
+    show_default=True,
+    help="virtual-time runs with the next N sensor-noise seeds: the spread of equally valid "
+    "results beside the HIL's deviation (0: none)",
+)
 @click.option("--json", "as_json", is_flag=True)
 def bench_hil_cmd(
     duration,
@@ -47,6 +55,7 @@ def bench_hil_cmd(
     timeline_dir,
     interface,
     no_compare,
+    seeds,
     as_json,
     force,
 ) -> None:
@@ -63,6 +72,7 @@ def bench_hil_cmd(
         interface=interface,
         compare=not no_compare,
         force=force,
+        seeds=seeds,
     )
     if as_json:
         click.echo(json.dumps(doc, indent=1))
@@ -96,6 +106,12 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
     out.append(f"result: { {k: v for k, v in doc['result'].items() if k != 'firmware'} }")
     if "result_dev_pct" in doc:
         out.append(f"vs virtual time [%]: {doc['result_dev_pct']}")
+    sp = doc.get("seed_spread")
+    if sp:
+        out.append(
+            f"vs virtual time, signed [%]: {sp['hil_dev_pct']}; seeds {sp['seeds'][0]} to "
+            f"{sp['seeds'][-1]} span {sp['dev_pct']} (within: {sp['result_within_seed_spread']})"
+        )
     out.append(f"checks: {doc['checks']}")
     out.append(
         f"all targets met: {doc['all_met']}; step work within 10 %: {doc['work_target_met']}"

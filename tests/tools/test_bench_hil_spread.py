@@ -1,0 +1,36 @@
+"""bench hil's seed spread: the virtual-time runs of other seeds beside the HIL's deviation."""
+
+from dataclasses import replace
+
+from tools.bench import hil as bench
+from tools.hil import nodes as hil_nodes
+
+REF = {"final_angle_deg": 38.0, "max_power_w": 500.0, "mean_power_w": 300.0}
+
+
+def test_the_spread_spans_the_seeds_and_the_reference_and_judges_the_hil(monkeypatch):
+    by_seed = {  # what the virtual-time run of each seed gives
+        1: {"final_angle_deg": 37.962, "max_power_w": 490.0, "mean_power_w": 300.3},
+        2: {"final_angle_deg": 37.981, "max_power_w": 525.0, "mean_power_w": 299.1},
+        3: {"final_angle_deg": 37.943, "max_power_w": 505.0, "mean_power_w": 300.6},
+    }
+    asked = []
+
+    def virtual_result(sc):
+        asked.append(sc.seed)
+        return by_seed[sc.seed]
+
+    monkeypatch.setattr(bench.hil, "virtual_result", virtual_result)
+    sc = replace(hil_nodes.load_hil_scenario(bench.SCENARIO, 1.0), seed=0)
+    hil_run = {"final_angle_deg": 38.019, "max_power_w": 515.0, "mean_power_w": 303.0}
+    out = bench.seed_spread(sc, REF, hil_run, 3)
+    assert asked == [1, 2, 3] and out["seeds"] == [1, 2, 3]
+    assert out["dev_pct"]["max_power_w"] == [-2.0, 5.0]
+    assert out["dev_pct"]["final_angle_deg"] == [-0.15, 0.0]  # the reference itself is in it
+    assert out["dev_pct"]["mean_power_w"] == [-0.3, 0.2]
+    assert out["hil_dev_pct"] == {"final_angle_deg": 0.05, "max_power_w": 3.0, "mean_power_w": 1.0}
+    assert out["result_within_seed_spread"] == {
+        "final_angle_deg": False,
+        "max_power_w": True,
+        "mean_power_w": False,
+    }
