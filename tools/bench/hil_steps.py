@@ -71,7 +71,8 @@ def measure(steps: int = 4000, pause_s: float = 0.2e-3) -> dict[str, Any]:
         for r in ("plant", "firmware")
     }
     budgets = {"plant": 0.5e-3, "firmware": 0.25e-3}
-    response = {"plant": 0.0, "firmware": hil_nodes.firmware_response_s(fn)}  # release: t - it
+    # each loop's release: its step time less its response (tools.hil.nodes; 0 for the plant)
+    response = {r: hil_nodes.firmware_response_s(n) for r, n in (("plant", pn), ("firmware", fn))}
     by_transport = {
         t: {
             r: RealtimeRunner(

@@ -38,7 +38,9 @@ class NodeTiming:
 
 
 def firmware_response_s(fnode: Any) -> float:
-    """The LVDT loop's modelled response time [s]: the node's offset minus the loop's release."""
+    """The LVDT loop's modelled response time [s]: the node's offset minus the loop's release
+    (its step time less this is when the runner releases it); 0 for a node without an MCU
+    (the plant, released at its step time)."""
     try:
         mcu = fnode.mcu
         i = list(mcu.names).index("lvdt_loop")

@@ -144,7 +144,7 @@ def step_work(
         pc = time.perf_counter
         out = np.zeros(steps)
         offset = float(getattr(node, "offset", 0.0) or 0.0)
-        release = offset - (firmware_response_s(node) if role == "firmware" else 0.0)
+        release = offset - firmware_response_s(node)  # 0 for a node without an MCU
         for k in range(steps):
             for m in peer(k):
                 item = other._prepare(m)
