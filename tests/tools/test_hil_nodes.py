@@ -13,6 +13,7 @@ import pytest
 
 from dbc import Codec, load_database
 from dbc.errors import ConfigError, DataError
+from plant.can_node import TRACE_CHANNELS
 from tools.hil import buses as hil_buses
 from tools.hil import nodes as hil_nodes
 from tools.hil import run as hil
@@ -74,8 +75,9 @@ def test_bad_config_is_one_clear_error(tmp_path):
 def test_hil_run_two_processes_json(tmp_path):
     specs = hil_buses.bus_specs(config=_udp_config(tmp_path, _port()))
     logs, lines = tmp_path / "logs", tmp_path / "timelines"  # folders hil run makes
+    trace = tmp_path / "run.npz"
     run = {"duration": 1.0, "time_scale": 1.0, "log_dir": logs, "timeline_dir": lines}
-    doc = hil.run_hil("paper_1400_021_left", specs, **run)
+    doc = hil.run_hil("paper_1400_021_left", specs, **run, trace_path=trace)
     # the logs and timelines by the output policy: in place, complete, no temporary left
     assert sorted(p.name for p in logs.iterdir()) == ["firmware.log", "plant.log"]
     assert sorted(p.name for p in lines.iterdir()) == ["firmware.npz", "plant.npz"]
@@ -90,6 +92,12 @@ def test_hil_run_two_processes_json(tmp_path):
     assert "SolenoidDrive" in doc["period_dev_pct_p99"]
     assert "LVDT" in doc["period_dev_pct_p99"]
     assert doc["result"]["samples"] > 100
+    # the plant's trace, the one the result is computed from
+    tr = np.load(trace)
+    assert set(tr.files) == set(TRACE_CHANNELS) and tr["t"].size == doc["result"]["samples"]
+    assert round(float(tr["hydraulic_power"].max()), 3) == doc["result"]["max_power_w"]
+    with pytest.raises(DataError, match=r"run\.npz: exists"):
+        hil.run_hil("paper_1400_021_left", specs, duration=1.0, time_scale=1.0, trace_path=trace)
     json.dumps(doc)
 
 

@@ -80,10 +80,12 @@ def bench_hil(
     compare: bool = True,
     force: bool = False,
     seeds: int = 0,
+    trace_path: Path | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark; the ``hil run`` document plus the floor, the reference and the
-    verdicts."""
+    verdicts. ``trace_path``: the plant's trace, as ``hil run --trace``."""
     hil.check_run_outputs(None, timeline_dir, force=force)  # before the load and the floor
+    hil.check_node_outputs(None, trace_path, None, None, force)
     specs = hil_buses.bus_specs(interface)
     with tempfile.TemporaryDirectory(prefix="ehpv-bench-") as tmp, CpuLoad(load):
         floor_proc = FloorProcess(duration, FLOOR_PHASE_S, rt_priority, str(Path(tmp) / "f.json"))
@@ -106,6 +108,7 @@ def bench_hil(
                 preflight=True,
                 ignore_preflight=True,
                 force=force,
+                trace_path=trace_path,
             )
         finally:
             floor = floor_proc.result()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import click
@@ -28,7 +29,16 @@ from tools.hil.rt_floor import mlock_option, rt_priority_option
 @pin_option
 @mlock_option
 @hil.timeline_dir_option
-@click.option("--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir")
+@click.option(
+    "--trace",
+    "trace_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="write the plant's 1 kHz trace (the result's) as .npz",
+)
+@click.option(
+    "--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir, --trace"
+)
 @click.option(
     "--interface",
     default=None,
@@ -56,6 +66,7 @@ def bench_hil_cmd(
     interface,
     no_compare,
     seeds,
+    trace_path,
     as_json,
     force,
 ) -> None:
@@ -73,6 +84,7 @@ def bench_hil_cmd(
         compare=not no_compare,
         force=force,
         seeds=seeds,
+        trace_path=trace_path,
     )
     if as_json:
         click.echo(json.dumps(doc, indent=1))

@@ -237,6 +237,13 @@ hil_firmware_cmd = _node_command("firmware")
     help="also run the scenario in virtual time and give the deviation in %",
 )
 @click.option("--startup", type=float, default=None, help="s for both processes to get ready")
+@click.option(
+    "--trace",
+    "trace_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="write the plant's 1 kHz trace (the result's) as .npz",
+)
 @pin_option
 @timeline_dir_option
 def hil_run_cmd(**kw) -> None:
@@ -264,6 +271,7 @@ def hil_run_cmd(**kw) -> None:
         ignore_preflight=kw["ignore_preflight"],
         force=kw["force"],
         claim=kw["claim"],
+        trace_path=kw["trace_path"],
     )
     if kw["compare"]:
         sc = load_hil_scenario(kw["scenario"], kw["duration"])

@@ -549,10 +549,13 @@ def _node_argv(
     cpu: int | None = None,
     timeline: Path | None = None,
     pin_if_fifo: bool = False,
+    trace: Path | None = None,
 ) -> list[str]:
     argv = [sys.executable, "-m", "tools", "hil", role, *common, "--stats", str(stats)]
     if log is not None:
         argv += ["--log", str(log)]
+    if trace is not None:
+        argv += ["--trace", str(trace)]
     if cpu is not None:
         argv += ["--cpu", str(cpu)]
         if pin_if_fifo:
@@ -602,8 +605,12 @@ def run_hil(
     ignore_preflight: bool = False,
     force: bool = False,
     claim: bool | None = None,
+    trace_path: Path | None = None,
 ) -> dict[str, Any]:
     """Start plant and firmware as processes on one epoch, wait, return the summary.
+
+    ``trace_path``: the plant's 1 kHz trace (``.npz``, :data:`plant.can_node.TRACE_CHANNELS`
+    in SI units), the one ``result`` is computed from: to set beside the virtual-time run's.
 
     The logs in ``log_dir`` and the timelines in ``timeline_dir`` follow :mod:`tools.data.outputs`:
     all checked before any node starts, an existing ``plant.log``, ``firmware.log``,
@@ -620,6 +627,7 @@ def run_hil(
     ``ignore_preflight``."""
     roles = ("plant", "firmware")
     logs, lines = check_run_outputs(log_dir, timeline_dir, log_roles, force)
+    check_node_outputs(None, trace_path, None, None, force)
     sc = load_hil_scenario(scenario, duration)
     check_realtime_faults(sc)
     pre = None
@@ -680,6 +688,7 @@ def run_hil(
                     cpus[r],
                     lines[r],
                     pin_if_fifo=pin is None,
+                    trace=trace_path if r == "plant" else None,
                 ),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
