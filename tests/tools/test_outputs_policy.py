@@ -382,7 +382,12 @@ def test_report_interrupted_is_marked_incomplete(tmp_path, capsys, monkeypatch):
 def test_hil_run_sigint_is_reported_as_sigint(tmp_path):
     """SIGINT while the nodes start or run: the run says it was stopped by SIGINT (exit 130)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools", "hil", "run", "--interface", "virtual", "--duration", "60"],
+        [
+            *(sys.executable, "-m", "tools", "hil", "run", "--interface", "virtual"),
+            # about the signal, not whether the machine holds 1 ms now: a refusing preflight
+            # would end the run before there is anything to stop
+            *("--duration", "60", "--ignore-preflight"),
+        ],
         cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         stdout=subprocess.PIPE,

@@ -339,9 +339,21 @@ def test_a_frame_reaches_the_node_at_the_end_of_its_transmission_on_the_modelled
     with _bus("rt-wire") as bus, _bus("rt-wire") as peer:
         r = RealtimeRunner(node, {"tractor": bus}, wire_bitrates={"tractor": 250_000})
         sent: list[float] = []
+        started = threading.Event()
+        start_clock = r.start_clock
+
+        def start_and_say(at: float = 0.0) -> float:
+            t0 = start_clock(at)
+            started.set()
+            return t0
+
+        r.start_clock = start_and_say
 
         def burst():
-            time.sleep(0.25)  # well after the run's start
+            # after the run's clock started (its set-up can take longer than a fixed sleep on
+            # a loaded machine: a frame sent before t = 0 is received at 0)
+            assert started.wait(5.0)
+            time.sleep(0.05)
             for _ in range(3):
                 sent.append(time.time())
                 peer.send(tr.encode("VDC2", {"SteeringWheelAngle": 0.0}, 0.0))
