@@ -42,6 +42,9 @@ def test_steps_on_the_deadline_grid_without_drift():
         rep = RealtimeRunner(node, {"tractor": bus}).run(0.3)
     # every deadline is either stepped or counted as an overrun: none lost, none added
     assert rep.steps + rep.skipped == 301
+    # the work by phase of the 10 ms cycle: every stepped step in one phase
+    bp = rep.work_by_phase
+    assert bp["cycle_steps"] == 10 and sum(p["steps"] for p in bp["phases"]) == rep.steps
     assert rep.overruns >= rep.skipped
     # every step lies on the 1 ms grid (a float remainder of k * 1e-3 can sit just below 1e-3,
     # so compare with the nearest grid point rather than with the remainder)

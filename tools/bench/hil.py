@@ -27,7 +27,9 @@ beside the spread of equally valid runs. It is context, not a target.
 Beside them (``step_work``, ``work_target_met``): each node's own work per step (its frames'
 reception and delivery, the step, packing and sending; :mod:`tools.hil.realtime` ``work_ms``)
 p50/p99/max in ms and as a fraction of the period, on the wall clock and on the thread's CPU
-clock, against the budget of 10 % of the period at p99.
+clock, against the budget of 10 % of the period at p99; ``by_phase`` folds it by the step's
+phase in the 10 ms cycle (:func:`tools.hil.realtime.work_by_phase`): what one more frame in a
+step costs, and whether the p99 is one phase's or the tail of all of them.
 
 ``python -m tools bench hil --json`` prints the figures, the targets and whether each is met;
 the exit status is 0 when all are met, 1 otherwise.
@@ -158,6 +160,8 @@ def step_work(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
             "wall_frac_p99": frac(wall, "p99"),
             "cpu_frac_p99": frac(cpu, "p99"),
             "step_only_ms": n.get("compute_ms"),
+            # where the p99 comes from: the work by the step's phase in the 10 ms cycle
+            "by_phase": n.get("work_by_phase") or {},
         }
     return out
 

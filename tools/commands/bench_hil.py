@@ -115,6 +115,14 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
             f"{n} step work [ms] wall {w['wall_ms']} cpu {w['cpu_ms']}; p99 = "
             f"{w['wall_frac_p99']} (cpu {w['cpu_frac_p99']}) of the period"
         )
+        bp = w.get("by_phase") or {}
+        if bp.get("phases"):
+            med = " ".join(f"{ph['p50']:.3f}" for ph in bp["phases"])
+            top = " ".join(f"{ph['top1_share']:.2f}" for ph in bp["phases"])
+            out.append(
+                f"{n} by phase of the {bp['cycle_steps']} ms cycle: work p50 [ms] {med}; "
+                f"share of the costliest 1 % {top}; p99 / p50 {bp['p99_over_p50']}"
+            )
     out.append(f"result: { {k: v for k, v in doc['result'].items() if k != 'firmware'} }")
     if "result_dev_pct" in doc:
         out.append(f"vs virtual time [%]: {doc['result_dev_pct']}")

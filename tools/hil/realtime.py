@@ -238,6 +238,7 @@ class RealtimeReport:
     work_ms: dict[str, float] = field(default_factory=dict)
     work_cpu_ms: dict[str, float] = field(default_factory=dict)
     idle_work_ms: dict[str, float] = field(default_factory=dict)
+    work_by_phase: dict[str, Any] = field(default_factory=dict)
     tx_late: int = 0  # steps not done by their output instant (frames sent late)
     skip_events: int = 0  # times the loop found itself a period or more late (skipped >= 1)
     longest_skip: int = 0  # most steps skipped at once
@@ -248,6 +249,39 @@ class RealtimeReport:
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict."""
         return asdict(self)
+
+
+#: Steps of the cycle ``work_by_phase`` folds the steps into: the 10 ms of the DBC's 10 ms
+#: messages, whose phases (``dbc.schedule``) put one more frame into some steps of the cycle.
+PHASE_CYCLE_STEPS = 10
+
+
+def work_by_phase(
+    t_sim: np.ndarray, work: np.ndarray, period: float, cycle: int = PHASE_CYCLE_STEPS
+) -> dict[str, Any]:
+    """Each step's work folded by its phase ``k mod cycle`` (``k = t / period``): per phase
+    the work's p50/p99/max [ms], its steps, and its share of the run's costliest 1 % of steps
+    (``top1_share``: ``1 / cycle`` each where the p99 is a tail of every phase, more where a
+    phase's own work sets it). ``p99_over_p50`` is the run's p99 over its p50."""
+    work = np.asarray(work, dtype=float)
+    ok = np.isfinite(work)
+    work = work[ok]
+    if work.size == 0:
+        return {}
+    k = np.rint(np.asarray(t_sim, dtype=float)[ok] / period).astype(np.int64) % cycle
+    top = work >= np.percentile(work, 99)
+    phases = []
+    for i in range(cycle):
+        sel = k == i
+        q = _quantiles_ms(work[sel])
+        share = float(top[sel].sum() / top.sum()) if top.any() else math.nan
+        phases.append({"phase": i, "steps": int(sel.sum()), **q, "top1_share": round(share, 3)})
+    p50, p99 = np.percentile(work, [50, 99])
+    return {
+        "cycle_steps": cycle,
+        "phases": phases,
+        "p99_over_p50": round(float(p99 / p50), 3) if p50 > 0 else math.nan,
+    }
 
 
 def _quantiles_ms(x: np.ndarray) -> dict[str, float]:
@@ -867,6 +901,7 @@ class RealtimeRunner:
             compute_ms=_quantiles_ms(tl[:, 3]),
             work_ms=_quantiles_ms(tl[:, 7]),
             work_cpu_ms=_quantiles_ms(tl[:, 8]),
+            work_by_phase=work_by_phase(tt_sim - self.offset, tl[:, 7], period),
             idle_work_ms=_quantiles_ms(tl[:, 9][np.isfinite(tl[:, 9])]),
             tx_lateness_ms=_quantiles_ms(txl[np.isfinite(txl)]),
             tx_late=tx_late,
