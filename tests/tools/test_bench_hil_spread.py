@@ -1,4 +1,5 @@
-"""bench hil's seed spread: the virtual-time runs of other seeds beside the HIL's deviation."""
+"""bench hil's judging: the seed spread (the virtual-time runs of other seeds beside the HIL's
+deviation) and a floor that skipped more than the skipped-steps target itself."""
 
 from dataclasses import replace
 
@@ -34,3 +35,20 @@ def test_the_spread_spans_the_seeds_and_the_reference_and_judges_the_hil(monkeyp
         "max_power_w": True,
         "mean_power_w": False,
     }
+
+
+def test_a_floor_that_skipped_more_than_the_target_is_said_beside_the_verdict():
+    def doc(skipped):
+        node = {"steps": 9990, "skipped": skipped}
+        return {"result": {}, "skipped": skipped, "drift_ms": 0.0, "nodes": {"plant": node},
+                "lateness_ms": {"p99": 0.05}, "period_dev_pct_p99": {"LVDT": 1.0}}  # fmt: skip
+
+    floor = {"wakeups": 9985, "skipped": 15, "lateness_ms": {"p99": 0.06},
+             "interval_dev_pct_p99": 4.0}  # fmt: skip
+    d = doc(20)
+    checks = bench.judge(d, floor)
+    assert d["floor_skipped_pct"] == 0.15 and d["floor_beyond_skipped_target"] is True
+    assert checks["skipped_pct"] is False  # the verdict stands: the target is absolute
+    d = doc(2)
+    checks = bench.judge(d, {**floor, "wakeups": 9998, "skipped": 2})
+    assert d["floor_beyond_skipped_target"] is False and checks["skipped_pct"] is True

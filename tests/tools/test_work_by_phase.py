@@ -51,3 +51,6 @@ def test_the_bench_text_names_each_phase_median_and_tail_share():
     doc["step_work"] = step_work(doc)
     line = next(x for x in summary_lines(doc) if "by phase" in x)
     assert "work p50 [ms] 0.060 0.090 0.060" in line and "1.00" in line, line
+    assert not any("beyond the 0.1 % target" in x for x in summary_lines(doc))
+    doc["floor_beyond_skipped_target"] = True  # bench.judge's word on the floor
+    assert any("beyond the 0.1 % target itself" in x for x in summary_lines(doc))

@@ -9,7 +9,8 @@ wakes). ``--load N`` starts N CPU-bound processes at normal priority
 for the run and stops them after. Then the same scenario in virtual time, and the targets:
 
 - the firmware never faulted;
-- skipped steps at most 0.1 % of the steps (both nodes);
+- skipped steps at most 0.1 % of the steps (both nodes); ``floor_beyond_skipped_target`` says
+  when the bare loop beside the run skipped more than that itself (the verdict stands);
 - loop lateness p99 (the worse node) at most the floor's lateness p99 + 0.1 ms;
 - every periodic message's period deviation p99 at most the floor's interval deviation p99 +
   10 points (for a 1 ms message 10 points are 0.1 ms);
@@ -219,6 +220,9 @@ def judge(doc: dict[str, Any], floor: dict[str, Any] | None) -> dict[str, Any]:
     if floor is not None and floor.get("wakeups"):
         n = floor["wakeups"] + floor["skipped"]
         doc["floor_skipped_pct"] = round(100.0 * floor["skipped"] / n, 4)
+        # the skipped-steps target is absolute: where the bare loop itself skipped more, the
+        # machine missed it before the HIL could (said beside the verdict, which stands)
+        doc["floor_beyond_skipped_target"] = doc["floor_skipped_pct"] > TARGETS["skipped_pct"]
     if floor is None or floor["lateness_ms"]["p99"] is None:
         checks["lateness_p99_vs_floor"] = False
         checks["period_dev_vs_floor"] = False

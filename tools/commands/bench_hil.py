@@ -105,7 +105,9 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
         f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms; floor p50 "
         f"{fll.get('p50')} p99 {fll.get('p99')} max {fll.get('max')} ms",
         f"skipped {doc['skipped']} steps ({doc.get('skipped_pct')} %; floor "
-        f"{doc.get('floor_skipped_pct')} %), overruns "
+        f"{doc.get('floor_skipped_pct')} %"
+        f"{', beyond the 0.1 % target itself' if doc.get('floor_beyond_skipped_target') else ''}"
+        f"), overruns "
         f"{doc['overruns']}, late outputs {doc.get('tx_late')}; drift {doc['drift_ms']} ms",
         f"period deviation p99 [%]: {doc['period_dev_pct_p99']}; floor interval deviation "
         f"p99 {fl.get('interval_dev_pct_p99')} %",
