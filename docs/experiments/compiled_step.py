@@ -159,7 +159,8 @@ def main() -> None:
                     out_py.write(out_py.pack(m), t)
                 c1 = pc()
             else:
-                rx._scan() if rx._readers is None else None
+                if rx._readers is None:
+                    rx._scan()
                 _, k_in, base = rx._readers[0]
                 c0 = pc()
                 k_in, last_ctr, i_noise, code = compiled_step(

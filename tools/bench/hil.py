@@ -184,10 +184,8 @@ def seed_spread(sc: Any, ref: dict[str, Any], result: dict[str, Any], n: int) ->
     """The virtual-time runs of ``sc`` with the ``n`` sensor-noise seeds after its own: each
     figure's least and most signed deviation from ``ref`` [%] (the reference's own, 0,
     included), and whether ``result``'s lies between them (module docstring)."""
-    devs = [
-        signed_dev_pct(hil.virtual_result(replace(sc, seed=sc.seed + i)), ref)
-        for i in range(1, n + 1)
-    ]
+    seeds = [sc.seed + i for i in range(1, n + 1)]
+    devs = [signed_dev_pct(hil.virtual_result(replace(sc, seed=s)), ref) for s in seeds]
     hil_dev = signed_dev_pct(result, ref)
     # the reference is one of the equally valid runs: its own deviation, 0, is in the span
     spread = {
@@ -196,7 +194,7 @@ def seed_spread(sc: Any, ref: dict[str, Any], result: dict[str, Any], n: int) ->
         if all(k in d for d in devs)
     }
     return {
-        "seeds": [sc.seed + i for i in range(1, n + 1)],
+        "seeds": seeds,
         "dev_pct": spread,
         "hil_dev_pct": hil_dev,
         "result_within_seed_spread": {

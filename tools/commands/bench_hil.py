@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import click
@@ -29,13 +28,7 @@ from tools.hil.rt_floor import mlock_option, rt_priority_option
 @pin_option
 @mlock_option
 @hil.timeline_dir_option
-@click.option(
-    "--trace",
-    "trace_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="write the plant's 1 kHz trace (the result's) as .npz",
-)
+@hil.run_trace_option
 @click.option(
     "--force", is_flag=True, help="overwrite plant.npz, firmware.npz in --timeline-dir, --trace"
 )

@@ -33,6 +33,7 @@ from tools.hil.run import (
     result_deviation,
     run_hil,
     run_node_process,
+    run_trace_option,
     timeline_dir_option,
     virtual_result,
 )
@@ -237,13 +238,7 @@ hil_firmware_cmd = _node_command("firmware")
     help="also run the scenario in virtual time and give the deviation in %",
 )
 @click.option("--startup", type=float, default=None, help="s for both processes to get ready")
-@click.option(
-    "--trace",
-    "trace_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="write the plant's 1 kHz trace (the result's) as .npz",
-)
+@run_trace_option
 @pin_option
 @timeline_dir_option
 def hil_run_cmd(**kw) -> None:

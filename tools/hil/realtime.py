@@ -269,14 +269,15 @@ def work_by_phase(
     if work.size == 0:
         return {}
     k = np.rint(np.asarray(t_sim, dtype=float)[ok] / period).astype(np.int64) % cycle
-    top = work >= np.percentile(work, 99)
+    p50, p99 = np.percentile(work, [50, 99])
+    top = work >= p99  # never empty: the largest step is in it
+    n_top = int(top.sum())
     phases = []
     for i in range(cycle):
         sel = k == i
         q = _quantiles_ms(work[sel])
-        share = float(top[sel].sum() / top.sum()) if top.any() else math.nan
-        phases.append({"phase": i, "steps": int(sel.sum()), **q, "top1_share": round(share, 3)})
-    p50, p99 = np.percentile(work, [50, 99])
+        share = round(float(top[sel].sum()) / n_top, 3)
+        phases.append({"phase": i, "steps": int(sel.sum()), **q, "top1_share": share})
     return {
         "cycle_steps": cycle,
         "phases": phases,

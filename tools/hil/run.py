@@ -792,6 +792,14 @@ timeline_dir_option = click.option(
     help="write plant.npz and firmware.npz (per-step timing, reception stamps) here",
 )
 
+run_trace_option = click.option(
+    "--trace",
+    "trace_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="write the plant's 1 kHz trace (the result's) as .npz",
+)
+
 
 def result_deviation(res: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
     """Relative deviation [%] of final angle, max and mean power from the reference."""
