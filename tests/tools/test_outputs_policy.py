@@ -243,17 +243,65 @@ def test_out_model_in_a_missing_folder_is_refused_before_the_diagnosis(tmp_path,
     assert not called
 
 
+def _cli_as_nobody(*argv: str) -> tuple[int, str]:
+    """Run the CLI in a forked child that has given up root for ``nobody`` (65534): a
+    read-only directory is read-only to it. The modules the command needs are loaded by the
+    caller first (the interpreter's own tree may not be readable to ``nobody``).
+    (status, stderr)."""
+    import contextlib
+    import io
+
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        code = 3  # the child failed before the command's status (its traceback in stderr)
+        buf = io.StringIO()
+        try:
+            os.close(r)
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+            with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(io.StringIO()):
+                rc = main(list(argv))
+            code = rc if isinstance(rc, int) else 3
+        except BaseException:  # reported to the parent, never raised in the fork
+            import traceback
+
+            buf.write(traceback.format_exc())
+        finally:
+            os.write(w, buf.getvalue().encode())
+            os._exit(code)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        err = f.read().decode()
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), err
+
+
 @pytest.mark.parametrize("where", ["sys", "file", "ro"])
 def test_unwritable_report_is_one_line_before_reading(tmp_path, capsys, where):
+    if where == "ro" and os.geteuid() == 0:
+        # root may write into a read-only directory: the check runs as nobody, in a place
+        # nobody can reach (tmp_path is root's own)
+        import tempfile
+
+        tmp_path = Path(tempfile.mkdtemp(prefix="ehpv-ro-"))
+        os.chmod(tmp_path, 0o755)
     run = write_run(synthetic_run(n=300), tmp_path / "a.csv")
+    os.chmod(run, 0o644)
     plain = _user_file(tmp_path / "plain.txt")
     ro = tmp_path / "ro"
     ro.mkdir()
     os.chmod(ro, 0o555)
     target = {"sys": "/sys/ehpv-report", "file": str(plain / "rep"), "ro": str(ro / "rep")}[where]
-    if where == "ro" and os.access(ro, os.W_OK):
-        pytest.skip("running as a user who may write anywhere")
-    rc, _, err = _cli(capsys, "validate", str(run), "--report", target)
+    if where == "ro" and os.geteuid() == 0:
+        ok, _, err = _cli(capsys, "validate", str(run), "--report", str(tmp_path / "w.json"))
+        assert ok == 0, err  # as root, where it may write: and the command's modules loaded
+        rc, err = _cli_as_nobody("validate", str(run), "--report", target)
+        assert not (ro / "rep").exists()
+    else:
+        assert where != "ro" or not os.access(ro, os.W_OK)  # a user's read-only directory
+        rc, _, err = _cli(capsys, "validate", str(run), "--report", target)
     _one_line_error(rc, err, "rep")
 
 
