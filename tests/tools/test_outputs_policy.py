@@ -279,13 +279,15 @@ def _cli_as_nobody(*argv: str) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("where", ["sys", "file", "ro"])
-def test_unwritable_report_is_one_line_before_reading(tmp_path, capsys, where):
+def test_unwritable_report_is_one_line_before_reading(tmp_path, capsys, where, request):
     if where == "ro" and os.geteuid() == 0:
         # root may write into a read-only directory: the check runs as nobody, in a place
         # nobody can reach (tmp_path is root's own)
+        import shutil
         import tempfile
 
         tmp_path = Path(tempfile.mkdtemp(prefix="ehpv-ro-"))
+        request.addfinalizer(lambda: shutil.rmtree(tmp_path, ignore_errors=True))
         os.chmod(tmp_path, 0o755)
     run = write_run(synthetic_run(n=300), tmp_path / "a.csv")
     os.chmod(run, 0o644)
