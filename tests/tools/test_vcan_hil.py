@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from dbc import Codec, load_database
+from plant.params import load_params
 from tools.data.can_log import candump_line
 from tools.hil import buses as hil_buses
 from tools.hil import nodes as hil_nodes
@@ -315,10 +316,12 @@ def test_candump_of_the_run_decodes_with_no_unknown_frame(paper_run):
     }
 
 
-def _replay_into_firmware(paper_run, tmp_path, noise: bool = False):
+def _replay_into_firmware(paper_run, tmp_path, noise: bool = False, replay_s: float | None = None):
     """canplayer plays the plant's side of the recorded run into a fresh firmware process
-    (at the recorded timing); with ``noise`` cangen floods both buses meanwhile."""
-    replay_s = REPLAY_NOISE_S if noise else REPLAY_S
+    (at the recorded timing) for ``replay_s`` simulated s (``REPLAY_S``, with ``noise``
+    ``REPLAY_NOISE_S``); with ``noise`` cangen floods both buses meanwhile."""
+    if replay_s is None:
+        replay_s = REPLAY_NOISE_S if noise else REPLAY_S
     for tool in ("canplayer", "cangen"):
         if shutil.which(tool) is None:
             _cannot_run(f"{tool} (can-utils) is not installed")
@@ -434,6 +437,75 @@ def _input_gaps(frames: list[can.Message], scale: float) -> dict[str, float]:
 
 
 REPLAY_ATTEMPTS = 3
+# Simulated s a replay must cover to compare outputs: the engagement at 0.5 s and 0.3 s of the
+# ramp after it (the comparison leaves out 0.2 s at either end).
+REPLAY_MIN_S = 1.0
+
+
+def _supervised() -> dict[str, float]:
+    """Message -> the timeout [s] the firmware of the scenario supervises it with (its
+    ``[cutoff_logic]``; in the test mode the GNSS is not supervised)."""
+    from tools.cosim.engine import firmware_config_for
+
+    sc = hil_nodes.load_hil_scenario(SCENARIO, None)
+    c = firmware_config_for(sc, load_params(sc.plant_params, sc.plant_overrides or None))
+    c = c.cutoff_logic
+    return {
+        "LVDT": c.lvdt_timeout_s,
+        "WheelAngleLeft": c.wheel_timeout_s,
+        "WheelAngleRight": c.wheel_timeout_s,
+        "VDC2": c.column_timeout_s,
+        "EEC1": c.engine_timeout_s,
+    }
+
+
+def _edge_gaps(frames: list[can.Message], epoch: float, scale: float) -> list[dict]:
+    """The recorded run's input gaps at the edge of the firmware's supervision: per message it
+    supervises (:func:`_supervised`), each interval longer than its timeout less half its DBC
+    cycle, in the frames the firmware received (of its log's ``frames``), with its start and
+    end [simulated s from ``epoch``], first first.
+
+    The recorded firmware came through them (it did not fault), by less than a period: an
+    interval of n cycles is seen as an age of up to (n - 1) cycles plus the lead of the
+    arrivals before the firmware's check, so one that reaches the timeout is survived only by
+    that lead. A replay reproduces the arrivals to within the player's latency (a fraction of
+    a period at the guest's scale), so it may rightly fault there: that is the recording's
+    edge, not the firmware's difference."""
+    timeouts = _supervised()
+    decoded, codecs = _decode_all([f for f in frames if f.is_rx])
+    times: dict[str, list[float]] = {}
+    for t, dd in decoded:
+        if dd.name in timeouts:
+            times.setdefault(dd.name, []).append(t)
+    out = []
+    for name, ts in times.items():
+        db = codecs[True].db if name in codecs[True].db.message_names() else codecs[False].db
+        cycle = db.message(name).cycle or 0.0
+        t = (np.asarray(ts) - epoch) * scale
+        iv = np.diff(t)
+        for i in np.flatnonzero(iv > timeouts[name] - 0.5 * cycle):
+            gap = {"message": name, "from_s": round(float(t[i]), 4)}
+            out.append(gap | {"to_s": round(float(t[i + 1]), 4)})
+    return sorted(out, key=lambda g: g["from_s"])
+
+
+def _replay_span(paper_run) -> tuple[float, list[dict]]:
+    """How far to replay the recorded run (simulated s) and the edge gaps that set it: up to
+    ``REPLAY_S``, or to 0.05 s before its first edge gap (:func:`_edge_gaps`). A recording whose
+    first edge gap leaves less than ``REPLAY_MIN_S`` to compare fails the test with the gaps."""
+    doc, d = paper_run
+    epoch0 = doc["nodes"]["plant"]["extra"]["epoch"]
+    edges = _edge_gaps(_log(d / "firmware.log"), epoch0, doc["time_scale"])
+    span = REPLAY_S
+    if edges and edges[0]["from_s"] - 0.05 < span:
+        span = round(edges[0]["from_s"] - 0.05, 4)
+    if span < REPLAY_MIN_S:
+        pytest.fail(
+            f"the recorded run's inputs came within half a cycle of a timeout at "
+            f"{edges[0]['from_s']} s (edge gaps {edges[:5]}): less than {REPLAY_MIN_S} s "
+            f"before it to replay and compare"
+        )
+    return span, edges
 
 
 def _undisturbed_replay(paper_run, tmp_path, request):
@@ -450,9 +522,16 @@ def _undisturbed_replay(paper_run, tmp_path, request):
     fault in every attempt (a firmware that faults on these inputs) fails the test.
     """
     scale = paper_run[0]["time_scale"]
+    span, edges = _replay_span(paper_run)
+    if span < REPLAY_S:
+        _say(
+            request,
+            f"ehpv canplayer replay: {span} s of the recorded run, which came within half a "
+            f"cycle of a timeout at {edges[0]['from_s']} s (edge gaps {edges[:5]})",
+        )
     seen = []
     for i in range(REPLAY_ATTEMPTS):
-        got = _replay_into_firmware(paper_run, tmp_path / f"attempt{i}")
+        got = _replay_into_firmware(paper_run, tmp_path / f"attempt{i}", replay_s=span)
         rep = got[4]
         fw = rep["firmware"]
         if fw["fault"] is None:
@@ -474,7 +553,10 @@ def _undisturbed_replay(paper_run, tmp_path, request):
             | why
         )
         _say(request, f"ehpv canplayer replay: attempt {i + 1} faulted {seen[-1]}")
-    pytest.fail(f"the firmware faulted in every canplayer replay: {seen}")
+    pytest.fail(
+        f"the firmware faulted in every canplayer replay of {span} s: {seen}; the recorded "
+        f"run's edge gaps: {edges[:5]}"
+    )
 
 
 def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tmp_path, request):
@@ -490,6 +572,8 @@ def test_canplayer_replay_into_the_firmware_reproduces_its_outputs(paper_run, tm
     # state sequence as broadcast, and the fused angle through the manoeuvre
     so = _series(o, "SteeringControllerStatus", "State")
     sa = _series(a, "SteeringControllerStatus", "State")
+    # the states of the original within the replayed span (the replay may end before its last)
+    so = so[(so[:, 0] - epoch0) * scale <= (sa[-1, 0] - epoch1) * scale]
     assert [int(x) for x in np.unique(so[:, 1])] == [int(x) for x in np.unique(sa[:, 1])], why
     fo = _series(o, "SteeringControllerStatus", "FusedAngle")
     fa = _series(a, "SteeringControllerStatus", "FusedAngle")
