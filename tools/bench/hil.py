@@ -121,6 +121,11 @@ def bench_hil(
     doc["load"] = load
     doc["floor"] = floor
     doc["scheduling"] = {n: v.get("scheduling") for n, v in doc["nodes"].items()}
+    # what the idle CPUs did (PM QoS, tools.hil.rt_floor.hold_cpu_idle_poll): the nodes' and
+    # the floor loop's own requests, one system-wide state while any of them holds
+    doc["cpu_idle"] = {n: v.get("cpu_idle") for n, v in doc["nodes"].items()} | {
+        "floor": (floor or {}).get("cpu_idle")
+    }
     doc["step_work"] = step_work(doc)
     checks = judge(doc, floor)
     if compare:

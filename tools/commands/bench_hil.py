@@ -93,7 +93,8 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
     fl = doc.get("floor") or {}
     fll = fl.get("lateness_ms", {})
     out = [
-        f"load {doc['load']} processes; scheduling {doc['scheduling']}; load average "
+        f"load {doc['load']} processes; scheduling {doc['scheduling']}; idle CPUs "
+        f"{doc.get('cpu_idle')}; load average "
         f"{doc['load_average']}, machine CPU [%] {doc['machine_cpu_pct']}",
         f"lateness p50 {lat['p50']} p99 {lat['p99']} max {lat['max']} ms; floor p50 "
         f"{fll.get('p50')} p99 {fll.get('p99')} max {fll.get('max')} ms",

@@ -222,9 +222,10 @@ def measure(
     """Measure this machine for ``roles`` (module docstring) on the run's host transport
     ``interface``; the preflight document."""
     t_start = time.monotonic()
-    sched = scheduling_for(rt_priority, mlock=False)
+    # in the emulated VM idle CPUs stay as they are: a polling guest CPU is a busy host thread
+    sched = scheduling_for(rt_priority, mlock=False, idle_poll=not in_vm())
     try:
-        floor = floor_loop(FLOOR_S, scheduling=sched["policy"])
+        floor = floor_loop(FLOOR_S, scheduling=sched["policy"], cpu_idle=sched["cpu_idle"])
         measured = {r: step_work(r, sc, interface=interface) for r in roles}
     finally:
         if not keep_scheduling:
@@ -268,6 +269,7 @@ def measure(
         "order_holds": time_scale <= order_scale,
         "order_time_scale": order_scale,
         "scheduling": sched["policy"],
+        "cpu_idle": sched["cpu_idle"],
         "transport": interface,
         "wakeup_lateness_ms": lat,
         "floor_interval_dev_pct_p99": floor.interval_dev_pct_p99,

@@ -8,6 +8,16 @@ later: a 0.1 ms request gives its wake-ups an earlier virtual deadline than the 
 3 ms slice of CPU-bound neighbours), else plain ``SCHED_OTHER``. The string it returns says
 which was used, and goes into every report.
 
+Idle CPUs (:func:`hold_cpu_idle_poll`). With a real-time policy a process also asks, through
+PM QoS, that no CPU enter an idle state whose exit latency is above 0 us: the cpuidle governor
+then keeps an idle CPU in its polling state instead of halting it, as ``cyclictest`` does by
+default. On a virtual machine a halt is an exit to the host, and the step after it runs on a
+CPU the host may have given away and from cold caches: here, after the 0.5 ms sleep of each
+period, the plant's 1 ms Python work cost 1.2 to 2.3 times as much at p99 with halting CPUs as
+with polling ones, and the wake-up lateness p99 twice as much (docs/realtime.md). The cost is
+that both CPUs stay busy for the host while the run lasts. The report's ``cpu_idle`` says what
+was granted.
+
 Floor (:func:`floor_loop`). No program wakes more punctually than the machine lets a bare loop
 wake: a 1 kHz loop that sleeps (``select``, as the real-time runner waits) to each deadline
 ``start + k * period`` and does ``work_s`` (30 us) of arithmetic. Its figures, measured with the
@@ -115,15 +125,71 @@ def best_scheduling(priority: int = FIFO_PRIORITY, *, mlock: bool = True) -> dic
     return {"policy": policy, "memory": lock_memory() if mlock else None, "refused": refused}
 
 
-def scheduling_for(rt_priority: int, mlock: bool | None = None) -> dict[str, Any]:
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+CPUIDLE_DRIVER = "/sys/devices/system/cpu/cpuidle/current_driver"
+_idle_fd: int | None = None  # the open PM QoS request of this process, if any
+
+
+def hold_cpu_idle_poll(device: str = PM_QOS_DEVICE, driver: str = CPUIDLE_DRIVER) -> str:
+    """Ask that no CPU enter an idle state with an exit latency above 0 us, for as long as this
+    process lives or until :func:`release_cpu_idle`; what was granted, never raises.
+
+    The PM QoS CPU latency request of user space (Linux Documentation/power/pm_qos_interface.rst):
+    a signed 32-bit bound in us written to ``/dev/cpu_dma_latency``, in force while the file
+    stays open, released by the kernel when it is closed (at exit too). With a bound of 0 the
+    cpuidle governor selects only states of no exit latency: the polling state. Returns
+    ``"poll (PM QoS 0 us, cpuidle <driver>)"``, or ``"halt (...)"`` with the reason: the
+    device refused (it needs root), or no cpuidle driver that would honour it."""
+    global _idle_fd
+    try:
+        with open(driver) as f:
+            drv = f.read().strip()
+    except OSError:
+        drv = "none"
+    if drv in ("", "none"):
+        return "halt (no cpuidle driver: a PM QoS request would change nothing)"
+    if _idle_fd is None:
+        try:
+            fd = os.open(device, os.O_WRONLY)
+        except OSError as exc:
+            return f"halt (PM QoS refused: {exc.strerror or exc} on {device})"
+        try:
+            os.write(fd, struct.pack("=i", 0))
+        except OSError as exc:
+            os.close(fd)
+            return f"halt (PM QoS refused: {exc.strerror or exc} on {device})"
+        _idle_fd = fd
+    return f"poll (PM QoS 0 us, cpuidle {drv})"
+
+
+def release_cpu_idle() -> None:
+    """End this process's request of :func:`hold_cpu_idle_poll` (closing the device ends it)."""
+    global _idle_fd
+    if _idle_fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(_idle_fd)
+        _idle_fd = None
+
+
+def scheduling_for(
+    rt_priority: int, mlock: bool | None = None, idle_poll: bool = True
+) -> dict[str, Any]:
     """The scheduling a real-time process asks for by its ``--rt-priority``: -1 (default) the
     best the machine grants (:func:`best_scheduling`), > 0 SCHED_FIFO at that priority (same
     fall-back), 0 plain SCHED_OTHER. ``mlock`` None: lock memory whenever a real-time policy
-    is asked for."""
+    is asked for. With a real-time policy asked for and ``idle_poll``, the CPUs' idle polling
+    too (:func:`hold_cpu_idle_poll`); ``cpu_idle`` says what was granted."""
     if rt_priority == 0:
-        return {"policy": "SCHED_OTHER", "memory": lock_memory() if mlock else None, "refused": []}
+        return {
+            "policy": "SCHED_OTHER",
+            "memory": lock_memory() if mlock else None,
+            "refused": [],
+            "cpu_idle": "halt (not requested: --rt-priority 0)",
+        }
     prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
-    return best_scheduling(prio, mlock=True if mlock is None else mlock)
+    sched = best_scheduling(prio, mlock=True if mlock is None else mlock)
+    sched["cpu_idle"] = hold_cpu_idle_poll() if idle_poll else "halt (not requested)"
+    return sched
 
 
 # The options by which a real-time command asks for its scheduling (hil plant|firmware|run,
@@ -134,8 +200,8 @@ rt_priority_option = click.option(
     default=-1,
     show_default=True,
     help=f"scheduling of the real-time processes: -1 the best this machine grants (SCHED_FIFO "
-    f"{FIFO_PRIORITY}, else a short EEVDF slice), N > 0 SCHED_FIFO at priority N (same "
-    "fall-back), 0 plain SCHED_OTHER",
+    f"{FIFO_PRIORITY}, else a short EEVDF slice; idle CPUs poll where PM QoS is granted), "
+    "N > 0 SCHED_FIFO at priority N (same fall-backs), 0 plain SCHED_OTHER and halting CPUs",
 )
 mlock_option = click.option(
     "--mlock/--no-mlock",
@@ -145,9 +211,11 @@ mlock_option = click.option(
 
 
 def normal_scheduling() -> None:
-    """Back to plain SCHED_OTHER (after a measurement made at the nodes' policy)."""
+    """Back to plain SCHED_OTHER and halting idle CPUs (after a measurement made at the nodes'
+    policy)."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    release_cpu_idle()
 
 
 # ---------------------------------------------------------------------------- floor
@@ -164,6 +232,7 @@ class Floor:
     interval_dev_pct_max: float
     scheduling: str
     duration_s: float
+    cpu_idle: str = ""  # what idle CPUs did: hold_cpu_idle_poll's answer
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict."""
@@ -190,6 +259,7 @@ def floor_loop(
     start_at: float | None = None,
     phase_s: float = 0.0,
     scheduling: str = "",
+    cpu_idle: str = "",
 ) -> Floor:
     """Run the bare loop for ``duration_s`` wall seconds from ``start_at`` (``time.time()``
     epoch; now if None) plus ``phase_s``; its figures."""
@@ -236,6 +306,7 @@ def floor_loop(
         interval_dev_pct_max=round(float(dev.max()), 3) if dev.size else math.nan,
         scheduling=scheduling,
         duration_s=duration_s,
+        cpu_idle=cpu_idle,
     )
 
 
@@ -330,7 +401,12 @@ def floor_cmd(duration, start_at, phase, period, rt_priority, out, as_json) -> N
         sys.stdout.flush()
         start_at = float(sys.stdin.readline())
     f = floor_loop(
-        duration, period_s=period, start_at=start_at, phase_s=phase, scheduling=sched["policy"]
+        duration,
+        period_s=period,
+        start_at=start_at,
+        phase_s=phase,
+        scheduling=sched["policy"],
+        cpu_idle=sched["cpu_idle"],
     )
     text = json.dumps(f.as_dict(), indent=1)
     if out:  # the benchmark's own file in its temporary folder (unique temporary, renamed)

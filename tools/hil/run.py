@@ -358,7 +358,8 @@ def run_node_process(
         # In the emulated VM mlockall faults in every mapped page of every library over 9p:
         # minutes of start-up, for no timing benefit there (the guest is for function).
         mlock = None if not in_vm() else False
-    sched = scheduling_for(rt_priority, mlock)
+    # idle CPUs poll where PM QoS is granted, not in the emulated VM (a busy host thread each)
+    sched = scheduling_for(rt_priority, mlock, idle_poll=not in_vm())
     fifo = sched["policy"].startswith("SCHED_FIFO")
     pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
     with contextlib.ExitStack() as keep:
@@ -415,6 +416,7 @@ def run_node_process(
         out["preflight"] = pre
     out["scheduling"] = sched["policy"]
     out["scheduling_refused"] = sched.get("refused", [])
+    out["cpu_idle"] = sched["cpu_idle"]
     if sc.faults:
         out["faults"] = {
             "scheduled": [{"kind": f.kind, "at_s": f.at_s, **f.args} for f in sc.faults],
