@@ -78,6 +78,13 @@ TRACE_CHANNELS = (
 _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
 _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
+# The trace's rows go into blocks allocated ahead, never grown: growing one buffer reallocates
+# and copies all of it, and in a process under mlockall faults in and locks every new page at
+# once (a real-time run's plant step at 8.69 s took 6.8 ms so, 3.2 ms at 3.8 s: beyond the
+# firmware's 5 ms LVDT timeout). The first block holds the declared duration (up to
+# TRACE_FIRST_S), each later one TRACE_BLOCK_S: one allocation a second past it.
+TRACE_FIRST_S = 300.0
+TRACE_BLOCK_S = 1.0
 
 # What the node sends, in the order of its frames within a step; when: dbc.schedule.
 SENT = (
@@ -97,9 +104,15 @@ _DAQ = ("DAQ_Hydraulics", "DAQ_Status")  # sent only with daq_frames
 _GNSS = ("GNSSPositionRapid", "GNSSCogSogRapid")  # sent only with a GNSS receiver
 
 
+#: Normal numbers a block of :class:`_Gauss`: small, because a block is drawn inside a step
+#: (4096 cost 95 us at once here, a 0.25 ms plant step every 3.15 s; 256 cost 7 us). The
+#: sequence does not depend on it: ``standard_normal(n)`` draws one number after another.
+GAUSS_BLOCK = 256
+
+
 class _Gauss:
-    """Standard normal numbers drawn in blocks from ``default_rng(seed)`` (one draw per call
-    costs about 1 us; a block draw about 10 ns per number)."""
+    """Standard normal numbers drawn in blocks of ``GAUSS_BLOCK`` from ``default_rng(seed)``
+    (one draw per call costs about 1 us; a block draw about 26 ns per number)."""
 
     __slots__ = ("_buf", "_i", "_rng")
 
@@ -111,7 +124,7 @@ class _Gauss:
     def __call__(self) -> float:
         i = self._i
         if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(4096).tolist()
+            self._buf = self._rng.standard_normal(GAUSS_BLOCK).tolist()
             i = 0
         self._i = i + 1
         return self._buf[i]
@@ -264,7 +277,16 @@ class PlantNode:
         self.frozen: dict[str, can.Message | None] = {}
         # Trace
         self.decimation = max(1, int(decimation))
-        self._rows = bytearray()  # packed float64 rows: 8 bytes per value, cheap to extend
+        # packed float64 rows (8 bytes per value) in blocks (TRACE_FIRST_S's notes)
+        dt_row = period * self.decimation
+        span = float(duration)
+        span = min(span, TRACE_FIRST_S) if math.isfinite(span) and span > 0.0 else TRACE_FIRST_S
+        first = int(span / dt_row) + 2
+        self._block = bytearray(_ROW.size * first)
+        self._blocks = [self._block]
+        self._block_rows = first
+        self._block_next = max(1, int(TRACE_BLOCK_S / dt_row))
+        self._row = 0  # next row in the current block
         self._out: list[float] = []
         self._gauss = _Gauss(seed)
         self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
@@ -549,7 +571,16 @@ class PlantNode:
         m = self._meas
         v = self.vehicle
         off = self.wheel_offset
-        self._rows += _ROW.pack(
+        i = self._row
+        if i >= self._block_rows:  # a new block, the filled ones stay as they are
+            self._block_rows = self._block_next
+            self._block = bytearray(_ROW.size * self._block_rows)
+            self._blocks.append(self._block)
+            i = 0
+        self._row = i + 1
+        _ROW.pack_into(
+            self._block,
+            i * _ROW.size,
             t,
             drive,
             1.0 if self.cutoff_open else 0.0,
@@ -579,5 +610,6 @@ class PlantNode:
 
     def trace(self) -> dict[str, np.ndarray]:
         """The recorded channels (SI), one array per name of :data:`TRACE_CHANNELS`."""
-        data = np.frombuffer(bytes(self._rows), dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
+        used = [*self._blocks[:-1], self._block[: self._row * _ROW.size]]
+        data = np.frombuffer(b"".join(used), dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
         return {name: data[:, i].copy() for i, name in enumerate(TRACE_CHANNELS)}

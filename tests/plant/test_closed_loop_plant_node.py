@@ -144,3 +144,33 @@ def test_a_skipped_step_takes_its_sensor_draws_so_later_noise_is_unshifted(param
     # the sample after the gaps: the same noise on (almost) the same true spool position
     lvdt = [n._meas["lvdt"] - n._out[SPOOL] for n in (every, gappy)]
     assert lvdt[0] == pytest.approx(lvdt[1], abs=2 * every.sensors.lvdt.resolution)
+
+
+def test_trace_rows_go_into_blocks_allocated_ahead_and_read_back_whole(params):
+    # declared 0.05 s, run 1.2 s: the first block holds the declared duration, then blocks of
+    # TRACE_BLOCK_S; no block is grown or replaced once allocated (a grown buffer is copied
+    # and, under mlockall, faulted in at once inside a step)
+    from plant import can_node
+
+    short = _node(params, duration=0.05)
+    long = _node(params, duration=2.0)
+    first = short._blocks[0]
+    assert len(first) == can_node._ROW.size * (int(0.05 / 1e-3) + 2)
+    seen: list[bytearray] = []
+    for k in range(1200):
+        t = k * 1e-3
+        short.drive = long.drive = 0.3 * math.sin(t * 20.0)
+        short.step(t)
+        long.step(t)
+        for b in short._blocks:
+            if all(b is not s for s in seen):
+                seen.append(b)
+    # 52 rows, then 1000 and 148 of 1000
+    assert short._blocks[0] is first and len(short._blocks) == 3 and len(long._blocks) == 1
+    assert all(len(b) == can_node._ROW.size * 1000 for b in short._blocks[1:])
+    assert [id(b) for b in seen] == [id(b) for b in short._blocks]  # none replaced
+    a, b = short.trace(), long.trace()
+    assert len(a["t"]) == 1200
+    for name in TRACE_CHANNELS:
+        assert np.array_equal(a[name], b[name]), name
+    assert np.array_equal(a["t"], np.arange(1200) * 1e-3)
