@@ -117,3 +117,20 @@ def test_idle_cpus_poll_instead_of_halting_while_the_request_is_held(no_idle_req
     d = _idle_entries()
     after = {n: d[n] - c.get(n, 0) for n in d}
     assert sum(v for n, v in after.items() if n != "POLL") > 0, after  # released: halts again
+
+
+def test_the_environment_can_keep_idle_cpus_halting(monkeypatch, no_idle_request):
+    from dbc.errors import ConfigError
+
+    monkeypatch.setenv("EHPV_CPU_IDLE", "halt")
+    pid = os.fork()
+    if pid == 0:  # the policy is taken in a child, so the test process keeps its own
+        got = rt_floor.scheduling_for(-1, mlock=False)["cpu_idle"]
+        ok = got == "halt (not requested: EHPV_CPU_IDLE=halt)" and rt_floor._idle_fd is None
+        os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    monkeypatch.setenv("EHPV_CPU_IDLE", "sometimes")
+    with pytest.raises(ConfigError, match="EHPV_CPU_IDLE='sometimes': expected 'poll' or 'halt'"):
+        rt_floor.scheduling_for(-1, mlock=False)
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO  # refused before the policy was asked for

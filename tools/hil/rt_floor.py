@@ -15,8 +15,8 @@ default. On a virtual machine a halt is an exit to the host, and the step after 
 CPU the host may have given away and from cold caches: here, after the 0.5 ms sleep of each
 period, the plant's 1 ms Python work cost 1.2 to 2.3 times as much at p99 with halting CPUs as
 with polling ones, and the wake-up lateness p99 twice as much (docs/realtime.md). The cost is
-that both CPUs stay busy for the host while the run lasts. The report's ``cpu_idle`` says what
-was granted.
+that both CPUs stay busy for the host while the run lasts; ``EHPV_CPU_IDLE=halt`` in the
+environment asks for none. The report's ``cpu_idle`` says what was granted.
 
 Floor (:func:`floor_loop`). No program wakes more punctually than the machine lets a bare loop
 wake: a 1 kHz loop that sleeps (``select``, as the real-time runner waits) to each deadline
@@ -59,6 +59,7 @@ from typing import Any
 import click
 import numpy as np
 
+from dbc.errors import ConfigError
 from tools.data.outputs import write_text
 
 FIFO_PRIORITY = 20  # above every fair task, below threaded interrupt handlers (50)
@@ -126,6 +127,10 @@ def best_scheduling(priority: int = FIFO_PRIORITY, *, mlock: bool = True) -> dic
 
 
 PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+#: ``EHPV_CPU_IDLE=halt`` keeps the real-time processes from asking idle CPUs to poll (a laptop on
+#: battery, a host whose other guests need the CPU time): read by every process of a run, which
+#: inherit it from the command. ``poll`` (or unset) asks where the machine grants it.
+CPU_IDLE_ENV = "EHPV_CPU_IDLE"
 CPUIDLE_DRIVER = "/sys/devices/system/cpu/cpuidle/current_driver"
 _idle_fd: int | None = None  # the open PM QoS request of this process, if any
 
@@ -186,9 +191,17 @@ def scheduling_for(
             "refused": [],
             "cpu_idle": "halt (not requested: --rt-priority 0)",
         }
+    env = os.environ.get(CPU_IDLE_ENV, "poll").strip().lower()
+    if env not in ("poll", "halt"):  # before anything is asked for
+        raise ConfigError(f"{CPU_IDLE_ENV}={env!r}: expected 'poll' or 'halt'")
     prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
     sched = best_scheduling(prio, mlock=True if mlock is None else mlock)
-    sched["cpu_idle"] = hold_cpu_idle_poll() if idle_poll else "halt (not requested)"
+    if not idle_poll:
+        sched["cpu_idle"] = "halt (not requested)"
+    elif env == "halt":
+        sched["cpu_idle"] = f"halt (not requested: {CPU_IDLE_ENV}=halt)"
+    else:
+        sched["cpu_idle"] = hold_cpu_idle_poll()
     return sched
 
 
