@@ -16,6 +16,9 @@ from tools.cli import main
 def test_hil_steps_reports_every_stage_and_the_transport_floor(capsys):
     assert main(["bench", "hil-steps", "--steps", "400", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
+    # by default a plain process with halting idle CPUs, as the tables of docs/realtime.md
+    assert doc["scheduling"] == "SCHED_OTHER"
+    assert doc["cpu_idle"].startswith("halt (not requested")
     for role in ("plant", "firmware"):
         for path in PATHS:
             fig = doc["nodes"][role][path]
@@ -55,3 +58,17 @@ def test_hil_steps_text_names_the_transport_floor(capsys):
     assert "plant    wire" in out and "firmware wire" in out
     assert "firmware step by phase, median cpu [us]: all " in out and "k%100: " in out
     assert "transport floor (one frame in, one out; udp_multicast)" in out
+
+
+def test_hil_steps_measures_under_a_run_s_scheduling_and_gives_it_back(capsys):
+    import os
+
+    from tools.hil import rt_floor
+
+    assert main(["bench", "hil-steps", "--steps", "400", "--rt-priority", "-1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["scheduling"].startswith(("SCHED_FIFO 20", "SCHED_OTHER")), doc["scheduling"]
+    assert doc["cpu_idle"].startswith(("poll (PM QoS 0 us", "halt (")), doc["cpu_idle"]
+    # after the measurement this process is plain again and holds no PM QoS request
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert rt_floor._idle_fd is None

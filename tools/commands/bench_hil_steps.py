@@ -7,6 +7,7 @@ import json
 import click
 
 from tools.bench.hil_steps import measure
+from tools.hil.rt_floor import normal_scheduling, scheduling_for
 
 
 @click.command("hil-steps")
@@ -19,11 +20,26 @@ from tools.bench.hil_steps import measure
     help="sleep between steps [us], as a run sleeps the rest of each period; 0: back to back "
     "(caches and the CPU kept warm: what the same code costs hot)",
 )
+@click.option(
+    "--rt-priority",
+    type=int,
+    default=0,
+    show_default=True,
+    help="scheduling of the measurement, as a run's --rt-priority: 0 plain SCHED_OTHER with "
+    "halting idle CPUs (the figures of docs/realtime.md's tables), -1 what a run gets (the best "
+    "this machine grants, idle CPUs polling where granted), N > 0 SCHED_FIFO at N",
+)
 @click.option("--json", "as_json", is_flag=True)
-def bench_hil_steps_cmd(steps: int, pause_us: float, as_json: bool) -> None:
+def bench_hil_steps_cmd(steps: int, pause_us: float, rt_priority: int, as_json: bool) -> None:
     """Per-stage cost of one real-time step of each node: python-can, dbc.bus.wire on
     udp_multicast, and ehpv_shm (dbc.bus.shm)."""
-    doc = measure(steps, pause_s=pause_us * 1e-6)
+    sched = scheduling_for(rt_priority, mlock=False)
+    try:
+        doc = measure(steps, pause_s=pause_us * 1e-6)
+    finally:
+        normal_scheduling()
+    doc["scheduling"] = sched["policy"]
+    doc["cpu_idle"] = sched["cpu_idle"]
     fault = doc["firmware_fault"]
     if fault is not None:
         click.echo(
@@ -34,6 +50,7 @@ def bench_hil_steps_cmd(steps: int, pause_us: float, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(doc, indent=1))
         return
+    click.echo(f"scheduling {doc['scheduling']}; idle CPUs {doc['cpu_idle']}")
     for role, paths in doc["nodes"].items():
         for path, fig in paths.items():
             cells = ", ".join(
