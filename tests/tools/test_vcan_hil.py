@@ -417,19 +417,26 @@ def _above_firmware() -> list[str]:
     return cmd if ok else []
 
 
+def _rx_times(frames: list[can.Message]) -> dict[str, tuple[list[float], object]]:
+    """Per DBC message the firmware received (of its log's ``frames``): its reception stamps
+    [wall s] and its DBC message."""
+    decoded, codecs = _decode_all([f for f in frames if f.is_rx])
+    out: dict[str, tuple[list[float], object]] = {}
+    for t, dd in decoded:
+        if dd.name not in out:
+            db = codecs[True].db if dd.name in codecs[True].db.message_names() else codecs[False].db
+            out[dd.name] = ([], db.message(dd.name))
+        out[dd.name][0].append(t)
+    return out
+
+
 def _input_gaps(frames: list[can.Message], scale: float) -> dict[str, float]:
     """Per received message with a DBC timeout, its longest gap where longer than the timeout,
     in the frames the firmware received (of its log's ``frames``) [simulated s]: where the
     machine held the player up."""
-    rx = [f for f in frames if f.is_rx]
-    decoded, codecs = _decode_all(rx)
-    times: dict[str, list[float]] = {}
-    for t, dd in decoded:
-        times.setdefault(dd.name, []).append(t)
     out = {}
-    for name, ts in times.items():
-        db = codecs[True].db if name in codecs[True].db.message_names() else codecs[False].db
-        tmo = db.message(name).timeout
+    for name, (ts, m) in _rx_times(frames).items():
+        tmo = m.timeout
         gap = float(np.max(np.diff(ts))) * scale if len(ts) > 1 else 0.0
         if tmo is not None and gap > tmo:
             out[name] = round(gap, 4)
@@ -472,15 +479,11 @@ def _edge_gaps(frames: list[can.Message], epoch: float, scale: float) -> list[di
     a period at the guest's scale), so it may rightly fault there: that is the recording's
     edge, not the firmware's difference."""
     timeouts = _supervised()
-    decoded, codecs = _decode_all([f for f in frames if f.is_rx])
-    times: dict[str, list[float]] = {}
-    for t, dd in decoded:
-        if dd.name in timeouts:
-            times.setdefault(dd.name, []).append(t)
     out = []
-    for name, ts in times.items():
-        db = codecs[True].db if name in codecs[True].db.message_names() else codecs[False].db
-        cycle = db.message(name).cycle or 0.0
+    for name, (ts, m) in _rx_times(frames).items():
+        if name not in timeouts:
+            continue
+        cycle = m.cycle or 0.0
         t = (np.asarray(ts) - epoch) * scale
         iv = np.diff(t)
         for i in np.flatnonzero(iv > timeouts[name] - 0.5 * cycle):

@@ -222,8 +222,7 @@ def measure(
     """Measure this machine for ``roles`` (module docstring) on the run's host transport
     ``interface``; the preflight document."""
     t_start = time.monotonic()
-    # in the emulated VM idle CPUs stay as they are: a polling guest CPU is a busy host thread
-    sched = scheduling_for(rt_priority, mlock=False, idle_poll=not in_vm())
+    sched = scheduling_for(rt_priority, mlock=False)
     try:
         floor = floor_loop(FLOOR_S, scheduling=sched["policy"], cpu_idle=sched["cpu_idle"])
         measured = {r: step_work(r, sc, interface=interface) for r in roles}

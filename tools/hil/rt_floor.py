@@ -61,6 +61,7 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from tools.data.outputs import write_text
+from tools.hil.vcan_vm import in_vm
 
 FIFO_PRIORITY = 20  # above every fair task, below threaded interrupt handlers (50)
 EEVDF_SLICE_S = 0.1e-3  # shortest slice request Linux accepts
@@ -154,14 +155,13 @@ def hold_cpu_idle_poll(device: str = PM_QOS_DEVICE, driver: str = CPUIDLE_DRIVER
     if drv in ("", "none"):
         return "halt (no cpuidle driver: a PM QoS request would change nothing)"
     if _idle_fd is None:
+        fd = -1
         try:
             fd = os.open(device, os.O_WRONLY)
-        except OSError as exc:
-            return f"halt (PM QoS refused: {exc.strerror or exc} on {device})"
-        try:
             os.write(fd, struct.pack("=i", 0))
         except OSError as exc:
-            os.close(fd)
+            if fd >= 0:
+                os.close(fd)
             return f"halt (PM QoS refused: {exc.strerror or exc} on {device})"
         _idle_fd = fd
     return f"poll (PM QoS 0 us, cpuidle {drv})"
@@ -176,14 +176,13 @@ def release_cpu_idle() -> None:
         _idle_fd = None
 
 
-def scheduling_for(
-    rt_priority: int, mlock: bool | None = None, idle_poll: bool = True
-) -> dict[str, Any]:
+def scheduling_for(rt_priority: int, mlock: bool | None = None) -> dict[str, Any]:
     """The scheduling a real-time process asks for by its ``--rt-priority``: -1 (default) the
     best the machine grants (:func:`best_scheduling`), > 0 SCHED_FIFO at that priority (same
     fall-back), 0 plain SCHED_OTHER. ``mlock`` None: lock memory whenever a real-time policy
-    is asked for. With a real-time policy asked for and ``idle_poll``, the CPUs' idle polling
-    too (:func:`hold_cpu_idle_poll`); ``cpu_idle`` says what was granted."""
+    is asked for. With a real-time policy the CPUs' idle polling too
+    (:func:`hold_cpu_idle_poll`), unless ``EHPV_CPU_IDLE=halt`` or in the emulated VM (a
+    polling guest CPU is a busy host thread); ``cpu_idle`` says what was granted."""
     if rt_priority == 0:
         return {
             "policy": "SCHED_OTHER",
@@ -196,8 +195,8 @@ def scheduling_for(
         raise ConfigError(f"{CPU_IDLE_ENV}={env!r}: expected 'poll' or 'halt'")
     prio = FIFO_PRIORITY if rt_priority < 0 else rt_priority
     sched = best_scheduling(prio, mlock=True if mlock is None else mlock)
-    if not idle_poll:
-        sched["cpu_idle"] = "halt (not requested)"
+    if in_vm():
+        sched["cpu_idle"] = "halt (not requested in the emulated VM)"
     elif env == "halt":
         sched["cpu_idle"] = f"halt (not requested: {CPU_IDLE_ENV}=halt)"
     else:

@@ -358,8 +358,7 @@ def run_node_process(
         # In the emulated VM mlockall faults in every mapped page of every library over 9p:
         # minutes of start-up, for no timing benefit there (the guest is for function).
         mlock = None if not in_vm() else False
-    # idle CPUs poll where PM QoS is granted, not in the emulated VM (a busy host thread each)
-    sched = scheduling_for(rt_priority, mlock, idle_poll=not in_vm())
+    sched = scheduling_for(rt_priority, mlock)
     fifo = sched["policy"].startswith("SCHED_FIFO")
     pinned = pin_to_cpu(cpu if (fifo or not pin_if_fifo) else None)
     with contextlib.ExitStack() as keep:
