@@ -29,6 +29,7 @@ REALTIME = frozenset(
         "test_preflight",
         "test_realtime_executor",
         "test_rt_floor",
+        "test_work_by_stage",
     }
 )
 

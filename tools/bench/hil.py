@@ -30,7 +30,10 @@ reception and delivery, the step, packing and sending; :mod:`tools.hil.realtime`
 p50/p99/max in ms and as a fraction of the period, on the wall clock and on the thread's CPU
 clock, against the budget of 10 % of the period at p99; ``by_phase`` folds it by the step's
 phase in the 10 ms cycle (:func:`tools.hil.realtime.work_by_phase`): what one more frame in a
-step costs, and whether the p99 is one phase's or the tail of all of them.
+step costs, and whether the p99 is one phase's or the tail of all of them; ``by_stage`` splits
+it into its stages (:func:`tools.hil.realtime.work_by_stage`: reception in the wait, at the
+release and off the modelled wire, the step, packing, sending), each with its share of the
+costliest 1 % of steps: the run's own profile of where a step's time goes.
 
 ``python -m tools bench hil --json`` prints the figures, the targets and whether each is met;
 the exit status is 0 when all are met, 1 otherwise.
@@ -168,6 +171,8 @@ def step_work(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
             "step_only_ms": n.get("compute_ms"),
             # where the p99 comes from: the work by the step's phase in the 10 ms cycle
             "by_phase": n.get("work_by_phase") or {},
+            # what it is made of: reception, step, packing, sending (WORK_STAGES)
+            "by_stage": n.get("work_by_stage") or {},
         }
     return out
 

@@ -119,6 +119,13 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
                 f"{n} by phase of the {bp['cycle_steps']} ms cycle: work p50 [ms] {med}; "
                 f"share of the costliest 1 % {top}; p99 / p50 {bp['p99_over_p50']}"
             )
+        bs = w.get("by_stage") or {}
+        if bs:
+            st = ", ".join(f"{k} {v['p50'] * 1e3:.0f}/{v['p99'] * 1e3:.0f}" for k, v in bs.items())
+            tail = " ".join(f"{k} {v['top1_share']:.2f}" for k, v in bs.items())
+            out.append(
+                f"{n} by stage, p50/p99 [us]: {st}; share of the costliest 1 % steps' work: {tail}"
+            )
     out.append(f"result: { {k: v for k, v in doc['result'].items() if k != 'firmware'} }")
     if "result_dev_pct" in doc:
         out.append(f"vs virtual time [%]: {doc['result_dev_pct']}")

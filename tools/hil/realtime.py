@@ -42,6 +42,10 @@ Figures (:class:`RealtimeReport`, ms are wall milliseconds):
   CPU clock, so time the process was preempted there is not counted (the lateness figures show
   that; reception and sending stay on the wall clock: reading the CPU clock is a system call,
   about a microsecond, and one around every look at the buses cost more than it measured);
+  ``work_by_stage``: the same work split into its stages (:data:`WORK_STAGES`: reception in
+  the wait, at the release, off the modelled wire; step, packing, sending), each stage's
+  p50/p99/max and its mean over all steps and over the run's costliest 1 % of steps
+  (:func:`work_by_stage`): where the time of a step goes, and where that of its tail;
   ``idle_work_ms``: a node with ``idle(t)`` and ``next_event()`` (the firmware: its MCU's
   scheduler) has its slow tasks' jobs run when they are due, in the wait between steps, as the
   MCU runs a task when it is released (:meth:`RealtimeRunner._idle_until`): the wall time of
@@ -239,6 +243,7 @@ class RealtimeReport:
     work_cpu_ms: dict[str, float] = field(default_factory=dict)
     idle_work_ms: dict[str, float] = field(default_factory=dict)
     work_by_phase: dict[str, Any] = field(default_factory=dict)
+    work_by_stage: dict[str, Any] = field(default_factory=dict)
     tx_late: int = 0  # steps not done by their output instant (frames sent late)
     skip_events: int = 0  # times the loop found itself a period or more late (skipped >= 1)
     longest_skip: int = 0  # most steps skipped at once
@@ -283,6 +288,41 @@ def work_by_phase(
         "phases": phases,
         "p99_over_p50": round(float(p99 / p50), 3) if p50 > 0 else math.nan,
     }
+
+
+#: The stages of a step's work, in its order, as :attr:`RealtimeRunner.timeline` holds them:
+#: the frames received and delivered in the wait since the last step (``rx_wait``), those of
+#: the look right after the release (``rx_release``), the frames handed to the node off the
+#: modelled wire (``rx_wire``), the node's ``step`` (``compute``), packing its frames
+#: (``pack``), and sending them at the output instant (``send``). They add up to ``work``.
+WORK_STAGES = ("rx_wait", "rx_release", "rx_wire", "compute", "pack", "send")
+
+
+def work_by_stage(stages: np.ndarray, work: np.ndarray) -> dict[str, Any]:
+    """A step's work split into :data:`WORK_STAGES` (``stages``: one column per stage, one row
+    per step, wall s; ``work``: their sum per step): per stage its p50/p99/max [ms], its mean
+    over all steps (``mean``) and over the steps of the run's costliest 1 % (``top1_mean``)
+    [ms], and that mean as a share of their mean work (``top1_share``): a stage whose share of
+    the tail is above its share of the mean is where the p99 comes from."""
+    stages = np.asarray(stages, dtype=float)
+    work = np.asarray(work, dtype=float)
+    ok = np.isfinite(work) & np.all(np.isfinite(stages), axis=1)
+    stages, work = stages[ok], work[ok]
+    if work.size == 0:
+        return {}
+    top = work >= np.percentile(work, 99)
+    top_work = float(work[top].mean())
+    out: dict[str, Any] = {}
+    for i, name in enumerate(WORK_STAGES):
+        x = stages[:, i]
+        top_mean = float(x[top].mean())
+        out[name] = {
+            **_quantiles_ms(x),
+            "mean": round(float(x.mean()) * 1e3, 4),
+            "top1_mean": round(top_mean * 1e3, 4),
+            "top1_share": round(top_mean / top_work, 3) if top_work > 0 else math.nan,
+        }
+    return out
 
 
 def _quantiles_ms(x: np.ndarray) -> dict[str, float]:
@@ -337,7 +377,12 @@ TIMELINE_COLUMNS = (
     "work",  # the step's own work: its frames' reception and delivery, step, packing, sending
     "work_cpu",  # the same, step and packing on the thread's CPU clock (preemption left out)
     "idle_work",  # the node's idle() jobs since the last step: work done in the wait (NaN: none)
+    # the other stages of the work (WORK_STAGES; "compute" is the step's), wall s
+    *(n for n in WORK_STAGES if n != "compute"),
 )
+
+
+_STAGE_COLS = [TIMELINE_COLUMNS.index(n) for n in WORK_STAGES]
 
 
 def _received(name: str, msg: can.Message) -> can.Message:
@@ -796,7 +841,9 @@ class RealtimeRunner:
                     break
                 now = clock()  # woken: the lateness is the wake-up's, as the floor's
                 lat = now - release
+                rx_wait = self._rx_wall  # ns: the reception of the wait, since the last step
                 self._poll(0.0)  # whatever arrived before the release is there for the step
+                rx_release = self._rx_wall - rx_wait
                 if lat >= pw:
                     # never count deadlines past the end of the run as skipped
                     missed = min(int(lat / pw), int((duration - t_k) / period + 1e-9) + 1)
@@ -837,6 +884,7 @@ class RealtimeRunner:
                 else:
                     p_end, cpu1 = c_end, thread_ns()
                 # the frames handled since the last step are this step's reception work
+                rx_wire = self._rx_wall - rx_wait - rx_release
                 work = self._rx_wall * 1e-9 + (p_end - s0) + w_tx
                 # the step and packing on the CPU clock (preemption left out), reception and
                 # sending on the wall clock: two system calls a step, not one per look at the
@@ -848,6 +896,8 @@ class RealtimeRunner:
                     tl[steps] = (
                         t_k, release - t0, lat, c_end - s0, tx0, tx1 - t0, nf, work, work_cpu,
                         self._idle_wall if self._idle_jobs else math.nan,
+                        rx_wait * 1e-9, rx_release * 1e-9, rx_wire * 1e-9, p_end - c_end,
+                        w_tx,
                     )  # fmt: skip
                 self._idle_wall = 0.0
                 self._idle_jobs = 0
@@ -903,6 +953,7 @@ class RealtimeRunner:
             work_ms=_quantiles_ms(tl[:, 7]),
             work_cpu_ms=_quantiles_ms(tl[:, 8]),
             work_by_phase=work_by_phase(tt_sim - self.offset, tl[:, 7], period),
+            work_by_stage=work_by_stage(tl[:, _STAGE_COLS], tl[:, 7]),
             idle_work_ms=_quantiles_ms(tl[:, 9][np.isfinite(tl[:, 9])]),
             tx_lateness_ms=_quantiles_ms(txl[np.isfinite(txl)]),
             tx_late=tx_late,
