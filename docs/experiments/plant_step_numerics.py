@@ -18,6 +18,7 @@ second process) and, for every plant step, takes its wall time and the integrato
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
@@ -70,15 +71,15 @@ def main() -> None:
                 f"sides mean {rhs[sel].mean():.1f}"
             )
     print(
-        f"  costliest 1 % (from {np.percentile(us, 99):.1f} us): {100 * refreshed[top].mean():.0f} %"
-        f" refreshed, {100 * failed[top].mean():.0f} % failed; right-hand sides mean "
-        f"{rhs[top].mean():.1f}"
+        f"  costliest 1 % (from {np.percentile(us, 99):.1f} us): "
+        f"{100 * refreshed[top].mean():.0f} % refreshed, {100 * failed[top].mean():.0f} % "
+        f"failed; right-hand sides mean {rhs[top].mean():.1f}"
     )
     edges = [0.0, sc.engage_s, sc.duration + 1e-9]
     if sc.ramp is not None:  # the end of the commanded ramp: engagement + target / rate
         rate = sc.ramp["rate_rad_s"]
         edges.insert(2, sc.engage_s + abs(sc.target_angle) / rate)
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         sel = (t >= lo) & (t < hi)
         if sel.any():
             print(
