@@ -259,6 +259,9 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     gh = gamma * h
     # a slightly different gamma*h (grid round-off, step ratio) leaves the simplified Newton
     # convergent: refactor only for a real change or when convergence asked for it
+    # refactored here, at the predictor: a failed first attempt then had the very Jacobian a
+    # restart would make (see the end of the attempt loop)
+    fresh_here = False
     if abs(gh - meta[M_GH]) > 0.05 * gh or meta[M_REFRESH] > 0.0:
         n_rhs = _refactor(zn, u, P, gh, lu, piv, f, zp, fp, aux, work)
         meta[M_GH] = gh
@@ -266,7 +269,9 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
         meta[M_REFRESH] = 0.0
         meta[M_NJAC] += 1.0
         meta[M_NRHS] += n_rhs
+        fresh_here = True
     converged = False
+    err_first = 0.0  # the first iterate's error of the first attempt
     for attempt in range(3):
         if attempt > 0:
             # restart from the predictor with a fresh Jacobian
@@ -293,6 +298,8 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
                 e = abs(g[i]) / (tol * (STATE_SCALE[i] + abs(zn[i])))
                 if e > err:
                     err = e
+            if it == 0 and attempt == 0:
+                err_first = err
             if not np.isfinite(err):
                 break
             # Hairer-Wanner test: the remaining error of a linearly converging iteration is
@@ -318,6 +325,17 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
             break
         if meta[M_FRESH] > 0.0 and attempt > 0:
             break
+        if attempt == 0 and fresh_here:
+            # The restart would refactor at the same predictor, the same Jacobian, and repeat
+            # these iterations; only its first-iterate test differs, through the contraction
+            # rate this attempt left in meta. Where that test fails too it would fail as this
+            # one did: stop here with the same state (the restart's cost saved, its result
+            # unchanged). Where it passes, the restart is made.
+            th = meta[M_THETA]
+            if not (
+                err_first <= 1e-2 or (th > 0.0 and th < 0.5 and err_first * th / (1.0 - th) <= 0.5)
+            ):
+                break
         meta[M_FRESH] = 0.0
     for i in range(n):
         if not np.isfinite(zn[i]):

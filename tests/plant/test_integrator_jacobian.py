@@ -44,3 +44,27 @@ def test_coloured_jacobian_equals_column_by_column(seed):
         out[name] = (s["lu"].copy(), s["piv"].copy())
     assert np.array_equal(out["coloured"][0], out["dense"][0])
     assert np.array_equal(out["coloured"][1], out["dense"][1])
+
+
+def test_a_failed_first_attempt_with_a_fresh_jacobian_is_not_repeated():
+    """A step refactored at its predictor whose Newton iteration fails is not restarted from
+    the same predictor with the same Jacobian (the restart would repeat it): one Jacobian,
+    the state untouched, failure reported, so that advance() goes on to sub-steps."""
+    p = load_params()
+    P = p.array()
+    z = initial_state(p)
+    u = np.zeros(layout.N_INPUTS)
+    u[layout.INPUT.engine_speed] = 150.0
+    u[2], u[3], u[4] = circuit.oil_inputs(313.15, P)
+    u[layout.INPUT.cutoff_target] = 1.0
+    u[layout.INPUT.spool_setpoint] = 4e-3  # a full-stroke step over ten integrator steps
+    st = integrator.new_state(z)
+    args = (st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"], st["aux"])
+    z0 = st["z"].copy()
+    code = integrator.step(*args, 5e-3, u, P)
+    assert code in (1, 2)
+    assert st["meta"][integrator.M_NJAC] == 1.0  # refactored once, at the predictor
+    assert np.array_equal(st["z"], z0)
+    # advance() still gets there, in sub-steps
+    assert integrator.advance(*args, 5e-3, u, P, st["backup"]) == 0
+    assert st["meta"][integrator.M_NSTEP] > 1
