@@ -78,6 +78,7 @@ TRACE_CHANNELS = (
 _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
 _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
+_CMD = struct.Struct("<3d")  # one command change: t, drive, cutoff open (1.0 / 0.0)
 # The trace's rows go into blocks allocated ahead, never grown: growing one buffer reallocates
 # and copies all of it, and in a process under mlockall faults in and locks every new page at
 # once (a real-time run's plant step at 8.69 s took 6.8 ms so, 3.2 ms at 3.8 s: beyond the
@@ -85,6 +86,45 @@ _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian
 # TRACE_FIRST_S), each later one TRACE_BLOCK_S: one allocation a second past it.
 TRACE_FIRST_S = 300.0
 TRACE_BLOCK_S = 1.0
+
+
+class RowBlocks:
+    """Packed rows of one ``struct`` layout in blocks allocated ahead, never grown (the
+    notes above): ``first`` rows in the first block, ``more`` in each later one. On this
+    kind of virtual machine a fresh page costs 3 to 4 us to fault in, and now and then
+    milliseconds (``docs/realtime.md``): memory that grows inside a real-time step is a stall.
+    """
+
+    __slots__ = ("_block", "_blocks", "_i", "_more", "_rows", "_size")
+
+    def __init__(self, row: struct.Struct, first: int, more: int) -> None:
+        self._size = row.size
+        self._rows = max(1, int(first))
+        self._more = max(1, int(more))
+        self._block = bytearray(self._size * self._rows)
+        self._blocks = [self._block]
+        self._i = 0  # next row in the current block
+
+    def slot(self) -> tuple[bytearray, int]:
+        """The block and byte offset of the next row (``struct.pack_into`` writes it)."""
+        i = self._i
+        if i >= self._rows:  # a new block, the filled ones stay as they are
+            self._rows = self._more
+            self._block = bytearray(self._size * self._rows)
+            self._blocks.append(self._block)
+            i = 0
+        self._i = i + 1
+        return self._block, i * self._size
+
+    @property
+    def blocks(self) -> int:
+        """Blocks allocated so far."""
+        return len(self._blocks)
+
+    def packed(self) -> bytes:
+        """Every row written, in order, as one bytes object."""
+        return b"".join([*self._blocks[:-1], self._block[: self._i * self._size]])
+
 
 # What the node sends, in the order of its frames within a step; when: dbc.schedule.
 SENT = (
@@ -221,7 +261,6 @@ class PlantNode:
         self.cutoff_open = False
         self.onoff_on = False
         self.fw_setpoint = 0.0
-        self.cmd_log: list[tuple[float, float, bool]] = []  # (t, drive, cutoff_open) on change
         self._t_last: float | None = None
         self._first = True
         sent = tuple(
@@ -281,12 +320,9 @@ class PlantNode:
         dt_row = period * self.decimation
         span = float(duration)
         span = min(span, TRACE_FIRST_S) if math.isfinite(span) and span > 0.0 else TRACE_FIRST_S
-        first = int(span / dt_row) + 2
-        self._block = bytearray(_ROW.size * first)
-        self._blocks = [self._block]
-        self._block_rows = first
-        self._block_next = max(1, int(TRACE_BLOCK_S / dt_row))
-        self._row = 0  # next row in the current block
+        self._trace = RowBlocks(_ROW, int(span / dt_row) + 2, TRACE_BLOCK_S / dt_row)
+        # a command changes at most once a frame: the drive's 1 ms frames and a few more
+        self._cmds = RowBlocks(_CMD, int(span / period) + 64, TRACE_BLOCK_S / period)
         self._out: list[float] = []
         self._gauss = _Gauss(seed)
         self._meas = {"lvdt": 0.0, "left": 0.0, "right": 0.0, "sasa": 0.0}
@@ -343,14 +379,16 @@ class PlantNode:
             d = dec.signals.get("Drive")
             if d is not None and d != self.drive:
                 self.drive = d
-                self.cmd_log.append((t, d, self.cutoff_open))
+                block, at = self._cmds.slot()
+                _CMD.pack_into(block, at, t, d, 1.0 if self.cutoff_open else 0.0)
         elif dec.name == "CutoffCommand":
             c, o = dec.signals.get("CutoffOpen"), dec.signals.get("OnOffSolenoid")
             if c is not None:
                 c = bool(c)
                 if c != self.cutoff_open:
                     self.cutoff_open = c
-                    self.cmd_log.append((t, self.drive, c))
+                    block, at = self._cmds.slot()
+                    _CMD.pack_into(block, at, t, self.drive, 1.0 if c else 0.0)
             if o is not None:
                 self.onoff_on = bool(o)
 
@@ -571,16 +609,10 @@ class PlantNode:
         m = self._meas
         v = self.vehicle
         off = self.wheel_offset
-        i = self._row
-        if i >= self._block_rows:  # a new block, the filled ones stay as they are
-            self._block_rows = self._block_next
-            self._block = bytearray(_ROW.size * self._block_rows)
-            self._blocks.append(self._block)
-            i = 0
-        self._row = i + 1
+        block, at = self._trace.slot()
         _ROW.pack_into(
-            self._block,
-            i * _ROW.size,
+            block,
+            at,
             t,
             drive,
             1.0 if self.cutoff_open else 0.0,
@@ -608,8 +640,13 @@ class PlantNode:
             v.psi,
         )
 
+    @property
+    def cmd_log(self) -> list[tuple[float, float, bool]]:
+        """The commands as they changed: ``(t, drive, cutoff_open)``, one per change."""
+        rows = np.frombuffer(self._cmds.packed(), dtype="<f8").reshape(-1, 3).tolist()
+        return [(t, d, c > 0.5) for t, d, c in rows]
+
     def trace(self) -> dict[str, np.ndarray]:
         """The recorded channels (SI), one array per name of :data:`TRACE_CHANNELS`."""
-        used = [*self._blocks[:-1], self._block[: self._row * _ROW.size]]
-        data = np.frombuffer(b"".join(used), dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
+        data = np.frombuffer(self._trace.packed(), dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
         return {name: data[:, i].copy() for i, name in enumerate(TRACE_CHANNELS)}

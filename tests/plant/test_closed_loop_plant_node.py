@@ -154,7 +154,7 @@ def test_trace_rows_go_into_blocks_allocated_ahead_and_read_back_whole(params):
 
     short = _node(params, duration=0.05)
     long = _node(params, duration=2.0)
-    first = short._blocks[0]
+    first = short._trace._blocks[0]
     assert len(first) == can_node._ROW.size * (int(0.05 / 1e-3) + 2)
     seen: list[bytearray] = []
     for k in range(1200):
@@ -162,15 +162,76 @@ def test_trace_rows_go_into_blocks_allocated_ahead_and_read_back_whole(params):
         short.drive = long.drive = 0.3 * math.sin(t * 20.0)
         short.step(t)
         long.step(t)
-        for b in short._blocks:
+        for b in short._trace._blocks:
             if all(b is not s for s in seen):
                 seen.append(b)
     # 52 rows, then 1000 and 148 of 1000
-    assert short._blocks[0] is first and len(short._blocks) == 3 and len(long._blocks) == 1
-    assert all(len(b) == can_node._ROW.size * 1000 for b in short._blocks[1:])
-    assert [id(b) for b in seen] == [id(b) for b in short._blocks]  # none replaced
+    assert short._trace._blocks[0] is first and len(short._trace._blocks) == 3
+    assert len(long._trace._blocks) == 1
+    assert all(len(b) == can_node._ROW.size * 1000 for b in short._trace._blocks[1:])
+    assert [id(b) for b in seen] == [id(b) for b in short._trace._blocks]  # none replaced
     a, b = short.trace(), long.trace()
     assert len(a["t"]) == 1200
     for name in TRACE_CHANNELS:
         assert np.array_equal(a[name], b[name]), name
     assert np.array_equal(a["t"], np.arange(1200) * 1e-3)
+
+
+def test_command_changes_are_kept_in_blocks_allocated_ahead(params):
+    # every change of the drive or the cut-off command, in order, as (t, drive, cutoff_open);
+    # stored in rows allocated for the declared duration, not in a list that grows a tuple a
+    # frame (a fresh page costs microseconds to milliseconds inside a real-time step)
+    fw = Codec(load_database("steering_io"), node="SteeringController")
+    n = _node(params, duration=0.5)
+    want = []
+    drive, cutoff = n.drive, n.cutoff_open
+    for k in range(400):
+        t = k * 1e-3
+        d = round(0.2 * math.sin(k / 30.0), 2)
+        n.receive(fw.encode("SolenoidDrive", {"Drive": d}, t), t)
+        if n.drive != drive:
+            drive = n.drive
+            want.append((t, drive, cutoff))
+        if k in (100, 300):
+            c = k == 100
+            n.receive(fw.encode("CutoffCommand", {"CutoffOpen": c, "OnOffSolenoid": c}, t), t)
+            assert n.cutoff_open == c != cutoff
+            cutoff = c
+            want.append((t, drive, c))
+        n.step(t)
+    assert n.cmd_log == want and len(want) > 100
+    assert all(isinstance(c, bool) for _, _, c in n.cmd_log)
+    assert n._cmds.blocks == 1  # the declared duration's rows were there from the start
+
+
+def test_a_steady_step_keeps_no_new_memory(params):
+    """After the first steps, stepping the node with a drive that changes every millisecond
+    keeps (next to nothing) allocated: the trace and the command log write into rows
+    allocated ahead, the noise comes in blocks drawn ahead."""
+    import tracemalloc
+
+    fw = Codec(load_database("steering_io"), node="SteeringController")
+    n = PlantNode(
+        Plant(params), Vehicle(), None, engine_speed=150.0, oil_temp=320.0,
+        sensors=Sensors(params, seed=1), duration=5.0,
+    )  # fmt: skip
+    frames = [
+        fw.encode("SolenoidDrive", {"Drive": round(0.3 * math.sin(k / 40.0), 3)}, k * 1e-3)
+        for k in range(3500)
+    ]
+
+    def run(k0, k1):
+        for k in range(k0, k1):
+            t = k * 1e-3
+            n.receive(frames[k], t)
+            n.step(t)
+
+    run(0, 500)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    run(500, 3500)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    kept = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    # a list of (t, drive, cutoff) tuples kept about 100 bytes a change: 300 kB here
+    assert kept < 16_000, kept

@@ -389,3 +389,30 @@ def test_a_frame_reaches_the_node_at_the_end_of_its_transmission_on_the_modelled
     assert rep.extra["wire_bitrates"] == {"tractor": 250_000}
     with pytest.raises(ConfigError, match="wire bitrate"):
         RealtimeRunner(_Counter(), {"tractor": object()}, wire_bitrates={"tractor": 0})
+
+
+def test_reception_stamps_go_into_memory_reserved_before_the_loop():
+    from tools.hil import realtime
+
+    names = MessageNames()
+    ps = PeriodStats(names, scale=0.5)
+    ps.reserve(2.0)  # 2 s: 2000 LVDT frames and a margin, 200 EEC1 frames
+    io = Codec(load_database("steering_io"), node="ValveIO")
+    tr = Codec(load_database("tractor"), node=None)
+    lv = [io.encode("LVDT", {"SpoolPosition": 0.0}, 0.0) for _ in range(3)]
+    blocks = {n: s[1] for n, s in ps._slots.items()}
+    rng = np.random.default_rng(1)
+    t = np.cumsum(0.002 + rng.normal(0.0, 1e-5, 2500))  # wall s at scale 0.5: 1 ms simulated
+    for i, ti in enumerate(t[:2000]):
+        ps.add(lv[i % 3], float(ti))
+    assert ps._slots["LVDT"][1] is blocks["LVDT"]  # no new memory for the declared duration
+    for ti in t[2000:]:
+        ps.add(lv[0], float(ti))  # past the reservation: one more block, nothing lost
+    assert len(ps._slots["LVDT"][0]) == 2
+    assert np.array_equal(ps.stamps["LVDT"], t)
+    assert np.allclose(ps.intervals["LVDT"], np.diff(t) * 0.5)
+    assert ps.counts() == {"LVDT": 2500}  # reserved messages never received are not reported
+    ps.add(tr.encode("EEC1", {"EngineSpeed": 100.0}, 0.0), 1.0)
+    assert ps.counts()["EEC1"] == 1 and "WBSD" not in ps.stamps
+    # a message of no cycle (J1939 protocol frames) gets small blocks as it comes
+    assert realtime.STAMP_BLOCK < 2000

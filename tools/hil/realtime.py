@@ -79,6 +79,7 @@ import queue
 import select
 import signal
 import time
+from array import array
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -164,19 +165,47 @@ class MessageNames:
         return entry
 
 
+#: Simulated seconds of reception stamps :meth:`PeriodStats.reserve` allocates ahead for each
+#: periodic message (at most), and of each later block; a message without a cycle gets blocks
+#: of ``STAMP_BLOCK`` stamps.
+STAMPS_AHEAD_S = 600.0
+STAMPS_MORE_S = 60.0
+STAMP_BLOCK = 256
+
+
 class PeriodStats:
     """Reception time stamps per message name; period deviation from the DBC cycle time.
 
     Every interval between consecutive receptions of a message counts, in simulated seconds
     (wall interval times the scale): a lost frame or a skipped step shows as a long interval.
+
+    The stamps go into float64 blocks allocated ahead (:meth:`reserve`: the run's duration of
+    every periodic message, before the loop), not into lists that grow a float object a frame:
+    new memory inside a real-time step is a stall on this kind of machine (a fresh page costs
+    3 to 4 us to fault in, now and then milliseconds; ``docs/realtime.md``).
     """
 
     def __init__(self, names: MessageNames, scale: float = 1.0) -> None:
         self.names = names
         self.scale = scale
-        self.stamps: dict[str, list[float]] = {}
+        self._slots: dict[str, list] = {}  # name -> [blocks, current block, next index]
         self.unknown = 0
         self.unknown_ids: dict[str, int] = {}  # frames of no DBC message, by id (hex)
+
+    def _block_size(self, name: str, span_s: float) -> int:
+        cycle = self.names.cycle.get(name)
+        if not cycle:
+            return STAMP_BLOCK
+        return max(STAMP_BLOCK, int(span_s / cycle * 1.05) + 16)
+
+    def reserve(self, duration_s: float) -> None:
+        """Allocate each periodic message's stamps for ``duration_s`` simulated seconds (at
+        most :data:`STAMPS_AHEAD_S`) now, so that the loop writes into memory it has."""
+        span = min(float(duration_s), STAMPS_AHEAD_S) if duration_s > 0 else STAMP_BLOCK
+        for name, cycle in self.names.cycle.items():
+            if cycle and name not in self._slots:
+                block = array("d", bytes(8 * self._block_size(name, span)))
+                self._slots[name] = [[block], block, 0]
 
     def add(self, msg: can.Message, wall_t: float) -> None:
         """Record one frame received at wall time ``wall_t`` [s] (its reception time stamp)."""
@@ -189,18 +218,36 @@ class PeriodStats:
             if key in ids or len(ids) < 32:  # a random flood cannot grow the report without end
                 ids[key] = ids.get(key, 0) + 1
             return
-        st = self.stamps.get(entry[0])
-        if st is None:
-            self.stamps[entry[0]] = [wall_t]
-        else:
-            st.append(wall_t)
+        slot = self._slots.get(entry[0])
+        if slot is None:
+            block = array("d", bytes(8 * STAMP_BLOCK))
+            slot = self._slots[entry[0]] = [[block], block, 0]
+        i = slot[2]
+        block = slot[1]
+        if i >= len(block):
+            block = array("d", bytes(8 * self._block_size(entry[0], STAMPS_MORE_S)))
+            slot[0].append(block)
+            slot[1] = block
+            i = 0
+        block[i] = wall_t
+        slot[2] = i + 1
+
+    @property
+    def stamps(self) -> dict[str, np.ndarray]:
+        """Per message received, its reception wall times [s] in order."""
+        out = {}
+        for name, (blocks, last, n) in self._slots.items():
+            if n == 0 and len(blocks) == 1:
+                continue  # reserved, never received
+            parts = [np.frombuffer(b, dtype=float) for b in blocks[:-1]]
+            parts.append(np.frombuffer(last, dtype=float)[:n])
+            out[name] = np.concatenate(parts)
+        return out
 
     @property
     def intervals(self) -> dict[str, np.ndarray]:
         """Per message, the intervals between consecutive receptions [simulated s]."""
-        return {
-            n: np.diff(np.asarray(st)) * self.scale for n, st in self.stamps.items() if len(st) > 1
-        }
+        return {n: np.diff(st) * self.scale for n, st in self.stamps.items() if len(st) > 1}
 
     def deviation_pct_p99(self) -> dict[str, float]:
         """Per message with a DBC cycle time: p99 of ``|period - cycle| / cycle`` in %."""
@@ -813,6 +860,7 @@ class RealtimeRunner:
             can.Notifier(self.buses[name], [Inbox(name, self._q)], timeout=0.02)
             for name in self.sort_buses()
         ]
+        self.periods.reserve(duration)  # the stamps' memory, before the loop
         gc_was = gc.isenabled()
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (nodes allocate no cycles per step)
