@@ -95,7 +95,7 @@ class RowBlocks:
     milliseconds (``docs/realtime.md``): memory that grows inside a real-time step is a stall.
     """
 
-    __slots__ = ("_block", "_blocks", "_i", "_more", "_rows", "_size")
+    __slots__ = ("_block", "_blocks", "_i", "_more", "_rows", "_size", "_spare")
 
     def __init__(self, row: struct.Struct, first: int, more: int) -> None:
         self._size = row.size
@@ -104,17 +104,30 @@ class RowBlocks:
         self._block = bytearray(self._size * self._rows)
         self._blocks = [self._block]
         self._i = 0  # next row in the current block
+        self._spare: bytearray | None = None  # the next block, made ahead (make_spare)
 
     def slot(self) -> tuple[bytearray, int]:
         """The block and byte offset of the next row (``struct.pack_into`` writes it)."""
         i = self._i
         if i >= self._rows:  # a new block, the filled ones stay as they are
             self._rows = self._more
-            self._block = bytearray(self._size * self._rows)
+            spare = self._spare
+            self._block = spare if spare is not None else bytearray(self._size * self._rows)
+            self._spare = None
             self._blocks.append(self._block)
             i = 0
         self._i = i + 1
         return self._block, i * self._size
+
+    @property
+    def wants_spare(self) -> bool:
+        """Half a later block's rows or fewer are left and the next block is not made yet."""
+        return self._spare is None and self._rows - self._i <= self._more // 2
+
+    def make_spare(self) -> None:
+        """Make the next block now (outside a step: :meth:`PlantNode.idle`)."""
+        if self._spare is None:
+            self._spare = bytearray(self._size * self._more)
 
     @property
     def blocks(self) -> int:
@@ -444,6 +457,22 @@ class PlantNode:
         if k % self.decimation == 0:
             self._record(t, drive, out)
         return frames
+
+    # ------------------------------------------------------------------ the wait
+    def next_event(self) -> float:
+        """Simulated time from which :meth:`idle` has work: the last step's, when the trace's
+        or the command log's next block is to be made, else never (``inf``). A real-time
+        executor's wait calls ``idle`` then, so that no block is allocated inside a step."""
+        t = self._t_last
+        if t is not None and (self._trace.wants_spare or self._cmds.wants_spare):
+            return t
+        return math.inf
+
+    def idle(self, t: float) -> None:
+        """Make the trace's and the command log's next blocks (a real-time executor's wait
+        between steps; results are the same whether it runs or not)."""
+        self._trace.make_spare()
+        self._cmds.make_spare()
 
     # ------------------------------------------------------------------ frames
     def _send(self, codec: Codec, name: str, signals: dict[str, float | None], t: float):

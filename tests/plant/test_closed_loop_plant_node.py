@@ -235,3 +235,33 @@ def test_a_steady_step_keeps_no_new_memory(params):
     kept = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
     # a list of (t, drive, cutoff) tuples kept about 100 bytes a change: 300 kB here
     assert kept < 16_000, kept
+
+
+def test_the_next_trace_block_is_made_in_the_wait_not_in_a_step(params):
+    # declared 0.05 s, run 0.3 s with a real-time executor's wait between the steps
+    # (next_event / idle): every block after the first was made by idle(), none by a step
+    from plant import can_node
+
+    n = _node(params, duration=0.05)
+    made_in_step = 0
+    for k in range(300):
+        t = k * 1e-3
+        if n.next_event() <= t:  # as RealtimeRunner._idle_until does
+            n.idle(t)
+        spare = n._trace._spare
+        blocks = n._trace.blocks
+        n.drive = 0.2 * math.sin(k / 20.0)
+        n.step(t)
+        if n._trace.blocks > blocks and n._trace._blocks[-1] is not spare:
+            made_in_step += 1
+    assert n._trace.blocks == 2 and made_in_step == 0  # 52 rows, then 248 of 1000
+    assert n.next_event() == math.inf  # the next block is far off
+    assert len(n.trace()["t"]) == 300
+    # without the wait the step still makes its block: nothing is lost either way
+    m = _node(params, duration=0.05)
+    for k in range(300):
+        m.drive = 0.2 * math.sin(k / 20.0)
+        m.step(k * 1e-3)
+    for name in TRACE_CHANNELS:
+        assert np.array_equal(m.trace()[name], n.trace()[name]), name
+    assert can_node.TRACE_BLOCK_S == 1.0
