@@ -48,7 +48,8 @@ Figures (:class:`RealtimeReport`, ms are wall milliseconds):
   (:func:`work_by_stage`): where the time of a step goes, and where that of its tail;
   ``idle_work_ms``: a node with ``idle(t)`` and ``next_event()`` (the firmware: its MCU's
   scheduler) has its slow tasks' jobs run when they are due, in the wait between steps, as the
-  MCU runs a task when it is released (:meth:`RealtimeRunner._idle_until`): the wall time of
+  MCU runs a task when it is released (:meth:`RealtimeRunner._idle_until`; the plant makes
+  its trace's next block there, :meth:`plant.can_node.PlantNode.idle`): the wall time of
   those run since the last step; what falls within ``IDLE_GUARD_S`` before a release stays in
   the step;
 - ``tx_lateness_ms``: first frame of a burst handed to the interface minus its output instant
