@@ -202,7 +202,7 @@ class PeriodStats:
     def reserve(self, duration_s: float) -> None:
         """Allocate each periodic message's stamps for ``duration_s`` simulated seconds (at
         most :data:`STAMPS_AHEAD_S`) now, so that the loop writes into memory it has."""
-        span = min(float(duration_s), STAMPS_AHEAD_S) if duration_s > 0 else STAMP_BLOCK
+        span = min(max(float(duration_s), 0.0), STAMPS_AHEAD_S)  # s; 0: STAMP_BLOCK stamps
         for name, cycle in self.names.cycle.items():
             if cycle and name not in self._slots:
                 block = array("d", bytes(8 * self._block_size(name, span)))
