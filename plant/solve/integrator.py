@@ -4,8 +4,10 @@ z_{n+1} - gamma h f(z_{n+1}) = psi,  variable-step BDF2 (step ratio w = h_n / h_
 gamma = (1 + w)/(1 + 2w),  psi = ((1 + w)^2 z_n - w^2 z_{n-1})/(1 + 2w); the first step is
 backward Euler. The iteration matrix I - gamma h J (finite-difference Jacobian, LU with partial
 pivoting) is kept across steps and refreshed only when Newton converges slowly, which makes a
-step cost about two right-hand-side evaluations. A-stable and strongly damping on the stiff
-modes (small pilot volumes, end stops), second order on the slow ones.
+step cost about two right-hand-side evaluations. A step whose simplified iteration fails even
+with a fresh Jacobian gets one full Newton iteration (the Jacobian of every iterate) before the
+caller retries the interval in sub-steps (:func:`_full_newton`). A-stable and strongly damping
+on the stiff modes (small pilot volumes, end stops), second order on the slow ones.
 
 Integrator state lives in plain arrays (see :func:`new_state`) so the same compiled step serves
 the batch loop (:mod:`plant.solve.batch`) and the stepwise :class:`plant.model.Plant`.
@@ -24,7 +26,8 @@ _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
 
 # meta slots
 M_HPREV, M_GH, M_FRESH, M_REFRESH, M_NSTEP, M_NRHS, M_NJAC, M_NFAIL, M_HAVEPREV, M_THETA = range(10)
-N_META = 11  # one spare slot for the caller (simulate.M_CODE)
+M_NFULL = 11  # steps that the full Newton iteration (_full_newton) solved
+N_META = 12  # slot 10 is spare for the caller (batch.M_CODE)
 
 
 W_COLOUR = 6  # work row: colour of each Jacobian column (Curtis-Powell-Reid groups)
@@ -228,6 +231,68 @@ def _refactor(z, u, P, gh, lu, piv, f0, zp, fp, aux, work):
 
 
 @njit(cache=True)
+def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
+    """The last try of a step whose simplified Newton iteration failed: Newton's method with
+    the Jacobian of every iterate, from the predictor; True when it converged (the iterate in
+    work[3]).
+
+    The simplified iteration keeps the Jacobian of the predictor. Where the solution lies
+    across a kink of the right-hand side from it (the priority spool onto or off its stroke
+    stop, the LS pick-up changing sides with the EHPV spool near neutral), that Jacobian lacks
+    or has a term the solution's does not, and the iteration cycles between two points however
+    often it is refreshed at the predictor; with the Jacobian of each iterate it converges once
+    the iterates are on the solution's side. Each iteration costs a Jacobian (a coloured
+    finite difference, its right-hand side at the iterate being the residual's) and an LU.
+    """
+    n = z.shape[0]
+    f = work[0]
+    g = work[1]
+    zn = work[3]
+    zp = work[4]
+    fp = work[5]
+    tol = P[_NTOL]
+    max_it = 2 * int(P[_NMAX])
+    if meta[M_HAVEPREV] > 0.0:
+        for i in range(n):
+            zn[i] = z[i] + w * (z[i] - z_prev[i])
+    else:
+        for i in range(n):
+            zn[i] = z[i]
+    err_old = 1e300
+    for it in range(max_it):
+        n_rhs = _refactor(zn, u, P, gh, lu, piv, f, zp, fp, aux, work)  # f = f(zn)
+        meta[M_NJAC] += 1.0
+        meta[M_NRHS] += n_rhs
+        for i in range(n):
+            g[i] = zn[i] - gh * f[i] - psi[i]
+        _lu_solve(lu, piv, g)
+        err = 0.0
+        for i in range(n):
+            zn[i] -= g[i]
+            e = abs(g[i]) / (tol * (STATE_SCALE[i] + abs(zn[i])))
+            if not np.isfinite(e):
+                err = np.inf  # never a converged iterate
+            elif e > err:
+                err = e
+        if not np.isfinite(err):
+            break
+        if err <= 1e-2:
+            meta[M_GH] = gh
+            meta[M_NFULL] += 1.0
+            return True
+        if it > 0:
+            theta = err / err_old
+            if theta < 0.9 and err * theta / (1.0 - theta) <= 1.0:
+                meta[M_GH] = gh
+                meta[M_THETA] = theta if theta > 1e-3 else 1e-3
+                meta[M_NFULL] += 1.0
+                return True
+        err_old = err
+    meta[M_REFRESH] = 1.0  # lu is at the last iterate: the next try refactors
+    return False
+
+
+@njit(cache=True)
 def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     """Advance ``z`` (in place) by one step ``h`` with inputs ``u``.
 
@@ -243,6 +308,7 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     fp = work[5]
     tol = P[_NTOL]
     max_it = int(P[_NMAX])
+    w = 0.0
     if meta[M_HAVEPREV] > 0.0:
         w = h / meta[M_HPREV]
         gamma = (1.0 + w) / (1.0 + 2.0 * w)
@@ -340,6 +406,8 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
     for i in range(n):
         if not np.isfinite(zn[i]):
             return 2  # non-finite: no smaller step can help
+    if not converged:
+        converged = _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi)
     if not converged:
         meta[M_NFAIL] += 1.0
         return 1

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from plant import circuit, layout
-from plant.params import load_params
+from plant.params import ix, load_params
 from plant.solve import integrator
 from plant.solve.initial_state import initial_state
 
@@ -48,8 +48,10 @@ def test_coloured_jacobian_equals_column_by_column(seed):
 
 def test_a_failed_first_attempt_with_a_fresh_jacobian_is_not_repeated():
     """A step refactored at its predictor whose Newton iteration fails is not restarted from
-    the same predictor with the same Jacobian (the restart would repeat it): one Jacobian,
-    the state untouched, failure reported, so that advance() goes on to sub-steps."""
+    the same predictor with the same Jacobian (the restart would repeat it): one Jacobian for
+    the simplified iteration, then the full Newton iteration's one an iterate (it fails too
+    on this step, five times the integrator's), the state untouched, failure reported, so that
+    advance() goes on to sub-steps."""
     p = load_params()
     P = p.array()
     z = initial_state(p)
@@ -63,8 +65,28 @@ def test_a_failed_first_attempt_with_a_fresh_jacobian_is_not_repeated():
     z0 = st["z"].copy()
     code = integrator.step(*args, 5e-3, u, P)
     assert code in (1, 2)
-    assert st["meta"][integrator.M_NJAC] == 1.0  # refactored once, at the predictor
+    full = 2 * P[ix("integrator.max_newton")]  # the full Newton iteration's Jacobians
+    assert st["meta"][integrator.M_NJAC] == 1.0 + full  # once at the predictor, then each iterate
+    assert st["meta"][integrator.M_NFULL] == 0.0
     assert np.array_equal(st["z"], z0)
     # advance() still gets there, in sub-steps
     assert integrator.advance(*args, 5e-3, u, P, st["backup"]) == 0
     assert st["meta"][integrator.M_NSTEP] > 1
+
+
+def test_the_hold_after_the_ramp_has_no_newton_failure():
+    """In the hold after the paper case's ramp (the EHPV spool dithering about neutral, the
+    priority spool onto and off its stroke stop) the simplified iteration cycles between two
+    points in some steps; the full Newton iteration solves them at the full step, so none is
+    retried in sub-steps. Before it, the first failures came at 3.756 s of this scenario."""
+    from tools.cosim import engine
+    from tools.hil import run as hil
+    from tools.hil.nodes import load_hil_scenario
+
+    sc = load_hil_scenario("paper_1400_021_left", 4.5)
+    hil.warm_up_plant(sc)
+    parts = engine.build(sc)
+    meta = parts["plant_node"].plant._st["meta"]
+    parts["executor"].run(sc.duration)
+    assert meta[integrator.M_NFULL] > 0  # the simplified iteration did fail, and was rescued
+    assert meta[integrator.M_NFAIL] == 0
