@@ -61,7 +61,8 @@ def main() -> None:
     print(
         f"  Jacobian refreshed in {refreshed.sum()} ({100 * refreshed.mean():.2f} %), Newton failed"
         f" in {failed.sum()} ({100 * failed.mean():.2f} %); right-hand sides a step p50 "
-        f"{np.median(rhs):.0f}, mean {rhs.mean():.1f}"
+        f"{np.median(rhs):.0f}, mean {rhs.mean():.1f}, p99 {np.percentile(rhs, 99):.0f}, "
+        f"p99.9 {np.percentile(rhs, 99.9):.0f}, max {rhs.max():.0f}; Jacobians {jac.sum():.0f}"
     )
     for name, sel in (("plain", plain), ("refreshed", refreshed & ~failed), ("failed", failed)):
         if sel.any():

@@ -26,6 +26,7 @@ _NTOL, _NMAX = ix("integrator.newton_tolerance"), ix("integrator.max_newton")
 
 # meta slots
 M_HPREV, M_GH, M_FRESH, M_REFRESH, M_NSTEP, M_NRHS, M_NJAC, M_NFAIL, M_HAVEPREV, M_THETA = range(10)
+_THETA_FULL = 0.3  # refactor at the next iterate when the last contraction was slower
 M_NFULL = 11  # steps that the full Newton iteration (_full_newton) solved
 N_META = 12  # slot 10 is spare for the caller (batch.M_CODE)
 
@@ -241,8 +242,11 @@ def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
     stop, the LS pick-up changing sides with the EHPV spool near neutral), that Jacobian lacks
     or has a term the solution's does not, and the iteration cycles between two points however
     often it is refreshed at the predictor; with the Jacobian of each iterate it converges once
-    the iterates are on the solution's side. Each iteration costs a Jacobian (a coloured
-    finite difference, its right-hand side at the iterate being the residual's) and an LU.
+    the iterates are on the solution's side. An iteration that refactors costs a Jacobian (a
+    coloured finite difference, its right-hand side at the iterate being the residual's) and an
+    LU; one that contracted by ``_THETA_FULL`` or better keeps that Jacobian for the next (60 s
+    of the paper case's hold: Jacobians at every iterate leave 1 of the 361 failed steps, at
+    0.3 11, with a quarter fewer Jacobians in all; docs/experiments/plant_step_numerics.py).
     """
     n = z.shape[0]
     f = work[0]
@@ -259,10 +263,15 @@ def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
         for i in range(n):
             zn[i] = z[i]
     err_old = 1e300
+    refresh = True
     for it in range(max_it):
-        n_rhs = _refactor(zn, u, P, gh, lu, piv, f, zp, fp, aux, work)  # f = f(zn)
-        meta[M_NJAC] += 1.0
-        meta[M_NRHS] += n_rhs
+        if refresh:
+            n_rhs = _refactor(zn, u, P, gh, lu, piv, f, zp, fp, aux, work)  # f = f(zn)
+            meta[M_NJAC] += 1.0
+            meta[M_NRHS] += n_rhs
+        else:
+            evaluate(zn, u, P, f, aux)
+            meta[M_NRHS] += 1.0
         for i in range(n):
             g[i] = zn[i] - gh * f[i] - psi[i]
         _lu_solve(lu, piv, g)
@@ -287,6 +296,7 @@ def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
                 meta[M_THETA] = theta if theta > 1e-3 else 1e-3
                 meta[M_NFULL] += 1.0
                 return True
+            refresh = theta >= _THETA_FULL
         err_old = err
     meta[M_REFRESH] = 1.0  # lu is at the last iterate: the next try refactors
     return False
