@@ -25,6 +25,12 @@ bound, and prints the demo's figures in the study's window (:func:`tools.cosim.r
 - ``const+step``: the study's own kind of load, a constant axial load on the cylinder (its
   Table 4), at the end-of-ramp level of 0.26 rad/s (2050 N m), with the step input.
 
+Past the study's window (which ends at the first arrival at the target) the script also gives
+the largest power up to 0.5 s after that arrival and the largest angle reached: the 54 deg
+cases steer to the axle's end stop (54 deg is 100 % of the maximum front-wheel angle), and a
+run into the stop with the spool still open would make a pressure peak that grows with the
+supply flow.
+
 Run from the repository root (about 2 min on 2 cores, shared)::
 
     python docs/experiments/field_power_candidates.py
@@ -83,12 +89,18 @@ def run(job: tuple[str, float, float, float]) -> tuple:
     tr = res.trace
     start = (tr["t"] >= sc.engage_s) & (tr["t"] <= sc.engage_s + 0.3)
     first = float(np.max(tr["hydraulic_power"][start]))
+    # past the window's end: the arrival, where the 54 deg cases meet the axle's end stop
+    # (54 deg = 100 % of the maximum angle); from engagement to 0.5 s after the first arrival
+    ang = np.abs(tr["front_axle_angle"])
+    arrive = tr["t"][int(np.argmax(ang >= 0.99 * np.radians(target)))]
+    upto = (tr["t"] >= sc.engage_s) & (tr["t"] <= arrive + 0.5)
+    arrival = (float(np.max(tr["hydraulic_power"][upto])), float(np.degrees(ang.max())))
     trace = None
     if name == "nominal" and rate == 0.26:
         w = (tr["t"] >= sc.engage_s) & (tr["t"] <= sc.engage_s + 0.3 + 1e-9)
         trace = (tr["t"][w][::25] - sc.engage_s, tr["hydraulic_power"][w][::25],
                  tr["pressure_a"][w][::25] / 1e5, tr["flow_a"][w][::25] * 6e4)  # fmt: skip
-    return job, m, first, trace
+    return job, m, first, trace, arrival
 
 
 def main() -> None:
@@ -96,17 +108,20 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=2) as pool:
         out = list(pool.map(run, jobs))
     print("candidate   | 900/0.16 max mean | 2200/0.16 max mean | 900/0.26 max mean |"
-          " 2200/0.26 max mean | gain 0.26 | max in first 0.3 s (4 cases)")  # fmt: skip
+          " 2200/0.26 max mean | gain 0.26 | max in first 0.3 s (4 cases) |"
+          " max to arrival + 0.5 s, largest angle [deg] (4 cases)")  # fmt: skip
     for n in CANDIDATES:
-        rows = [(m, f) for (j, m, f, _) in out if j[0] == n]
+        rows = [(m, f) for (j, m, f, _, _) in out if j[0] == n]
+        arr = [a for (j, _, _, _, a) in out if j[0] == n]
         cells = " | ".join(
             f"{m['max_power_w']:5.0f} {m['mean_power_w']:4.0f} @{m['peak_time_s']:4.2f}s"
             for m, _ in rows
         )
         gain = rows[3][0]["max_power_w"] / rows[2][0]["max_power_w"]
         firsts = " ".join(f"{f:4.0f}" for _, f in rows)
-        print(f"{n:11s} | {cells} | {gain:5.3f} | {firsts}")
-    for j, _, _, trace in out:
+        arrs = " ".join(f"{p:4.0f} {a:6.3f}" for p, a in arr)
+        print(f"{n:11s} | {cells} | {gain:5.3f} | {firsts} | {arrs}")
+    for j, _, _, trace, _ in out:
         if trace is None:
             continue
         print(
