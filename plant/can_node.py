@@ -42,9 +42,12 @@ import can
 import numpy as np
 
 from dbc import Codec, load_database
+from dbc.errors import DivergenceError
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
+from plant.node_step import lvdt_step
+from plant.solve.batch import divergence_message
 from plant.vehicle import Vehicle
 
 # Channels of the trace, SI units, in the column order of the packed rows.
@@ -167,20 +170,34 @@ class _Gauss:
     """Standard normal numbers drawn in blocks of ``GAUSS_BLOCK`` from ``default_rng(seed)``
     (one draw per call costs about 1 us; a block draw about 26 ns per number)."""
 
-    __slots__ = ("_buf", "_i", "_rng")
+    __slots__ = ("_arr", "_buf", "_i", "_rng")
 
     def __init__(self, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
+        self._arr = np.zeros(0)  # the block as an array, for the compiled step (node_step)
         self._buf: list[float] = []
         self._i = 0
 
     def __call__(self) -> float:
         i = self._i
         if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(GAUSS_BLOCK).tolist()
+            self._refill()
             i = 0
         self._i = i + 1
         return self._buf[i]
+
+    def _refill(self) -> None:
+        self._arr = self._rng.standard_normal(GAUSS_BLOCK)
+        self._buf = self._arr.tolist()
+        self._i = 0
+
+    def block(self) -> tuple[np.ndarray, int]:
+        """The current block and the index of its next number, with one left at least (a
+        block drawn ahead of its first use is the same sequence: the generator is this
+        object's alone)."""
+        if self._i >= len(self._buf):
+            self._refill()
+        return self._arr, self._i
 
 
 def read_channel(ch: Any, true: float, t: float, gauss: _Gauss) -> float:
@@ -345,6 +362,32 @@ class PlantNode:
             if daq is None
             else (daq["pressure_a"], daq["pressure_b"], daq["flow_a"], daq["flow_b"])
         )
+        self._fast = self._fast_setup()
+        self._rows: tuple[bytearray | None, Any] = (None, None)  # a trace block, its float view
+
+    def _fast_setup(self) -> tuple | None:
+        """What the compiled millisecond (:func:`plant.node_step.lvdt_step`) needs, or None
+        where it does not apply: a :class:`plant.model.Plant` without calibrated DAQ
+        channels, an LVDT channel of :class:`plant.sensors.Sensors`. Per step of the
+        timetable: whether it sends the LVDT frame alone and reads no other sensor."""
+        p = self.plant
+        ch = getattr(self.sensors, "lvdt", None)
+        model = ("_arrays", "_aux", "_backup", "_P", "_u", "_command", "_theta", "_sw_rate",
+                 "_stroke", "_eta", "_calibrated", "substeps")  # fmt: skip
+        if (
+            ch is None
+            or not all(hasattr(ch, a) for a in ("t_next", "value", "period", "noise", "resolution"))
+            or not all(hasattr(p, a) for a in model)
+            or p._calibrated
+            or self._outputs != getattr(p, "output_vector", None)
+            or len(TRACE_CHANNELS) != 25
+        ):
+            return None
+        lvdt_only = tuple(
+            enc == (self._lvdt,) and not (left or right or sasa)
+            for enc, left, right, sasa in self._slots
+        )
+        return lvdt_only, np.zeros(len(VECTOR)), ch
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
@@ -411,6 +454,22 @@ class PlantNode:
         self._t_last = t
         p = self.plant
         drive = self.drive if self.drive_stuck is None else self.drive_stuck
+        fast = self._fast
+        if (
+            fast is not None
+            and dt > 0.0
+            and not self._first
+            and self.drive_stuck is None
+            and self.speed == 0.0
+            and self.lvdt_override is None
+            and not self.frozen
+            and dt < math.inf
+            and not p._command.active
+            and (self.cutoff_open, self.onoff_on, self.operator_rate) == self._valves
+        ):
+            k = round(t / self.period)
+            if k == self._k and fast[0][k % len(fast[0])]:
+                return self._step_fast(t, dt, k, drive, fast)
         if dt > 0.0:
             # Only what changed goes in (None keeps the value): the oil-property update behind
             # oil_temp is not free, and engine speed and oil temperature are constant here.
@@ -457,6 +516,53 @@ class PlantNode:
         if k % self.decimation == 0:
             self._record(t, drive, out)
         return frames
+
+    def _step_fast(self, t: float, dt: float, k: int, drive: float, fast: tuple):
+        """:meth:`step` of a millisecond that sends the LVDT frame alone, at unchanged valves
+        and sub-steps, without faults: the same arithmetic in one compiled call
+        (:mod:`plant.node_step`), the frame encoded by the codec as always."""
+        p = self.plant
+        if drive != self._drive_in:
+            self._set_drive(drive)
+        self._drive_in = drive
+        _, vec, ch = fast
+        steps, h = p.substeps(dt)
+        swa = p.steering_wheel_angle + p._sw_rate * dt
+        noise, i_noise = self._gauss.block()
+        record = k % self.decimation == 0
+        if record:
+            block, at = self._trace.slot()
+            held, rows = self._rows
+            if held is not block:
+                rows = np.frombuffer(block, dtype="<f8").reshape(-1, len(TRACE_CHANNELS))
+                self._rows = (block, rows)
+            row = at // _ROW.size
+        else:
+            rows, row = vec.reshape(1, -1), -1
+        m = self._meas
+        off = self.wheel_offset
+        v = self.vehicle
+        z, z_prev, lu, piv, meta, work = p._arrays
+        code, theta, t_plant, t_next, value, i_noise = lvdt_step(
+            z, z_prev, lu, piv, meta, work, p._aux, p._u, p._P, p._backup, vec, noise, rows,
+            h, len(steps), p._drive * p._stroke, p._theta, p.t, p._eta, swa,
+            t, ch.t_next, ch.value, ch.period, ch.noise, ch.resolution, i_noise,
+            row, drive, 1.0 if self.cutoff_open else 0.0, 1.0 if self.onoff_on else 0.0,
+            self.fw_setpoint, m["left"] + off["left"], m["right"] + off["right"], m["sasa"],
+            v.x, v.y, v.psi,
+        )  # fmt: skip
+        p._theta = float(theta)
+        p.t = t_plant
+        if code != 0:
+            raise DivergenceError(divergence_message(p.t + h, p._st, code))
+        p.steering_wheel_angle = swa
+        self._gauss._i = i_noise
+        ch.t_next = t_next
+        ch.value = value
+        m["lvdt"] = value
+        self._out = vec
+        self._k = k + 1
+        return [self._lvdt(t, vec)]
 
     # ------------------------------------------------------------------ the wait
     def next_event(self) -> float:

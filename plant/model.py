@@ -146,6 +146,18 @@ class Plant:
         """Set-point after the command path's effects (transport delay, play)."""
         return self._command(self.t, self._drive * self._stroke)
 
+    def substeps(self, dt: float) -> tuple[range, float]:
+        """The integrator steps of an advance by ``dt`` [s]: ``(range(n), h)``, ``h = dt / n``
+        at most ``integrator.step`` and short enough for the pump ripple at the engine speed
+        (recomputed only when ``dt`` or the engine speed changed)."""
+        n_eng = float(self._u[_ENGINE])
+        if dt != self._sub_dt or n_eng != self._sub_n:
+            h_max = step_for_ripple(self._P, self._h, n_eng)
+            nsub = max(1, math.ceil(dt / h_max - 1e-9))
+            self._sub = (range(nsub), dt / nsub)
+            self._sub_dt, self._sub_n = dt, n_eng
+        return self._sub
+
     def advance(self, dt: float) -> None:
         """Integrate ``dt`` seconds in fixed steps of at most integrator.step."""
         if not (dt > 0.0 and math.isfinite(dt)):
@@ -153,14 +165,7 @@ class Plant:
                 return
             raise ConfigError(f"advance(dt = {dt}): expected a positive time step [s]")
         u = self._u
-        n_eng = float(u[_ENGINE])
-        if dt != self._sub_dt or n_eng != self._sub_n:
-            # sub-steps depend on dt and the engine speed only: recomputed when they change
-            h_max = step_for_ripple(self._P, self._h, n_eng)
-            nsub = max(1, math.ceil(dt / h_max - 1e-9))
-            self._sub = (range(nsub), dt / nsub)
-            self._sub_dt, self._sub_n = dt, n_eng
-        steps, h = self._sub
+        steps, h = self.substeps(dt)
         z, z_prev, lu, piv, meta, work = self._arrays
         aux, backup, P = self._aux, self._backup, self._P
         if not self._command.active:

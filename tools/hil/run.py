@@ -89,15 +89,17 @@ DEFAULT_SCENARIO = "paper_1400_021_left"
 
 
 def warm_up_plant(sc: Any) -> None:
-    """Build a throwaway plant and step it twice, before the run.
+    """Build a throwaway plant and step it through one 10 ms cycle, before the run.
 
     The first ``Plant.advance`` of a process loads the compiled kernels and fills their caches
-    (10-25 ms here): in the run it would skip a dozen deadlines at the start. Built again
-    afterwards, the run's plant starts from the scenario's own initial state.
+    (10-25 ms here), and so does the first step that takes the compiled millisecond
+    (:mod:`plant.node_step`, a step that sends the LVDT frame alone): in the run either would
+    skip a dozen deadlines. Built again afterwards, the run's plant starts from the scenario's
+    own initial state.
     """
     node = build_nodes(sc)["plant_node"]
-    node.step(0.0)
-    node.step(node.period)
+    for k in range(11):  # every step of the 10 ms cycle of frames, the Python path's and the other
+        node.step(k * node.period)
 
 
 def check_realtime_faults(sc: Any) -> None:

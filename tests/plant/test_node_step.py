@@ -1,0 +1,57 @@
+"""The plant node's compiled millisecond (plant.node_step) against its Python path: the same
+run, byte for byte, with the compiled call where it applies and without it."""
+
+import pytest
+
+import plant.can_node as can_node
+from tools.cosim import engine
+from tools.cosim.regress import SCENARIO_DIR
+from tools.cosim.scenario import load_scenario
+
+
+def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, int]:
+    if not fast:
+        monkeypatch.setattr(can_node.PlantNode, "_fast_setup", lambda self: None)
+    calls = []
+    step_fast = can_node.PlantNode._step_fast
+
+    def counted(self, *args):
+        calls.append(args[0])
+        return step_fast(self, *args)
+
+    monkeypatch.setattr(can_node.PlantNode, "_step_fast", counted)
+    sent = []
+    step = can_node.PlantNode.step
+
+    def recorded(self, t):
+        frames = step(self, t)
+        sent.extend((f.arbitration_id, bytes(f.data), f.timestamp) for f in frames)
+        return frames
+
+    monkeypatch.setattr(can_node.PlantNode, "step", recorded)
+    res = engine.run_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"))
+    monkeypatch.undo()
+    return res.trace, sent, len(calls)
+
+
+@pytest.mark.parametrize(
+    ("name", "share"),
+    [
+        ("paper_1400_021_left", 0.5),  # noisy sensors, the ramp and the hold
+        ("fault_spool_stuck", 0.2),  # a drive stuck for a while: the Python path then
+        ("fault_operator_override", 0.2),  # the valves change, the steering wheel turns
+    ],
+)
+def test_the_compiled_millisecond_is_the_python_one_byte_for_byte(name, share, monkeypatch):
+    fast_trace, fast_frames, n_fast = _run(name, True, monkeypatch)
+    slow_trace, slow_frames, n_slow = _run(name, False, monkeypatch)
+    assert n_slow == 0
+    steps = len(fast_trace["t"])
+    assert n_fast >= share * steps, (n_fast, steps)  # it did apply
+    assert n_fast < steps  # the 10 ms frames' steps and the faults' go the Python way
+    assert sorted(fast_trace) == sorted(slow_trace)
+    # bytes, not values: an LVDT reading rounded to zero from below is +0.0 in Python
+    # (round() gives the integer 0) and was -0.0 in the first compiled version
+    for ch in fast_trace:
+        assert fast_trace[ch].tobytes() == slow_trace[ch].tobytes(), ch
+    assert fast_frames == slow_frames
