@@ -46,38 +46,10 @@ from dbc.errors import DivergenceError
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
-from plant.node_step import lvdt_step
+from plant.node_step import TRACE_CHANNELS, lvdt_step
 from plant.solve.batch import divergence_message
 from plant.vehicle import Vehicle
 
-# Channels of the trace, SI units, in the column order of the packed rows.
-TRACE_CHANNELS = (
-    "t",
-    "solenoid_drive",  # -1..1 as received
-    "cutoff_cmd",  # 1 = open commanded
-    "onoff_cmd",
-    "spool_setpoint",  # m, the firmware's EHPV_SpoolSetpoint as last received
-    "spool_position",  # m, true
-    "lvdt",  # m, measured (as sent)
-    "pressure_a",
-    "pressure_b",
-    "flow_a",
-    "flow_b",
-    "cylinder_position",
-    "cylinder_velocity",
-    "front_axle_angle",  # rad, true, + = left
-    "wheel_angle_left",
-    "wheel_angle_right",
-    "wheel_angle_left_meas",
-    "wheel_angle_right_meas",
-    "steering_wheel_angle",
-    "sasa_meas",
-    "hydraulic_power",  # W, paper Eq. 1 with eta = 0.9
-    "control_flow",
-    "x",  # m, vehicle rear-axle centre, local east
-    "y",  # m, local north
-    "psi",  # rad, heading from east, counter-clockwise
-)
 _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
 _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
@@ -380,7 +352,6 @@ class PlantNode:
             or not all(hasattr(p, a) for a in model)
             or p._calibrated
             or self._outputs != getattr(p, "output_vector", None)
-            or len(TRACE_CHANNELS) != 25
         ):
             return None
         lvdt_only = tuple(

@@ -27,6 +27,63 @@ _POWER, _QCF, _SWA = LOOP.hydraulic_power, LOOP.control_flow, LOOP.steering_whee
 _XC, _VC, _DELTA = LOOP.cylinder_position, LOOP.cylinder_velocity, LOOP.front_axle_angle
 _LEFT, _RIGHT = LOOP.wheel_angle_left, LOOP.wheel_angle_right
 
+# Channels of the trace, SI units, in the column order of the packed rows.
+TRACE_CHANNELS = (
+    "t",
+    "solenoid_drive",  # -1..1 as received
+    "cutoff_cmd",  # 1 = open commanded
+    "onoff_cmd",
+    "spool_setpoint",  # m, the firmware's EHPV_SpoolSetpoint as last received
+    "spool_position",  # m, true
+    "lvdt",  # m, measured (as sent)
+    "pressure_a",
+    "pressure_b",
+    "flow_a",
+    "flow_b",
+    "cylinder_position",
+    "cylinder_velocity",
+    "front_axle_angle",  # rad, true, + = left
+    "wheel_angle_left",
+    "wheel_angle_right",
+    "wheel_angle_left_meas",
+    "wheel_angle_right_meas",
+    "steering_wheel_angle",
+    "sasa_meas",
+    "hydraulic_power",  # W, paper Eq. 1 with eta = 0.9
+    "control_flow",
+    "x",  # m, vehicle rear-axle centre, local east
+    "y",  # m, local north
+    "psi",  # rad, heading from east, counter-clockwise
+)
+_C = {name: i for i, name in enumerate(TRACE_CHANNELS)}  # the row's columns, by name
+_R_T = _C["t"]
+_R_SOLENOID_DRIVE = _C["solenoid_drive"]
+_R_CUTOFF_CMD = _C["cutoff_cmd"]
+_R_ONOFF_CMD = _C["onoff_cmd"]
+_R_SPOOL_SETPOINT = _C["spool_setpoint"]
+_R_SPOOL_POSITION = _C["spool_position"]
+_R_LVDT = _C["lvdt"]
+_R_PRESSURE_A = _C["pressure_a"]
+_R_PRESSURE_B = _C["pressure_b"]
+_R_FLOW_A = _C["flow_a"]
+_R_FLOW_B = _C["flow_b"]
+_R_CYLINDER_POSITION = _C["cylinder_position"]
+_R_CYLINDER_VELOCITY = _C["cylinder_velocity"]
+_R_FRONT_AXLE_ANGLE = _C["front_axle_angle"]
+_R_WHEEL_ANGLE_LEFT = _C["wheel_angle_left"]
+_R_WHEEL_ANGLE_RIGHT = _C["wheel_angle_right"]
+_R_WHEEL_ANGLE_LEFT_MEAS = _C["wheel_angle_left_meas"]
+_R_WHEEL_ANGLE_RIGHT_MEAS = _C["wheel_angle_right_meas"]
+_R_STEERING_WHEEL_ANGLE = _C["steering_wheel_angle"]
+_R_SASA_MEAS = _C["sasa_meas"]
+_R_HYDRAULIC_POWER = _C["hydraulic_power"]
+_R_CONTROL_FLOW = _C["control_flow"]
+_R_X = _C["x"]
+_R_Y = _C["y"]
+_R_PSI = _C["psi"]
+if len(_C) != 25:  # lvdt_step writes each column of a row by its name
+    raise RuntimeError(f"lvdt_step writes 25 trace columns, TRACE_CHANNELS has {len(_C)}")
+
 
 @njit(cache=True)
 def lvdt_step(
@@ -43,7 +100,7 @@ def lvdt_step(
     steering-wheel angle after the step. The LVDT channel's state is ``t_next``, ``value``
     (its held sample), ``period``, ``sigma``, ``res``; ``noise[i_noise]`` is the next normal
     number of the node's block. With ``row >= 0`` the trace row ``rows[row]`` is written
-    (:data:`plant.can_node.TRACE_CHANNELS`, from the other arguments and ``vec``).
+    (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
 
     Returns ``(code, theta, t_plant, t_next, value, i_noise)``; on ``code != 0`` (the
     integrator's: divergence) nothing after the advance was done.
@@ -79,29 +136,29 @@ def lvdt_step(
         t_next = nxt if nxt > t else t + period
     if row >= 0:
         r = rows[row]
-        r[0] = t
-        r[1] = drive
-        r[2] = cutoff
-        r[3] = onoff
-        r[4] = fw_setpoint
-        r[5] = vec[_SPOOL]
-        r[6] = value
-        r[7] = vec[_PA]
-        r[8] = vec[_PB]
-        r[9] = vec[_QA]
-        r[10] = vec[_QB]
-        r[11] = vec[_XC]
-        r[12] = vec[_VC]
-        r[13] = vec[_DELTA]
-        r[14] = vec[_LEFT]
-        r[15] = vec[_RIGHT]
-        r[16] = left_m
-        r[17] = right_m
-        r[18] = vec[_SWA]
-        r[19] = sasa_m
-        r[20] = vec[_POWER]
-        r[21] = vec[_QCF]
-        r[22] = vx
-        r[23] = vy
-        r[24] = vpsi
+        r[_R_T] = t
+        r[_R_SOLENOID_DRIVE] = drive
+        r[_R_CUTOFF_CMD] = cutoff
+        r[_R_ONOFF_CMD] = onoff
+        r[_R_SPOOL_SETPOINT] = fw_setpoint
+        r[_R_SPOOL_POSITION] = vec[_SPOOL]
+        r[_R_LVDT] = value
+        r[_R_PRESSURE_A] = vec[_PA]
+        r[_R_PRESSURE_B] = vec[_PB]
+        r[_R_FLOW_A] = vec[_QA]
+        r[_R_FLOW_B] = vec[_QB]
+        r[_R_CYLINDER_POSITION] = vec[_XC]
+        r[_R_CYLINDER_VELOCITY] = vec[_VC]
+        r[_R_FRONT_AXLE_ANGLE] = vec[_DELTA]
+        r[_R_WHEEL_ANGLE_LEFT] = vec[_LEFT]
+        r[_R_WHEEL_ANGLE_RIGHT] = vec[_RIGHT]
+        r[_R_WHEEL_ANGLE_LEFT_MEAS] = left_m
+        r[_R_WHEEL_ANGLE_RIGHT_MEAS] = right_m
+        r[_R_STEERING_WHEEL_ANGLE] = vec[_SWA]
+        r[_R_SASA_MEAS] = sasa_m
+        r[_R_HYDRAULIC_POWER] = vec[_POWER]
+        r[_R_CONTROL_FLOW] = vec[_QCF]
+        r[_R_X] = vx
+        r[_R_Y] = vy
+        r[_R_PSI] = vpsi
     return code, theta, t_plant, t_next, value, i_noise

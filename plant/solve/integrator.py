@@ -232,6 +232,26 @@ def _refactor(z, u, P, gh, lu, piv, f0, zp, fp, aux, work):
 
 
 @njit(cache=True)
+def _correct(zn, f, g, psi, gh, lu, piv, tol):
+    """One Newton correction of the BDF2 residual g = zn - gh f(zn) - psi (``f`` holds f(zn)):
+    zn <- zn - M^-1 g with the factored iteration matrix M = I - gh J in ``lu``; returns the
+    largest correction in units of the tolerance (inf where one is not finite)."""
+    n = zn.shape[0]
+    for i in range(n):
+        g[i] = zn[i] - gh * f[i] - psi[i]
+    _lu_solve(lu, piv, g)
+    err = 0.0
+    for i in range(n):
+        zn[i] -= g[i]
+        e = abs(g[i]) / (tol * (STATE_SCALE[i] + abs(zn[i])))
+        if not np.isfinite(e):
+            err = np.inf  # never a converged iterate
+        elif e > err:
+            err = e
+    return err
+
+
+@njit(cache=True)
 def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
     """The last try of a step whose simplified Newton iteration failed: Newton's method with
     the Jacobian of every iterate, from the predictor; True when it converged (the iterate in
@@ -272,17 +292,7 @@ def _full_newton(z, z_prev, lu, piv, meta, work, aux, u, P, w, gh, psi):
         else:
             evaluate(zn, u, P, f, aux)
             meta[M_NRHS] += 1.0
-        for i in range(n):
-            g[i] = zn[i] - gh * f[i] - psi[i]
-        _lu_solve(lu, piv, g)
-        err = 0.0
-        for i in range(n):
-            zn[i] -= g[i]
-            e = abs(g[i]) / (tol * (STATE_SCALE[i] + abs(zn[i])))
-            if not np.isfinite(e):
-                err = np.inf  # never a converged iterate
-            elif e > err:
-                err = e
+        err = _correct(zn, f, g, psi, gh, lu, piv, tol)
         if not np.isfinite(err):
             break
         if err <= 1e-2:
@@ -365,15 +375,7 @@ def step(z, z_prev, lu, piv, meta, work, aux, h, u, P):
         for it in range(max_it):
             evaluate(zn, u, P, f, aux)
             meta[M_NRHS] += 1.0
-            for i in range(n):
-                g[i] = zn[i] - gh * f[i] - psi[i]
-            _lu_solve(lu, piv, g)
-            err = 0.0
-            for i in range(n):
-                zn[i] -= g[i]
-                e = abs(g[i]) / (tol * (STATE_SCALE[i] + abs(zn[i])))
-                if e > err:
-                    err = e
+            err = _correct(zn, f, g, psi, gh, lu, piv, tol)
             if it == 0 and attempt == 0:
                 err_first = err
             if not np.isfinite(err):
