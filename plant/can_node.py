@@ -358,7 +358,10 @@ class PlantNode:
             enc == (self._lvdt,) and not (left or right or sasa)
             for enc, left, right, sasa in self._slots
         )
-        return lvdt_only, np.zeros(len(VECTOR)), ch
+        # the rows argument of a step that records none (a decimated trace): made once here,
+        # not a view a step
+        no_rows = np.zeros((1, len(TRACE_CHANNELS)))
+        return lvdt_only, np.zeros(len(VECTOR)), ch, no_rows
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
@@ -496,7 +499,7 @@ class PlantNode:
         if drive != self._drive_in:
             self._set_drive(drive)
         self._drive_in = drive
-        _, vec, ch = fast
+        _, vec, ch, no_rows = fast
         steps, h = p.substeps(dt)
         swa = p.steering_wheel_angle + p._sw_rate * dt
         noise, i_noise = self._gauss.block()
@@ -509,7 +512,7 @@ class PlantNode:
                 self._rows = (block, rows)
             row = at // _ROW.size
         else:
-            rows, row = vec.reshape(1, -1), -1
+            rows, row = no_rows, -1
         m = self._meas
         off = self.wheel_offset
         v = self.vehicle
