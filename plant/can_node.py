@@ -46,13 +46,15 @@ from dbc.errors import DivergenceError
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
-from plant.node_step import TRACE_CHANNELS, lvdt_step
+from plant.node_step import TRACE_CHANNELS, millisecond
 from plant.solve.batch import divergence_message
 from plant.vehicle import Vehicle
 
 _PROP_A = 0xEF00  # J1939 Proprietary A PGN: EHPV_SpoolSetpoint
 _COL = {name: i for i, name in enumerate(TRACE_CHANNELS)}
 _ROW = struct.Struct(f"<{len(TRACE_CHANNELS)}d")  # one trace row, little-endian float64
+# the sensor a compiled millisecond reads besides the LVDT, by kind (PlantNode._fast_setup)
+_KINDS = (None, "left", "right", "sasa")
 _CMD = struct.Struct("<3d")  # one command change: t, drive, cutoff open (1.0 / 0.0)
 # The trace's rows go into blocks allocated ahead, never grown: growing one buffer reallocates
 # and copies all of it, and in a process under mlockall faults in and locks every new page at
@@ -162,6 +164,10 @@ class _Gauss:
         self._arr = self._rng.standard_normal(GAUSS_BLOCK)
         self._buf = self._arr.tolist()
         self._i = 0
+
+    def room(self) -> int:
+        """Numbers left in the current block (0: the next one draws a new block)."""
+        return len(self._buf) - self._i
 
     def block(self) -> tuple[np.ndarray, int]:
         """The current block and the index of its next number, with one left at least (a
@@ -338,30 +344,35 @@ class PlantNode:
         self._rows: tuple[bytearray | None, Any] = (None, None)  # a trace block, its float view
 
     def _fast_setup(self) -> tuple | None:
-        """What the compiled millisecond (:func:`plant.node_step.lvdt_step`) needs, or None
+        """What the compiled millisecond (:func:`plant.node_step.millisecond`) needs, or None
         where it does not apply: a :class:`plant.model.Plant` without calibrated DAQ
-        channels, an LVDT channel of :class:`plant.sensors.Sensors`. Per step of the
-        timetable: whether it sends the LVDT frame alone and reads no other sensor."""
+        channels, sensor channels of :class:`plant.sensors.Sensors`. Per step of the
+        timetable, which sensor besides the LVDT it reads (:data:`_KINDS`: 0 none, 1 the left
+        wheel angle, 2 the right, 3 the column) or -1 where the step is the Python path's: more
+        than one such sensor, or a frame whose values draw noise of their own (the DAQ's, the
+        GNSS receiver's: ``_draws``)."""
         p = self.plant
-        ch = getattr(self.sensors, "lvdt", None)
+        s = self.sensors
+        names = ("lvdt", "wheel_left", "wheel_right", "sasa")
+        chans = tuple(getattr(s, n, None) for n in names)
+        state = ("t_next", "value", "period", "noise", "resolution")
         model = ("_arrays", "_aux", "_backup", "_P", "_u", "_command", "_theta", "_sw_rate",
                  "_stroke", "_eta", "_calibrated", "substeps")  # fmt: skip
         if (
-            ch is None
-            or not all(hasattr(ch, a) for a in ("t_next", "value", "period", "noise", "resolution"))
+            any(ch is None or not all(hasattr(ch, a) for a in state) for ch in chans)
             or not all(hasattr(p, a) for a in model)
             or p._calibrated
             or self._outputs != getattr(p, "output_vector", None)
         ):
             return None
-        lvdt_only = tuple(
-            enc == (self._lvdt,) and not (left or right or sasa)
-            for enc, left, right, sasa in self._slots
-        )
+        kinds = []
+        for (_, left, right, sasa), draws in zip(self._slots, self._draws, strict=True):
+            reads = [i for i, due in enumerate((left, right, sasa), start=1) if due]
+            kinds.append(-1 if draws or len(reads) > 1 else (reads[0] if reads else 0))
         # the rows argument of a step that records none (a decimated trace): made once here,
         # not a view a step
         no_rows = np.zeros((1, len(TRACE_CHANNELS)))
-        return lvdt_only, np.zeros(len(VECTOR)), ch, no_rows
+        return tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
@@ -442,8 +453,12 @@ class PlantNode:
             and (self.cutoff_open, self.onoff_on, self.operator_rate) == self._valves
         ):
             k = round(t / self.period)
-            if k == self._k and fast[0][k % len(fast[0])]:
-                return self._step_fast(t, dt, k, drive, fast)
+            if k == self._k:
+                kind = fast[0][k % len(fast[0])]
+                # two draws left in the noise block for two sensors (else the Python path,
+                # which draws the next block between them)
+                if kind == 0 or (kind > 0 and self._gauss.room() != 1):
+                    return self._step_fast(t, dt, k, kind, drive, fast)
         if dt > 0.0:
             # Only what changed goes in (None keeps the value): the oil-property update behind
             # oil_temp is not free, and engine speed and oil temperature are constant here.
@@ -491,15 +506,16 @@ class PlantNode:
             self._record(t, drive, out)
         return frames
 
-    def _step_fast(self, t: float, dt: float, k: int, drive: float, fast: tuple):
-        """:meth:`step` of a millisecond that sends the LVDT frame alone, at unchanged valves
-        and sub-steps, without faults: the same arithmetic in one compiled call
-        (:mod:`plant.node_step`), the frame encoded by the codec as always."""
+    def _step_fast(self, t: float, dt: float, k: int, kind: int, drive: float, fast: tuple):
+        """:meth:`step` of a millisecond at unchanged valves and sub-steps, without faults, that
+        reads the LVDT and at most one more sensor (``kind``, :meth:`_fast_setup`): the same
+        arithmetic in one compiled call (:mod:`plant.node_step`), the frames encoded by the
+        codec as always."""
         p = self.plant
         if drive != self._drive_in:
             self._set_drive(drive)
         self._drive_in = drive
-        _, vec, ch, no_rows = fast
+        _, vec, chans, no_rows = fast
         steps, h = p.substeps(dt)
         swa = p.steering_wheel_angle + p._sw_rate * dt
         noise, i_noise = self._gauss.block()
@@ -516,13 +532,16 @@ class PlantNode:
         m = self._meas
         off = self.wheel_offset
         v = self.vehicle
+        ch = chans[0]
+        ch2 = chans[kind]  # the LVDT's own when kind is 0: passed, not read
         z, z_prev, lu, piv, meta, work = p._arrays
-        code, theta, t_plant, t_next, value, i_noise = lvdt_step(
+        code, theta, t_plant, t_next, value, t_next2, value2, i_noise = millisecond(
             z, z_prev, lu, piv, meta, work, p._aux, p._u, p._P, p._backup, vec, noise, rows,
             h, len(steps), p._drive * p._stroke, p._theta, p.t, p._eta, swa,
             t, ch.t_next, ch.value, ch.period, ch.noise, ch.resolution, i_noise,
+            kind, ch2.t_next, ch2.value, ch2.period, ch2.noise, ch2.resolution,
             row, drive, 1.0 if self.cutoff_open else 0.0, 1.0 if self.onoff_on else 0.0,
-            self.fw_setpoint, m["left"] + off["left"], m["right"] + off["right"], m["sasa"],
+            self.fw_setpoint, m["left"], m["right"], m["sasa"], off["left"], off["right"],
             v.x, v.y, v.psi,
         )  # fmt: skip
         p._theta = float(theta)
@@ -534,9 +553,16 @@ class PlantNode:
         ch.t_next = t_next
         ch.value = value
         m["lvdt"] = value
+        if kind:
+            ch2.t_next = t_next2
+            ch2.value = value2
+            m[_KINDS[kind]] = value2
         self._out = vec
         self._k = k + 1
-        return [self._lvdt(t, vec)]
+        frames = []
+        for encode in self._slots[k % len(self._slots)][0]:
+            frames.append(encode(t, vec))
+        return frames
 
     # ------------------------------------------------------------------ the wait
     def next_event(self) -> float:

@@ -4,13 +4,14 @@ Most of :class:`plant.can_node.PlantNode`'s 1 ms steps do the same few things: a
 circuit by the period at a constant spool set-point (:func:`plant.solve.integrator.advance_steps`),
 form the output vector (:meth:`plant.model.Plant.output_vector`: the compiled model's first
 outputs, the hydraulic power by paper Eq. 1 from the hose channels, the steering-wheel angle),
-read the LVDT (:func:`plant.can_node.read_channel`: sample and hold at the channel's rate,
-Gaussian noise, round-half-even to its resolution) and write the trace row. Done in Python that
-is a few hundred interpreted operations around a compiled kernel of a few microseconds; here it
-is one call with the same floating-point operations in the same order, so the results are
+read the LVDT and the one other sensor whose frame is due, if any (a wheel angle or the steering
+column: :func:`plant.can_node.read_channel`, sample and hold at the channel's rate, Gaussian
+noise, round-half-even to its resolution) and write the trace row. Done in Python that is a few
+hundred interpreted operations around a compiled kernel of a few microseconds; here it is one
+call with the same floating-point operations in the same order, so the results are
 bit-identical to the Python path's (``tests/plant/test_node_step.py``: traces and frames equal
-array for array and byte for byte). The frame itself is still encoded by the node's codec (one
-place for the DBC's scaling, counters and CRCs).
+array for array and byte for byte). The frames themselves are still encoded by the node's codec
+(one place for the DBC's scaling, counters and CRCs).
 """
 
 from __future__ import annotations
@@ -81,48 +82,17 @@ _R_CONTROL_FLOW = _C["control_flow"]
 _R_X = _C["x"]
 _R_Y = _C["y"]
 _R_PSI = _C["psi"]
-if len(_C) != 25:  # lvdt_step writes each column of a row by its name
-    raise RuntimeError(f"lvdt_step writes 25 trace columns, TRACE_CHANNELS has {len(_C)}")
+if len(_C) != 25:  # millisecond writes each column of a row by its name
+    raise RuntimeError(f"millisecond writes 25 trace columns, TRACE_CHANNELS has {len(_C)}")
 
 
-@njit(cache=True)
-def lvdt_step(
-    z, z_prev, lu, piv, meta, work, aux, u, P, backup, vec, noise, rows,
-    h, nsub, setpoint, theta, t_plant, eta, swa,
-    t, t_next, value, period, sigma, res, i_noise,
-    row, drive, cutoff, onoff, fw_setpoint, left_m, right_m, sasa_m, vx, vy, vpsi,
-):  # fmt: skip
-    """One plant millisecond: advance, output vector into ``vec``, LVDT reading, trace row.
-
-    The advance is ``nsub`` integrator steps of ``h`` at ``setpoint`` from shaft angle
-    ``theta`` and plant time ``t_plant`` (each completed step adds ``h``, as
-    :meth:`plant.model.Plant.advance` counts); ``eta`` the power's efficiency, ``swa`` the
-    steering-wheel angle after the step. The LVDT channel's state is ``t_next``, ``value``
-    (its held sample), ``period``, ``sigma``, ``res``; ``noise[i_noise]`` is the next normal
-    number of the node's block. With ``row >= 0`` the trace row ``rows[row]`` is written
-    (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
-
-    Returns ``(code, theta, t_plant, t_next, value, i_noise)``; on ``code != 0`` (the
-    integrator's: divergence) nothing after the advance was done.
-    """
-    u[INPUT.spool_setpoint] = setpoint
-    u[INPUT.shaft_angle] = theta
-    code, done = advance_steps(z, z_prev, lu, piv, meta, work, aux, h, nsub, u, P, backup)
-    theta = u[INPUT.shaft_angle]
-    for _ in range(done):
-        t_plant += h
-    if code != 0:
-        return code, theta, t_plant, t_next, value, i_noise
-    for i in range(N_VECTOR_OUTPUTS):
-        vec[i] = aux[i]
-    qa, qb = vec[_QA], vec[_QB]
-    qa = qa if qa > 0.0 else 0.0
-    qb = qb if qb > 0.0 else 0.0
-    vec[_POWER] = (vec[_PA] * qa + vec[_PB] * qb) / eta
-    vec[_SWA] = swa
-    # read_channel: sample and hold, noise, round half to even (np.round, as Python's round)
+@njit(cache=True, inline="always")
+def _read(true, t, t_next, value, period, sigma, res, noise, i_noise):
+    """:func:`plant.can_node.read_channel` of one channel: sample and hold at its ``period``,
+    Gaussian noise ``sigma`` (``noise[i_noise]`` the next normal number), round half to even to
+    its resolution ``res`` (np.round, as Python's round). Returns ``(value, t_next, i_noise)``."""
     if t + 1e-12 >= t_next:
-        v = vec[_SPOOL]
+        v = true
         if sigma > 0.0:
             v = v + sigma * noise[i_noise]
             i_noise += 1
@@ -134,6 +104,69 @@ def lvdt_step(
             value = v
         nxt = (t_next if t_next != -np.inf else t) + period
         t_next = nxt if nxt > t else t + period
+    return value, t_next, i_noise
+
+
+@njit(cache=True)
+def millisecond(
+    z, z_prev, lu, piv, meta, work, aux, u, P, backup, vec, noise, rows,
+    h, nsub, setpoint, theta, t_plant, eta, swa,
+    t, t_next, value, period, sigma, res, i_noise,
+    kind, t_next2, value2, period2, sigma2, res2,
+    row, drive, cutoff, onoff, fw_setpoint, left_m, right_m, sasa_m, left_off, right_off,
+    vx, vy, vpsi,
+):  # fmt: skip
+    """One plant millisecond: advance, output vector into ``vec``, sensor readings, trace row.
+
+    The advance is ``nsub`` integrator steps of ``h`` at ``setpoint`` from shaft angle
+    ``theta`` and plant time ``t_plant`` (each completed step adds ``h``, as
+    :meth:`plant.model.Plant.advance` counts); ``eta`` the power's efficiency, ``swa`` the
+    steering-wheel angle after the step. The LVDT is read on every step (its channel's state
+    ``t_next``, ``value`` (the held sample), ``period``, ``sigma``, ``res``), then at most one
+    more sensor whose frame is due (``kind`` 1 the left wheel angle, 2 the right, 3 the
+    steering column (SASA), 0 none; its state ``t_next2`` .. ``res2``), in the order of
+    :meth:`plant.can_node.PlantNode._measure`, each drawing its noise from ``noise`` from
+    ``i_noise`` on (the caller leaves two numbers in the block when ``kind`` is not 0).
+    ``left_m``, ``right_m``, ``sasa_m`` are the held readings of the sensors, ``left_off``,
+    ``right_off`` the wheel-angle sensors' offsets (a plant fault). With ``row >= 0`` the trace
+    row ``rows[row]`` is written (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
+
+    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise)``; on
+    ``code != 0`` (the integrator's: divergence) nothing after the advance was done.
+    """
+    u[INPUT.spool_setpoint] = setpoint
+    u[INPUT.shaft_angle] = theta
+    code, done = advance_steps(z, z_prev, lu, piv, meta, work, aux, h, nsub, u, P, backup)
+    theta = u[INPUT.shaft_angle]
+    for _ in range(done):
+        t_plant += h
+    if code != 0:
+        return code, theta, t_plant, t_next, value, t_next2, value2, i_noise
+    for i in range(N_VECTOR_OUTPUTS):
+        vec[i] = aux[i]
+    qa, qb = vec[_QA], vec[_QB]
+    qa = qa if qa > 0.0 else 0.0
+    qb = qb if qb > 0.0 else 0.0
+    vec[_POWER] = (vec[_PA] * qa + vec[_PB] * qb) / eta
+    vec[_SWA] = swa
+    value, t_next, i_noise = _read(
+        vec[_SPOOL], t, t_next, value, period, sigma, res, noise, i_noise
+    )
+    if kind == 1:
+        value2, t_next2, i_noise = _read(
+            vec[_LEFT], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
+        )
+        left_m = value2
+    elif kind == 2:
+        value2, t_next2, i_noise = _read(
+            vec[_RIGHT], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
+        )
+        right_m = value2
+    elif kind == 3:
+        value2, t_next2, i_noise = _read(
+            vec[_SWA], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
+        )
+        sasa_m = value2
     if row >= 0:
         r = rows[row]
         r[_R_T] = t
@@ -152,8 +185,8 @@ def lvdt_step(
         r[_R_FRONT_AXLE_ANGLE] = vec[_DELTA]
         r[_R_WHEEL_ANGLE_LEFT] = vec[_LEFT]
         r[_R_WHEEL_ANGLE_RIGHT] = vec[_RIGHT]
-        r[_R_WHEEL_ANGLE_LEFT_MEAS] = left_m
-        r[_R_WHEEL_ANGLE_RIGHT_MEAS] = right_m
+        r[_R_WHEEL_ANGLE_LEFT_MEAS] = left_m + left_off
+        r[_R_WHEEL_ANGLE_RIGHT_MEAS] = right_m + right_off
         r[_R_STEERING_WHEEL_ANGLE] = vec[_SWA]
         r[_R_SASA_MEAS] = sasa_m
         r[_R_HYDRAULIC_POWER] = vec[_POWER]
@@ -161,4 +194,4 @@ def lvdt_step(
         r[_R_X] = vx
         r[_R_Y] = vy
         r[_R_PSI] = vpsi
-    return code, theta, t_plant, t_next, value, i_noise
+    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise

@@ -1,5 +1,6 @@
 """The plant node's compiled millisecond (plant.node_step) against its Python path: the same
-run, byte for byte, with the compiled call where it applies and without it."""
+run, byte for byte, with the compiled call where it applies and without it; and the steps it
+takes: the LVDT alone and with each other sensor whose frame is due."""
 
 import pytest
 
@@ -9,14 +10,14 @@ from tools.cosim.regress import SCENARIO_DIR
 from tools.cosim.scenario import load_scenario
 
 
-def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, int]:
+def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, list[int]]:
     if not fast:
         monkeypatch.setattr(can_node.PlantNode, "_fast_setup", lambda self: None)
     calls = []
     step_fast = can_node.PlantNode._step_fast
 
     def counted(self, *args):
-        calls.append(args[0])
+        calls.append(args[3])  # the sensor it reads besides the LVDT (0: none)
         return step_fast(self, *args)
 
     monkeypatch.setattr(can_node.PlantNode, "_step_fast", counted)
@@ -31,24 +32,28 @@ def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, int]:
     monkeypatch.setattr(can_node.PlantNode, "step", recorded)
     res = engine.run_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"))
     monkeypatch.undo()
-    return res.trace, sent, len(calls)
+    return res.trace, sent, calls
 
 
 @pytest.mark.parametrize(
     ("name", "share"),
     [
-        ("paper_1400_021_left", 0.5),  # noisy sensors, the ramp and the hold
+        ("paper_1400_021_left", 0.9),  # noisy sensors, the ramp and the hold
         ("fault_spool_stuck", 0.2),  # a drive stuck for a while: the Python path then
         ("fault_operator_override", 0.2),  # the valves change, the steering wheel turns
+        ("fault_wheel_disagreement", 0.5),  # a wheel-angle sensor offset in the readings
     ],
 )
 def test_the_compiled_millisecond_is_the_python_one_byte_for_byte(name, share, monkeypatch):
-    fast_trace, fast_frames, n_fast = _run(name, True, monkeypatch)
-    slow_trace, slow_frames, n_slow = _run(name, False, monkeypatch)
-    assert n_slow == 0
+    fast_trace, fast_frames, kinds = _run(name, True, monkeypatch)
+    slow_trace, slow_frames, slow_kinds = _run(name, False, monkeypatch)
+    assert slow_kinds == []
     steps = len(fast_trace["t"])
+    n_fast = len(kinds)
     assert n_fast >= share * steps, (n_fast, steps)  # it did apply
-    assert n_fast < steps  # the 10 ms frames' steps and the faults' go the Python way
+    # the LVDT alone, with the left and the right wheel angle, with the column (VDC2)
+    assert set(kinds) == {0, 1, 2, 3}, sorted(set(kinds))
+    assert n_fast < steps  # the first step, the faults' and a full noise block's go the Python way
     assert sorted(fast_trace) == sorted(slow_trace)
     # bytes, not values: an LVDT reading rounded to zero from below is +0.0 in Python
     # (round() gives the integer 0) and was -0.0 in the first compiled version
