@@ -93,7 +93,7 @@ def warm_up_plant(sc: Any) -> None:
 
     The first ``Plant.advance`` of a process loads the compiled kernels and fills their caches
     (10-25 ms here), and so does the first step that takes the compiled millisecond
-    (:mod:`plant.node_step`, a step that sends the LVDT frame alone): in the run either would
+    (:mod:`plant.node_step`, with each kind of sensor reading): in the run either would
     skip a dozen deadlines. Built again afterwards, the run's plant starts from the scenario's
     own initial state.
     """
