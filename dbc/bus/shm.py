@@ -412,7 +412,7 @@ class ShmBus(can.BusABC):
         if _Q.unpack_from(mm, _GEN_AT)[0] != self._gen:
             self._scan()
         got = 0
-        unpack = _SLOT.unpack_from
+        body = _SLOT_BODY.unpack_from
         seq_at = _Q.unpack_from
         size = _SLOT.size
         chan = self.channel if channel is None else channel
@@ -420,20 +420,27 @@ class ShmBus(can.BusABC):
             i, k, base = r
             while got < limit:
                 at = base + (k % RING) * size
-                seq, ts, cid, n, data = unpack(mm, at)
-                if seq != k + 1 or seq_at(mm, at)[0] != seq:
-                    if seq > k + 1:
-                        # overwritten before it was read: count what is gone, go on with the
-                        # oldest frame still in the ring
-                        written = seq_at(mm, _ENTRY_AT + i * _ENTRY.size)[0]
-                        oldest = max(written - RING + 1, k + 1)
-                        self.lost += oldest - k
-                        k = oldest
-                        continue
-                    break  # nothing new (or a slot being written: the next look takes it)
-                k += 1
-                got += 1
-                sink(_message(ts, cid, n, data, chan, True))
+                # the number first: most looks find the next slot not yet written; the body
+                # is read only for a frame, then the number again (write() zeroes it first, so
+                # a slot rewritten meanwhile is not taken: the next look takes its new frame)
+                seq = seq_at(mm, at)[0]
+                if seq == k + 1:
+                    ts, cid, n, data = body(mm, at + 8)
+                    if seq_at(mm, at)[0] != seq:
+                        break
+                    k += 1
+                    got += 1
+                    sink(_message(ts, cid, n, data, chan, True))
+                    continue
+                if seq > k + 1:
+                    # overwritten before it was read: count what is gone, go on with the
+                    # oldest frame still in the ring
+                    written = seq_at(mm, _ENTRY_AT + i * _ENTRY.size)[0]
+                    oldest = max(written - RING + 1, k + 1)
+                    self.lost += oldest - k
+                    k = oldest
+                    continue
+                break  # nothing new (or a slot being written: the next look takes it)
             if k != r[1]:
                 r[1] = k
                 self._next[i] = k
