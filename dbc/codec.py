@@ -252,6 +252,23 @@ class Codec:
         # the same can.Message the constructor makes, its slots set directly (dbc.bus.wire)
         return new_message(t, fid, ext, bytearray(v.to_bytes(n, "little")), self.channel, False)
 
+    def packed(self, name: str, payload: int, counter: int, clamped: int, t: float) -> can.Message:
+        """The frame of message ``name`` whose ``payload`` was packed elsewhere by this codec's
+        rules (:func:`dbc.compiled.pack_payload`, with the counter :meth:`last_counter` gave it);
+        the codec keeps the ``counter`` sent and the ``clamped`` count, as :meth:`encode` does."""
+        _, _, crc, fid, ext, n, _, _ = self._enc[name]
+        if crc is not None:
+            self._tx_counter[name] = counter
+        if clamped:
+            self.clamped[name] += clamped
+        return new_message(
+            t, fid, ext, bytearray(payload.to_bytes(n, "little")), self.channel, False
+        )
+
+    def last_counter(self, name: str) -> int:
+        """The rolling counter last sent in message ``name`` (-1: none yet)."""
+        return self._tx_counter.get(name, -1)
+
     # ------------------------------------------------------------------ decode
     def decode(self, msg: can.Message, t: float | None = None) -> Decoded | None:
         """Decode ``msg`` received at ``t`` [s] (default ``msg.timestamp``); never raises."""

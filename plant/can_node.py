@@ -42,7 +42,8 @@ import can
 import numpy as np
 
 from dbc import Codec, load_database
-from dbc.errors import DivergenceError
+from dbc.compiled import pack_spec
+from dbc.errors import ConfigError, DivergenceError
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
@@ -365,14 +366,31 @@ class PlantNode:
             or self._outputs != getattr(p, "output_vector", None)
         ):
             return None
+        # the LVDT frame, packed in the call by the codec's rules: its signals as _lvdt gives
+        # them, the reading's place among them
+        spec = self._io.db.message("LVDT")
+        try:
+            sig, row = pack_spec(spec)
+        except ConfigError:
+            return None
+        given = self._lvdt_signals(math.nan)
+        names = [sg.name for sg in spec.signals]
+        if set(given) - set(names) or "SpoolPosition" not in names:
+            return None
+        values = np.array([math.nan if given.get(n) is None else float(given[n]) for n in names])
+        lvdt = (values, names.index("SpoolPosition"), sig, row)
         kinds = []
         for (_, left, right, sasa), draws in zip(self._slots, self._draws, strict=True):
             reads = [i for i, due in enumerate((left, right, sasa), start=1) if due]
             kinds.append(-1 if draws or len(reads) > 1 else (reads[0] if reads else 0))
+        # per step of the timetable, its encoders with the LVDT frame's as None (packed)
+        encoders = tuple(
+            tuple(None if enc == self._lvdt else enc for enc in slot[0]) for slot in self._slots
+        )
         # the rows argument of a step that records none (a decimated trace): made once here,
         # not a view a step
         no_rows = np.zeros((1, len(TRACE_CHANNELS)))
-        return tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows
+        return tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows, lvdt, encoders
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
@@ -509,13 +527,14 @@ class PlantNode:
     def _step_fast(self, t: float, dt: float, k: int, kind: int, drive: float, fast: tuple):
         """:meth:`step` of a millisecond at unchanged valves and sub-steps, without faults, that
         reads the LVDT and at most one more sensor (``kind``, :meth:`_fast_setup`): the same
-        arithmetic in one compiled call (:mod:`plant.node_step`), the frames encoded by the
-        codec as always."""
+        arithmetic in one compiled call (:mod:`plant.node_step`), the LVDT frame's payload packed
+        in it by the codec's rules (:mod:`dbc.compiled`; the codec makes the frame and keeps its
+        counter), any other frame encoded by the codec."""
         p = self.plant
         if drive != self._drive_in:
             self._set_drive(drive)
         self._drive_in = drive
-        _, vec, chans, no_rows = fast
+        _, vec, chans, no_rows, (lvdt_values, lvdt_at, lvdt_sig, lvdt_row), encoders = fast
         steps, h = p.substeps(dt)
         swa = p.steering_wheel_angle + p._sw_rate * dt
         noise, i_noise = self._gauss.block()
@@ -535,15 +554,17 @@ class PlantNode:
         ch = chans[0]
         ch2 = chans[kind]  # the LVDT's own when kind is 0: passed, not read
         z, z_prev, lu, piv, meta, work = p._arrays
-        code, theta, t_plant, t_next, value, t_next2, value2, i_noise = millisecond(
+        io = self._io
+        res = millisecond(
             z, z_prev, lu, piv, meta, work, p._aux, p._u, p._P, p._backup, vec, noise, rows,
             h, len(steps), p._drive * p._stroke, p._theta, p.t, p._eta, swa,
             t, ch.t_next, ch.value, ch.period, ch.noise, ch.resolution, i_noise,
             kind, ch2.t_next, ch2.value, ch2.period, ch2.noise, ch2.resolution,
             row, drive, 1.0 if self.cutoff_open else 0.0, 1.0 if self.onoff_on else 0.0,
             self.fw_setpoint, m["left"], m["right"], m["sasa"], off["left"], off["right"],
-            v.x, v.y, v.psi,
+            v.x, v.y, v.psi, lvdt_values, lvdt_at, lvdt_sig, lvdt_row, io.last_counter("LVDT"),
         )  # fmt: skip
+        code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload, ctr, clamped = res
         p._theta = float(theta)
         p.t = t_plant
         if code != 0:
@@ -559,9 +580,10 @@ class PlantNode:
             m[_KINDS[kind]] = value2
         self._out = vec
         self._k = k + 1
+        lvdt = io.packed("LVDT", payload, ctr, clamped, t)
         frames = []
-        for encode in self._slots[k % len(self._slots)][0]:
-            frames.append(encode(t, vec))
+        for encode in encoders[k % len(encoders)]:
+            frames.append(lvdt if encode is None else encode(t, vec))
         return frames
 
     # ------------------------------------------------------------------ the wait
@@ -650,9 +672,14 @@ class PlantNode:
             frames.append(encode(t, out))
         return frames
 
+    @staticmethod
+    def _lvdt_signals(position: float) -> dict[str, float]:
+        """The LVDT frame's signals for a spool ``position`` reading [m] (the compiled
+        millisecond packs the same ones: :meth:`_fast_setup`)."""
+        return {"SpoolPosition": position, "LvdtFault": 0}
+
     def _lvdt(self, t: float, out: list[float]) -> can.Message:
-        m = self._meas
-        return self._send(self._io, "LVDT", {"SpoolPosition": m["lvdt"], "LvdtFault": 0}, t)
+        return self._send(self._io, "LVDT", self._lvdt_signals(self._meas["lvdt"]), t)
 
     def _daq_values(self, t: float, out: list[float]) -> dict[str, float]:
         """The DAQ's hose channels as measured at ``t`` (``plant.sensors``' DAQ channels)."""

@@ -2,8 +2,9 @@
 
 numba re-validates a cached function only against its own file's time stamp, not against the
 compiled functions and global constants (parameter indices) it pulls in from other modules. A
-fingerprint of all plant sources is kept next to the cache; when it changes, the plant's cache
-files are removed so every kernel recompiles once.
+fingerprint of all plant sources (and of the compiled functions of ``dbc`` that the kernels call:
+``_CALLEES``) is kept next to the cache; when it changes, the plant's cache files are removed so
+every kernel recompiles once.
 """
 
 from __future__ import annotations
@@ -16,10 +17,17 @@ _DIR = Path(__file__).parent
 _DONE = False
 
 
+# compiled functions of other packages that the plant's kernels call (and so hold in their cache)
+_CALLEES = (_DIR.parent / "dbc" / "compiled.py",)
+
+
 def _fingerprint() -> str:
     h = hashlib.sha1()
     for f in sorted(_DIR.rglob("*.py")):  # the subpackages' kernels too
         h.update(f.relative_to(_DIR).as_posix().encode())
+        h.update(f.read_bytes())
+    for f in _CALLEES:
+        h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()
 

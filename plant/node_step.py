@@ -10,8 +10,9 @@ noise, round-half-even to its resolution) and write the trace row. Done in Pytho
 hundred interpreted operations around a compiled kernel of a few microseconds; here it is one
 call with the same floating-point operations in the same order, so the results are
 bit-identical to the Python path's (``tests/plant/test_node_step.py``: traces and frames equal
-array for array and byte for byte). The frames themselves are still encoded by the node's codec
-(one place for the DBC's scaling, counters and CRCs).
+array for array and byte for byte). The LVDT frame's payload is packed in the same call by the
+codec's rules (:mod:`dbc.compiled`: scaling, limits, rolling counter, CRC); the codec makes the
+frame of it and keeps its counter. The other frames are encoded by the codec.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dbc.compiled import pack_payload
 from plant.layout import INPUT, LOOP, N_VECTOR_OUTPUTS
 from plant.solve.integrator import advance_steps
 
@@ -114,7 +116,7 @@ def millisecond(
     t, t_next, value, period, sigma, res, i_noise,
     kind, t_next2, value2, period2, sigma2, res2,
     row, drive, cutoff, onoff, fw_setpoint, left_m, right_m, sasa_m, left_off, right_off,
-    vx, vy, vpsi,
+    vx, vy, vpsi, lvdt_values, lvdt_at, lvdt_sig, lvdt_row, lvdt_counter,
 ):  # fmt: skip
     """One plant millisecond: advance, output vector into ``vec``, sensor readings, trace row.
 
@@ -130,9 +132,13 @@ def millisecond(
     ``left_m``, ``right_m``, ``sasa_m`` are the held readings of the sensors, ``left_off``,
     ``right_off`` the wheel-angle sensors' offsets (a plant fault). With ``row >= 0`` the trace
     row ``rows[row]`` is written (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
+    The LVDT frame's payload is packed by the codec's rules (:func:`dbc.compiled.pack_payload`:
+    the reading at ``lvdt_values[lvdt_at]``, the other signals as given, the tables
+    ``lvdt_sig``, ``lvdt_row``, the counter last sent ``lvdt_counter``).
 
-    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise)``; on
-    ``code != 0`` (the integrator's: divergence) nothing after the advance was done.
+    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload,
+    counter, clamped)``; on ``code != 0`` (the integrator's: divergence) nothing after the
+    advance was done (no payload: 0).
     """
     u[INPUT.spool_setpoint] = setpoint
     u[INPUT.shaft_angle] = theta
@@ -141,7 +147,7 @@ def millisecond(
     for _ in range(done):
         t_plant += h
     if code != 0:
-        return code, theta, t_plant, t_next, value, t_next2, value2, i_noise
+        return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, 0, lvdt_counter, 0
     for i in range(N_VECTOR_OUTPUTS):
         vec[i] = aux[i]
     qa, qb = vec[_QA], vec[_QB]
@@ -194,4 +200,6 @@ def millisecond(
         r[_R_X] = vx
         r[_R_Y] = vy
         r[_R_PSI] = vpsi
-    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise
+    lvdt_values[lvdt_at] = value
+    payload, counter, clamped = pack_payload(lvdt_values, lvdt_sig, lvdt_row, lvdt_counter)
+    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload, counter, clamped
