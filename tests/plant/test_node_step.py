@@ -30,7 +30,12 @@ def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, list[int]]:
         return frames
 
     monkeypatch.setattr(can_node.PlantNode, "step", recorded)
-    res = engine.run_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"))
+    scenario, _, side = name.partition(":")
+    sc = load_scenario(SCENARIO_DIR / f"{scenario}.toml")
+    for f in sc.faults:
+        if side:  # the same fault on the other wheel-angle sensor
+            f.args["side"] = side
+    res = engine.run_scenario(sc)
     monkeypatch.undo()
     return res.trace, sent, calls
 
@@ -41,7 +46,8 @@ def _run(name: str, fast: bool, monkeypatch) -> tuple[dict, list, list[int]]:
         ("paper_1400_021_left", 0.9),  # noisy sensors, the ramp and the hold
         ("fault_spool_stuck", 0.2),  # a drive stuck for a while: the Python path then
         ("fault_operator_override", 0.2),  # the valves change, the steering wheel turns
-        ("fault_wheel_disagreement", 0.5),  # a wheel-angle sensor offset in the readings
+        ("fault_wheel_disagreement", 0.5),  # the right wheel-angle sensor's offset
+        ("fault_wheel_disagreement:left", 0.5),  # the left one's
     ],
 )
 def test_the_compiled_millisecond_is_the_python_one_byte_for_byte(name, share, monkeypatch):
