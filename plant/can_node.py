@@ -354,8 +354,7 @@ class PlantNode:
         GNSS receiver's: ``_draws``)."""
         p = self.plant
         s = self.sensors
-        names = ("lvdt", "wheel_left", "wheel_right", "sasa")
-        chans = tuple(getattr(s, n, None) for n in names)
+        chans = tuple(getattr(s, n, None) for n in ("lvdt", "wheel_left", "wheel_right", "sasa"))
         state = ("t_next", "value", "period", "noise", "resolution")
         model = ("_arrays", "_aux", "_backup", "_P", "_u", "_command", "_theta", "_sw_rate",
                  "_stroke", "_eta", "_calibrated", "substeps")  # fmt: skip
