@@ -208,6 +208,19 @@ def _dask_cli(*args: str, log: Path) -> subprocess.Popen:
     )
 
 
+def _scheduler_address(sched_file: Path, proc: subprocess.Popen, log: Path) -> str:
+    """The address the scheduler writes into its ``--scheduler-file``, once it is whole: the
+    file exists before its JSON is written (seen in a CI run: read empty, JSONDecodeError)."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, log.read_text()
+        try:
+            return json.loads(sched_file.read_text())["address"]
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            time.sleep(0.1)
+    raise AssertionError(f"no scheduler address in {sched_file} after 120 s: {log.read_text()}")
+
+
 @pytest.mark.slow
 def test_campaign_on_an_external_dask_cluster_gives_the_in_process_table(tmp_path):
     # a cluster started by distributed's own CLI, as on a real one: a scheduler and a worker
@@ -223,11 +236,7 @@ def test_campaign_on_an_external_dask_cluster_gives_the_in_process_table(tmp_pat
         )
     ]
     try:
-        deadline = time.monotonic() + 120
-        while not sched_file.exists() and time.monotonic() < deadline:
-            assert procs[0].poll() is None, (tmp_path / "scheduler.txt").read_text()
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
+        address = _scheduler_address(sched_file, procs[0], tmp_path / "scheduler.txt")
         procs.append(
             _dask_cli(
                 *("worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"),
