@@ -58,6 +58,15 @@ from dbc.codegen import compile_message
 from dbc.database import E2E_OPTIONAL, BusDatabase, MessageSpec, load_database
 from dbc.errors import ConfigError
 
+_MASKS = tuple((1 << (8 * n)) - 1 for n in range(9))
+
+
+def payload_bytes(payload: int, length: int) -> bytes:
+    """The ``length`` data bytes of a payload packed as an ``int64`` (:func:`dbc.compiled.
+    pack_payload`): its low bytes, little-endian (an 8-byte payload may be negative)."""
+    return (int(payload) & _MASKS[length]).to_bytes(length, "little")
+
+
 REJECTION_REASONS = (
     "unknown_id",
     "bad_dlc",
@@ -261,9 +270,7 @@ class Codec:
             self._tx_counter[name] = counter
         if clamped:
             self.clamped[name] += clamped
-        return new_message(
-            t, fid, ext, bytearray(payload.to_bytes(n, "little")), self.channel, False
-        )
+        return new_message(t, fid, ext, bytearray(payload_bytes(payload, n)), self.channel, False)
 
     def last_counter(self, name: str) -> int:
         """The rolling counter last sent in message ``name`` (-1: none yet)."""

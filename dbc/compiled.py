@@ -11,8 +11,12 @@ are the codec's, from the same compiled message spec (:class:`dbc.database.Messa
   id and every other byte (:mod:`dbc.e2e`) of an end-to-end protected message.
 
 :func:`pack_spec` makes the tables of one message; :func:`pack_payload` packs. The payload is an
-``int64``, so messages of up to 7 bytes only (the steering I/O frames); ``pack_spec`` refuses
-longer ones. ``tests/dbc/test_compiled.py`` checks it against ``Codec.encode`` value by value.
+``int64`` holding the frame's 64 bits as they are (two's complement: an 8-byte frame whose
+last bit is set is a negative number; :func:`dbc.codec.payload_bytes` gives its bytes). Shifts
+and masks of ``int64`` keep every bit, so 8-byte frames (the tractor bus's J1939 messages) pack
+as the shorter ones do; ``pack_spec`` refuses a message with a composite SPN (DM1) or a signal
+wider than 52 bits (the tables are float64). ``tests/dbc/test_compiled.py`` checks it against
+``Codec.encode`` value by value, for every message of both databases it takes.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
 
 CRC_TABLE = np.array(CRC8_TABLE, dtype=np.int64)
+_WIDEST = 52  # bits of a signal whose raw limits and masks a float64 holds exactly
 
 # columns of the signal table (float64: scale and offset are floats; the integers are exact)
 S_START, S_SIGNED, S_K, S_C, S_RAW_MIN, S_RAW_MAX, S_MASK, S_NA_RAW = range(8)
@@ -37,20 +42,24 @@ M_FILL, M_LENGTH, M_E2E, M_CTR_SHIFT, M_CRC_BYTE, M_CRC_SEED = range(6)
 def pack_spec(m: MessageSpec) -> tuple[np.ndarray, np.ndarray]:
     """The signal table (one row a data signal, in the codec's order) and the message row of
     ``m`` for :func:`pack_payload`; :class:`ConfigError` for a message it cannot pack."""
-    if m.length > 7 or m.composite_spn:
-        spn = " with a composite SPN" if m.composite_spn else ""
+    wide = [s.name for s in m.signals if s.length > _WIDEST]
+    if m.length > 8 or m.composite_spn or wide:
+        why = " with a composite SPN" if m.composite_spn else ""
+        if wide:
+            why += f" with signals wider than {_WIDEST} bits ({', '.join(wide)})"
         raise ConfigError(
-            f"message {m.name}: {m.length} bytes{spn}: the compiled packer takes plain messages "
-            "of up to 7 bytes"
+            f"message {m.name}: {m.length} bytes{why}: the compiled packer takes plain messages "
+            f"of up to 8 bytes whose signals have at most {_WIDEST} bits"
         )
     sig = np.zeros((len(m.signals), 8))
     for i, s in enumerate(m.signals):
         sig[i] = (s.start, 1.0 if s.signed else 0.0, s.k, s.c, s.raw_min, s.raw_max, s.mask,
                   s.na_raw)  # fmt: skip
     e2e = m.e2e_mode != 0
+    fill = m.fill - (1 << 64) if m.fill >= 1 << 63 else m.fill  # its bits as an int64
     row = np.array(
         [
-            m.fill,
+            fill,
             m.length,
             1 if e2e else 0,
             m.counter.start if e2e and m.counter is not None else 0,

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 import numpy as np
@@ -47,7 +47,7 @@ from dbc.errors import ConfigError, DivergenceError
 from dbc.schedule import timetable
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
-from plant.node_step import TRACE_CHANNELS, millisecond
+from plant.node_step import SOURCES, TRACE_CHANNELS, millisecond
 from plant.solve.batch import divergence_message
 from plant.vehicle import Vehicle
 
@@ -231,6 +231,60 @@ def output_vector(plant: Any) -> Any:
     return by_name
 
 
+#: What the plant's frames made of its sensors' readings carry, signal by signal: a name of
+#: :data:`plant.node_step.SOURCES` (:meth:`PlantNode._source_values` gives them) or a constant
+#: (a signal left out is not available, J1939-71 5.1.3). The one table of these frames'
+#: contents: the Python encoders read it (:meth:`PlantNode._table_encoder`) and the compiled
+#: millisecond packs them by it (:mod:`plant.node_step`).
+FRAME_SIGNALS: dict[str, dict[str, str | float]] = {
+    "LVDT": {"SpoolPosition": "lvdt", "LvdtFault": 0},
+    "WheelAngleLeft": {"WheelAngle": "left", "SensorStatus": 0},
+    "WheelAngleRight": {"WheelAngle": "right", "SensorStatus": 0},
+    "VDC2": {
+        "SteeringWheelAngle": "sasa",
+        "SteeringWheelTurnCounter": 0,
+        "SteeringWheelAngleSensorType": 1,
+        "YawRate": "yaw_rate",
+        "LateralAcceleration": "lateral_acceleration",
+        "LongitudinalAcceleration": 0.0,
+    },
+    "EEC1": {"EngineSpeed": "engine_speed"},
+}
+
+
+def source_plan(name: str, signals: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Frame ``name``'s :data:`FRAME_SIGNALS` row for the signals ``signals`` (its message's, in
+    order): per signal the index of its source in :data:`SOURCES` (-1: a constant) and its
+    constant (NaN where it has a source or is left out)."""
+    row = FRAME_SIGNALS[name]
+    unknown = set(row) - set(signals)
+    if unknown:
+        raise ConfigError(f"FRAME_SIGNALS[{name!r}]: {sorted(unknown)} are not its signals")
+    src = np.full(len(signals), -1, dtype=np.int64)
+    const = np.full(len(signals), math.nan)
+    for i, sig in enumerate(signals):
+        v = row.get(sig)
+        if isinstance(v, str):
+            src[i] = SOURCES.index(v)
+        elif v is not None:
+            const[i] = float(v)
+    return src, const
+
+
+_PACKED_A, _PACKED_B = object(), object()  # in a step's plan: the frames the call packed
+
+
+class _Fast(NamedTuple):
+    """What :meth:`PlantNode._step_fast` needs (:meth:`PlantNode._fast_setup`)."""
+
+    kinds: tuple[int, ...]  # per step of the timetable: the sensor read besides the LVDT, -1
+    vec: np.ndarray  # the output vector the call fills
+    chans: tuple  # the LVDT's, the left and right wheel angles' and the column's channels
+    no_rows: np.ndarray  # the trace rows of a step that records none
+    packs: dict[str, tuple]  # frame -> (codec, source table, values, pack tables)
+    plans: tuple[tuple[str | None, tuple], ...]  # per step: frame B, the frames in order
+
+
 class PlantNode:
     """The plant side of both buses as one node (period 1 ms)."""
 
@@ -279,12 +333,8 @@ class PlantNode:
         )
         self._timetable = timetable(sent, period)
         self._encoders = {
-            "LVDT": self._lvdt,
+            **{n: self._table_encoder(n) for n in FRAME_SIGNALS},
             "DAQ_Hydraulics": self._daq_hydraulics,
-            "WheelAngleLeft": self._wheel_left,
-            "WheelAngleRight": self._wheel_right,
-            "VDC2": self._vdc2,
-            "EEC1": self._eec1,
             "WBSD": self._wbsd,
             "CutoffState": self._cutoff_state,
             "DAQ_Status": self._daq_status,
@@ -365,31 +415,44 @@ class PlantNode:
             or self._outputs != getattr(p, "output_vector", None)
         ):
             return None
-        # the LVDT frame, packed in the call by the codec's rules: its signals as _lvdt gives
-        # them, the reading's place among them
-        spec = self._io.db.message("LVDT")
-        try:
-            sig, row = pack_spec(spec)
-        except ConfigError:
+        # the frames packed in the call by the codec's rules, by FRAME_SIGNALS: per frame its
+        # codec, source table, values (the constants in place) and pack tables
+        packs = {}
+        for name in FRAME_SIGNALS:
+            codec = self._codec_of(name)
+            spec = codec.db.message(name)
+            try:
+                sig, row = pack_spec(spec)
+            except ConfigError:
+                continue
+            src, vals = source_plan(name, tuple(sg.name for sg in spec.signals))
+            packs[name] = (codec, src, vals, sig, row)
+        if "LVDT" not in packs:
             return None
-        given = self._lvdt_signals(math.nan)
-        names = [sg.name for sg in spec.signals]
-        if set(given) - set(names) or "SpoolPosition" not in names:
-            return None
-        values = np.array([math.nan if given.get(n) is None else float(given[n]) for n in names])
-        lvdt = (values, names.index("SpoolPosition"), sig, row)
-        kinds = []
-        for (_, left, right, sasa), draws in zip(self._slots, self._draws, strict=True):
+        kinds, plans = [], []
+        for (encoders, left, right, sasa), draws in zip(self._slots, self._draws, strict=True):
             reads = [i for i, due in enumerate((left, right, sasa), start=1) if due]
-            kinds.append(-1 if draws or len(reads) > 1 else (reads[0] if reads else 0))
-        # per step of the timetable, its encoders with the LVDT frame's as None (packed)
-        encoders = tuple(
-            tuple(None if enc == self._lvdt else enc for enc in slot[0]) for slot in self._slots
-        )
+            names = [getattr(enc, "frame", None) for enc in encoders]
+            fast = not draws and len(reads) <= 1 and "LVDT" in names
+            kinds.append((reads[0] if reads else 0) if fast else -1)
+            # frame B: the step's first packed frame after the LVDT's (any further one, and
+            # every frame not in FRAME_SIGNALS, is the codec's)
+            b = next((n for n in names if n != "LVDT" and n in packs), None)
+            plans.append(
+                (
+                    b,
+                    tuple(
+                        _PACKED_A
+                        if n == "LVDT"
+                        else (_PACKED_B if b is not None and n == b else enc)
+                        for n, enc in zip(names, encoders, strict=True)
+                    ),
+                )
+            )
         # the rows argument of a step that records none (a decimated trace): made once here,
         # not a view a step
         no_rows = np.zeros((1, len(TRACE_CHANNELS)))
-        return tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows, lvdt, encoders
+        return _Fast(tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows, packs, tuple(plans))
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
@@ -471,7 +534,7 @@ class PlantNode:
         ):
             k = round(t / self.period)
             if k == self._k:
-                kind = fast[0][k % len(fast[0])]
+                kind = fast.kinds[k % len(fast.kinds)]
                 # two draws left in the noise block for two sensors (else the Python path,
                 # which draws the next block between them)
                 if kind == 0 or (kind > 0 and self._gauss.room() != 1):
@@ -523,17 +586,19 @@ class PlantNode:
             self._record(t, drive, out)
         return frames
 
-    def _step_fast(self, t: float, dt: float, k: int, kind: int, drive: float, fast: tuple):
+    def _step_fast(self, t: float, dt: float, k: int, kind: int, drive: float, fast: _Fast):
         """:meth:`step` of a millisecond at unchanged valves and sub-steps, without faults, that
         reads the LVDT and at most one more sensor (``kind``, :meth:`_fast_setup`): the same
-        arithmetic in one compiled call (:mod:`plant.node_step`), the LVDT frame's payload packed
-        in it by the codec's rules (:mod:`dbc.compiled`; the codec makes the frame and keeps its
-        counter), any other frame encoded by the codec."""
+        arithmetic in one compiled call (:mod:`plant.node_step`), the LVDT frame's payload and
+        that of the step's other frame of :data:`FRAME_SIGNALS` packed in it by the codec's
+        rules (:mod:`dbc.compiled`; the codec makes the frames and keeps their counters), any
+        other frame encoded by the codec."""
         p = self.plant
         if drive != self._drive_in:
             self._set_drive(drive)
         self._drive_in = drive
-        _, vec, chans, no_rows, (lvdt_values, lvdt_at, lvdt_sig, lvdt_row), encoders = fast
+        vec, chans, packs = fast.vec, fast.chans, fast.packs
+        b, plan = fast.plans[k % len(fast.plans)]
         steps, h = p.substeps(dt)
         swa = p.steering_wheel_angle + p._sw_rate * dt
         noise, i_noise = self._gauss.block()
@@ -546,14 +611,20 @@ class PlantNode:
                 self._rows = (block, rows)
             row = at // _ROW.size
         else:
-            rows, row = no_rows, -1
+            rows, row = fast.no_rows, -1
         m = self._meas
         off = self.wheel_offset
         v = self.vehicle
         ch = chans[0]
         ch2 = chans[kind]  # the LVDT's own when kind is 0: passed, not read
         z, z_prev, lu, piv, meta, work = p._arrays
-        io = self._io
+        io, a_src, a_vals, a_sig, a_row = packs["LVDT"]
+        if b is None:
+            nb, b_codec, b_ctr = 0, None, 0
+            b_src, b_vals, b_sig, b_row = a_src, a_vals, a_sig, a_row  # passed, not used
+        else:
+            b_codec, b_src, b_vals, b_sig, b_row = packs[b]
+            nb, b_ctr = 1, b_codec.last_counter(b)
         res = millisecond(
             z, z_prev, lu, piv, meta, work, p._aux, p._u, p._P, p._backup, vec, noise, rows,
             h, len(steps), p._drive * p._stroke, p._theta, p.t, p._eta, swa,
@@ -561,9 +632,12 @@ class PlantNode:
             kind, ch2.t_next, ch2.value, ch2.period, ch2.noise, ch2.resolution,
             row, drive, 1.0 if self.cutoff_open else 0.0, 1.0 if self.onoff_on else 0.0,
             self.fw_setpoint, m["left"], m["right"], m["sasa"], off["left"], off["right"],
-            v.x, v.y, v.psi, lvdt_values, lvdt_at, lvdt_sig, lvdt_row, io.last_counter("LVDT"),
+            v.x, v.y, v.psi, v.yaw_rate, v.speed, self.engine_speed,
+            a_src, a_vals, a_sig, a_row, io.last_counter("LVDT"),
+            nb, b_src, b_vals, b_sig, b_row, b_ctr,
         )  # fmt: skip
-        code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload, ctr, clamped = res
+        code, theta, t_plant, t_next, value, t_next2, value2, i_noise = res[:8]
+        pa, ca, cla, pb, cb, clb = res[8:]
         p._theta = float(theta)
         p.t = t_plant
         if code != 0:
@@ -579,10 +653,14 @@ class PlantNode:
             m[_KINDS[kind]] = value2
         self._out = vec
         self._k = k + 1
-        lvdt = io.packed("LVDT", payload, ctr, clamped, t)
         frames = []
-        for encode in encoders[k % len(encoders)]:
-            frames.append(lvdt if encode is None else encode(t, vec))
+        for item in plan:
+            if item is _PACKED_A:
+                frames.append(io.packed("LVDT", pa, ca, cla, t))
+            elif item is _PACKED_B:
+                frames.append(b_codec.packed(b, pb, cb, clb, t))
+            else:
+                frames.append(item(t, vec))
         return frames
 
     # ------------------------------------------------------------------ the wait
@@ -671,14 +749,37 @@ class PlantNode:
             frames.append(encode(t, out))
         return frames
 
-    @staticmethod
-    def _lvdt_signals(position: float) -> dict[str, float]:
-        """The LVDT frame's signals for a spool ``position`` reading [m] (the compiled
-        millisecond packs the same ones: :meth:`_fast_setup`)."""
-        return {"SpoolPosition": position, "LvdtFault": 0}
+    def _codec_of(self, name: str) -> Codec:
+        """The codec of the bus that carries frame ``name``."""
+        return self._io if any(m.name == name for m in self._io.db.messages) else self._tr
 
-    def _lvdt(self, t: float, out: list[float]) -> can.Message:
-        return self._send(self._io, "LVDT", self._lvdt_signals(self._meas["lvdt"]), t)
+    def _source_values(self) -> tuple[float, ...]:
+        """The values of :data:`SOURCES` now, in its order."""
+        m, off, v = self._meas, self.wheel_offset, self.vehicle
+        return (
+            m["lvdt"],
+            m["left"] + off["left"],
+            m["right"] + off["right"],
+            m["sasa"],
+            v.yaw_rate,
+            v.yaw_rate * v.speed,
+            self.engine_speed,
+        )
+
+    def _table_encoder(self, name: str) -> Any:
+        """The encoder ``(t, out) -> frame`` of a frame of :data:`FRAME_SIGNALS`."""
+        codec = self._codec_of(name)
+        plan = tuple(
+            (sig, SOURCES.index(v) if isinstance(v, str) else -1, v)
+            for sig, v in FRAME_SIGNALS[name].items()
+        )
+
+        def encode(t: float, out: list[float]) -> can.Message:
+            x = self._source_values()
+            return self._send(codec, name, {sig: x[i] if i >= 0 else c for sig, i, c in plan}, t)
+
+        encode.frame = name  # which frame it makes (_fast_setup)
+        return encode
 
     def _daq_values(self, t: float, out: list[float]) -> dict[str, float]:
         """The DAQ's hose channels as measured at ``t`` (``plant.sensors``' DAQ channels)."""
@@ -700,32 +801,6 @@ class PlantNode:
 
     def _daq_hydraulics(self, t: float, out: list[float]) -> can.Message:
         return self._io.encode("DAQ_Hydraulics", self._daq_values(t, out), t)
-
-    def _wheel_left(self, t: float, out: list[float]) -> can.Message:
-        angle = self._meas["left"] + self.wheel_offset["left"]
-        return self._send(self._tr, "WheelAngleLeft", {"WheelAngle": angle, "SensorStatus": 0}, t)
-
-    def _wheel_right(self, t: float, out: list[float]) -> can.Message:
-        angle = self._meas["right"] + self.wheel_offset["right"]
-        return self._send(self._tr, "WheelAngleRight", {"WheelAngle": angle, "SensorStatus": 0}, t)
-
-    def _vdc2(self, t: float, out: list[float]) -> can.Message:
-        v = self.vehicle
-        return self._tr.encode(
-            "VDC2",
-            {
-                "SteeringWheelAngle": self._meas["sasa"],
-                "SteeringWheelTurnCounter": 0,
-                "SteeringWheelAngleSensorType": 1,
-                "YawRate": v.yaw_rate,
-                "LateralAcceleration": v.yaw_rate * v.speed,
-                "LongitudinalAcceleration": 0.0,
-            },
-            t,
-        )
-
-    def _eec1(self, t: float, out: list[float]) -> can.Message:
-        return self._tr.encode("EEC1", {"EngineSpeed": self.engine_speed}, t)
 
     def _wbsd(self, t: float, out: list[float]) -> can.Message:
         v = self.vehicle

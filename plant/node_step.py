@@ -11,8 +11,11 @@ hundred interpreted operations around a compiled kernel of a few microseconds; h
 call with the same floating-point operations in the same order, so the results are
 bit-identical to the Python path's (``tests/plant/test_node_step.py``: traces and frames equal
 array for array and byte for byte). The LVDT frame's payload is packed in the same call by the
-codec's rules (:mod:`dbc.compiled`: scaling, limits, rolling counter, CRC); the codec makes the
-frame of it and keeps its counter. The other frames are encoded by the codec.
+codec's rules (:mod:`dbc.compiled`: scaling, limits, rolling counter, CRC), and so is the step's
+one other frame of ``plant.can_node.FRAME_SIGNALS`` (a wheel angle, ``VDC2``, ``EEC1``); the
+codec makes the frames of them and keeps their counters. Any other frame is encoded by the codec.
+The same compiled code packs every step's frames: the 10 ms frames no longer run Python code
+that is cold by the time it runs again (``docs/realtime.md``).
 """
 
 from __future__ import annotations
@@ -87,6 +90,33 @@ _R_PSI = _C["psi"]
 if len(_C) != 25:  # millisecond writes each column of a row by its name
     raise RuntimeError(f"millisecond writes 25 trace columns, TRACE_CHANNELS has {len(_C)}")
 
+#: What a packed frame's signal can carry besides a constant, in the order of the indices in the
+#: frames' source tables (plant.can_node.FRAME_SIGNALS, source_plan): the LVDT's, the left and
+#: the right wheel-angle sensors' (their offsets added) and the column's readings, the
+#: vehicle's yaw rate and lateral acceleration (yaw rate x speed), the engine speed.
+SOURCES = ("lvdt", "left", "right", "sasa", "yaw_rate", "lateral_acceleration", "engine_speed")
+
+
+@njit(cache=True, inline="always")
+def _fill(vals, src, lvdt, left, right, sasa, yaw, lat, eng):
+    """``vals[i]`` = the value of source ``src[i]`` (:data:`SOURCES`) where it has one."""
+    for i in range(src.shape[0]):
+        j = src[i]
+        if j == 0:
+            vals[i] = lvdt
+        elif j == 1:
+            vals[i] = left
+        elif j == 2:
+            vals[i] = right
+        elif j == 3:
+            vals[i] = sasa
+        elif j == 4:
+            vals[i] = yaw
+        elif j == 5:
+            vals[i] = lat
+        elif j == 6:
+            vals[i] = eng
+
 
 @njit(cache=True, inline="always")
 def _read(true, t, t_next, value, period, sigma, res, noise, i_noise):
@@ -116,7 +146,8 @@ def millisecond(
     t, t_next, value, period, sigma, res, i_noise,
     kind, t_next2, value2, period2, sigma2, res2,
     row, drive, cutoff, onoff, fw_setpoint, left_m, right_m, sasa_m, left_off, right_off,
-    vx, vy, vpsi, lvdt_values, lvdt_at, lvdt_sig, lvdt_row, lvdt_counter,
+    vx, vy, vpsi, yaw, vspeed, engine_speed,
+    a_src, a_vals, a_sig, a_row, a_counter, nb, b_src, b_vals, b_sig, b_row, b_counter,
 ):  # fmt: skip
     """One plant millisecond: advance, output vector into ``vec``, sensor readings, trace row.
 
@@ -132,13 +163,16 @@ def millisecond(
     ``left_m``, ``right_m``, ``sasa_m`` are the held readings of the sensors, ``left_off``,
     ``right_off`` the wheel-angle sensors' offsets (a plant fault). With ``row >= 0`` the trace
     row ``rows[row]`` is written (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
-    The LVDT frame's payload is packed by the codec's rules (:func:`dbc.compiled.pack_payload`:
-    the reading at ``lvdt_values[lvdt_at]``, the other signals as given, the tables
-    ``lvdt_sig``, ``lvdt_row``, the counter last sent ``lvdt_counter``).
+    Then the step's frames are packed by the codec's rules (:func:`dbc.compiled.pack_payload`):
+    frame A (the LVDT's) and, with ``nb`` 1, frame B (the step's other frame of
+    ``plant.can_node.FRAME_SIGNALS``), each from its source table ``src`` (:data:`SOURCES`:
+    the readings, the vehicle's ``yaw`` rate and ``vspeed``, the ``engine_speed``) into its
+    values ``vals`` (the constants in place), its pack tables ``sig``, ``row`` and the counter
+    last sent.
 
-    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload,
-    counter, clamped)``; on ``code != 0`` (the integrator's: divergence) nothing after the
-    advance was done (no payload: 0).
+    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload A,
+    counter A, clamped A, payload B, counter B, clamped B)``; on ``code != 0`` (the integrator's:
+    divergence) nothing after the advance was done (no payloads: 0).
     """
     u[INPUT.spool_setpoint] = setpoint
     u[INPUT.shaft_angle] = theta
@@ -147,7 +181,8 @@ def millisecond(
     for _ in range(done):
         t_plant += h
     if code != 0:
-        return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, 0, lvdt_counter, 0
+        return (code, theta, t_plant, t_next, value, t_next2, value2, i_noise,
+                0, a_counter, 0, 0, b_counter, 0)  # fmt: skip
     for i in range(N_VECTOR_OUTPUTS):
         vec[i] = aux[i]
     qa, qb = vec[_QA], vec[_QB]
@@ -200,6 +235,11 @@ def millisecond(
         r[_R_X] = vx
         r[_R_Y] = vy
         r[_R_PSI] = vpsi
-    lvdt_values[lvdt_at] = value
-    payload, counter, clamped = pack_payload(lvdt_values, lvdt_sig, lvdt_row, lvdt_counter)
-    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload, counter, clamped
+    left, right, lat = left_m + left_off, right_m + right_off, yaw * vspeed
+    _fill(a_vals, a_src, value, left, right, sasa_m, yaw, lat, engine_speed)
+    pa, ca, cla = pack_payload(a_vals, a_sig, a_row, a_counter)
+    pb, cb, clb = 0, b_counter, 0
+    if nb:
+        _fill(b_vals, b_src, value, left, right, sasa_m, yaw, lat, engine_speed)
+        pb, cb, clb = pack_payload(b_vals, b_sig, b_row, b_counter)
+    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, pa, ca, cla, pb, cb, clb

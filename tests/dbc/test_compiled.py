@@ -6,13 +6,18 @@ import numpy as np
 import pytest
 
 from dbc import Codec
+from dbc.codec import payload_bytes
 from dbc.compiled import pack_payload, pack_spec
 from dbc.errors import ConfigError
 
 
 def _messages():
-    db = Codec("steering_io").db
-    return [m for m in db.messages if m.length <= 7 and not m.composite_spn]
+    """Every message of both databases but DM1 (a composite SPN), with its database's name."""
+    out = []
+    for bus in ("steering_io", "tractor"):
+        out += [(bus, m) for m in Codec(bus).db.messages if not m.composite_spn]
+    assert {m.length for _, m in out} >= {3, 4, 8}
+    return out
 
 
 def _values(m, rng, n):
@@ -40,10 +45,10 @@ def _values(m, rng, n):
     return out
 
 
-@pytest.mark.parametrize("m", _messages(), ids=lambda m: m.name)
-def test_the_compiled_payload_is_the_codecs(m):
+@pytest.mark.parametrize(("bus", "m"), _messages(), ids=lambda x: getattr(x, "name", x))
+def test_the_compiled_payload_is_the_codecs(bus, m):
     assert m.signals, m.name
-    codec = Codec("steering_io")
+    codec = Codec(bus)
     sig, row = pack_spec(m)
     rng = np.random.default_rng(m.frame_id)
     counter = -1
@@ -55,7 +60,9 @@ def test_the_compiled_payload_is_the_codecs(m):
         msg = codec.encode(m.name, signals, 0.0)
         v, counter, n = pack_payload(np.array(vals), sig, row, counter)
         clamped += n
-        assert int(v).to_bytes(m.length, "little") == bytes(msg.data), (m.name, vals)
+        assert payload_bytes(v, m.length) == bytes(msg.data), (m.name, vals)
+        again = codec.packed(m.name, v, counter, 0, 0.0)  # the codec's frame of the payload
+        assert (again.arbitration_id, bytes(again.data)) == (msg.arbitration_id, bytes(msg.data))
     assert clamped == codec.clamped[m.name]
     assert clamped > 0  # the limits were reached beyond half a step
     if m.e2e_mode:
@@ -64,6 +71,18 @@ def test_the_compiled_payload_is_the_codecs(m):
 
 def test_a_message_it_cannot_pack_is_refused():
     db = Codec("tractor").db
-    long = next(m for m in db.messages if m.length == 8)
-    with pytest.raises(ConfigError, match="up to 7 bytes"):
-        pack_spec(long)
+    dm1 = db.message("DM1")
+    with pytest.raises(ConfigError, match="composite SPN"):
+        pack_spec(dm1)
+
+
+def test_an_8_byte_frame_with_its_last_bit_set_keeps_it():
+    """J1939 fills unused bits with ones: the payload is then a negative int64, its bytes
+    the frame's."""
+    codec = Codec("tractor")
+    m = codec.db.message("EHPV_SpoolStatus")
+    assert m.fill >> 63  # the last bit is fill
+    sig, row = pack_spec(m)
+    v, _, _ = pack_payload(np.full(len(m.signals), np.nan), sig, row, -1)
+    assert v < 0
+    assert payload_bytes(v, 8) == bytes(codec.encode(m.name, {}, 0.0).data)

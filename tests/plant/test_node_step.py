@@ -66,3 +66,18 @@ def test_the_compiled_millisecond_is_the_python_one_byte_for_byte(name, share, m
     for ch in fast_trace:
         assert fast_trace[ch].tobytes() == slow_trace[ch].tobytes(), ch
     assert fast_frames == slow_frames
+
+
+def test_the_10_ms_frames_are_packed_in_the_call():
+    """Every step's LVDT frame and its one other sensor or engine frame are the call's (the
+    frames above are then the kernel's, compared byte for byte with the codec's)."""
+    from tools.hil.nodes import build_nodes, load_hil_scenario
+
+    node = build_nodes(load_hil_scenario("paper_1400_021_left", 0.1))["plant_node"]
+    fast = node._fast
+    assert fast is not None
+    packed = {b for b, _ in fast.plans if b is not None}
+    assert packed == {"WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1"}
+    assert all(can_node._PACKED_A in plan for _, plan in fast.plans)
+    for b, plan in fast.plans:
+        assert (can_node._PACKED_B in plan) == (b is not None)
