@@ -6,7 +6,8 @@ made in turn. This checks out ``--before`` (a commit, default ``HEAD~1``) into a
 worktree, then runs ``python3 -m tools bench hil --no-compare --seeds 0 --json`` with that tree
 and with this one in turn, ``--pairs`` times, and prints each run's step work of both nodes
 (p50 and p99 as a fraction of the period, the ``compute`` stage's p50/p99 in us) and the
-floor's wake-up lateness p99, one line a run, then the median of each side.
+floor's wake-up lateness p99, the run's maximum power and skipped steps, one line a run, then
+the median of each side.
 
     python docs/experiments/bench_pairs.py [--before REV] [--pairs 3] [--duration 30] [--load 0]
 
@@ -51,6 +52,8 @@ def figures(doc: dict) -> dict[str, float]:
         out[f"{node}_compute_p50"] = c["p50"] * 1e3
         out[f"{node}_compute_p99"] = c["p99"] * 1e3
     out["floor_p99_ms"] = doc["floor"]["lateness_ms"]["p99"]
+    out["max_power_w"] = doc["result"]["max_power_w"]  # the run's result (virtual time's apart)
+    out["skipped"] = doc["skipped"]
     return out
 
 
@@ -60,7 +63,10 @@ def line(tag: str, f: dict[str, float]) -> str:
         f"{f[n + '_compute_p99']:.0f} us)"
         for n in ("plant", "firmware")
     )
-    return f"{tag}  {nodes}  floor p99 {f['floor_p99_ms']:.3f} ms"
+    return (
+        f"{tag}  {nodes}  floor p99 {f['floor_p99_ms']:.3f} ms  max power "
+        f"{f['max_power_w']:.1f} W  skipped {f['skipped']:.0f}"
+    )
 
 
 def main() -> None:
