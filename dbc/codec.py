@@ -375,6 +375,32 @@ class Codec:
             self._timed_out.discard(key)
         return Decoded(name, pgn, sa, da, out, t, protected)
 
+    # ------------------------------------------------------------------ a decoder elsewhere
+    def _std_key(self, name: str) -> int:
+        m = self._by_name.get(name)
+        e = None if m is None or m.is_extended else self._rx_std.get(m.frame_id)
+        if e is None:
+            raise ConfigError(f"message {name!r}: not an 11-bit message this codec receives")
+        return e[1] | 0x100
+
+    def rx_state(self, name: str) -> tuple[int, float]:
+        """The end-to-end state of received 11-bit message ``name``: its last accepted rolling
+        counter (-1: none) and the time of its last valid reception (-inf: none); what a
+        decoder outside this codec (:mod:`dbc.bus.shm_lane`) goes on from."""
+        key = self._std_key(name)
+        return self._rx_counter.get(key, -1), self._last_valid.get(key, -_INF)
+
+    def accepted(self, name: str, counter: int, t: float) -> None:
+        """Frames of 11-bit message ``name`` were decoded and accepted elsewhere by this codec's
+        rules (:mod:`dbc.bus.shm_lane`), the last with rolling ``counter`` at ``t`` [s]: keep the
+        state :meth:`decode` would have kept."""
+        key = self._std_key(name)
+        self._rx_counter[key] = counter
+        self._last_valid[key] = t
+        self._last_by_name[name] = t
+        if self._timed_out:
+            self._timed_out.discard(key)
+
     # ------------------------------------------------------------------ freshness
     def age(self, name: str, t: float) -> float:
         """Seconds since the last valid reception of message ``name`` (inf if never)."""

@@ -482,6 +482,22 @@ class PlantNode:
         except Exception:  # a node must not raise into the executor (dbc.node.Node)
             return
 
+    #: The 1 ms command frame and its one signal, which a real-time runner may decode itself on
+    #: a shared-memory bus (:class:`tools.hil.lane.DriveLane`) and hand to :meth:`drive_command`.
+    lane_frame = ("steering_io", "SolenoidDrive")
+
+    def drive_command(self, drive: float, t: float) -> None:
+        """A valid ``SolenoidDrive`` frame's drive (-1..1) received at ``t`` [s]: the valve I/O
+        takes it, and the command log records it when it changed."""
+        if drive != self.drive:
+            self.drive = drive
+            block, at = self._cmds.slot()
+            _CMD.pack_into(block, at, t, drive, 1.0 if self.cutoff_open else 0.0)
+
+    def lane_codec(self) -> Codec:
+        """The codec of :attr:`lane_frame`'s bus, whose end-to-end state the lane keeps."""
+        return self._io
+
     def _receive(self, msg: can.Message, t: float) -> None:
         if msg.is_extended_id:
             # Tractor bus: only the EHPV spool set-point (Proprietary A) is for the valve; the
@@ -498,10 +514,8 @@ class PlantNode:
             return
         if dec.name == "SolenoidDrive":
             d = dec.signals.get("Drive")
-            if d is not None and d != self.drive:
-                self.drive = d
-                block, at = self._cmds.slot()
-                _CMD.pack_into(block, at, t, d, 1.0 if self.cutoff_open else 0.0)
+            if d is not None:
+                self.drive_command(d, t)
         elif dec.name == "CutoffCommand":
             c, o = dec.signals.get("CutoffOpen"), dec.signals.get("OnOffSolenoid")
             if c is not None:

@@ -208,6 +208,16 @@ class PeriodStats:
                 block = array("d", bytes(8 * self._block_size(name, span)))
                 self._slots[name] = [[block], block, 0]
 
+    def slot(self, name: str) -> list:
+        """Message ``name``'s stamps as ``[blocks, current block, next index]``: a reader that
+        stamps frames itself (:class:`tools.hil.lane.DriveLane`) writes into the current block
+        and moves the index; :meth:`add` goes on from there."""
+        slot = self._slots.get(name)
+        if slot is None:
+            block = array("d", bytes(8 * STAMP_BLOCK))
+            slot = self._slots[name] = [[block], block, 0]
+        return slot
+
     def add(self, msg: can.Message, wall_t: float) -> None:
         """Record one frame received at wall time ``wall_t`` [s] (its reception time stamp)."""
         entry = self.names.lookup(msg)
@@ -483,6 +493,7 @@ class RealtimeRunner:
         tx_phase_s: float = 0.0,
         wire_bitrates: dict[str, int] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        use_lane: bool = True,
     ) -> None:
         if not buses:
             raise ConfigError("real-time run: expected at least one bus")
@@ -538,6 +549,9 @@ class RealtimeRunner:
             if n not in self.buses:
                 raise ConfigError(f"wire bitrate of bus {n!r}: no such bus in {sorted(self.buses)}")
         self._wire = {n: WireTime(br) for n, br in (wire_bitrates or {}).items()}
+        # the node's 1 ms command frame taken by compiled code on an ehpv_shm bus (lane.py)
+        self.use_lane = use_lane
+        self.lane: Any = None  # the DriveLane of the last run, if it had one
         self._order: dict[tuple[int, bool], float] = {}
         self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
         self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
@@ -844,6 +858,27 @@ class RealtimeRunner:
             self._idle_wall += clock() - i0
             self._idle_jobs += 1
 
+    def start_lane(self) -> Any:
+        """Start the node's 1 ms lane (:mod:`tools.hil.lane`) where it applies (``use_lane``):
+        the lane, or None. After :meth:`sort_buses`; :meth:`run` calls it."""
+        lane = None
+        if self.use_lane and getattr(self.node, "lane_frame", None) is not None:
+            from tools.hil.lane import DriveLane  # numba: only in a process whose node has one
+
+            lane = DriveLane.for_runner(self)
+        self.lane = lane
+        return lane
+
+    def hand_over(self, t: float) -> None:
+        """Before the node's step at simulated ``t``: the frames whose transmission on the
+        modelled wire ended by ``t`` (:meth:`_arrived`), then the lane's bus (its frames, and
+        what the Python path reads after them)."""
+        if self._wire:
+            self._arrived(t)
+        lane = self.lane
+        if lane is not None and lane.active:
+            lane.take(t)
+
     # ------------------------------------------------------------------ loop
     def run(self, duration: float) -> RealtimeReport:
         """Run until simulated time ``duration`` [s] or a stop request; return the figures."""
@@ -862,6 +897,7 @@ class RealtimeRunner:
             for name in self.sort_buses()
         ]
         self.periods.reserve(duration)  # the stamps' memory, before the loop
+        lane = self.start_lane()  # its kernel loaded now, not in a step
         gc_was = gc.isenabled()
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (nodes allocate no cycles per step)
@@ -902,9 +938,9 @@ class RealtimeRunner:
                     longest_skip = max(longest_skip, missed)
                     k += missed
                     continue
-                if self._wire:
+                if self._wire or lane is not None:
                     w0 = time.perf_counter_ns()
-                    self._arrived(t_k)  # what reached the node by t_k on the modelled wire
+                    self.hand_over(t_k)
                     self._rx_wall += time.perf_counter_ns() - w0
                 cpu0 = thread_ns()  # before the wall stamp: its system call is not the step's
                 s0 = clock()
@@ -956,6 +992,8 @@ class RealtimeRunner:
                     overruns += 1  # the step was still busy at the next release
                 k += 1
             stopped_by = self._stop or "duration"
+            if lane is not None:
+                lane.close()  # the bus is looked at again: what is left in its ring, below
             on_wire = sum(map(len, self._wire.values()))
             if on_wire:  # still in transmission on the modelled wire at the end
                 self._count("rx_on_wire_at_end", on_wire)
@@ -965,6 +1003,10 @@ class RealtimeRunner:
                     self.send(msg)
             self._poll(0.0)
         finally:
+            if lane is not None:
+                lane.close()
+                if lane.taken:
+                    self._count("rx_lane", lane.taken)
             for n in notifiers:
                 n.stop(timeout=0.2)
             own = sum(getattr(w, "own", 0) for w in self._wires.values() if w is not None)
