@@ -482,9 +482,18 @@ class PlantNode:
         except Exception:  # a node must not raise into the executor (dbc.node.Node)
             return
 
-    #: The 1 ms command frame and its one signal, which a real-time runner may decode itself on
-    #: a shared-memory bus (:class:`tools.hil.lane.DriveLane`) and hand to :meth:`drive_command`.
-    lane_frame = ("steering_io", "SolenoidDrive")
+    #: The firmware's command frames, on their bus, which a real-time runner may decode itself
+    #: on a shared-memory bus (:class:`tools.hil.lane.CommandLane`) and hand to
+    #: :meth:`lane_command` by their index here.
+    lane_frames = ("steering_io", ("SolenoidDrive", "CutoffCommand"))
+
+    def lane_command(self, i: int, t: float, a: float, b: float) -> None:
+        """A valid frame of ``lane_frames[1][i]`` received at ``t`` [s], its signals ``a``
+        (and ``b``) in its message's order."""
+        if i == 0:
+            self.drive_command(a, t)
+        else:
+            self.cutoff_command(a, b, t)
 
     def drive_command(self, drive: float, t: float) -> None:
         """A valid ``SolenoidDrive`` frame's drive (-1..1) received at ``t`` [s]: the valve I/O
@@ -495,7 +504,7 @@ class PlantNode:
             _CMD.pack_into(block, at, t, drive, 1.0 if self.cutoff_open else 0.0)
 
     def lane_codec(self) -> Codec:
-        """The codec of :attr:`lane_frame`'s bus, whose end-to-end state the lane keeps."""
+        """The codec of :attr:`lane_frames`' bus, whose end-to-end state the lane keeps."""
         return self._io
 
     def _receive(self, msg: can.Message, t: float) -> None:
@@ -517,15 +526,19 @@ class PlantNode:
             if d is not None:
                 self.drive_command(d, t)
         elif dec.name == "CutoffCommand":
-            c, o = dec.signals.get("CutoffOpen"), dec.signals.get("OnOffSolenoid")
-            if c is not None:
-                c = bool(c)
-                if c != self.cutoff_open:
-                    self.cutoff_open = c
-                    block, at = self._cmds.slot()
-                    _CMD.pack_into(block, at, t, self.drive, 1.0 if c else 0.0)
-            if o is not None:
-                self.onoff_on = bool(o)
+            self.cutoff_command(dec.signals.get("CutoffOpen"), dec.signals.get("OnOffSolenoid"), t)
+
+    def cutoff_command(self, cutoff_open: Any, onoff: Any, t: float) -> None:
+        """A valid ``CutoffCommand`` frame's signals (None: not available) received at ``t``
+        [s]: the valves follow it, and the command log records a change of the cut-off valve."""
+        if cutoff_open is not None:
+            c = bool(cutoff_open)
+            if c != self.cutoff_open:
+                self.cutoff_open = c
+                block, at = self._cmds.slot()
+                _CMD.pack_into(block, at, t, self.drive, 1.0 if c else 0.0)
+        if onoff is not None:
+            self.onoff_on = bool(onoff)
 
     def step(self, t: float) -> list[can.Message]:
         """Advance the plant to ``t`` and return the frames due now."""

@@ -1,11 +1,12 @@
-"""One periodic frame taken off an ``ehpv_shm`` ring by compiled code: the 1 ms lane.
+"""A node's command frames taken off an ``ehpv_shm`` ring by compiled code: the 1 ms lane.
 
 A node's 1 ms input frame, on the host's shared-memory bus (:mod:`dbc.bus.shm`), costs the
 real-time runner a few hundred Python operations a step: the ring's look, a ``can.Message``,
 the delivery with its time stamp, the modelled wire's transmission time
 (:mod:`dbc.bus.wire_time`), the period statistics, the codec's end-to-end checks and the
-decoding. :func:`take` does all of that for one message in one numba call and hands back what
-the node needs of each frame: the instant its transmission ended and its one signal's value.
+decoding. :func:`take` does all of that for up to two messages of one sender (the plant's
+``SolenoidDrive`` and ``CutoffCommand``) in one numba call and hands back what the node needs of
+each frame: which message, the instant its transmission ended and its (up to two) signals.
 
 It takes a frame only when nothing about it is unusual, and otherwise stops before it and says
 why (``code``), so that the runner's Python path reads that frame and everything after it, with
@@ -23,13 +24,14 @@ exactly those the Python path would accept as they are:
 - the CRC-8/SAE-J1850 over the data id and the other bytes matches (:mod:`dbc.e2e`), the rolling
   counter moved by 1 to ``max_delta`` since the last accepted frame, and that frame is not older
   than the message's timeout (the codec counts and re-synchronises on these: ``FOREIGN``);
-- the signal's raw value lies inside its range (not-available and error patterns, and values
+- each signal's raw value lies inside its range (not-available and error patterns, and values
   beyond the range, are the codec's to count: ``FOREIGN``); its value is ``raw * k + c``, the
   same floating-point operations as the codec's generated decoder.
 
-Its state (one ``float64`` array, :data:`LAST_RX` ..) is the bus's and the codec's state for this
-message while the lane runs; the caller copies it to and from them whenever Python reads the
-ring (:class:`tools.hil.lane.DriveLane`). ``tests/tools/test_hil_lane.py`` checks a runner with
+Its state (``float64`` arrays: the bus's, :data:`LAST_RX` .., and each message's,
+:data:`LAST_COUNTER` ..) is the bus's and the codec's state for these messages while the lane
+runs; the caller copies it to and from them whenever Python reads the
+ring (:class:`tools.hil.lane.CommandLane`). ``tests/tools/test_hil_lane.py`` checks a runner with
 the lane against one without it, frame for frame.
 """
 
@@ -53,15 +55,19 @@ from dbc.errors import ConfigError
 DONE, ON_WIRE, FOREIGN, LOST, FULL, GENERATION = range(6)
 # the reader's place, int64: byte offset of the sender's ring, next frame number, generation
 I_BASE, I_NEXT, I_GEN = range(3)
-# the lane's state, one float64 array: the last reception time and end of transmission on the
-# bus [simulated s], the last accepted counter (-1: none) and its end [s], stamps used
-LAST_RX, LAST_END, LAST_COUNTER, LAST_VALID, N_STAMPS = range(5)
-# the message's spec, int64: id, length, CRC seed, checksum byte, counter shift, max delta,
-# signal start, signal length, signed, raw min, raw max
-(S_ID, S_LEN, S_SEED, S_CRC_BYTE, S_CTR_SHIFT, S_MAX_DELTA, S_START, S_BITS, S_SIGNED, S_RAW_MIN,
- S_RAW_MAX) = range(11)  # fmt: skip
-# float64: scale, offset, timeout (inf: none), the frame's time on the wire [s]
-F_K, F_C, F_TIMEOUT, F_WIRE = range(4)
+# the bus's state (float64): the last reception time and end of transmission [simulated s]
+LAST_RX, LAST_END = range(2)
+# each message's state (float64 rows): its last accepted counter (-1: none) and that frame's
+# end of transmission [s], the next index into its stamps
+LAST_COUNTER, LAST_VALID, N_STAMPS = range(3)
+# a message's spec, int64 row: id, length, CRC seed, checksum byte, counter shift, max delta,
+# signals (1 or 2), then per signal start, length, signed, raw min, raw max
+S_ID, S_LEN, S_SEED, S_CRC_BYTE, S_CTR_SHIFT, S_MAX_DELTA, S_NSIG, S_SIG = range(8)
+SIG_START, SIG_BITS, SIG_SIGNED, SIG_RAW_MIN, SIG_RAW_MAX = range(5)
+# float64 row: timeout (inf: none), the frame's time on the wire [s], per signal scale, offset
+F_TIMEOUT, F_WIRE, F_SIG = range(3)
+MAX_SIGNALS = 2
+MAX_MESSAGES = 2
 
 SLOT = _SLOT.size
 CRC = np.array(CRC8_TABLE, dtype=np.int64)
@@ -81,25 +87,37 @@ def _fence(typingctx):
     return types.void(), codegen
 
 
-def lane_spec(m: MessageSpec, bitrate: int) -> tuple[np.ndarray, np.ndarray]:
-    """The int and float spec of message ``m`` for :func:`take` on a bus of ``bitrate`` bit/s;
-    :class:`ConfigError` for a message the lane does not take (it takes a classical 11-bit frame
-    with end-to-end protection always on and one data signal)."""
-    sigs = m.signals
-    if m.is_extended or not m.e2e_mode or m.counter is None or m.unprotected_from or len(sigs) != 1:
-        raise ConfigError(
-            f"message {m.name}: the 1 ms lane takes an 11-bit end-to-end protected frame of one "
-            "signal"
-        )
-    s = sigs[0]
-    spec = np.array(
-        [m.frame_id, m.length, m.crc_seed, m.checksum_byte, m.counter.start, m.max_delta,
-         s.start, s.length, 1 if s.signed else 0, s.raw_min, s.raw_max],
-        dtype=np.int64,
-    )  # fmt: skip
-    wire = frame_bits_worst(m.length, False) / bitrate
-    tmo = math.inf if m.timeout is None else float(m.timeout)
-    return spec, np.array([s.k, s.c, tmo, wire])
+def lane_spec(messages: list[MessageSpec], bitrate: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The int and float spec rows of ``messages`` for :func:`take` on a bus of ``bitrate``
+    bit/s (None: no modelled wire); :class:`ConfigError` for a message the lane does not take
+    (it takes 11-bit frames with end-to-end protection always on and one or two signals)."""
+    if not 1 <= len(messages) <= MAX_MESSAGES:
+        raise ConfigError(f"the 1 ms lane takes 1 to {MAX_MESSAGES} messages, not {len(messages)}")
+    spec = np.zeros((len(messages), S_SIG + 5 * MAX_SIGNALS), dtype=np.int64)
+    fspec = np.zeros((len(messages), F_SIG + 2 * MAX_SIGNALS))
+    for row, m in enumerate(messages):
+        sigs = m.signals
+        if (
+            m.is_extended
+            or not m.e2e_mode
+            or m.counter is None
+            or m.unprotected_from
+            or not 1 <= len(sigs) <= MAX_SIGNALS
+            or any(s.length > 52 for s in sigs)
+        ):
+            raise ConfigError(
+                f"message {m.name}: the 1 ms lane takes 11-bit end-to-end protected frames of "
+                f"1 to {MAX_SIGNALS} signals"
+            )
+        spec[row, :S_SIG] = (m.frame_id, m.length, m.crc_seed, m.checksum_byte, m.counter.start,
+                             m.max_delta, len(sigs))  # fmt: skip
+        fspec[row, F_TIMEOUT] = math.inf if m.timeout is None else float(m.timeout)
+        fspec[row, F_WIRE] = 0.0 if bitrate is None else frame_bits_worst(m.length, False) / bitrate
+        for j, s in enumerate(sigs):
+            spec[row, S_SIG + 5 * j : S_SIG + 5 * j + 5] = (s.start, s.length, 1 if s.signed else 0,
+                                                            s.raw_min, s.raw_max)  # fmt: skip
+            fspec[row, F_SIG + 2 * j : F_SIG + 2 * j + 2] = (s.k, s.c)
+    return spec, fspec
 
 
 def ring_views(bus: ShmBus) -> tuple[np.ndarray, ...]:
@@ -115,33 +133,30 @@ def ring_views(bus: ShmBus) -> tuple[np.ndarray, ...]:
 
 
 @njit(cache=True)
-def take(u64, f64, u32, u8, place, spec, fspec, state, t_until, now, epoch, scale, crc,
-         out_t, out_v, stamps):  # fmt: skip
-    """Take the frames of message ``spec`` from the sender's ring at ``place`` (:data:`I_BASE`
-    ..: its byte offset, the next frame number, the channel's generation when the reader last
-    read the senders' table) whose transmission ended by ``t_until`` [simulated s] (module
-    docstring); ``now`` the simulated time now, ``epoch`` the wall time of simulated 0,
-    ``scale`` the time scale. Each taken frame's end of transmission and value go into
-    ``out_t``, ``out_v``, its sender's stamp into ``stamps`` from ``state[N_STAMPS]`` on;
-    ``place`` and ``state`` are updated. Returns ``(frames taken, code, the last one's end,
-    its value)``."""
+def take(u64, f64, u32, u8, place, spec, fspec, bus, msgs, t_until, now, epoch, scale, crc,
+         out_m, out_t, out_v, stamps0, stamps1):  # fmt: skip
+    """Take the frames of the messages of ``spec`` (rows) from the sender's ring at ``place``
+    (:data:`I_BASE` ..: its byte offset, the next frame number, the channel's generation when
+    the reader last read the senders' table) whose transmission ended by ``t_until``
+    [simulated s] (module docstring); ``now`` the simulated time now, ``epoch`` the wall time of
+    simulated 0, ``scale`` the time scale. Each taken frame's message row, end of transmission
+    and signal values go into ``out_m``, ``out_t``, ``out_v``, its sender's stamp into the
+    message's stamps (``stamps0``, ``stamps1``) from its ``N_STAMPS`` on; ``place``, ``bus``
+    and ``msgs`` are updated. Returns ``(frames taken, code)``."""
     n = 0
-    length = spec[S_LEN]
     base = place[I_BASE]
     k = place[I_NEXT]
-    t_last = 0.0
-    v_last = 0.0
     if u64[_GEN_AT // 8] != np.uint64(place[I_GEN]):
-        return n, GENERATION, t_last, v_last
+        return n, GENERATION
     while True:
         if n >= out_t.shape[0]:
-            return n, FULL, t_last, v_last
+            return n, FULL
         at = base + (k % RING) * SLOT
         seq = u64[at // 8]
         if seq != np.uint64(k + 1):
             if seq > np.uint64(k + 1):
-                return n, LOST, t_last, v_last
-            return n, DONE, t_last, v_last
+                return n, LOST
+            return n, DONE
         _fence()
         ts = f64[at // 8 + 1]
         cid = np.int64(u32[at // 4 + 4])
@@ -151,54 +166,60 @@ def take(u64, f64, u32, u8, place, spec, fspec, state, t_until, now, epoch, scal
             v |= np.int64(u8[at + 24 + b]) << np.int64(8 * b)
         _fence()
         if u64[at // 8] != seq:
-            return n, DONE, t_last, v_last  # being written again: the next look takes it
-        if cid != spec[S_ID] or dlc != length or ts == 0.0:
-            return n, FOREIGN, t_last, v_last
+            return n, DONE  # being written again: the next look takes it
+        row = -1
+        for r in range(spec.shape[0]):
+            if cid == spec[r, S_ID]:
+                row = r
+        if row < 0 or dlc != spec[row, S_LEN] or ts == 0.0:
+            return n, FOREIGN
         t_rx = (ts - epoch) * scale
-        if t_rx < state[LAST_RX]:
-            t_rx = state[LAST_RX]
+        if t_rx < bus[LAST_RX]:
+            t_rx = bus[LAST_RX]
         if t_rx > now:
             t_rx = now
-        end = t_rx + fspec[F_WIRE]
-        if end < state[LAST_END]:
-            end = state[LAST_END]
+        end = t_rx + fspec[row, F_WIRE]
+        if end < bus[LAST_END]:
+            end = bus[LAST_END]
         if end > t_until:
-            return n, ON_WIRE, t_last, v_last
+            return n, ON_WIRE
         # end-to-end: CRC over the data id and every other byte, then the rolling counter
-        c = spec[S_SEED]
-        skip = spec[S_CRC_BYTE]
-        for b in range(length):
+        c = spec[row, S_SEED]
+        skip = spec[row, S_CRC_BYTE]
+        for b in range(dlc):
             if b != skip:
                 c = crc[c ^ ((v >> (8 * b)) & 0xFF)]
         if (c ^ CRC8_XOROUT) != ((v >> (8 * skip)) & 0xFF):
-            return n, FOREIGN, t_last, v_last
-        ctr = (v >> spec[S_CTR_SHIFT]) & 0xF
-        last = state[LAST_COUNTER]
+            return n, FOREIGN
+        ctr = (v >> spec[row, S_CTR_SHIFT]) & 0xF
+        last = msgs[row, LAST_COUNTER]
         if last >= 0.0:
-            if end - state[LAST_VALID] > fspec[F_TIMEOUT]:
-                return n, FOREIGN, t_last, v_last
+            if end - msgs[row, LAST_VALID] > fspec[row, F_TIMEOUT]:
+                return n, FOREIGN
             delta = (ctr - np.int64(last)) & 0xF
-            if delta == 0 or delta > spec[S_MAX_DELTA]:
-                return n, FOREIGN, t_last, v_last
-        bits = spec[S_BITS]
-        raw = (v >> spec[S_START]) & ((np.int64(1) << bits) - 1)
-        if spec[S_SIGNED] != 0 and raw & (np.int64(1) << (bits - 1)):
-            raw -= np.int64(1) << bits
-        if raw < spec[S_RAW_MIN] or raw > spec[S_RAW_MAX]:
-            return n, FOREIGN, t_last, v_last
-        i = np.int64(state[N_STAMPS])
+            if delta == 0 or delta > spec[row, S_MAX_DELTA]:
+                return n, FOREIGN
+        for j in range(spec[row, S_NSIG]):
+            o = S_SIG + 5 * j
+            bits = spec[row, o + SIG_BITS]
+            raw = (v >> spec[row, o + SIG_START]) & ((np.int64(1) << bits) - 1)
+            if spec[row, o + SIG_SIGNED] != 0 and raw & (np.int64(1) << (bits - 1)):
+                raw -= np.int64(1) << bits
+            if raw < spec[row, o + SIG_RAW_MIN] or raw > spec[row, o + SIG_RAW_MAX]:
+                return n, FOREIGN
+            out_v[n, j] = raw * fspec[row, F_SIG + 2 * j] + fspec[row, F_SIG + 2 * j + 1]
+        stamps = stamps0 if row == 0 else stamps1
+        i = np.int64(msgs[row, N_STAMPS])
         if i >= stamps.shape[0]:
-            return n, FULL, t_last, v_last
+            return n, FULL
         stamps[i] = ts
-        state[N_STAMPS] = i + 1
-        t_last = end
-        v_last = raw * fspec[F_K] + fspec[F_C]
-        out_t[n] = t_last
-        out_v[n] = v_last
-        state[LAST_RX] = t_rx
-        state[LAST_END] = end
-        state[LAST_COUNTER] = ctr
-        state[LAST_VALID] = end
+        msgs[row, N_STAMPS] = i + 1
+        out_m[n] = row
+        out_t[n] = end
+        bus[LAST_RX] = t_rx
+        bus[LAST_END] = end
+        msgs[row, LAST_COUNTER] = ctr
+        msgs[row, LAST_VALID] = end
         k += 1
         place[I_NEXT] = k
         n += 1
@@ -208,8 +229,10 @@ def warm_up() -> None:
     """Load (or compile) :func:`take` now, on an empty ring, so that no step waits for it."""
     ring = np.zeros(_RINGS_AT + RING * SLOT, dtype=np.uint8)
     place = np.array([_RINGS_AT, 0, 0], dtype=np.int64)
-    spec = np.zeros(11, dtype=np.int64)
-    out = np.zeros(1)
+    spec = np.zeros((1, S_SIG + 5 * MAX_SIGNALS), dtype=np.int64)
+    fspec = np.zeros((1, F_SIG + 2 * MAX_SIGNALS))
     u64, f64, u32 = ring.view(np.uint64), ring.view(np.float64), ring.view(np.uint32)
-    take(u64, f64, u32, ring, place, spec, np.zeros(4), np.zeros(5), 0.0, 0.0, 0.0, 1.0, CRC,
-         out, out.copy(), out.copy())  # fmt: skip
+    out_m = np.zeros(1, dtype=np.int64)
+    take(u64, f64, u32, ring, place, spec, fspec, np.zeros(2), np.zeros((1, 3)), 0.0, 0.0, 0.0,
+         1.0, CRC, out_m, np.zeros(1), np.zeros((1, MAX_SIGNALS)), np.zeros(1),
+         np.zeros(1))  # fmt: skip

@@ -2,13 +2,14 @@
 
 Two plant nodes, each behind its own real-time runner on its own ``ehpv_shm`` channels, one with
 the lane and one without, get the same frames in the same rings with the same stamps: the
-firmware's ``SolenoidDrive`` every millisecond and ``CutoffCommand`` every ten, and among them
-every kind of frame the lane must leave to the Python path (a bad CRC, a repeated and a jumping
-counter, a silence beyond the timeout, a value out of range and not available, a burst after a
-stall, a frame still in transmission at its step). Both are stepped on the same simulated clock
-(a clock of the test's: the stamps never lie after "now"). Everything the node and the runner
-keep must be the same: the command log and the valve state, the codec's rejections and
-end-to-end state, the period statistics' stamps, the counts, the modelled wire.
+firmware's ``SolenoidDrive`` every millisecond and ``CutoffCommand`` every ten (both the
+lane's), and among them every kind of frame the lane must leave to the Python path (a bad CRC,
+a repeated and a jumping counter, a silence beyond the timeout, a value out of range and not
+available, a burst after a stall, a frame still in transmission at its step). Both are stepped
+on the same simulated clock (a clock of the test's: the stamps never lie after "now").
+Everything the node and the runner keep must be the same: the command log and the valve state,
+the codec's rejections and end-to-end state, the period statistics' stamps, the counts, the
+modelled wire.
 """
 
 from __future__ import annotations
@@ -130,10 +131,10 @@ def both():
 
 def test_the_lane_took_most_frames_and_left_the_rest(both):
     lane, _ = both
-    drives = sum(1 for k in range(STEPS) if not 200 <= k < 212)
-    assert lane["taken"] >= 0.8 * drives, lane["taken"]
-    assert lane["taken"] < drives  # the odd frames and those behind a CutoffCommand: Python's
-    assert lane["fallbacks"] >= STEPS // 10  # at least each CutoffCommand
+    frames = sum(1 for k in range(STEPS) if not 200 <= k < 212) + STEPS // 10
+    assert lane["taken"] >= 0.9 * frames, lane["taken"]
+    assert lane["taken"] < frames  # the odd ones (and those right behind them): Python's
+    assert lane["fallbacks"] >= 6  # at least each odd frame
 
 
 @pytest.mark.parametrize(

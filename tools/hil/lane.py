@@ -1,29 +1,31 @@
-"""The 1 ms lane: a node's 1 ms command frame off an ``ehpv_shm`` ring without Python per frame.
+"""The 1 ms lane: a node's command frames off an ``ehpv_shm`` ring without Python per frame.
 
 On the host's shared-memory bus the real-time runner (:mod:`tools.hil.realtime`) reads every
 frame in Python: the ring's look, a ``can.Message``, its delivery (the reception time, the
 period statistics, the modelled wire), the node's decoding and its end-to-end checks. For the
 plant's ``SolenoidDrive``, a frame every millisecond, that is a third of the plant's step
-work (``docs/realtime.md``). :class:`DriveLane` hands that frame to the node from one compiled
-call (:func:`dbc.bus.shm_lane.take`) at the step, and leaves every other frame, and any of
-these that is not as it should be, to the runner's Python path.
+work (``docs/realtime.md``). :class:`CommandLane` hands the node its command frames (the
+plant's ``SolenoidDrive`` and ``CutoffCommand``) from one compiled call
+(:func:`dbc.bus.shm_lane.take`) at the step, and leaves every other frame, and any of these that
+is not as it should be, to the runner's Python path.
 
-What a node needs for it: ``lane_frame`` (its bus and message), ``lane_codec()`` (the codec
-whose end-to-end state of the message the lane keeps) and ``drive_command(value, t)`` (what
-the node does with a valid frame's one signal received at ``t``): :class:`plant.can_node.
-PlantNode` has them. The lane runs when that bus is an ``ehpv_shm`` bus the runner looks at,
-with one sender on it, and no bus log (a log gets every frame as a message, so the Python path).
+What a node needs for it: ``lane_frames`` (their bus and messages), ``lane_codec()`` (the codec
+whose end-to-end state of those messages the lane keeps) and ``lane_command(i, t, a, b)`` (what
+the node does with a valid frame of message ``i`` received at ``t``, its signals ``a``, ``b``):
+:class:`plant.can_node.PlantNode` has them. The lane runs when that bus is an ``ehpv_shm`` bus
+the runner looks at, with one sender on it, and no bus log (a log gets every frame as a
+message, so the Python path).
 
 The runner then does not look at that bus in its waits; at each step, after the frames of the
 other bus, the lane takes the ring's frames up to the first one it does not take, and the
 runner's Python path reads the rest of the ring at once (``_python``). Whatever the Python path
 reads, it reads with the state the lane left: the ring's position, the reception time and the
-end of transmission of the last frame on the bus, the codec's counter and last valid time of
-the message, the period statistics' stamps (the lane writes them into the same block). A frame
-still in transmission at the step stays in the ring until a later step, as it would stay on the
-modelled wire. So a run with the lane delivers the same frames at the same simulated times as
-one without it (``tests/tools/test_hil_lane.py``); the one difference is when a frame stamped
-after "now" is clamped to "now": at the step, not at the look in the wait that read it.
+end of transmission of the last frame on the bus, the codec's counters and last valid times of
+the messages, the period statistics' stamps (the lane writes them into the same blocks). A
+frame still in transmission at the step stays in the ring until a later step, as it would stay
+on the modelled wire. So a run with the lane delivers the same frames at the same simulated
+times as one without it (``tests/tools/test_hil_lane.py``); the one difference is when a frame
+stamped after "now" is clamped to "now": at the step, not at the look in the wait that read it.
 """
 
 from __future__ import annotations
@@ -38,123 +40,134 @@ from dbc.bus.shm import _GEN_AT, _Q, ShmBus, ShmWire
 from dbc.errors import ConfigError
 
 _CRC = sl.CRC
-_GEN = _Q  # the channel's generation counter, a little-endian uint64
 OUT = 64  # frames one call takes at most (a stall's backlog is taken over the next steps)
 
 
-class DriveLane:
+class CommandLane:
     """The lane of one runner (module docstring); :meth:`for_runner` makes it where it applies.
 
     While it runs, the lane's arrays hold the bus's reader position, the reception time and end
-    of transmission of the bus's last frame, the message's end-to-end state and its stamps'
-    index; :meth:`_sync_out` puts them where the Python path reads them (before it reads the
+    of transmission of the bus's last frame, the messages' end-to-end state and their stamps'
+    indices; :meth:`_sync_out` puts them where the Python path reads them (before it reads the
     bus, and at the end), :meth:`_sync_in` takes them back after it."""
 
-    def __init__(self, runner: Any, name: str, message: str) -> None:
+    def __init__(self, runner: Any, name: str, messages: tuple[str, ...]) -> None:
         node = runner.node
         self.runner = runner
         self.name = name
-        self.message = message
+        self.messages = messages
         self.bus: ShmBus = runner._wires[name].bus
         self.wire_time = runner._wire.get(name)
         self.codec = node.lane_codec()
-        self.apply = node.drive_command
+        self.apply = node.lane_command
         bitrate = self.wire_time.bitrate if self.wire_time is not None else None
-        self.spec, self.fspec = sl.lane_spec(self.codec.db.message(message), bitrate or 1)
-        if bitrate is None:
-            self.fspec[sl.F_WIRE] = 0.0  # no modelled wire: a frame is there when it is sent
+        specs = [self.codec.db.message(m) for m in messages]
+        self.spec, self.fspec = sl.lane_spec(specs, bitrate)
         sl.warm_up()
         self.u64, self.f64, self.u32, self.u8 = sl.ring_views(self.bus)
         self.place = np.zeros(3, dtype=np.int64)
-        self.state = np.zeros(5)
+        self.bus_state = np.zeros(2)
+        self.msgs = np.zeros((len(messages), 3))
+        self.out_m = np.zeros(OUT, dtype=np.int64)
         self.out_t = np.zeros(OUT)
-        self.out_v = np.zeros(OUT)
-        self.slot = runner.periods.slot(message)
-        self._block: Any = None
-        self._stamps = np.zeros(0)
+        self.out_v = np.zeros((OUT, sl.MAX_SIGNALS))
+        self.slots = [runner.periods.slot(m) for m in messages]
+        self._blocks: list[Any] = [None] * len(messages)
+        self._stamps = [np.zeros(0)] * sl.MAX_MESSAGES
         self.taken = 0  # frames the lane handed to the node
         self._unsynced = 0  # of them, since the Python path last saw the lane's state
+        self._dirty = [False] * len(messages)  # messages the lane took frames of since then
         self.fallbacks = 0  # steps at which the Python path read the ring after the lane
         self.active = True
         self._sync_in()
         runner._polled.remove(name)
 
     @classmethod
-    def for_runner(cls, runner: Any) -> DriveLane | None:
+    def for_runner(cls, runner: Any) -> CommandLane | None:
         """The lane of ``runner``'s node, or None where it does not apply (module docstring)."""
         node = runner.node
-        frame = getattr(node, "lane_frame", None)
-        if frame is None or not hasattr(node, "drive_command") or runner.log is not None:
+        frames = getattr(node, "lane_frames", None)
+        if frames is None or not hasattr(node, "lane_command") or runner.log is not None:
             return None
-        name, message = frame
+        name, messages = frames
         wire = runner._wires.get(name)
         if not isinstance(wire, ShmWire) or name not in runner._polled:
             return None
         bus = wire.bus
         if bus._closed or bus._rx:
             return None
-        if _GEN.unpack_from(bus._ch.mm, _GEN_AT)[0] != bus._gen:
+        if _Q.unpack_from(bus._ch.mm, _GEN_AT)[0] != bus._gen:
             bus._scan()  # the senders' table changed since the bus last read it: its readers now
         if bus._readers is None or len(bus._readers) != 1:
             return None
         try:
-            return cls(runner, name, message)
+            return cls(runner, name, tuple(messages))
         except ConfigError:
             return None
 
     # ------------------------------------------------------------------ state
     def _sync_in(self) -> None:
         """Go on from the state the Python path left: the bus's, the wire's, the codec's."""
-        bus, st, slot = self.bus, self.state, self.slot
+        bus, msgs = self.bus, self.msgs
         r = bus._readers[0]
         self.place[:] = (r[2], r[1], bus._gen)
-        st[sl.LAST_RX] = self.runner._last_rx.get(self.name, 0.0)
-        st[sl.LAST_END] = self.wire_time._last_end if self.wire_time is not None else -math.inf
-        st[sl.LAST_COUNTER], st[sl.LAST_VALID] = self.codec.rx_state(self.message)
-        if slot[1] is not self._block:
-            self._block = slot[1]
-            self._stamps = np.frombuffer(self._block, dtype=np.float64)
-        st[sl.N_STAMPS] = slot[2]
+        self.bus_state[sl.LAST_RX] = self.runner._last_rx.get(self.name, 0.0)
+        wt = self.wire_time
+        self.bus_state[sl.LAST_END] = wt._last_end if wt is not None else -math.inf
+        for i, m in enumerate(self.messages):
+            msgs[i, sl.LAST_COUNTER], msgs[i, sl.LAST_VALID] = self.codec.rx_state(m)
+            slot = self.slots[i]
+            if slot[1] is not self._blocks[i]:
+                self._blocks[i] = slot[1]
+                self._stamps[i] = np.frombuffer(slot[1], dtype=np.float64)
+            msgs[i, sl.N_STAMPS] = slot[2]
 
     def _sync_out(self) -> None:
         """Put the lane's state where the Python path reads it."""
-        bus, st, runner = self.bus, self.state, self.runner
+        bus, msgs, runner = self.bus, self.msgs, self.runner
         k = int(self.place[sl.I_NEXT])
         r = bus._readers[0]
         if r[1] != k:
             r[1] = k
             bus._next[r[0]] = k
-        self.slot[2] = int(st[sl.N_STAMPS])
+        for i, slot in enumerate(self.slots):
+            slot[2] = int(msgs[i, sl.N_STAMPS])
         if self._unsynced:
-            runner._last_rx[self.name] = float(st[sl.LAST_RX])
+            runner._last_rx[self.name] = float(self.bus_state[sl.LAST_RX])
             if self.wire_time is not None:
-                self.wire_time._last_end = float(st[sl.LAST_END])
-            self.codec.accepted(self.message, int(st[sl.LAST_COUNTER]), float(st[sl.LAST_VALID]))
+                self.wire_time._last_end = float(self.bus_state[sl.LAST_END])
+            for i, m in enumerate(self.messages):
+                if self._dirty[i]:
+                    self.codec.accepted(m, int(msgs[i, sl.LAST_COUNTER]), msgs[i, sl.LAST_VALID])
+                    self._dirty[i] = False
             runner._count("rx", self._unsynced)
             self._unsynced = 0
 
     # ------------------------------------------------------------------ a step
     def take(self, t: float) -> None:
-        """Hand the node every frame of the message whose transmission ended by simulated
-        ``t`` (the step's time), then let the Python path read whatever the lane stopped at."""
+        """Hand the node every command frame whose transmission ended by simulated ``t`` (the
+        step's time), then let the Python path read whatever the lane stopped at."""
         wt = self.wire_time
         if wt is not None and wt._on:
             self._python(t)  # frames the Python path read are still in transmission: after them
             return
         runner = self.runner
-        n, code, t_last, v_last = sl.take(
+        stamps = self._stamps
+        n, code = sl.take(
             self.u64, self.f64, self.u32, self.u8, self.place, self.spec, self.fspec,
-            self.state, t if wt is not None else math.inf, runner.sim_now(), runner._epoch,
-            runner.scale, _CRC, self.out_t, self.out_v, self._stamps,
+            self.bus_state, self.msgs, t if wt is not None else math.inf, runner.sim_now(),
+            runner._epoch, runner.scale, _CRC, self.out_m, self.out_t, self.out_v, stamps[0],
+            stamps[1],
         )  # fmt: skip
         if n:
             self.taken += n
             self._unsynced += n
-            if n == 1:
-                self.apply(v_last, t_last)
-            else:
-                for j in range(n):
-                    self.apply(float(self.out_v[j]), float(self.out_t[j]))
+            apply, out_m, out_t, out_v = self.apply, self.out_m, self.out_t, self.out_v
+            dirty = self._dirty
+            for j in range(n):
+                i = int(out_m[j])
+                dirty[i] = True
+                apply(i, float(out_t[j]), float(out_v[j, 0]), float(out_v[j, 1]))
         if code >= sl.FOREIGN:
             self._python(t, code == sl.GENERATION)
 
@@ -195,5 +208,5 @@ class DriveLane:
         if self.name not in self.runner._polled:
             self.runner._polled.append(self.name)
         self.u64 = self.f64 = self.u32 = self.u8 = np.zeros(0)
-        self._stamps = np.zeros(0)
-        self._block = None
+        self._stamps = [np.zeros(0)] * sl.MAX_MESSAGES
+        self._blocks = [None] * len(self.messages)

@@ -210,7 +210,7 @@ class PeriodStats:
 
     def slot(self, name: str) -> list:
         """Message ``name``'s stamps as ``[blocks, current block, next index]``: a reader that
-        stamps frames itself (:class:`tools.hil.lane.DriveLane`) writes into the current block
+        stamps frames itself (:class:`tools.hil.lane.CommandLane`) writes into the current block
         and moves the index; :meth:`add` goes on from there."""
         slot = self._slots.get(name)
         if slot is None:
@@ -549,9 +549,9 @@ class RealtimeRunner:
             if n not in self.buses:
                 raise ConfigError(f"wire bitrate of bus {n!r}: no such bus in {sorted(self.buses)}")
         self._wire = {n: WireTime(br) for n, br in (wire_bitrates or {}).items()}
-        # the node's 1 ms command frame taken by compiled code on an ehpv_shm bus (lane.py)
+        # the node's command frames taken by compiled code on an ehpv_shm bus (lane.py)
         self.use_lane = use_lane
-        self.lane: Any = None  # the DriveLane of the last run, if it had one
+        self.lane: Any = None  # the CommandLane of the last run, if it had one
         self._order: dict[tuple[int, bool], float] = {}
         self._got: list[tuple[str, can.Message | None]] = []  # one poll's frames, all buses
         self._sinks = {n: (lambda msg, _n=n: self._got.append((_n, msg))) for n in self.buses}
@@ -862,10 +862,10 @@ class RealtimeRunner:
         """Start the node's 1 ms lane (:mod:`tools.hil.lane`) where it applies (``use_lane``):
         the lane, or None. After :meth:`sort_buses`; :meth:`run` calls it."""
         lane = None
-        if self.use_lane and getattr(self.node, "lane_frame", None) is not None:
-            from tools.hil.lane import DriveLane  # numba: only in a process whose node has one
+        if self.use_lane and getattr(self.node, "lane_frames", None) is not None:
+            from tools.hil.lane import CommandLane  # numba: only in a process whose node has one
 
-            lane = DriveLane.for_runner(self)
+            lane = CommandLane.for_runner(self)
         self.lane = lane
         return lane
 
