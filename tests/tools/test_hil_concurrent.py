@@ -55,6 +55,16 @@ def test_two_concurrent_default_hil_runs_complete_without_cross_talk(tmp_path, i
         assert 0.9 * plant["steps"] < fw["rx_counts"]["LVDT"] <= plant["steps"] + 2
         fw_loops = fw["steps"] + fw["skipped"]
         assert 0.9 * fw["steps"] < plant["rx_counts"]["SolenoidDrive"] <= 1.05 * fw_loops + 10
+        # on ehpv_shm the plant's command frames took the 1 ms lane (tools.hil.lane), each
+        # counted once, beside the Python path's frames (with four real-time nodes on two
+        # cores, the lane leaves some to it: their causes are counted); elsewhere no lane
+        c = plant["counters"]
+        lane = c.get("rx_lane", 0)
+        commands = plant["rx_counts"]["SolenoidDrive"] + plant["rx_counts"]["CutoffCommand"]
+        if want == "ehpv_shm":
+            assert 0.5 * commands <= lane <= commands, (lane, commands, c)
+        else:
+            assert lane == 0
         # every frame heard is a DBC message or a J1939 protocol frame of this run's nodes
         for node in (plant, fw):
             assert node["extra"]["unknown_frames"] == 0, node["extra"]["unknown_ids"]

@@ -45,7 +45,7 @@ def _frames(codec: Codec) -> list[tuple[int, float, bytes]]:
         raw = {"Drive": 20000} if k == 120 else None  # beyond the range (and its CRC right)
         msg = codec.encode("SolenoidDrive", {"Drive": drive}, t, raw=raw)
         data = bytearray(msg.data)
-        if k == 90:
+        if k in (90, 100):
             data[3] ^= 0x5A  # a bad CRC
         if k == 150:
             codec._tx_counter["SolenoidDrive"] -= 1  # the next frame repeats this counter
@@ -54,6 +54,10 @@ def _frames(codec: Codec) -> list[tuple[int, float, bytes]]:
         if k == 260:
             data = bytearray(codec.encode("SolenoidDrive", {"Drive": None}, t).data)  # n/a
         out.append((k, t, msg.arbitration_id, bytes(data)))
+        if k == 100:  # behind the bad one, still in transmission at the step: the Python path
+            # reads it with the bad one, and the lane goes on after it has arrived
+            late = codec.encode("SolenoidDrive", {"Drive": drive}, k * PERIOD - 0.05e-3)
+            out.append((k, k * PERIOD - 0.05e-3, late.arbitration_id, bytes(late.data)))
         if k % 10 == 5:
             cmd = codec.encode("CutoffCommand", {"CutoffOpen": k > 20, "OnOffSolenoid": 1}, t)
             out.append((k, t + 0.05e-3, cmd.arbitration_id, bytes(cmd.data)))

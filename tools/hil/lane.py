@@ -78,6 +78,7 @@ class CommandLane:
         self._unsynced = 0  # of them, since the Python path last saw the lane's state
         self._dirty = [False] * len(messages)  # messages the lane took frames of since then
         self.fallbacks = 0  # steps at which the Python path read the ring after the lane
+        self.why: dict[int, int] = {}  # their causes (dbc.bus.shm_lane: FOREIGN ..)
         self.active = True
         self._sync_in()
         runner._polled.remove(name)
@@ -149,7 +150,8 @@ class CommandLane:
         step's time), then let the Python path read whatever the lane stopped at."""
         wt = self.wire_time
         if wt is not None and wt._on:
-            self._python(t)  # frames the Python path read are still in transmission: after them
+            # a frame the Python path read is still in transmission at t: every frame behind it
+            # in the ring ends later, so none is due now; the lane goes on once it has arrived
             return
         runner = self.runner
         stamps = self._stamps
@@ -169,7 +171,15 @@ class CommandLane:
                 dirty[i] = True
                 apply(i, float(out_t[j]), float(out_v[j, 0]), float(out_v[j, 1]))
         if code >= sl.FOREIGN:
+            self.why[code] = self.why.get(code, 0) + 1
             self._python(t, code == sl.GENERATION)
+
+    def stops(self) -> dict[str, int]:
+        """How often the lane stopped for the Python path, by cause: ``foreign`` (a frame it
+        does not take as it is), ``lost`` (overwritten frames), ``full`` (no room), ``senders``
+        (a sender joined or left)."""
+        names = {sl.FOREIGN: "foreign", sl.LOST: "lost", sl.FULL: "full", sl.GENERATION: "senders"}
+        return {names[c]: n for c, n in sorted(self.why.items())}
 
     def _python(self, t: float, closing: bool = False) -> None:
         """The runner's Python path reads the bus now, from where the lane stopped, and hands

@@ -1007,6 +1007,8 @@ class RealtimeRunner:
                 lane.close()
                 if lane.taken:
                     self._count("rx_lane", lane.taken)
+                for why, n in lane.stops().items():  # what made the Python path read after it
+                    self._count(f"rx_lane_stopped_{why}", n)
             for n in notifiers:
                 n.stop(timeout=0.2)
             own = sum(getattr(w, "own", 0) for w in self._wires.values() if w is not None)
