@@ -31,7 +31,7 @@ from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
 
 CRC_TABLE = np.array(CRC8_TABLE, dtype=np.int64)
-_WIDEST = 52  # bits of a signal whose raw limits and masks a float64 holds exactly
+WIDEST = 52  # bits of a signal whose raw limits and masks a float64 holds exactly
 
 # columns of the signal table (float64: scale and offset are floats; the integers are exact)
 S_START, S_SIGNED, S_K, S_C, S_RAW_MIN, S_RAW_MAX, S_MASK, S_NA_RAW = range(8)
@@ -42,14 +42,14 @@ M_FILL, M_LENGTH, M_E2E, M_CTR_SHIFT, M_CRC_BYTE, M_CRC_SEED = range(6)
 def pack_spec(m: MessageSpec) -> tuple[np.ndarray, np.ndarray]:
     """The signal table (one row a data signal, in the codec's order) and the message row of
     ``m`` for :func:`pack_payload`; :class:`ConfigError` for a message it cannot pack."""
-    wide = [s.name for s in m.signals if s.length > _WIDEST]
+    wide = [s.name for s in m.signals if s.length > WIDEST]
     if m.length > 8 or m.composite_spn or wide:
         why = " with a composite SPN" if m.composite_spn else ""
         if wide:
-            why += f" with signals wider than {_WIDEST} bits ({', '.join(wide)})"
+            why += f" with signals wider than {WIDEST} bits ({', '.join(wide)})"
         raise ConfigError(
             f"message {m.name}: {m.length} bytes{why}: the compiled packer takes plain messages "
-            f"of up to 8 bytes whose signals have at most {_WIDEST} bits"
+            f"of up to 8 bytes whose signals have at most {WIDEST} bits"
         )
     sig = np.zeros((len(m.signals), 8))
     for i, s in enumerate(m.signals):

@@ -98,24 +98,11 @@ SOURCES = ("lvdt", "left", "right", "sasa", "yaw_rate", "lateral_acceleration", 
 
 
 @njit(cache=True, inline="always")
-def _fill(vals, src, lvdt, left, right, sasa, yaw, lat, eng):
-    """``vals[i]`` = the value of source ``src[i]`` (:data:`SOURCES`) where it has one."""
+def _fill(vals, src, x):
+    """``vals[i]`` = ``x[src[i]]`` (the values of :data:`SOURCES`) where ``src[i]`` names one."""
     for i in range(src.shape[0]):
-        j = src[i]
-        if j == 0:
-            vals[i] = lvdt
-        elif j == 1:
-            vals[i] = left
-        elif j == 2:
-            vals[i] = right
-        elif j == 3:
-            vals[i] = sasa
-        elif j == 4:
-            vals[i] = yaw
-        elif j == 5:
-            vals[i] = lat
-        elif j == 6:
-            vals[i] = eng
+        if src[i] >= 0:
+            vals[i] = x[src[i]]
 
 
 @njit(cache=True, inline="always")
@@ -235,11 +222,11 @@ def millisecond(
         r[_R_X] = vx
         r[_R_Y] = vy
         r[_R_PSI] = vpsi
-    left, right, lat = left_m + left_off, right_m + right_off, yaw * vspeed
-    _fill(a_vals, a_src, value, left, right, sasa_m, yaw, lat, engine_speed)
+    x = (value, left_m + left_off, right_m + right_off, sasa_m, yaw, yaw * vspeed, engine_speed)
+    _fill(a_vals, a_src, x)
     pa, ca, cla = pack_payload(a_vals, a_sig, a_row, a_counter)
     pb, cb, clb = 0, b_counter, 0
     if nb:
-        _fill(b_vals, b_src, value, left, right, sasa_m, yaw, lat, engine_speed)
+        _fill(b_vals, b_src, x)
         pb, cb, clb = pack_payload(b_vals, b_sig, b_row, b_counter)
     return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, pa, ca, cla, pb, cb, clb

@@ -45,6 +45,7 @@ from numba.core.extending import intrinsic
 
 from dbc.bus.shm import _GEN_AT, _RINGS_AT, _SLOT, RING, ShmBus
 from dbc.bus.virtual_time import frame_bits_worst
+from dbc.compiled import WIDEST
 from dbc.database import MessageSpec
 from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
@@ -103,7 +104,7 @@ def lane_spec(messages: list[MessageSpec], bitrate: int | None) -> tuple[np.ndar
             or m.counter is None
             or m.unprotected_from
             or not 1 <= len(sigs) <= MAX_SIGNALS
-            or any(s.length > 52 for s in sigs)
+            or any(s.length > WIDEST for s in sigs)
         ):
             raise ConfigError(
                 f"message {m.name}: the 1 ms lane takes 11-bit end-to-end protected frames of "
