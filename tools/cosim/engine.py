@@ -34,6 +34,8 @@ import numpy as np
 from dbc import Codec, load_database
 from dbc.bus.virtual_time import Fault as BusFault
 from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
+from dbc.dm1 import PGN_DM1, decode_dm1
+from dbc.reassembly import Reassembler
 from firmware_sim.config import load_firmware_config
 from plant.can_node import PlantNode
 from plant.gnss import GnssReceiver
@@ -138,7 +140,11 @@ class _StatusMonitor:
         self._dm1_pgn = self._codec.message("DM1").pgn
         self.states: list[tuple[float, int, int]] = []  # (t, State, ExitReason) on change
         self.gms: list[tuple[float, int, int]] = []  # (t, SteeringReadiness, ExitReasonCode)
-        self.dm1: list[tuple[float, int, int]] = []  # (t, SPN, FMI) on change
+        # (t, SPN, FMI) of every DTC of a DM1 whose DTC set changed (0, 0: none active); a
+        # DM1 of several DTCs comes by the transport protocol (BAM), reassembled here
+        self.dm1: list[tuple[float, int, int]] = []
+        self._dm1_set: tuple[tuple[int, int], ...] | None = None
+        self._tp = Reassembler("tractor")
         self._watch = watch  # arbitration id -> name, arrival times recorded
         self.arrivals: dict[str, list[float]] = {n: [] for n in watch.values()}
 
@@ -167,11 +173,22 @@ class _StatusMonitor:
                 if not self.gms or self.gms[-1][1:] != s:
                     self.gms.append((msg.timestamp, *s))
         elif pgn == self._dm1_pgn:
-            d = self._codec.decode(msg, msg.timestamp)
-            if d is not None:
-                s = (_int(d["SPN"]), _int(d["FMI"]))
-                if not self.dm1 or self.dm1[-1][1:] != s:
-                    self.dm1.append((msg.timestamp, *s))
+            self._dm1(msg.data, msg.timestamp)
+        else:
+            for pg in self._tp.feed(msg, msg.timestamp) or ():
+                if pg.pgn == PGN_DM1:
+                    self._dm1(pg.data, pg.t)
+
+    def _dm1(self, data: bytes, t: float) -> None:
+        """A DM1 (J1939-73) received at ``t``: its DTCs recorded when the set changed."""
+        try:
+            dtcs = tuple((d["spn"], d["fmi"]) for d in decode_dm1(data)["dtcs"])
+        except ValueError:
+            return  # not a DM1 (too short): nothing it says
+        if dtcs == self._dm1_set:
+            return
+        self._dm1_set = dtcs
+        self.dm1.extend((t, spn, fmi) for spn, fmi in dtcs or ((0, 0),))
 
 
 def _int(v: float | None) -> int:
