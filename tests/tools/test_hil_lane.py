@@ -158,3 +158,28 @@ def test_the_odd_frames_were_seen_and_counted(both):
         assert rej.get(reason, 0) >= 1, (reason, rej)
     assert python["on_wire"] == {"tractor": 0, "steering_io": 0}
     assert np.isfinite(python["last_end"]["steering_io"])
+
+
+def test_the_plant_warm_up_loads_the_kernel_the_lane_calls(both):
+    """The plant's warm-up (before a run's shared start) loads the lane's kernel, for the
+    argument types the lane passes: the run then compiles nothing (one signature, the same)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from dbc.bus import shm_lane
+
+    assert len(shm_lane.take.signatures) == 1  # this process's lane (both) used one
+    code = (
+        "from dbc.bus import shm_lane\n"
+        "from tools.hil import run as hil\n"
+        "from tools.hil.nodes import load_hil_scenario\n"
+        "assert not shm_lane.take.signatures\n"
+        "hil.warm_up_plant(load_hil_scenario('paper_1400_021_left', 1.0))\n"
+        "print(shm_lane.take.signatures)\n"
+    )
+    repo = Path(__file__).resolve().parents[2]
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=repo, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == str(shm_lane.take.signatures)

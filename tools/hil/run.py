@@ -95,8 +95,13 @@ def warm_up_plant(sc: Any) -> None:
     (10-25 ms here), and so does the first step that takes the compiled millisecond
     (:mod:`plant.node_step`, with each kind of sensor reading): in the run either would
     skip a dozen deadlines. Built again afterwards, the run's plant starts from the scenario's
-    own initial state.
+    own initial state. The command frames' lane (:mod:`tools.hil.lane`) loads its kernel here
+    too: in the run it would load after the shared start, and on a cold cache (a fresh install,
+    a changed kernel) its compilation took the run's first 0.75 s (745 skipped plant steps).
     """
+    from dbc.bus import shm_lane  # numba: the plant's process has it already
+
+    shm_lane.warm_up()
     node = build_nodes(sc)["plant_node"]
     for k in range(11):  # every step of the 10 ms cycle of frames, the Python path's and the other
         node.step(k * node.period)
