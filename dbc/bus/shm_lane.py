@@ -45,9 +45,9 @@ from numba.core.extending import intrinsic
 
 from dbc.bus.shm import _GEN_AT, _RINGS_AT, _SLOT, RING, ShmBus
 from dbc.bus.virtual_time import frame_bits_worst
-from dbc.compiled import WIDEST
+from dbc.compiled import CRC_TABLE, WIDEST
 from dbc.database import MessageSpec
-from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
+from dbc.e2e import CRC8_XOROUT
 from dbc.errors import ConfigError
 
 # what stopped a call (the frames before it were taken): nothing more, a frame still in
@@ -71,7 +71,7 @@ MAX_SIGNALS = 2
 MAX_MESSAGES = 2
 
 SLOT = _SLOT.size
-CRC = np.array(CRC8_TABLE, dtype=np.int64)
+CRC = CRC_TABLE  # the compiled packer's CRC-8/SAE-J1850 table, passed to take
 if SLOT != 32 or _RINGS_AT % 8 or _GEN_AT % 8:
     raise RuntimeError("dbc.bus.shm_lane reads 32-byte slots from an 8-byte aligned ring")
 
@@ -226,8 +226,16 @@ def take(u64, f64, u32, u8, place, spec, fspec, bus, msgs, t_until, now, epoch, 
         n += 1
 
 
+_warm = False
+
+
 def warm_up() -> None:
-    """Load (or compile) :func:`take` now, on an empty ring, so that no step waits for it."""
+    """Load (or compile) :func:`take` now, on an empty ring, so that no step waits for it (once
+    a process: the plant's warm-up and each lane ask)."""
+    global _warm
+    if _warm:
+        return
+    _warm = True
     ring = np.zeros(_RINGS_AT + RING * SLOT, dtype=np.uint8)
     place = np.array([_RINGS_AT, 0, 0], dtype=np.int64)
     spec = np.zeros((1, S_SIG + 5 * MAX_SIGNALS), dtype=np.int64)

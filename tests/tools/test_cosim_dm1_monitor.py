@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import can
 
-from dbc import Codec, load_database
 from dbc.dm1 import PGN_DM1, Dtc, encode_dm1
 from dbc.transport import Transport
 from tools.cosim.engine import _StatusMonitor
@@ -15,11 +14,10 @@ SA = 0x13  # the steering controller
 
 
 def _single(dtc: Dtc | None, t: float) -> can.Message:
-    codec = Codec(load_database("tractor"), node="SteeringController")
     data = encode_dm1([dtc] if dtc else [], (1 if dtc else 0, 0, 0, 0))
     return can.Message(
         timestamp=t,
-        arbitration_id=(6 << 26) | (codec.message("DM1").pgn << 8) | SA,
+        arbitration_id=(6 << 26) | (PGN_DM1 << 8) | SA,
         is_extended_id=True,
         data=data,
     )

@@ -34,7 +34,7 @@ import numpy as np
 from dbc import Codec, load_database
 from dbc.bus.virtual_time import Fault as BusFault
 from dbc.bus.virtual_time import VirtualTimeBus, VirtualTimeExecutor
-from dbc.dm1 import PGN_DM1, decode_dm1
+from dbc.dm1 import decode_dm1
 from dbc.reassembly import Reassembler
 from firmware_sim.config import load_firmware_config
 from plant.can_node import PlantNode
@@ -176,7 +176,7 @@ class _StatusMonitor:
             self._dm1(msg.data, msg.timestamp)
         else:
             for pg in self._tp.feed(msg, msg.timestamp) or ():
-                if pg.pgn == PGN_DM1:
+                if pg.pgn == self._dm1_pgn:
                     self._dm1(pg.data, pg.t)
 
     def _dm1(self, data: bytes, t: float) -> None:
