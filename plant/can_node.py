@@ -45,6 +45,7 @@ from dbc import Codec, load_database
 from dbc.compiled import pack_spec
 from dbc.errors import ConfigError, DivergenceError
 from dbc.schedule import timetable
+from plant import node_step as ns
 from plant.gnss import GnssReceiver
 from plant.layout import LOOP, VECTOR_NAMES
 from plant.node_step import SOURCES, TRACE_CHANNELS, millisecond
@@ -278,11 +279,13 @@ class _Fast(NamedTuple):
     """What :meth:`PlantNode._step_fast` needs (:meth:`PlantNode._fast_setup`)."""
 
     kinds: tuple[int, ...]  # per step of the timetable: the sensor read besides the LVDT, -1
-    vec: np.ndarray  # the output vector the call fills
+    S: np.ndarray  # the call's state (plant.node_step.S_THETA ..): the node fills it, _fill_fast
+    vec: np.ndarray  # the output vector the call fills (a view of S)
     chans: tuple  # the LVDT's, the left and right wheel angles' and the column's channels
     no_rows: np.ndarray  # the trace rows of a step that records none
-    packs: dict[str, tuple]  # frame -> (codec, source table, values, pack tables)
-    plans: tuple[tuple[str | None, tuple], ...]  # per step: frame B, the frames in order
+    packs: dict[str, tuple]  # frame -> (codec, its index in the stacked tables)
+    tables: tuple  # the stacked pack tables: signals, message rows, sources, values
+    plans: tuple[tuple[str | None, int, tuple], ...]  # per step: frame B, its index, the frames
 
 
 class PlantNode:
@@ -391,6 +394,7 @@ class PlantNode:
             if daq is None
             else (daq["pressure_a"], daq["pressure_b"], daq["flow_a"], daq["flow_b"])
         )
+        self._fast_valid = False  # fast.S holds the objects' state (_fill_fast)
         self._fast = self._fast_setup()
         self._rows: tuple[bytearray | None, Any] = (None, None)  # a trace block, its float view
 
@@ -406,7 +410,7 @@ class PlantNode:
         s = self.sensors
         chans = tuple(getattr(s, n, None) for n in ("lvdt", "wheel_left", "wheel_right", "sasa"))
         state = ("t_next", "value", "period", "noise", "resolution")
-        model = ("_arrays", "_aux", "_backup", "_P", "_u", "_command", "_theta", "_sw_rate",
+        model = ("_st_buf", "_piv", "_st", "_P", "_u", "_command", "_theta", "_sw_rate",
                  "_stroke", "_eta", "_calibrated", "substeps")  # fmt: skip
         if (
             any(ch is None or not all(hasattr(ch, a) for a in state) for ch in chans)
@@ -416,8 +420,11 @@ class PlantNode:
         ):
             return None
         # the frames packed in the call by the codec's rules, by FRAME_SIGNALS: per frame its
-        # codec, source table, values (the constants in place) and pack tables
+        # codec and index in the stacked tables (plant.node_step.R_FIRST: its signal table,
+        # message row, sources and values, the constants in place)
         packs = {}
+        sigs, rows, srcs, vals = [], [], [], []
+        n_sig = 0
         for name in FRAME_SIGNALS:
             codec = self._codec_of(name)
             spec = codec.db.message(name)
@@ -425,8 +432,13 @@ class PlantNode:
                 sig, row = pack_spec(spec)
             except ConfigError:
                 continue
-            src, vals = source_plan(name, tuple(sg.name for sg in spec.signals))
-            packs[name] = (codec, src, vals, sig, row)
+            src, const = source_plan(name, tuple(sg.name for sg in spec.signals))
+            packs[name] = (codec, len(rows))
+            sigs.append(sig)
+            rows.append(np.concatenate([row, [n_sig, len(src)]]).astype(np.int64))
+            srcs.append(src)
+            vals.append(const)
+            n_sig += len(src)
         if "LVDT" not in packs:
             return None
         kinds, plans = [], []
@@ -441,6 +453,7 @@ class PlantNode:
             plans.append(
                 (
                     b,
+                    -1 if b is None else packs[b][1],
                     tuple(
                         _PACKED_A
                         if n == "LVDT"
@@ -452,11 +465,24 @@ class PlantNode:
         # the rows argument of a step that records none (a decimated trace): made once here,
         # not a view a step
         no_rows = np.zeros((1, len(TRACE_CHANNELS)))
-        return _Fast(tuple(kinds), np.zeros(len(VECTOR)), chans, no_rows, packs, tuple(plans))
+        if {len(r) for r in rows} != {ns.R_COUNT + 1}:
+            raise RuntimeError("the pack rows' columns do not end at plant.node_step.R_COUNT")
+        tables = (
+            np.concatenate(sigs),
+            np.stack(rows),
+            np.concatenate(srcs).astype(np.int64),
+            np.concatenate(vals).astype(np.float64),
+        )
+        S = np.zeros(ns.S_SIZE)
+        vec = S[ns.S_VEC :]
+        if len(vec) != len(VECTOR):
+            raise RuntimeError("plant.node_step.S_VEC holds another output vector than VECTOR")
+        return _Fast(tuple(kinds), S, vec, chans, no_rows, packs, tables, tuple(plans))
 
     # ------------------------------------------------------------------ faults
     def set_fault(self, kind: str, active: bool, **args: Any) -> None:
         """Switch a plant-side fault on or off (see the module docstring)."""
+        self._fast_valid = False
         if kind == "operator_override":
             self.operator_rate = float(args.get("rate_rad_s", 2.0)) if active else 0.0
         elif kind == "wheel_disagreement":
@@ -566,6 +592,7 @@ class PlantNode:
                 # which draws the next block between them)
                 if kind == 0 or (kind > 0 and self._gauss.room() != 1):
                     return self._step_fast(t, dt, k, kind, drive, fast)
+        self._fast_valid = False  # the Python path may change what fast.S holds
         if dt > 0.0:
             # Only what changed goes in (None keeps the value): the oil-property update behind
             # oil_temp is not free, and engine speed and oil temperature are constant here.
@@ -613,24 +640,47 @@ class PlantNode:
             self._record(t, drive, out)
         return frames
 
+    def _fill_fast(self, fast: _Fast) -> None:
+        """Put the state the compiled millisecond reads into its array ``fast.S``
+        (:data:`plant.node_step.S_THETA` ..) from the objects that hold it: on the first of a
+        run of compiled steps. The Python path's steps and :meth:`set_fault` may change any of
+        it, so they mark it stale (``_fast_valid``); a compiled step writes what it changed
+        back to those objects."""
+        p, S, m, off, v = self.plant, fast.S, self._meas, self.wheel_offset, self.vehicle
+        S[ns.S_THETA] = p._theta
+        S[ns.S_T] = p.t
+        for c, ch in enumerate(fast.chans):
+            o = ns.S_CH + 5 * c
+            S[o : o + 5] = (ch.t_next, ch.value, ch.period, ch.noise, ch.resolution)
+        S[ns.S_MEAS : ns.S_MEAS + 3] = (m["left"], m["right"], m["sasa"])
+        S[ns.S_OFF : ns.S_OFF + 2] = (off["left"], off["right"])
+        S[ns.S_VEH : ns.S_VEH + 5] = (v.x, v.y, v.psi, v.yaw_rate, v.speed)
+        S[ns.S_ENGINE] = self.engine_speed
+        S[ns.S_ETA] = p._eta
+        S[ns.S_CUTOFF] = 1.0 if self.cutoff_open else 0.0
+        S[ns.S_ONOFF] = 1.0 if self.onoff_on else 0.0
+        self._fast_valid = True
+
     def _step_fast(self, t: float, dt: float, k: int, kind: int, drive: float, fast: _Fast):
         """:meth:`step` of a millisecond at unchanged valves and sub-steps, without faults, that
         reads the LVDT and at most one more sensor (``kind``, :meth:`_fast_setup`): the same
         arithmetic in one compiled call (:mod:`plant.node_step`), the LVDT frame's payload and
         that of the step's other frame of :data:`FRAME_SIGNALS` packed in it by the codec's
         rules (:mod:`dbc.compiled`; the codec makes the frames and keeps their counters), any
-        other frame encoded by the codec."""
+        other frame encoded by the codec. The call's state is ``fast.S``
+        (:meth:`_fill_fast`): a compiled call's cost grows with its arguments and results."""
         p = self.plant
+        if not self._fast_valid:
+            self._fill_fast(fast)
         if drive != self._drive_in:
             self._set_drive(drive)
         self._drive_in = drive
-        vec, chans, packs = fast.vec, fast.chans, fast.packs
-        b, plan = fast.plans[k % len(fast.plans)]
+        S = fast.S
+        b, fb, plan = fast.plans[k % len(fast.plans)]
         steps, h = p.substeps(dt)
         swa = p.steering_wheel_angle + p._sw_rate * dt
         noise, i_noise = self._gauss.block()
-        record = k % self.decimation == 0
-        if record:
+        if k % self.decimation == 0:
             block, at = self._trace.slot()
             held, rows = self._rows
             if held is not block:
@@ -639,45 +689,34 @@ class PlantNode:
             row = at // _ROW.size
         else:
             rows, row = fast.no_rows, -1
-        m = self._meas
-        off = self.wheel_offset
-        v = self.vehicle
-        ch = chans[0]
-        ch2 = chans[kind]  # the LVDT's own when kind is 0: passed, not read
-        z, z_prev, lu, piv, meta, work = p._arrays
-        io, a_src, a_vals, a_sig, a_row = packs["LVDT"]
-        if b is None:
-            nb, b_codec, b_ctr = 0, None, 0
-            b_src, b_vals, b_sig, b_row = a_src, a_vals, a_sig, a_row  # passed, not used
-        else:
-            b_codec, b_src, b_vals, b_sig, b_row = packs[b]
-            nb, b_ctr = 1, b_codec.last_counter(b)
-        res = millisecond(
-            z, z_prev, lu, piv, meta, work, p._aux, p._u, p._P, p._backup, vec, noise, rows,
-            h, len(steps), p._drive * p._stroke, p._theta, p.t, p._eta, swa,
-            t, ch.t_next, ch.value, ch.period, ch.noise, ch.resolution, i_noise,
-            kind, ch2.t_next, ch2.value, ch2.period, ch2.noise, ch2.resolution,
-            row, drive, 1.0 if self.cutoff_open else 0.0, 1.0 if self.onoff_on else 0.0,
-            self.fw_setpoint, m["left"], m["right"], m["sasa"], off["left"], off["right"],
-            v.x, v.y, v.psi, v.yaw_rate, v.speed, self.engine_speed,
-            a_src, a_vals, a_sig, a_row, io.last_counter("LVDT"),
-            nb, b_src, b_vals, b_sig, b_row, b_ctr,
+        io = self._io
+        sig_all, row_all, src_all, vals_all = fast.tables
+        b_codec = None if b is None else fast.packs[b][0]
+        code, i_noise, pa, ca, cla, pb, cb, clb = millisecond(
+            p._st_buf, p._piv, p._u, p._P, S, noise, rows, sig_all, row_all, src_all, vals_all,
+            t, h, len(steps), p._drive * p._stroke, swa, i_noise, kind, row, drive,
+            self.fw_setpoint, fast.packs["LVDT"][1], io.last_counter("LVDT"), fb,
+            -1 if b is None else b_codec.last_counter(b),
         )  # fmt: skip
-        code, theta, t_plant, t_next, value, t_next2, value2, i_noise = res[:8]
-        pa, ca, cla, pb, cb, clb = res[8:]
-        p._theta = float(theta)
+        theta, t_plant, t_next, value, t_next2, value2 = S[: ns.S_VALUE2 + 1].tolist()
+        p._theta = theta
         p.t = t_plant
         if code != 0:
+            self._fast_valid = False
             raise DivergenceError(divergence_message(p.t + h, p._st, code))
         p.steering_wheel_angle = swa
         self._gauss._i = i_noise
+        ch = fast.chans[0]
         ch.t_next = t_next
         ch.value = value
+        m = self._meas
         m["lvdt"] = value
         if kind:
+            ch2 = fast.chans[kind]
             ch2.t_next = t_next2
             ch2.value = value2
             m[_KINDS[kind]] = value2
+        vec = fast.vec
         self._out = vec
         self._k = k + 1
         frames = []

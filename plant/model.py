@@ -68,6 +68,7 @@ class Plant:
         # once: ten dict lookups a step otherwise); new_state's arrays are never replaced
         self._arrays = (st["z"], st["z_prev"], st["lu"], st["piv"], st["meta"], st["work"])
         self._aux, self._backup = st["aux"], st["backup"]
+        self._st_buf, self._piv = st["buf"], st["piv"]  # the same arrays, for plant.node_step
         self._u = np.zeros(N_INPUTS)
         self._h = params["integrator.step"]
         self._command = CommandPath(params)  # delay, play: plant.command_path

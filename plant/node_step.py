@@ -24,8 +24,8 @@ import numpy as np
 from numba import njit
 
 from dbc.compiled import pack_payload
-from plant.layout import INPUT, LOOP, N_VECTOR_OUTPUTS
-from plant.solve.integrator import advance_steps
+from plant.layout import INPUT, LOOP, N_VECTOR_OUTPUTS, VECTOR_NAMES
+from plant.solve.integrator import advance_steps, state_views
 
 _SPOOL, _PA, _PB = LOOP.spool_position, LOOP.pressure_a, LOOP.pressure_b
 _QA, _QB = LOOP.flow_a, LOOP.flow_b
@@ -126,81 +126,119 @@ def _read(true, t, t_next, value, period, sigma, res, noise, i_noise):
     return value, t_next, i_noise
 
 
+#: The node's state array ``S`` (:func:`millisecond`): what the call reads besides its
+#: arguments, kept from step to step while the node's steps take the compiled way (the node
+#: fills it from its objects when it enters that way, :meth:`plant.can_node.PlantNode._fill_fast`,
+#: and writes the call's results back to them after each call). Its first six slots are the
+#: results: the shaft angle, the plant time, the LVDT channel's next sample time and held
+#: value, those of the step's other sensor. Then per channel (:data:`CHANNELS`) its
+#: ``t_next``, ``value``, ``period``, ``noise`` (sigma) and ``resolution``; the held readings of
+#: the wheel-angle and column sensors; the wheel-angle sensors' offsets; the vehicle's x, y,
+#: heading, yaw rate, speed; the engine speed; the power's efficiency; the cut-off and on/off
+#: commands (1.0 = on); the output vector (:data:`plant.layout.VECTOR_NAMES`).
+CHANNELS = ("lvdt", "left", "right", "sasa")  # kind 0 .. 3 (kind 0: the LVDT itself)
+S_THETA, S_T, S_T_NEXT, S_VALUE, S_T_NEXT2, S_VALUE2 = range(6)
+S_CH = 6  # channel c's fields at S_CH + 5 c + (0 t_next, 1 value, 2 period, 3 noise, 4 res)
+S_MEAS = S_CH + 5 * len(CHANNELS)  # + 0 left, 1 right, 2 sasa (the held readings)
+S_OFF = S_MEAS + 3  # + 0 left, 1 right
+S_VEH = S_OFF + 2  # + 0 x, 1 y, 2 psi, 3 yaw rate, 4 speed
+S_ENGINE = S_VEH + 5
+S_ETA = S_ENGINE + 1
+S_CUTOFF = S_ETA + 1
+S_ONOFF = S_CUTOFF + 1
+S_VEC = S_ONOFF + 1
+S_SIZE = S_VEC + len(VECTOR_NAMES)
+
+#: The pack tables of every frame the call can pack, stacked: ``row_all[f]`` frame ``f``'s
+#: message row (:func:`dbc.compiled.pack_spec`) and then its first signal's index in the
+#: signal tables and its number of signals.
+R_FIRST = 6
+R_COUNT = 7
+
+
+@njit(cache=True, inline="always")
+def _pack(f, x, sig_all, row_all, src_all, vals_all, counter):
+    """Frame ``f`` of the stacked tables packed from the source values ``x``."""
+    o = row_all[f, R_FIRST]
+    n = row_all[f, R_COUNT]
+    vals = vals_all[o : o + n]
+    _fill(vals, src_all[o : o + n], x)
+    return pack_payload(vals, sig_all[o : o + n], row_all[f], counter)
+
+
 @njit(cache=True)
 def millisecond(
-    z, z_prev, lu, piv, meta, work, aux, u, P, backup, vec, noise, rows,
-    h, nsub, setpoint, theta, t_plant, eta, swa,
-    t, t_next, value, period, sigma, res, i_noise,
-    kind, t_next2, value2, period2, sigma2, res2,
-    row, drive, cutoff, onoff, fw_setpoint, left_m, right_m, sasa_m, left_off, right_off,
-    vx, vy, vpsi, yaw, vspeed, engine_speed,
-    a_src, a_vals, a_sig, a_row, a_counter, nb, b_src, b_vals, b_sig, b_row, b_counter,
+    mb, piv, u, P, S, noise, rows, sig_all, row_all, src_all, vals_all,
+    t, h, nsub, setpoint, swa, i_noise, kind, row, drive, fw_setpoint,
+    fa, a_counter, fb, b_counter,
 ):  # fmt: skip
-    """One plant millisecond: advance, output vector into ``vec``, sensor readings, trace row.
+    """One plant millisecond: advance, output vector, sensor readings, trace row, frames.
 
-    The advance is ``nsub`` integrator steps of ``h`` at ``setpoint`` from shaft angle
-    ``theta`` and plant time ``t_plant`` (each completed step adds ``h``, as
-    :meth:`plant.model.Plant.advance` counts); ``eta`` the power's efficiency, ``swa`` the
-    steering-wheel angle after the step. The LVDT is read on every step (its channel's state
-    ``t_next``, ``value`` (the held sample), ``period``, ``sigma``, ``res``), then at most one
-    more sensor whose frame is due (``kind`` 1 the left wheel angle, 2 the right, 3 the
-    steering column (SASA), 0 none; its state ``t_next2`` .. ``res2``), in the order of
-    :meth:`plant.can_node.PlantNode._measure`, each drawing its noise from ``noise`` from
-    ``i_noise`` on (the caller leaves two numbers in the block when ``kind`` is not 0).
-    ``left_m``, ``right_m``, ``sasa_m`` are the held readings of the sensors, ``left_off``,
-    ``right_off`` the wheel-angle sensors' offsets (a plant fault). With ``row >= 0`` the trace
-    row ``rows[row]`` is written (:data:`TRACE_CHANNELS`, from the other arguments and ``vec``).
+    The advance is ``nsub`` integrator steps of ``h`` at ``setpoint`` on the model's arrays
+    (``mb``: :func:`plant.solve.integrator.new_state`'s buffer, ``piv``, inputs ``u``,
+    parameters ``P``) from the shaft angle and plant time in ``S`` (each completed step adds
+    ``h``, as :meth:`plant.model.Plant.advance` counts); ``swa`` the steering-wheel angle
+    after the step. The output vector goes into ``S`` (the model's first outputs, the
+    hydraulic power by paper Eq. 1 from the hose channels with ``S[S_ETA]``, ``swa``). The
+    LVDT is read on every step, then at most one more sensor whose frame is due (``kind`` 1
+    the left wheel angle, 2 the right, 3 the steering column (SASA), 0 none), in the order of
+    :meth:`plant.can_node.PlantNode._measure`, each by :func:`_read` with its channel's state
+    in ``S``, drawing its noise from ``noise`` from ``i_noise`` on (the caller leaves two
+    numbers in the block when ``kind`` is not 0). With ``row >= 0`` the trace row
+    ``rows[row]`` is written (:data:`TRACE_CHANNELS`; ``drive``, ``fw_setpoint`` as received).
     Then the step's frames are packed by the codec's rules (:func:`dbc.compiled.pack_payload`):
-    frame A (the LVDT's) and, with ``nb`` 1, frame B (the step's other frame of
-    ``plant.can_node.FRAME_SIGNALS``), each from its source table ``src`` (:data:`SOURCES`:
-    the readings, the vehicle's ``yaw`` rate and ``vspeed``, the ``engine_speed``) into its
-    values ``vals`` (the constants in place), its pack tables ``sig``, ``row`` and the counter
-    last sent.
+    frame ``fa`` (the LVDT's) of the stacked tables and, with ``fb >= 0``, frame ``fb`` (the
+    step's other frame of ``plant.can_node.FRAME_SIGNALS``), each with the counter last sent.
 
-    Returns ``(code, theta, t_plant, t_next, value, t_next2, value2, i_noise, payload A,
-    counter A, clamped A, payload B, counter B, clamped B)``; on ``code != 0`` (the integrator's:
-    divergence) nothing after the advance was done (no payloads: 0).
+    The results go into ``S``'s first six slots (:data:`S_THETA` ..) and the channels'
+    state; returns ``(code, i_noise, payload A, counter A, clamped A, payload B, counter B,
+    clamped B)``. On ``code != 0`` (the integrator's: divergence) nothing after the advance was
+    done (no payloads: 0), and ``S`` holds the shaft angle and plant time of the steps done.
     """
+    z, z_prev, lu, meta, work, aux, backup = state_views(mb)
     u[INPUT.spool_setpoint] = setpoint
-    u[INPUT.shaft_angle] = theta
+    u[INPUT.shaft_angle] = S[S_THETA]
     code, done = advance_steps(z, z_prev, lu, piv, meta, work, aux, h, nsub, u, P, backup)
-    theta = u[INPUT.shaft_angle]
+    S[S_THETA] = u[INPUT.shaft_angle]
+    t_plant = S[S_T]
     for _ in range(done):
         t_plant += h
+    S[S_T] = t_plant
     if code != 0:
-        return (code, theta, t_plant, t_next, value, t_next2, value2, i_noise,
-                0, a_counter, 0, 0, b_counter, 0)  # fmt: skip
+        return code, i_noise, 0, a_counter, 0, 0, b_counter, 0
+    vec = S[S_VEC:]
     for i in range(N_VECTOR_OUTPUTS):
         vec[i] = aux[i]
     qa, qb = vec[_QA], vec[_QB]
     qa = qa if qa > 0.0 else 0.0
     qb = qb if qb > 0.0 else 0.0
-    vec[_POWER] = (vec[_PA] * qa + vec[_PB] * qb) / eta
+    vec[_POWER] = (vec[_PA] * qa + vec[_PB] * qb) / S[S_ETA]
     vec[_SWA] = swa
+    c = S_CH
     value, t_next, i_noise = _read(
-        vec[_SPOOL], t, t_next, value, period, sigma, res, noise, i_noise
+        vec[_SPOOL], t, S[c], S[c + 1], S[c + 2], S[c + 3], S[c + 4], noise, i_noise
     )
-    if kind == 1:
+    S[c], S[c + 1] = t_next, value
+    S[S_T_NEXT], S[S_VALUE] = t_next, value
+    if kind > 0:
+        true = vec[_LEFT] if kind == 1 else (vec[_RIGHT] if kind == 2 else vec[_SWA])
+        c = S_CH + 5 * kind
         value2, t_next2, i_noise = _read(
-            vec[_LEFT], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
+            true, t, S[c], S[c + 1], S[c + 2], S[c + 3], S[c + 4], noise, i_noise
         )
-        left_m = value2
-    elif kind == 2:
-        value2, t_next2, i_noise = _read(
-            vec[_RIGHT], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
-        )
-        right_m = value2
-    elif kind == 3:
-        value2, t_next2, i_noise = _read(
-            vec[_SWA], t, t_next2, value2, period2, sigma2, res2, noise, i_noise
-        )
-        sasa_m = value2
+        S[c], S[c + 1] = t_next2, value2
+        S[S_T_NEXT2], S[S_VALUE2] = t_next2, value2
+        S[S_MEAS + kind - 1] = value2
+    left_m = S[S_MEAS] + S[S_OFF]
+    right_m = S[S_MEAS + 1] + S[S_OFF + 1]
+    sasa_m = S[S_MEAS + 2]
+    yaw = S[S_VEH + 3]
     if row >= 0:
         r = rows[row]
         r[_R_T] = t
         r[_R_SOLENOID_DRIVE] = drive
-        r[_R_CUTOFF_CMD] = cutoff
-        r[_R_ONOFF_CMD] = onoff
+        r[_R_CUTOFF_CMD] = S[S_CUTOFF]
+        r[_R_ONOFF_CMD] = S[S_ONOFF]
         r[_R_SPOOL_SETPOINT] = fw_setpoint
         r[_R_SPOOL_POSITION] = vec[_SPOOL]
         r[_R_LVDT] = value
@@ -213,20 +251,18 @@ def millisecond(
         r[_R_FRONT_AXLE_ANGLE] = vec[_DELTA]
         r[_R_WHEEL_ANGLE_LEFT] = vec[_LEFT]
         r[_R_WHEEL_ANGLE_RIGHT] = vec[_RIGHT]
-        r[_R_WHEEL_ANGLE_LEFT_MEAS] = left_m + left_off
-        r[_R_WHEEL_ANGLE_RIGHT_MEAS] = right_m + right_off
+        r[_R_WHEEL_ANGLE_LEFT_MEAS] = left_m
+        r[_R_WHEEL_ANGLE_RIGHT_MEAS] = right_m
         r[_R_STEERING_WHEEL_ANGLE] = vec[_SWA]
         r[_R_SASA_MEAS] = sasa_m
         r[_R_HYDRAULIC_POWER] = vec[_POWER]
         r[_R_CONTROL_FLOW] = vec[_QCF]
-        r[_R_X] = vx
-        r[_R_Y] = vy
-        r[_R_PSI] = vpsi
-    x = (value, left_m + left_off, right_m + right_off, sasa_m, yaw, yaw * vspeed, engine_speed)
-    _fill(a_vals, a_src, x)
-    pa, ca, cla = pack_payload(a_vals, a_sig, a_row, a_counter)
+        r[_R_X] = S[S_VEH]
+        r[_R_Y] = S[S_VEH + 1]
+        r[_R_PSI] = S[S_VEH + 2]
+    x = (value, left_m, right_m, sasa_m, yaw, yaw * S[S_VEH + 4], S[S_ENGINE])
+    pa, ca, cla = _pack(fa, x, sig_all, row_all, src_all, vals_all, a_counter)
     pb, cb, clb = 0, b_counter, 0
-    if nb:
-        _fill(b_vals, b_src, x)
-        pb, cb, clb = pack_payload(b_vals, b_sig, b_row, b_counter)
-    return code, theta, t_plant, t_next, value, t_next2, value2, i_noise, pa, ca, cla, pb, cb, clb
+    if fb >= 0:
+        pb, cb, clb = _pack(fb, x, sig_all, row_all, src_all, vals_all, b_counter)
+    return code, i_noise, pa, ca, cla, pb, cb, clb

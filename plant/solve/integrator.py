@@ -117,21 +117,59 @@ def _colouring() -> np.ndarray:
     return _COLOURING
 
 
+#: Where each array of :func:`new_state` lies in its one float64 buffer ``buf`` (offset, size;
+#: in their order there): a compiled caller takes the buffer and makes the views itself
+#: (:func:`state_views`), one argument where there were seven (each array argument of a
+#: compiled call costs its unboxing, and after a pause its cache misses: docs/realtime.md).
+_SIZES = (
+    ("z", N_STATES),
+    ("z_prev", N_STATES),
+    ("lu", N_STATES * N_STATES),
+    ("meta", N_META),
+    ("work", (W_PATTERN + N_STATES) * N_STATES),
+    ("backup", 2 * N_STATES),
+    ("aux", N_OUTPUTS),
+)
+_AT = {}
+_o = 0
+for _name, _n in _SIZES:
+    _AT[_name] = (_o, _n)
+    _o += _n
+BUF_SIZE = _o
+_Z, _ZP, _LU, _META, _WORK, _BACKUP, _AUX = (_AT[n][0] for n, _ in _SIZES)
+
+
 def new_state(z0: np.ndarray) -> dict:
-    """Arrays holding the integrator's memory for the state vector ``z0``."""
+    """Arrays holding the integrator's memory for the state vector ``z0``: views of one
+    buffer (``buf``, :data:`_SIZES`), ``piv`` apart (int64)."""
     n = N_STATES
-    work = np.zeros((W_PATTERN + n, n))
-    work[W_COLOUR:] = _colouring()
-    return {
-        "z": np.array(z0, dtype=np.float64),
-        "z_prev": np.array(z0, dtype=np.float64),
-        "lu": np.zeros((n, n)),
-        "piv": np.zeros(n, dtype=np.int64),
-        "meta": np.zeros(N_META),
-        "work": work,
-        "backup": np.zeros((2, n)),
-        "aux": np.zeros(N_OUTPUTS),
-    }
+    buf = np.zeros(BUF_SIZE)
+    st = {"buf": buf}
+    for name, (o, size) in _AT.items():
+        st[name] = buf[o : o + size]
+    st["lu"] = st["lu"].reshape(n, n)
+    st["work"] = st["work"].reshape(W_PATTERN + n, n)
+    st["backup"] = st["backup"].reshape(2, n)
+    st["z"][:] = z0
+    st["z_prev"][:] = z0
+    st["work"][W_COLOUR:] = _colouring()
+    st["piv"] = np.zeros(n, dtype=np.int64)
+    return st
+
+
+@njit(cache=True, inline="always")
+def state_views(buf):
+    """The arrays of :func:`new_state` from its buffer: ``(z, z_prev, lu, meta, work, aux,
+    backup)``."""
+    n = N_STATES
+    z = buf[_Z : _Z + n]
+    z_prev = buf[_ZP : _ZP + n]
+    lu = buf[_LU : _LU + n * n].reshape((n, n))
+    meta = buf[_META : _META + N_META]
+    work = buf[_WORK : _WORK + (W_PATTERN + n) * n].reshape((W_PATTERN + n, n))
+    backup = buf[_BACKUP : _BACKUP + 2 * n].reshape((2, n))
+    aux = buf[_AUX : _AUX + N_OUTPUTS]
+    return z, z_prev, lu, meta, work, aux, backup
 
 
 @njit(cache=True)

@@ -76,8 +76,9 @@ def test_the_10_ms_frames_are_packed_in_the_call():
     node = build_nodes(load_hil_scenario("paper_1400_021_left", 0.1))["plant_node"]
     fast = node._fast
     assert fast is not None
-    packed = {b for b, _ in fast.plans if b is not None}
+    packed = {b for b, _, _ in fast.plans if b is not None}
     assert packed == {"WheelAngleLeft", "WheelAngleRight", "VDC2", "EEC1"}
-    assert all(can_node._PACKED_A in plan for _, plan in fast.plans)
-    for b, plan in fast.plans:
+    assert all(can_node._PACKED_A in plan for _, _, plan in fast.plans)
+    for b, fb, plan in fast.plans:
         assert (can_node._PACKED_B in plan) == (b is not None)
+        assert (fb >= 0) == (b is not None)
