@@ -28,9 +28,9 @@ exactly those the Python path would accept as they are:
   beyond the range, are the codec's to count: ``FOREIGN``); its value is ``raw * k + c``, the
   same floating-point operations as the codec's generated decoder.
 
-Its state (``float64`` arrays: the bus's, :data:`LAST_RX` .., and each message's,
-:data:`LAST_COUNTER` ..) is the bus's and the codec's state for these messages while the lane
-runs; the caller copies it to and from them whenever Python reads the
+Its state (one ``float64`` array: in row 0 the bus's, :data:`LAST_RX` .., in row ``1 + i``
+message ``i``'s, :data:`LAST_COUNTER` ..) is the bus's and the codec's state for these messages
+while the lane runs; the caller copies it to and from them whenever Python reads the
 ring (:class:`tools.hil.lane.CommandLane`). ``tests/tools/test_hil_lane.py`` checks a runner with
 the lane against one without it, frame for frame.
 """
@@ -71,7 +71,8 @@ MAX_SIGNALS = 2
 MAX_MESSAGES = 2
 
 SLOT = _SLOT.size
-CRC = CRC_TABLE  # the compiled packer's CRC-8/SAE-J1850 table, passed to take
+# a row of take's output: the message's row in spec, the end of transmission, the signals
+O_MSG, O_END, O_SIG = range(3)
 if SLOT != 32 or _RINGS_AT % 8 or _GEN_AT % 8:
     raise RuntimeError("dbc.bus.shm_lane reads 32-byte slots from an 8-byte aligned ring")
 
@@ -121,36 +122,40 @@ def lane_spec(messages: list[MessageSpec], bitrate: int | None) -> tuple[np.ndar
     return spec, fspec
 
 
-def ring_views(bus: ShmBus) -> tuple[np.ndarray, ...]:
-    """The channel file of ``bus`` as uint64, float64, uint32 and uint8 arrays (release them,
-    ``del``, before the bus shuts down: an mmap with views cannot close)."""
-    mm = bus._ch.mm
-    return (
-        np.frombuffer(mm, dtype=np.uint64),
-        np.frombuffer(mm, dtype=np.float64),
-        np.frombuffer(mm, dtype=np.uint32),
-        np.frombuffer(mm, dtype=np.uint8),
-    )
+def ring_view(bus: ShmBus) -> np.ndarray:
+    """The channel file of ``bus`` as a uint8 array (release it, ``del``, before the bus shuts
+    down: an mmap with views cannot close)."""
+    return np.frombuffer(bus._ch.mm, dtype=np.uint8)
 
 
 @njit(cache=True)
-def take(u64, f64, u32, u8, place, spec, fspec, bus, msgs, t_until, now, epoch, scale, crc,
-         out_m, out_t, out_v, stamps0, stamps1):  # fmt: skip
+def take(ring, place, spec, fspec, state, t_until, now, epoch, scale, out, stamps0, stamps1):
     """Take the frames of the messages of ``spec`` (rows) from the sender's ring at ``place``
     (:data:`I_BASE` ..: its byte offset, the next frame number, the channel's generation when
-    the reader last read the senders' table) whose transmission ended by ``t_until``
-    [simulated s] (module docstring); ``now`` the simulated time now, ``epoch`` the wall time of
-    simulated 0, ``scale`` the time scale. Each taken frame's message row, end of transmission
-    and signal values go into ``out_m``, ``out_t``, ``out_v``, its sender's stamp into the
-    message's stamps (``stamps0``, ``stamps1``) from its ``N_STAMPS`` on; ``place``, ``bus``
-    and ``msgs`` are updated. Returns ``(frames taken, code)``."""
+    the reader last read the senders' table) in the channel file ``ring`` (uint8) whose
+    transmission ended by ``t_until`` [simulated s] (module docstring); ``now`` the simulated
+    time now, ``epoch`` the wall time of simulated 0, ``scale`` the time scale. ``state`` row 0
+    is the bus's (:data:`LAST_RX`, :data:`LAST_END`), row ``1 + i`` message ``i``'s
+    (:data:`LAST_COUNTER` ..). Each taken frame's message row, end of transmission and signal
+    values go into a row of ``out`` (:data:`O_MSG`, :data:`O_END`, :data:`O_SIG` ..), its
+    sender's stamp into the message's stamps (``stamps0``, ``stamps1``) from its ``N_STAMPS``
+    on; ``place`` and ``state`` are updated. Returns ``(frames taken, code)``. The arrays are
+    few on purpose: each argument of a compiled call costs its unboxing, and after a period's
+    pause its cache misses (``docs/experiments/call_cost.py``)."""
+    u64 = ring.view(np.uint64)
+    f64 = ring.view(np.float64)
+    u32 = ring.view(np.uint32)
+    u8 = ring
+    crc = CRC_TABLE
+    bus = state[0]
+    msgs = state[1:]
     n = 0
     base = place[I_BASE]
     k = place[I_NEXT]
     if u64[_GEN_AT // 8] != np.uint64(place[I_GEN]):
         return n, GENERATION
     while True:
-        if n >= out_t.shape[0]:
+        if n >= out.shape[0]:
             return n, FULL
         at = base + (k % RING) * SLOT
         seq = u64[at // 8]
@@ -208,15 +213,15 @@ def take(u64, f64, u32, u8, place, spec, fspec, bus, msgs, t_until, now, epoch, 
                 raw -= np.int64(1) << bits
             if raw < spec[row, o + SIG_RAW_MIN] or raw > spec[row, o + SIG_RAW_MAX]:
                 return n, FOREIGN
-            out_v[n, j] = raw * fspec[row, F_SIG + 2 * j] + fspec[row, F_SIG + 2 * j + 1]
+            out[n, O_SIG + j] = raw * fspec[row, F_SIG + 2 * j] + fspec[row, F_SIG + 2 * j + 1]
         stamps = stamps0 if row == 0 else stamps1
         i = np.int64(msgs[row, N_STAMPS])
         if i >= stamps.shape[0]:
             return n, FULL
         stamps[i] = ts
         msgs[row, N_STAMPS] = i + 1
-        out_m[n] = row
-        out_t[n] = end
+        out[n, O_MSG] = row
+        out[n, O_END] = end
         bus[LAST_RX] = t_rx
         bus[LAST_END] = end
         msgs[row, LAST_COUNTER] = ctr
@@ -240,8 +245,6 @@ def warm_up() -> None:
     place = np.array([_RINGS_AT, 0, 0], dtype=np.int64)
     spec = np.zeros((1, S_SIG + 5 * MAX_SIGNALS), dtype=np.int64)
     fspec = np.zeros((1, F_SIG + 2 * MAX_SIGNALS))
-    u64, f64, u32 = ring.view(np.uint64), ring.view(np.float64), ring.view(np.uint32)
-    out_m = np.zeros(1, dtype=np.int64)
-    take(u64, f64, u32, ring, place, spec, fspec, np.zeros(2), np.zeros((1, 3)), 0.0, 0.0, 0.0,
-         1.0, CRC, out_m, np.zeros(1), np.zeros((1, MAX_SIGNALS)), np.zeros(1),
+    out = np.zeros((1, O_SIG + MAX_SIGNALS))
+    take(ring, place, spec, fspec, np.zeros((2, 3)), 0.0, 0.0, 0.0, 1.0, out, np.zeros(1),
          np.zeros(1))  # fmt: skip

@@ -39,7 +39,6 @@ from dbc.bus import shm_lane as sl
 from dbc.bus.shm import _GEN_AT, _Q, ShmBus, ShmWire
 from dbc.errors import ConfigError
 
-_CRC = sl.CRC
 OUT = 64  # frames one call takes at most (a stall's backlog is taken over the next steps)
 
 
@@ -64,13 +63,13 @@ class CommandLane:
         specs = [self.codec.db.message(m) for m in messages]
         self.spec, self.fspec = sl.lane_spec(specs, bitrate)
         sl.warm_up()
-        self.u64, self.f64, self.u32, self.u8 = sl.ring_views(self.bus)
+        self.ring = sl.ring_view(self.bus)
         self.place = np.zeros(3, dtype=np.int64)
-        self.bus_state = np.zeros(2)
-        self.msgs = np.zeros((len(messages), 3))
-        self.out_m = np.zeros(OUT, dtype=np.int64)
-        self.out_t = np.zeros(OUT)
-        self.out_v = np.zeros((OUT, sl.MAX_SIGNALS))
+        # the bus's state in row 0, the messages' in the rows after it (shm_lane.take)
+        self.state = np.zeros((1 + len(messages), 3))
+        self.bus_state = self.state[0]
+        self.msgs = self.state[1:]
+        self.out = np.zeros((OUT, sl.O_SIG + sl.MAX_SIGNALS))
         self.slots = [runner.periods.slot(m) for m in messages]
         self._blocks: list[Any] = [None] * len(messages)
         self._stamps = [np.zeros(0)] * sl.MAX_MESSAGES
@@ -156,20 +155,18 @@ class CommandLane:
         runner = self.runner
         stamps = self._stamps
         n, code = sl.take(
-            self.u64, self.f64, self.u32, self.u8, self.place, self.spec, self.fspec,
-            self.bus_state, self.msgs, t if wt is not None else math.inf, runner.sim_now(),
-            runner._epoch, runner.scale, _CRC, self.out_m, self.out_t, self.out_v, stamps[0],
-            stamps[1],
+            self.ring, self.place, self.spec, self.fspec, self.state,
+            t if wt is not None else math.inf, runner.sim_now(), runner._epoch, runner.scale,
+            self.out, stamps[0], stamps[1],
         )  # fmt: skip
         if n:
             self.taken += n
             self._unsynced += n
-            apply, out_m, out_t, out_v = self.apply, self.out_m, self.out_t, self.out_v
-            dirty = self._dirty
-            for j in range(n):
-                i = int(out_m[j])
+            apply, dirty = self.apply, self._dirty
+            for m, end, a, b in self.out[:n].tolist():  # O_MSG, O_END, two signals
+                i = int(m)
                 dirty[i] = True
-                apply(i, float(out_t[j]), float(out_v[j, 0]), float(out_v[j, 1]))
+                apply(i, end, a, b)
         if code >= sl.FOREIGN:
             self.why[code] = self.why.get(code, 0) + 1
             self._python(t, code == sl.GENERATION)
@@ -217,6 +214,6 @@ class CommandLane:
         self.active = False
         if self.name not in self.runner._polled:
             self.runner._polled.append(self.name)
-        self.u64 = self.f64 = self.u32 = self.u8 = np.zeros(0)
+        self.ring = np.zeros(0, dtype=np.uint8)
         self._stamps = [np.zeros(0)] * sl.MAX_MESSAGES
         self._blocks = [None] * len(self.messages)
