@@ -105,10 +105,18 @@ def pack_payload(values, sig, row, counter):
     if row[M_E2E] != 0:
         counter = (counter + 1) & 0xF
         v |= np.int64(counter) << row[M_CTR_SHIFT]
-        c = row[M_CRC_SEED]
         skip = row[M_CRC_BYTE]
-        for b in range(row[M_LENGTH]):
-            if b != skip:
-                c = CRC_TABLE[c ^ ((v >> (8 * b)) & 0xFF)]
-        v |= (c ^ CRC8_XOROUT) << (8 * skip)
+        v |= payload_crc(v, row[M_LENGTH], skip, row[M_CRC_SEED]) << (8 * skip)
     return v, counter, clamped
+
+
+@njit(cache=True, inline="always")
+def payload_crc(v, length, skip, seed):
+    """The CRC-8/SAE-J1850 (:mod:`dbc.e2e`) of a payload packed as an ``int64`` (bytes
+    ``0 .. length - 1``, little-endian): over the data id's ``seed`` and every byte but the
+    checksum's (``skip``), with the final XOR."""
+    c = seed
+    for b in range(length):
+        if b != skip:
+            c = CRC_TABLE[c ^ ((v >> (8 * b)) & 0xFF)]
+    return c ^ CRC8_XOROUT

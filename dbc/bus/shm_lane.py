@@ -45,9 +45,8 @@ from numba.core.extending import intrinsic
 
 from dbc.bus.shm import _GEN_AT, _RINGS_AT, _SLOT, RING, ShmBus
 from dbc.bus.virtual_time import frame_bits_worst
-from dbc.compiled import CRC_TABLE, WIDEST
+from dbc.compiled import WIDEST, payload_crc
 from dbc.database import MessageSpec
-from dbc.e2e import CRC8_XOROUT
 from dbc.errors import ConfigError
 
 # what stopped a call (the frames before it were taken): nothing more, a frame still in
@@ -146,7 +145,6 @@ def take(ring, place, spec, fspec, state, t_until, now, epoch, scale, out, stamp
     f64 = ring.view(np.float64)
     u32 = ring.view(np.uint32)
     u8 = ring
-    crc = CRC_TABLE
     bus = state[0]
     msgs = state[1:]
     n = 0
@@ -190,12 +188,8 @@ def take(ring, place, spec, fspec, state, t_until, now, epoch, scale, out, stamp
         if end > t_until:
             return n, ON_WIRE
         # end-to-end: CRC over the data id and every other byte, then the rolling counter
-        c = spec[row, S_SEED]
         skip = spec[row, S_CRC_BYTE]
-        for b in range(dlc):
-            if b != skip:
-                c = crc[c ^ ((v >> (8 * b)) & 0xFF)]
-        if (c ^ CRC8_XOROUT) != ((v >> (8 * skip)) & 0xFF):
+        if payload_crc(v, dlc, skip, spec[row, S_SEED]) != ((v >> (8 * skip)) & 0xFF):
             return n, FOREIGN
         ctr = (v >> spec[row, S_CTR_SHIFT]) & 0xF
         last = msgs[row, LAST_COUNTER]
