@@ -29,6 +29,9 @@ from numba import njit
 from dbc.database import MessageSpec
 from dbc.e2e import CRC8_TABLE, CRC8_XOROUT
 from dbc.errors import ConfigError
+from dbc.jitcache import ensure_fresh_dbc
+
+ensure_fresh_dbc()  # this module's and the lane's kernels freeze what they call (dbc.jitcache)
 
 CRC_TABLE = np.array(CRC8_TABLE, dtype=np.int64)
 WIDEST = 52  # bits of a signal whose raw limits and masks a float64 holds exactly
