@@ -57,19 +57,27 @@ def _f2(a0, a1):
     return a0[1]
 
 
-def _time(call, steps: int, pause: float) -> tuple[float, float]:
+def time_calls(call, steps: int, pause: float) -> np.ndarray:
+    """Each of ``steps`` calls ``call(k)`` timed [us], after ``pause`` [s] of sleep (90 %) and
+    spin to its end, or back to back (``pause`` 0): a real-time step after its period's wait.
+    ``docs/experiments/plant_step_hot.py`` times the plant's step by it too."""
     pc = time.perf_counter_ns
     d = []
-    for _ in range(steps):
+    for k in range(steps):
         if pause:
             end = time.perf_counter() + pause
             time.sleep(pause * 0.9)
             while time.perf_counter() < end:
                 pass
         t0 = pc()
-        call()
+        call(k)
         d.append(pc() - t0)
-    p50, p99 = np.percentile(np.array(d[steps // 8 :]) / 1e3, [50, 99])
+    return np.array(d) / 1e3
+
+
+def _time(call, steps: int, pause: float) -> tuple[float, float]:
+    """p50, p99 [us] of :func:`time_calls`, its first eighth left out."""
+    p50, p99 = np.percentile(time_calls(lambda k: call(), steps, pause)[steps // 8 :], [50, 99])
     return float(p50), float(p99)
 
 

@@ -17,9 +17,9 @@ UTC 7.9/6.8, 7.8/6.6, 7.7/6.7 us (an earlier form of this script); against 0040e
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
+from call_cost import time_calls  # this folder's: the scripts run from it
 
 from tools.hil import nodes as hil_nodes
 from tools.hil import run as hil
@@ -33,19 +33,8 @@ def main() -> None:
     sc = hil_nodes.load_hil_scenario("paper_1400_021_left", args.steps * 1e-3 + 1.0)
     hil.warm_up_plant(sc)
     node = hil_nodes.build_nodes(sc)["plant_node"]
-    pause = args.pause_us * 1e-6
-    pc = time.perf_counter_ns
-    took = []
-    for k in range(args.steps):
-        if pause:
-            end = time.perf_counter() + pause
-            time.sleep(pause * 0.9)
-            while time.perf_counter() < end:
-                pass
-        t0 = pc()
-        node.step(k * 1e-3)
-        took.append(pc() - t0)
-    q = np.percentile(np.array(took[1000:]) / 1e3, [50, 90, 99])
+    took = time_calls(lambda k: node.step(k * 1e-3), args.steps, args.pause_us * 1e-6)
+    q = np.percentile(took[1000:], [50, 90, 99])
     print(f"PlantNode.step p50/p90/p99 {q[0]:.1f}/{q[1]:.1f}/{q[2]:.1f} us ({args.steps} steps)")
 
 
